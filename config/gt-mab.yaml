@@ -1,0 +1,137 @@
+# GT-MAB as the paper flew it: every option of the system, one file for the ground station, the emulator
+# and (its blimp/link/actuators/bridge sections) the bridge on the Pi. Reference: docs/configuration.md.
+blimp: {id: '01', name: GT-MAB}
+vehicle:
+  m_rb: 0.1249
+  inertia: [0.005821, 0.005821, 0.005821]
+  added_mass: [0.0466, 0.0466, 0.0545]
+  r_z_gb: 0.05
+  r_z_tg: 0.245
+  damping_linear: [0.0125, 0.0125, 0.048]
+  damping_angular: [0.000862, 0.000862, 0.000862]
+  gravity: 9.8
+  net_weight_n: 0.0
+actuators:
+  newtons_per_gram: 0.0098
+  horizontal:
+    duty: [0.0, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
+    thrust_g: [0.0, 0.33, 0.771, 1.43, 2.09, 2.75, 3.52, 4.52, 5.18, 6.06]
+  vertical:
+    duty: [-1.0, -0.8, -0.6, -0.4, -0.2, 0.0, 0.2, 0.4, 0.6, 0.8, 1.0]
+    thrust_g: [-1.87, -1.43, -0.991, -0.551, -0.11, 0.0, 0.22, 1.1, 2.2, 3.3, 4.63]
+  fan_spacing_m: 0.053
+  channel_motors: [4, 1, 5, 6, 2, 3]
+  throttle_steps: 250
+  packet_id: null
+controller:
+  kind: fbl-cbf
+  fbl:
+    k1: [1.1, 1.1, 5.0, 0.4]
+    k2: [0.5, 0.5, 5.0, 0.4]
+  cbf:
+    barrier: quadratic
+    phi_limit_deg: 5.0
+    theta_limit_deg: 5.0
+    gamma_phi: 10.0
+    gamma_theta: 10.0
+    yaw: {enabled: false, limit_deg: 10.0, gamma: 10.0}
+    actuator_limits: true
+    qp: {eps_abs: 1.0e-07, eps_rel: 1.0e-07, max_iter: 4000, slack_weight: 1000000.0, actuator_margin: 1.0}
+  lqr:
+    q_diag: [100, 100, 100, 0.01, 0.01, 0.04, 400, 400, 400, 32.83, 32.83, 32.83]
+    r_diag: [81632.65, 81632.65, 2500, 100000000.0]
+    discrete: true
+trajectories:
+  line: {speed_mps: 0.05, duration_s: 40.0, settle_s: 20.0, cbf_gamma: null}
+  helix: {radius_m: 0.75, period_s: 40.0, climb_m: 0.5, settle_s: 20.0, cbf_gamma: null}
+  sawtooth: {side_m: 0.5, leg_s: 45.0, height_m: 0.5, settle_s: 0.0, cbf_gamma: 1.0}
+loop: {rate_hz: 100.0, timer: timerfd}
+safety:
+  mocap_stale_s: 0.2
+  tracking_lost_s: 1.0
+  imu_stale_s: 1.0
+  bridge_lost_s: 0.5
+  max_roll_deg: 25.0
+  max_pitch_deg: 25.0
+  missed_deadline_streak: 10
+  geofence:
+    min_ned: [-3.0, -3.0, -3.0]
+    max_ned: [3.0, 3.0, -0.1]
+  landing_ramp_s: 1.0
+  auto_arm: true
+  arm_timeout_s: 15.0
+estimator: {position_noise_m: 0.0005, acceleration_noise: 0.5, outlier_gate_m: 0.15, max_consecutive_outliers: 3, attitude_gain: 5.0,
+  gyro_bias_gain: 0.2, imu_timeout_s: 0.1, rate_filter_hz: 8.0}
+natnet:
+  server_address: 127.0.0.1
+  local_address: 127.0.0.1
+  command_port: 1510
+  data_port: 1511
+  multicast_group: 239.255.42.99
+  transport: multicast
+  rigid_body: blimp
+  version: null
+  keepalive_s: 1.0
+  echo_interval_s: 0.25
+  frame:
+    long_arm_heading_deg: 0.0
+    origin_ned: [0.0, 0.0, 0.0]
+    body_yaw_deg: 0.0
+link:
+  key_prefix: blimp
+  lease_ms: 1000
+  retry_init_ms: 100
+  retry_max_ms: 500
+  groundstation:
+    listen: ['tcp/127.0.0.1:7448']
+    connect: ['tcp/192.168.1.50:7447']
+  bridge:
+    listen: ['tcp/0.0.0.0:7447']
+    connect: []
+bridge:
+  motor_port: /dev/ttyAMA1
+  motor_baud: 921600
+  imu_port: /dev/serial0
+  imu_baud: 115200
+  imu_rate_hz: 100.0
+  imu_mounting: [1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0]
+  resend_rate_hz: 50.0
+  command_timeout_s: 0.25
+  max_force_n: 0.5
+  max_torque_nm: 0.01
+  status_rate_hz: 5.0
+  reopen_interval_s: 0.5
+  imu_retry_s: 1.0
+  imu_reset_gpio: 18
+realism:
+  mocap_rate_hz: 120.0
+  mocap_latency_s: 0.0055
+  mocap_latency_jitter_s: 0.0003
+  position_noise_m: 0.0003
+  attitude_noise_deg: 0.05
+  gyro_noise_dps: 0.1
+  gyro_bias_dps: [0.3, -0.2, 0.1]
+  imu_rate_hz: 100.0
+  imu_latency_s: 0.003
+  fan_time_constant_s: 0.05
+  net_weight_n: 0.014
+  mismatch: {m_rb: 1.0, inertia: 1.1, added_mass: 1.15, r_z_gb: 1.1, damping_linear: 1.2, damping_angular: 1.3}
+  command_latency_s: 0.002
+emulator:
+  physics_rate_hz: 1000.0
+  start_ned: [0.0, 0.0, -1.0]
+  start_yaw_deg: 0.0
+  realism: lab
+  seed: 1
+  motive: {natnet_version: '4.1', transport: multicast, command_port: 1510, data_port: 1511, multicast_group: 239.255.42.99,
+    rigid_body_id: 1, rigid_body_name: blimp, hpc_frequency: 10000000}
+  faults: []
+  truth_rate_hz: 100.0
+sim:
+  physics_step_s: 0.001
+  realism: ideal
+  seed: 0
+  start_ned: [0.0, 0.0, -1.0]
+telemetry: {rate_hz: 20.0}
+log: {directory: flights, flush_interval_s: 0.1}
+dashboard: {refresh_hz: 4.0}

@@ -1,0 +1,1 @@
+"""Sub-commands of `groundstation`: each module registers its own (see groundstation.cli)."""

@@ -1,0 +1,385 @@
+"""The system configuration: every option of the ground station, the emulator and the simulator.
+
+The defaults are the GT-MAB as the paper flew it (`../shared/reference/gt-mab.md`); `config/gt-mab.yaml` spells
+the same values out and a test keeps the two equal. Files are YAML, merged in order (`--config a.yaml --config
+b.yaml`), and validated into frozen dataclasses; an unknown key, a wrong type or an out-of-range value fails with
+the key path and what was expected. The bridge's own sections (blimp, link, actuators, bridge) are declared in
+`firmware_bridge.config` so that the Pi can read this same file without numpy.
+
+`groundstation config docs` prints every option with its description; `docs/configuration.md` is that output.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from firmware_bridge.config import (
+    GROUND_STATION_SECTIONS,
+    ActuatorSettings,
+    BlimpSettings,
+    BridgeSettings,
+    LinkSettings,
+    read_yaml_files,
+)
+from firmware_bridge.typed_config import ConfigError, build, iter_options, merge, option, to_plain
+
+ControllerKind = Literal["fbl-cbf", "fbl", "lqr"]
+TrajectoryKind = Literal["line", "helix", "sawtooth"]
+Realism = Literal["ideal", "lab"]
+
+REPO_CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+
+
+# --------------------------------------------------------------------------------------------- vehicle
+@dataclass(frozen=True)
+class VehicleSettings:
+    """GT-MAB rigid body, added mass and damping (gt-mab.md section 1). Body origin at the centre of buoyancy."""
+
+    m_rb: float = option(0.1249, "Rigid-body mass m_RB.", gt=0, unit="kg")
+    inertia: tuple[float, ...] = option([0.005821, 0.005821, 0.005821], "I_RB about the CG: (I_x, I_y, I_z).", gt=0, length=3, unit="kg m^2")
+    added_mass: tuple[float, ...] = option([0.0466, 0.0466, 0.0545], "Added mass (m_Ax, m_Ay, m_Az); added inertia is taken as 0.", ge=0, length=3, unit="kg")
+    r_z_gb: float = option(0.05, "r_z,g/b: CB to CG along body z (+ down).", gt=0, unit="m")
+    r_z_tg: float = option(0.245, "r_z,t/g: CG to thrust point along body z (lever arm of fx, fy about the CG).", gt=0, unit="m")
+    damping_linear: tuple[float, ...] = option([0.0125, 0.0125, 0.0480], "Linear damping D_v (x, y, z).", ge=0, length=3, unit="N s/m")
+    damping_angular: tuple[float, ...] = option([0.000862, 0.000862, 0.000862], "Angular damping D_w (x, y, z).", ge=0, length=3, unit="N m s/rad")
+    gravity: float = option(9.8, "g; f_z,g = m_RB g produces restoring torque only (buoyancy cancels weight).", gt=0, unit="m/s^2")
+    net_weight_n: float = option(0.0, "Weight minus buoyancy (+ down). The paper's model has none; the real blimp flew ~0.014 N heavy.", unit="N")
+
+
+# --------------------------------------------------------------------------------------------- controller
+@dataclass(frozen=True)
+class FblSettings:
+    k1: tuple[float, ...] = option([1.1, 1.1, 5.0, 0.4], "Position gains k1 on (x, y, z, psi) errors (paper section V).", gt=0, length=4)
+    k2: tuple[float, ...] = option([0.5, 0.5, 5.0, 0.4], "Velocity gains k2 on (x, y, z, psi) error rates.", gt=0, length=4)
+
+
+@dataclass(frozen=True)
+class YawBarrierSettings:
+    enabled: bool = option(False, "Add a third HOCBF row that keeps |psi - psi_ref| within limit_deg.")
+    limit_deg: float = option(10.0, "Yaw-error limit of the optional yaw barrier.", gt=0, lt=180, unit="deg")
+    gamma: float = option(10.0, "gamma of the yaw barrier.", gt=0)
+
+
+@dataclass(frozen=True)
+class QpSettings:
+    eps_abs: float = option(1e-7, "OSQP absolute tolerance (tight: the CBF rows are thin half-spaces).", gt=0, le=1e-3)
+    eps_rel: float = option(1e-7, "OSQP relative tolerance.", gt=0, le=1e-3)
+    max_iter: int = option(4000, "OSQP iteration cap; hitting it is a solver failure with a defined fallback.", ge=10)
+    slack_weight: float = option(1e6, "Weight of the CBF slack in the fallback QP solved when the hard QP is infeasible.", gt=0)
+    actuator_margin: float = option(1.0, "Fraction of the fans' thrust envelope the QP may use.", gt=0, le=1.0)
+
+
+@dataclass(frozen=True)
+class CbfSettings:
+    barrier: Literal["quadratic", "quartic"] = option("quadratic", "h = (lim^2 - a^2)/2 as flown, or the paper's quartic (lim^4 - a^4)/4.")
+    phi_limit_deg: float = option(5.0, "Roll limit of the barrier.", gt=0, lt=90, unit="deg")
+    theta_limit_deg: float = option(5.0, "Pitch limit of the barrier.", gt=0, lt=90, unit="deg")
+    gamma_phi: float = option(10.0, "gamma_phi (10 on the line and helix, 1 on the sawtooth as flown).", gt=0)
+    gamma_theta: float = option(10.0, "gamma_theta.", gt=0)
+    yaw: YawBarrierSettings = option(YawBarrierSettings(), "Optional yaw-error barrier.")
+    actuator_limits: bool = option(True, "Bound the QP by the fans' thrust envelope (the paper's QP had no bounds).")
+    qp: QpSettings = option(QpSettings(), "OSQP settings.")
+
+
+@dataclass(frozen=True)
+class LqrSettings:
+    q_diag: tuple[float, ...] = option(
+        [100, 100, 100, 0.01, 0.01, 0.04, 400, 400, 400, 32.83, 32.83, 32.83],
+        "Q on (vx, vy, vz, wx, wy, wz, x, y, z, phi, theta, psi) errors (paper's Bryson weights).", ge=0, length=12,
+    )
+    r_diag: tuple[float, ...] = option([81632.65, 81632.65, 2500, 1e8], "R on (fx, fy, fz, tau_z).", gt=0, length=4)
+    discrete: bool = option(True, "Discrete-time LQR on the zero-order-hold model at the loop rate (else continuous-time).")
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    kind: ControllerKind = option("fbl-cbf", "fbl-cbf (FBL + HOCBF QP), fbl (FBL alone) or lqr.")
+    fbl: FblSettings = option(FblSettings(), "Feedback-linearization gains.")
+    cbf: CbfSettings = option(CbfSettings(), "HOCBF safety filter.")
+    lqr: LqrSettings = option(LqrSettings(), "LQR baseline.")
+
+
+# --------------------------------------------------------------------------------------------- trajectories
+@dataclass(frozen=True)
+class LineSettings:
+    speed_mps: float = option(0.05, "Speed along +x.", gt=0, unit="m/s")
+    duration_s: float = option(40.0, "Moving time at speed 1.", gt=0, unit="s")
+    settle_s: float = option(20.0, "Hold at the end point afterwards (not sped up).", ge=0, unit="s")
+    cbf_gamma: float | None = option(None, "Override of the CBF gammas for this trajectory; null keeps the controller's.", gt=0)
+
+
+@dataclass(frozen=True)
+class HelixSettings:
+    radius_m: float = option(0.75, "Radius of the circle.", gt=0, unit="m")
+    period_s: float = option(40.0, "Time of one turn at speed 1 (the whole helix).", gt=0, unit="s")
+    climb_m: float = option(0.5, "Height gained over the turn (z decreases: NED).", unit="m")
+    settle_s: float = option(20.0, "Hold at the end point afterwards.", ge=0, unit="s")
+    cbf_gamma: float | None = option(None, "Override of the CBF gammas for this trajectory.", gt=0)
+
+
+@dataclass(frozen=True)
+class SawtoothSettings:
+    side_m: float = option(0.5, "Side of the square (legs +x, +y, -x, -y).", gt=0, unit="m")
+    leg_s: float = option(45.0, "Time per leg at speed 1.", gt=0, unit="s")
+    height_m: float = option(0.5, "Climb, then descent, on every leg.", gt=0, unit="m")
+    settle_s: float = option(0.0, "Hold at the end point afterwards.", ge=0, unit="s")
+    cbf_gamma: float | None = option(1.0, "Override of the CBF gammas (the paper flew gamma = 1 on the sawtooth).", gt=0)
+
+
+@dataclass(frozen=True)
+class TrajectorySettings:
+    line: LineSettings = option(LineSettings(), "x = x0 + 0.05 t for 40 s, then hold.")
+    helix: HelixSettings = option(HelixSettings(), "One turn of radius 0.75 m climbing 0.5 m in 40 s, then hold.")
+    sawtooth: SawtoothSettings = option(SawtoothSettings(), "A 0.5 m square with a 0.5 m climb and descent per leg.")
+
+
+# --------------------------------------------------------------------------------------------- loop, safety
+@dataclass(frozen=True)
+class LoopSettings:
+    rate_hz: float = option(100.0, "Control rate (the paper flew 20 Hz).", ge=20, le=500, unit="Hz")
+    timer: Literal["timerfd", "asyncio"] = option("timerfd", "Release timer: Linux timerfd (ns, counts expirations) or asyncio call_at (ms).")
+
+
+@dataclass(frozen=True)
+class GeofenceSettings:
+    min_ned: tuple[float, ...] = option([-3.0, -3.0, -3.0], "Lower corner of the allowed box (x, y, z in NED).", length=3, unit="m")
+    max_ned: tuple[float, ...] = option([3.0, 3.0, -0.1], "Upper corner of the allowed box (z = -0.1 m: 10 cm above the floor).", length=3, unit="m")
+
+    def validate(self) -> None:
+        for i, (lo, hi) in enumerate(zip(self.min_ned, self.max_ned)):
+            if lo >= hi:
+                raise ConfigError(f"max_ned[{i}]", f"expected a number > min_ned[{i}] ({lo:g}), got {hi:g}")
+
+
+@dataclass(frozen=True)
+class SafetySettings:
+    mocap_stale_s: float = option(0.2, "Abort when no mocap frame arrived for this long.", gt=0, unit="s")
+    tracking_lost_s: float = option(1.0, "Abort when the rigid body has been untracked (tracking_valid = 0) for this long.", gt=0, unit="s")
+    imu_stale_s: float | None = option(1.0, "Abort when no IMU packet arrived for this long; null flies on mocap-derived rates.", gt=0, unit="s")
+    bridge_lost_s: float = option(0.5, "Abort when the bridge's liveliness token is gone or its status is this old.", gt=0, unit="s")
+    max_roll_deg: float = option(25.0, "Hard roll limit (far beyond the CBF's): abort.", gt=0, lt=90, unit="deg")
+    max_pitch_deg: float = option(25.0, "Hard pitch limit: abort.", gt=0, lt=90, unit="deg")
+    missed_deadline_streak: int = option(10, "Abort after this many consecutive missed releases.", ge=1)
+    geofence: GeofenceSettings = option(GeofenceSettings(), "Box the blimp must stay in.")
+    landing_ramp_s: float = option(1.0, "After the trajectory ends, commands ramp to zero over this long.", ge=0, unit="s")
+    auto_arm: bool = option(True, "Arm by itself once mocap, IMU and bridge are fresh (the dashboard's 'a' key otherwise).")
+    arm_timeout_s: float = option(15.0, "Give up (exit non-zero) when arming preconditions are not met within this long.", gt=0, unit="s")
+
+
+# --------------------------------------------------------------------------------------------- estimator
+@dataclass(frozen=True)
+class EstimatorSettings:
+    position_noise_m: float = option(0.0005, "Mocap position noise (1 sigma) assumed by the Kalman filter.", gt=0, unit="m")
+    acceleration_noise: float = option(0.5, "White-acceleration process noise density of the position filter.", gt=0, unit="m/s^2/sqrt(Hz)")
+    outlier_gate_m: float = option(0.15, "A mocap position this far from the prediction is rejected as a bad sample.", gt=0, unit="m")
+    max_consecutive_outliers: int = option(3, "After this many rejected samples in a row the filter re-initialises on mocap.", ge=1)
+    attitude_gain: float = option(5.0, "Complementary-filter gain pulling the gyro-propagated attitude to mocap.", gt=0, unit="1/s")
+    gyro_bias_gain: float = option(0.2, "Gain of the gyro-bias estimate (0 disables bias estimation).", ge=0, unit="1/s")
+    imu_timeout_s: float = option(0.1, "Without IMU data for this long, body rates come from differentiated mocap attitude.", gt=0, unit="s")
+    rate_filter_hz: float = option(8.0, "Cut-off of the low-pass on mocap-derived rates (fallback only).", gt=0, unit="Hz")
+
+
+# --------------------------------------------------------------------------------------------- natnet
+@dataclass(frozen=True)
+class MocapFrameSettings:
+    """How Motive's Y-up world and the rigid body map to NED/FRD (reference natnet.md section 13)."""
+
+    long_arm_heading_deg: float = option(0.0, "Compass heading of the calibration square's long arm (+Z of Motive); 0 = North.", unit="deg")
+    origin_ned: tuple[float, ...] = option([0.0, 0.0, 0.0], "NED position of Motive's origin in the lab frame.", length=3, unit="m")
+    body_yaw_deg: float = option(0.0, "Yaw of the blimp's nose relative to the rigid body's local +Z at creation.", unit="deg")
+
+
+@dataclass(frozen=True)
+class NatNetSettings:
+    server_address: str = option("127.0.0.1", "IP of the Motive PC (command port).")
+    local_address: str = option("127.0.0.1", "Local interface address: multicast is joined on it, commands leave from it.")
+    command_port: int = option(1510, "Motive command port.", ge=1, le=65535)
+    data_port: int = option(1511, "Motive data port (multicast).", ge=1, le=65535)
+    multicast_group: str = option("239.255.42.99", "Motive's multicast group.")
+    transport: Literal["multicast", "unicast"] = option("multicast", "Motive's transmission type.")
+    rigid_body: str = option("blimp", "Rigid body to fly: its Motive name, or its numeric id as a string.")
+    version: str | None = option(None, "Force a bitstream version (\"4.1\"); null learns it from the server info.")
+    keepalive_s: float = option(1.0, "Unicast keep-alive period.", gt=0, unit="s")
+    echo_interval_s: float = option(0.25, "Clock-sync echo period once converged.", gt=0, unit="s")
+    frame: MocapFrameSettings = option(MocapFrameSettings(), "Motive frame to NED.")
+
+
+# --------------------------------------------------------------------------------------------- realism / emulator / sim
+@dataclass(frozen=True)
+class MismatchSettings:
+    """Plant parameters as multiples of the controller's model (lab realism): what identification got wrong."""
+
+    m_rb: float = option(1.0, "Plant m_RB / model m_RB.", gt=0)
+    inertia: float = option(1.1, "Plant inertia / model inertia.", gt=0)
+    added_mass: float = option(1.15, "Plant added mass / model added mass.", gt=0)
+    r_z_gb: float = option(1.1, "Plant CB-to-CG distance / model.", gt=0)
+    damping_linear: float = option(1.2, "Plant linear damping / model.", gt=0)
+    damping_angular: float = option(1.3, "Plant angular damping / model.", gt=0)
+
+
+@dataclass(frozen=True)
+class RealismSettings:
+    """What the real blimp has and the model lacks (used by `sim --realism lab` and by the emulator)."""
+
+    mocap_rate_hz: float = option(120.0, "Motive frame rate.", gt=0, le=360, unit="Hz")
+    mocap_latency_s: float = option(0.0055, "Mid-exposure to frame arrival (Motive's system latency plus the network).", ge=0, unit="s")
+    mocap_latency_jitter_s: float = option(0.0003, "Jitter of that latency (1 sigma).", ge=0, unit="s")
+    position_noise_m: float = option(0.0003, "Mocap position noise (1 sigma).", ge=0, unit="m")
+    attitude_noise_deg: float = option(0.05, "Mocap attitude noise (1 sigma, each axis).", ge=0, unit="deg")
+    gyro_noise_dps: float = option(0.1, "BNO055 gyro noise (1 sigma).", ge=0, unit="deg/s")
+    gyro_bias_dps: tuple[float, ...] = option([0.3, -0.2, 0.1], "BNO055 gyro bias (sensor axes).", length=3, unit="deg/s")
+    imu_rate_hz: float = option(100.0, "BNO055 output rate.", gt=0, unit="Hz")
+    imu_latency_s: float = option(0.003, "Sensor read to ground-station arrival of an IMU sample (lock-step sim).", ge=0, unit="s")
+    fan_time_constant_s: float = option(0.05, "First-order lag of the fans' thrust.", ge=0, unit="s")
+    net_weight_n: float = option(0.014, "Weight minus buoyancy of the plant (+ down): the logs show ~0.014 N.", unit="N")
+    mismatch: MismatchSettings = option(MismatchSettings(), "Plant vs model parameter mismatch.")
+    command_latency_s: float = option(0.002, "Command computed to motor packet written (lock-step sim).", ge=0, unit="s")
+
+
+@dataclass(frozen=True)
+class FaultSettings:
+    kind: Literal["tracking_lost", "drop_frames", "freeze", "imu_silent", "garbage"] = option(
+        "tracking_lost", "tracking_lost: tracking_valid = 0; drop_frames: frames not sent; freeze: the same frame re-sent; "
+        "imu_silent: the BNO055 stops answering; garbage: random datagrams to the client's data port."
+    )
+    start_s: float = option(0.0, "Start, in seconds after the emulator's start.", ge=0, unit="s")
+    duration_s: float = option(1.0, "How long it lasts.", gt=0, unit="s")
+
+
+@dataclass(frozen=True)
+class MotiveEmulatorSettings:
+    natnet_version: Literal["3.0", "3.1", "4.0", "4.1", "4.2"] = option("4.1", "Bitstream version the emulator streams.")
+    transport: Literal["multicast", "unicast"] = option("multicast", "Transmission type (multicast uses IP_MULTICAST_IF = 127.0.0.1).")
+    command_port: int = option(1510, "Command port the emulator answers on (127.0.0.1).", ge=0, le=65535)
+    data_port: int = option(1511, "Data port frames are sent to.", ge=1, le=65535)
+    multicast_group: str = option("239.255.42.99", "Multicast group.")
+    rigid_body_id: int = option(1, "Streamed rigid-body id.", ge=0)
+    rigid_body_name: str = option("blimp", "Streamed rigid-body name (model definitions).")
+    hpc_frequency: int = option(10_000_000, "High-resolution clock frequency reported in the server info.", gt=0, unit="Hz")
+
+
+@dataclass(frozen=True)
+class EmulatorSettings:
+    physics_rate_hz: float = option(1000.0, "Plant integration rate (RK4).", ge=200, unit="Hz")
+    start_ned: tuple[float, ...] = option([0.0, 0.0, -1.0], "Start position of the blimp (NED).", length=3, unit="m")
+    start_yaw_deg: float = option(0.0, "Start yaw.", unit="deg")
+    realism: Realism = option("lab", "lab: noise, latency, fan lag, net weight, mismatch; ideal: the model itself.")
+    seed: int = option(1, "Random seed of the emulator's noise.", ge=0)
+    motive: MotiveEmulatorSettings = option(MotiveEmulatorSettings(), "The emulated Motive server.")
+    faults: tuple[FaultSettings, ...] = option([], "Scripted faults (tests and demonstrations).")
+    truth_rate_hz: float = option(100.0, "Rate of the true-state stream blimp/<id>/emulator/truth (for estimator error).", gt=0, unit="Hz")
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    physics_step_s: float = option(0.001, "RK4 step of the lock-step simulator (at most 5 ms).", gt=0, le=0.005, unit="s")
+    realism: Realism = option("ideal", "ideal: the controller's own model, true state; lab: see the realism section.")
+    seed: int = option(0, "Random seed of the lab-realism noise.", ge=0)
+    start_ned: tuple[float, ...] = option([0.0, 0.0, -1.0], "Start position.", length=3, unit="m")
+
+
+# --------------------------------------------------------------------------------------------- telemetry, log, dashboard
+@dataclass(frozen=True)
+class TelemetrySettings:
+    rate_hz: float = option(20.0, "Rate of blimp/<id>/telemetry.", ge=1, le=50, unit="Hz")
+
+
+@dataclass(frozen=True)
+class LogSettings:
+    directory: str = option("flights", "Where flight logs go (created if missing).")
+    flush_interval_s: float = option(0.1, "The log writer flushes at least this often.", gt=0, le=0.2, unit="s")
+
+
+@dataclass(frozen=True)
+class DashboardSettings:
+    refresh_hz: float = option(4.0, "Dashboard redraw rate (its own process).", gt=0, le=30, unit="Hz")
+
+
+# --------------------------------------------------------------------------------------------- the whole file
+@dataclass(frozen=True)
+class SystemConfig:
+    """Everything one file can hold; see docs/configuration.md."""
+
+    blimp: BlimpSettings = option(BlimpSettings(), "Which blimp this is.")
+    vehicle: VehicleSettings = option(VehicleSettings(), "Physical parameters of the blimp (the model).")
+    actuators: ActuatorSettings = option(ActuatorSettings(), "The gondola's fans and the motor-board packet.")
+    controller: ControllerSettings = option(ControllerSettings(), "FBL + HOCBF and the baselines.")
+    trajectories: TrajectorySettings = option(TrajectorySettings(), "The paper's trajectories.")
+    loop: LoopSettings = option(LoopSettings(), "Fixed-rate control loop.")
+    safety: SafetySettings = option(SafetySettings(), "Safety supervisor thresholds.")
+    estimator: EstimatorSettings = option(EstimatorSettings(), "Mocap + IMU state estimator.")
+    natnet: NatNetSettings = option(NatNetSettings(), "OptiTrack Motive connection.")
+    link: LinkSettings = option(LinkSettings(), "Zenoh link.")
+    bridge: BridgeSettings = option(BridgeSettings(), "Bridge on the Pi.")
+    realism: RealismSettings = option(RealismSettings(), "Unmodelled effects of the real lab (lab realism).")
+    emulator: EmulatorSettings = option(EmulatorSettings(), "The lab emulator.")
+    sim: SimSettings = option(SimSettings(), "Lock-step simulator.")
+    telemetry: TelemetrySettings = option(TelemetrySettings(), "Telemetry for dashboards.")
+    log: LogSettings = option(LogSettings(), "Flight log.")
+    dashboard: DashboardSettings = option(DashboardSettings(), "Live dashboard.")
+
+
+def load_config(paths: Iterable[str | Path] = (), overrides: Mapping[str, Any] | None = None) -> SystemConfig:
+    """Load and validate config files (merged in order); no files gives the embedded GT-MAB defaults."""
+    raw = read_yaml_files(paths)
+    if overrides:
+        raw = merge(raw, overrides)
+    return build(SystemConfig, raw)
+
+
+def parse_assignment(text: str) -> dict[str, Any]:
+    """`controller.cbf.gamma_phi=3` -> {"controller": {"cbf": {"gamma_phi": 3}}} (value parsed as YAML)."""
+    import yaml
+
+    if "=" not in text:
+        raise ConfigError(text, "expected KEY=VALUE (for example controller.cbf.gamma_phi=3)")
+    key, value = text.split("=", 1)
+    parts = [p for p in key.strip().split(".") if p]
+    if not parts:
+        raise ConfigError(text, "expected a dotted key before '='")
+    out: dict[str, Any] = {}
+    node = out
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+    node[parts[-1]] = yaml.safe_load(value)
+    return out
+
+
+def describe_options() -> str:
+    """Every option as a Markdown table: key, default, unit, description (the source of docs/configuration.md)."""
+    import dataclasses
+
+    lines = [
+        "# Configuration options",
+        "",
+        "Generated by `groundstation config docs` from `groundstation/config.py` and `firmware_bridge/config.py`;",
+        "a test keeps this file equal to that output. Values are SI unless the unit says otherwise.",
+        "",
+        "| key | default | unit | description |",
+        "|---|---|---|---|",
+    ]
+    defaults = SystemConfig()
+    for path, field, tp in iter_options(SystemConfig):
+        if dataclasses.is_dataclass(tp):
+            lines.append(f"| **{path}** | | | {field.metadata.get('doc', '')} |")
+            continue
+        value: Any = defaults
+        for part in path.split("."):
+            value = getattr(value, part)
+        shown = to_plain(value)
+        if shown is None:
+            text = "null"
+        elif isinstance(shown, bool):
+            text = "true" if shown else "false"
+        else:
+            text = str(shown)
+        lines.append(f"| `{path}` | `{text}` | {field.metadata.get('unit', '')} | {field.metadata.get('doc', '')} |")
+    return "\n".join(lines) + "\n"
+
+
+assert set(f for f in SystemConfig.__dataclass_fields__) - {"blimp", "link", "actuators", "bridge"} == set(GROUND_STATION_SECTIONS), (
+    "firmware_bridge.config.GROUND_STATION_SECTIONS must list the ground-station sections of SystemConfig"
+)
