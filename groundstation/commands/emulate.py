@@ -1,0 +1,41 @@
+"""`groundstation emulate mocap|gondola`: run one piece of the lab emulator on its own."""
+
+from __future__ import annotations
+
+import argparse
+
+from groundstation.cli import add_config_arguments, config_from_args
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("emulate", help="run a piece of the lab emulator on its own (127.0.0.1 only)")
+    esub = p.add_subparsers(dest="emulate_command", metavar="PIECE")
+    esub.required = True
+
+    mocap = esub.add_parser("mocap", help="a Motive (NatNet) server streaming a scripted pose")
+    add_config_arguments(mocap)
+    mocap.add_argument("--natnet", choices=["3.0", "3.1", "4.0", "4.1", "4.2"], help="bitstream version (default: config)")
+    mocap.add_argument("--rate", type=float, help="frame rate in Hz, up to 360 (default: config realism.mocap_rate_hz)")
+    mocap.add_argument("--unicast", action="store_true", help="unicast to connected clients instead of multicast")
+    mocap.add_argument("--command-port", type=int, help="command port (default: config)")
+    mocap.add_argument("--data-port", type=int, help="data port (default: config)")
+    mocap.add_argument("--path", choices=["hover", "circle"], default="circle", help="scripted pose to stream")
+    mocap.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    mocap.set_defaults(func=_run_mocap)
+
+    gondola = esub.add_parser("gondola", help="the motor board and BNO055 on pseudo-terminals")
+    add_config_arguments(gondola)
+    gondola.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    gondola.set_defaults(func=_run_gondola)
+
+
+def _run_mocap(args: argparse.Namespace) -> int:
+    from groundstation.emulator.motive import run_cli
+
+    return run_cli(args, config_from_args(args))
+
+
+def _run_gondola(args: argparse.Namespace) -> int:
+    from groundstation.emulator.gondola import run_cli
+
+    return run_cli(args, config_from_args(args))
