@@ -1,0 +1,48 @@
+"""Controllers behind one interface: `controller.step(t, x, reference) -> ControlOutput`.
+
+`make_controller(kind, config, rate_hz)` builds the named one from the system configuration: "fbl-cbf" (the
+paper's FBL + HOCBF), "fbl" (FBL alone) or "lqr".
+"""
+
+from __future__ import annotations
+
+from groundstation.config import ControllerKind, SystemConfig
+from groundstation.control.base import CbfReport, ControlOutput, Controller, ControllerError
+from groundstation.control.fbl import FeedbackLinearization
+from groundstation.control.fbl_cbf import FblCbfController
+from groundstation.control.hocbf import Envelope, HocbfFilter
+from groundstation.control.lqr import LqrController
+from groundstation.model import BlimpModel
+
+__all__ = [
+    "CbfReport", "ControlOutput", "Controller", "ControllerError", "Envelope", "FblCbfController",
+    "FeedbackLinearization", "HocbfFilter", "LqrController", "make_controller", "actuator_envelope",
+]
+
+
+def actuator_envelope(config: SystemConfig) -> Envelope | None:
+    """The fans' wrench envelope (A w <= b) from the gondola's mixer and thrust tables."""
+    try:
+        from firmware_bridge.mixer import Mixer
+    except ImportError:  # the mixer is part of the bridge package; without it the QP has no actuator rows
+        return None
+    rows, bounds = Mixer(config.actuators).envelope()
+    return Envelope(rows, bounds)
+
+
+def make_controller(kind: ControllerKind, config: SystemConfig, rate_hz: float | None = None,
+                    model: BlimpModel | None = None, gamma: float | None = None) -> Controller:
+    """The configured controller of the given kind, on `model` (default: the configured vehicle)."""
+    model = model or BlimpModel(config.vehicle)
+    rate = rate_hz or config.loop.rate_hz
+    if kind == "lqr":
+        return LqrController(model, config.controller.lqr, rate)
+    fbl = FeedbackLinearization(model, config.controller.fbl)
+    if kind == "fbl":
+        return fbl
+    if kind == "fbl-cbf":
+        safety = HocbfFilter(config.controller.cbf, actuator_envelope(config))
+        if gamma is not None:
+            safety.set_gamma(gamma)
+        return FblCbfController(fbl, safety)
+    raise ValueError(f"unknown controller {kind!r}: expected fbl-cbf, fbl or lqr")

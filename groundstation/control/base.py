@@ -1,0 +1,45 @@
+"""What every controller returns, and the interface they share (FBL + HOCBF, FBL alone, LQR)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from groundstation.trajectory import Reference
+
+
+class ControllerError(RuntimeError):
+    """The controller cannot produce a command for this state (a singular B, a non-finite state, ...)."""
+
+
+@dataclass
+class CbfReport:
+    """What the safety filter did on one tick."""
+
+    status: str                      # "solved", "inactive" (no QP needed), "infeasible_relaxed", "solver_failed"
+    active: tuple[str, ...] = ()     # constraints active at the answer: "cbf_phi", "cbf_theta", "cbf_yaw", "actuators"
+    barrier: dict[str, float] = field(default_factory=dict)   # h_i at this state
+    psi: dict[str, float] = field(default_factory=dict)       # Psi_i = L_f h_i + gamma_i h_i
+    slack: float = 0.0               # CBF violation accepted by the relaxed QP (0 when the hard QP was feasible)
+    iterations: int = 0
+    solve_time_s: float = 0.0
+
+
+@dataclass
+class ControlOutput:
+    """One controller step: the command, the nominal command before the safety filter, and diagnostics."""
+
+    u: np.ndarray                    # (fx, fy, fz, tau_z) to send
+    u_nominal: np.ndarray            # FBL (or LQR) command before the safety filter
+    cbf: CbfReport | None = None
+    error: np.ndarray | None = None  # (x, y, z, psi) tracking error
+
+
+class Controller(Protocol):
+    """controller.step(t, x, reference) -> ControlOutput, with x the 12-state of the paper."""
+
+    name: str
+
+    def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput: ...

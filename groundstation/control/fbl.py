@@ -1,0 +1,66 @@
+"""Feedback linearization (Theorem 1): u = B(x)^-1 (q - A(x)), q = -k1 e - k2 e_dot + yd_ddot.
+
+A and B come from the model's output dynamics (sigma = x, y, z, psi); nothing is hand-expanded here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from groundstation.config import FblSettings
+from groundstation.control.base import ControlOutput, ControllerError
+from groundstation.model import OUTPUT_ROWS, BlimpModel
+from groundstation.rotations import GimbalLockError, wrap_pi
+from groundstation.trajectory import Reference
+
+# Theorem 1: B(x) is invertible iff beta_1, beta_2 != 0 (checked once) and cos(phi), cos(theta) != 0 (per tick).
+MIN_COS = 1e-6
+
+
+def tracking_error(x: np.ndarray, reference: Reference) -> np.ndarray:
+    """e = sigma - y_d with the yaw error wrapped into (-pi, pi]."""
+    e = np.array([x[6], x[7], x[8], x[11]]) - reference.y
+    e[3] = wrap_pi(float(e[3]))
+    return e
+
+
+class FeedbackLinearization:
+    """The nominal controller of the paper: exact input-output linearization of (x, y, z, psi)."""
+
+    name = "fbl"
+
+    def __init__(self, model: BlimpModel, gains: FblSettings) -> None:
+        beta_1, beta_2 = model.beta()
+        scale = max(model.M[3, 3], model.M[4, 4])
+        if abs(beta_1) < 1e-9 * scale or abs(beta_2) < 1e-9 * scale:
+            raise ControllerError(f"beta_1 = {beta_1:.3g}, beta_2 = {beta_2:.3g}: I = m r_gb r_tg, the blimp is not feedback linearizable")
+        self.model = model
+        self.k1 = np.asarray(gains.k1, dtype=float)
+        self.k2 = np.asarray(gains.k2, dtype=float)
+
+    def nominal(self, x: np.ndarray, reference: Reference) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(u_fbl, e, a, b, eta_dot): the FBL input, the tracking error, eta_ddot = a + b u and eta_dot = J nu."""
+        if not np.all(np.isfinite(x)):
+            raise ControllerError(f"non-finite state: {x}")
+        try:
+            a, b, eta_dot = self.model.output_dynamics(x)
+        except GimbalLockError as exc:
+            raise ControllerError(str(exc)) from exc
+        rows = list(OUTPUT_ROWS)
+        A, B = a[rows], b[rows]
+        e = tracking_error(x, reference)
+        e_dot = eta_dot[rows] - reference.y_dot  # sigma_dot = W J nu
+        q = -self.k1 * e - self.k2 * e_dot + reference.y_ddot
+        if abs(math.cos(x[9])) < MIN_COS:
+            raise ControllerError(f"B(x) is singular at phi = {math.degrees(x[9]):.4f} deg (Theorem 1 excludes +-90 deg)")
+        try:
+            u = np.linalg.solve(B, q - A)
+        except np.linalg.LinAlgError as exc:
+            raise ControllerError(f"B(x) is singular: {exc}") from exc
+        return u, e, a, b, eta_dot
+
+    def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
+        u, e, _, _, _ = self.nominal(x, reference)
+        return ControlOutput(u=u, u_nominal=u, cbf=None, error=e)

@@ -1,0 +1,219 @@
+"""High-order control barrier functions on roll and pitch (and optionally yaw error), solved as a QP with OSQP.
+
+For an angle-like output y with y_ddot = c(x) + d(x) u (rows of the model's output dynamics, so the drift and
+input terms are exact for roll, pitch and yaw: the paper's code got the roll and yaw drifts wrong), a barrier
+h = g(y) gives
+    h_dot   = g'(y) y_dot
+    Psi     = h_dot + gamma h                                (the paper's Psi_i = L_f h_i + gamma_i h_i)
+    Psi_dot = g''(y) y_dot^2 + g'(y) (c + d u) + gamma h_dot = L_f Psi + L_g Psi u
+and the HOCBF constraint L_f Psi + L_g Psi mu >= -gamma Psi. With the quadratic barrier g = (lim^2 - y^2)/2 (as
+flown) g' = -y, g'' = -1; with the paper's quartic alternative g = (lim^4 - y^4)/4, g' = -y^3, g'' = -3 y^2.
+
+The QP  min ||mu - u_fbl||^2  s.t. the HOCBF rows and the fans' thrust envelope  is set up once in OSQP and
+updated every tick (warm start, tight tolerances, status checked). What happens when it cannot be solved:
+1. the nominal command already satisfies every row: it is the answer (exactly), status "inactive";
+2. OSQP solves it: status "solved";
+3. the hard QP is primal infeasible (the barrier asks for more than the fans can give, or L_g Psi = 0 with a
+   negative margin): a relaxed QP with a slack per HOCBF row (weight `qp.slack_weight`) and the envelope kept hard
+   is solved instead; status "infeasible_relaxed", counted;
+4. any other solver outcome (iteration cap, numerical trouble) or a non-finite answer: the nominal command scaled
+   into the envelope along its own direction; status "solver_failed", counted.
+The loop never exits because of the QP.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from groundstation.config import CbfSettings
+from groundstation.control.base import CbfReport
+from groundstation.rotations import wrap_pi
+from groundstation.trajectory import Reference
+
+_INF = 1e30  # OSQP's infinity
+
+
+@dataclass(frozen=True)
+class BarrierRow:
+    """One HOCBF constraint at one state: lg . mu >= rhs."""
+
+    name: str
+    lg: np.ndarray
+    rhs: float
+    h: float
+    psi: float
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Linear inequality rows A w <= b on the wrench w = (fx, fy, fz, tau_z) that the fans can produce."""
+
+    A: np.ndarray
+    b: np.ndarray
+
+    def scale_into(self, w: np.ndarray) -> np.ndarray:
+        """The largest alpha in [0, 1] with A (alpha w) <= b, applied to w (keeps the direction; b >= 0)."""
+        aw = self.A @ w
+        alpha = 1.0
+        for num, den in zip(self.b, aw):
+            if den > num and den > 0:
+                alpha = min(alpha, num / den)
+        return w * max(alpha, 0.0)
+
+    def contains(self, w: np.ndarray, tol: float = 0.0) -> bool:
+        return bool(np.all(self.A @ w <= self.b + tol))
+
+
+class HocbfFilter:
+    """The safety filter of section IV."""
+
+    def __init__(self, settings: CbfSettings, envelope: Envelope | None = None) -> None:
+        self.settings = settings
+        self.quartic = settings.barrier == "quartic"
+        self.gamma = {"cbf_phi": settings.gamma_phi, "cbf_theta": settings.gamma_theta, "cbf_yaw": settings.yaw.gamma}
+        self.limits = {
+            "cbf_phi": math.radians(settings.phi_limit_deg),
+            "cbf_theta": math.radians(settings.theta_limit_deg),
+            "cbf_yaw": math.radians(settings.yaw.limit_deg),
+        }
+        self.names = ["cbf_phi", "cbf_theta"] + (["cbf_yaw"] if settings.yaw.enabled else [])
+        if envelope is not None and settings.actuator_limits:
+            margin = settings.qp.actuator_margin
+            self.envelope: Envelope | None = Envelope(np.asarray(envelope.A, float), np.asarray(envelope.b, float) * margin)
+        else:
+            self.envelope = None
+        self.counters = {"solved": 0, "inactive": 0, "infeasible_relaxed": 0, "solver_failed": 0}
+        self._setup_solvers()
+
+    # ------------------------------------------------------------------------------------------- setup
+    def _setup_solvers(self) -> None:
+        n_cbf = len(self.names)
+        n_env = 0 if self.envelope is None else len(self.envelope.b)
+        qp = self.settings.qp
+        common = dict(verbose=False, eps_abs=qp.eps_abs, eps_rel=qp.eps_rel, max_iter=qp.max_iter,
+                      polishing=False, warm_starting=True, eps_prim_inf=1e-9, eps_dual_inf=1e-9)
+        # Hard QP: rows [cbf (dense pattern, updated each tick); envelope (constant)].
+        a_cbf = np.ones((n_cbf, 4))  # placeholder values fix a dense sparsity pattern
+        rows = [a_cbf] + ([self.envelope.A] if self.envelope is not None else [])
+        a_hard = sp.csc_matrix(np.vstack(rows))
+        self._hard = osqp.OSQP()
+        l_hard = np.concatenate([np.zeros(n_cbf), -_INF * np.ones(n_env)])
+        u_hard = np.concatenate([_INF * np.ones(n_cbf), self.envelope.b if n_env else np.zeros(0)])
+        self._hard.setup(P=sp.csc_matrix(2.0 * np.eye(4)), q=np.zeros(4), A=a_hard, l=l_hard, u=u_hard, **common)
+        self._hard_cbf_idx = self._entry_indices(a_hard, n_cbf, 4)
+        self._u_hard = u_hard
+        # Relaxed QP: variables (mu, s), s >= 0 one per cbf row; objective ||mu - u||^2 + w ||s||^2.
+        w = qp.slack_weight
+        p_soft = sp.csc_matrix(np.diag([2.0] * 4 + [2.0 * w] * n_cbf))
+        a_cbf_soft = np.hstack([np.ones((n_cbf, 4)), np.eye(n_cbf)])
+        a_slack = np.hstack([np.zeros((n_cbf, 4)), np.eye(n_cbf)])
+        blocks = [a_cbf_soft, a_slack] + ([np.hstack([self.envelope.A, np.zeros((n_env, n_cbf))])] if n_env else [])
+        a_soft = sp.csc_matrix(np.vstack(blocks))
+        self._soft = osqp.OSQP()
+        l_soft = np.concatenate([np.zeros(n_cbf), np.zeros(n_cbf), -_INF * np.ones(n_env)])
+        u_soft = np.concatenate([_INF * np.ones(2 * n_cbf), self.envelope.b if n_env else np.zeros(0)])
+        self._soft.setup(P=p_soft, q=np.zeros(4 + n_cbf), A=a_soft, l=l_soft, u=u_soft, **common)
+        self._soft_cbf_idx = self._entry_indices(a_soft, n_cbf, 4)
+
+    @staticmethod
+    def _entry_indices(a: sp.csc_matrix, n_rows: int, n_cols: int) -> np.ndarray:
+        """Positions in the CSC data array of the entries (i, j), i < n_rows, j < n_cols, in row-major order."""
+        index = np.empty((n_rows, n_cols), dtype=np.int64)
+        for j in range(n_cols):
+            start, end = a.indptr[j], a.indptr[j + 1]
+            for k in range(start, end):
+                i = a.indices[k]
+                if i < n_rows:
+                    index[i, j] = k
+        return index.ravel()
+
+    # ------------------------------------------------------------------------------------------- rows
+    def rows(self, x: np.ndarray, a: np.ndarray, b: np.ndarray, euler_rates: np.ndarray, reference: Reference) -> list[BarrierRow]:
+        """The HOCBF rows at state x, from eta_ddot = a + b u (model.output_dynamics) and Theta_dot."""
+        out = []
+        for name in self.names:
+            if name == "cbf_phi":
+                y, yd, c, d = x[9], euler_rates[0], a[3], b[3]
+            elif name == "cbf_theta":
+                y, yd, c, d = x[10], euler_rates[1], a[4], b[4]
+            else:  # yaw error against the reference
+                y = wrap_pi(float(x[11] - reference.y[3]))
+                yd = euler_rates[2] - reference.y_dot[3]
+                c, d = a[5] - reference.y_ddot[3], b[5]
+            lim, gamma = self.limits[name], self.gamma[name]
+            if self.quartic:
+                h = 0.25 * (lim**4 - y**4)
+                g1, g2 = -(y**3), -3.0 * y * y
+            else:
+                h = 0.5 * (lim * lim - y * y)
+                g1, g2 = -y, -1.0
+            h_dot = g1 * yd
+            psi = h_dot + gamma * h
+            lf_psi = g2 * yd * yd + g1 * c + gamma * h_dot
+            out.append(BarrierRow(name, g1 * d, float(-gamma * psi - lf_psi), float(h), float(psi)))
+        return out
+
+    def set_gamma(self, gamma: float) -> None:
+        """Use one gamma for roll and pitch (a trajectory's as-flown override)."""
+        self.gamma["cbf_phi"] = self.gamma["cbf_theta"] = float(gamma)
+
+    # ------------------------------------------------------------------------------------------- solve
+    def filter(self, u_nominal: np.ndarray, rows: list[BarrierRow]) -> tuple[np.ndarray, CbfReport]:
+        """u* = argmin ||mu - u_nominal||^2 subject to the rows and the envelope (with the fallbacks above)."""
+        t0 = time.perf_counter()
+        lg = np.array([r.lg for r in rows])
+        rhs = np.array([r.rhs for r in rows])
+        barrier = {r.name: r.h for r in rows}
+        psi = {r.name: r.psi for r in rows}
+        env = self.envelope
+        feasible = bool(np.all(lg @ u_nominal >= rhs)) and (env is None or env.contains(u_nominal))
+        if feasible:
+            self.counters["inactive"] += 1
+            return u_nominal.copy(), CbfReport("inactive", (), barrier, psi, solve_time_s=time.perf_counter() - t0)
+
+        self._hard.update(q=-2.0 * u_nominal, l=np.concatenate([rhs, self._hard_lower_env()]), Ax=lg.ravel(), Ax_idx=self._hard_cbf_idx)
+        res = self._hard.solve()
+        status = res.info.status
+        if status == "solved" or (status == "solved inaccurate" and self._acceptable(res.x, lg, rhs)):
+            u = np.asarray(res.x, dtype=float).copy()
+            if np.all(np.isfinite(u)):
+                self.counters["solved"] += 1
+                return u, CbfReport("solved", self._active(u, lg, rhs), barrier, psi, 0.0, res.info.iter, time.perf_counter() - t0)
+        if "primal infeasible" in status:
+            n = len(rows)
+            q = np.concatenate([-2.0 * u_nominal, np.zeros(n)])
+            l_soft = np.concatenate([rhs, np.zeros(n), self._hard_lower_env()])
+            self._soft.update(q=q, l=l_soft, Ax=lg.ravel(), Ax_idx=self._soft_cbf_idx)
+            soft = self._soft.solve()
+            if soft.info.status in ("solved", "solved inaccurate") and np.all(np.isfinite(soft.x)):
+                u = np.asarray(soft.x[:4], dtype=float).copy()
+                slack = float(np.max(np.maximum(rhs - lg @ u, 0.0)))
+                self.counters["infeasible_relaxed"] += 1
+                return u, CbfReport("infeasible_relaxed", self._active(u, lg, rhs), barrier, psi, slack, soft.info.iter,
+                                    time.perf_counter() - t0)
+        self.counters["solver_failed"] += 1
+        u = env.scale_into(u_nominal) if env is not None else u_nominal.copy()
+        if not np.all(np.isfinite(u)):
+            u = np.zeros(4)
+        return u, CbfReport("solver_failed", (), barrier, psi, 0.0, res.info.iter, time.perf_counter() - t0)
+
+    def _hard_lower_env(self) -> np.ndarray:
+        return -_INF * np.ones(0 if self.envelope is None else len(self.envelope.b))
+
+    def _acceptable(self, u: np.ndarray, lg: np.ndarray, rhs: np.ndarray, tol: float = 1e-5) -> bool:
+        if u is None or not np.all(np.isfinite(u)):
+            return False
+        ok = bool(np.all(lg @ u >= rhs - tol * (1 + np.abs(rhs))))
+        return ok and (self.envelope is None or self.envelope.contains(u, tol))
+
+    def _active(self, u: np.ndarray, lg: np.ndarray, rhs: np.ndarray, tol: float = 1e-6) -> tuple[str, ...]:
+        names = [n for n, row, r in zip(self.names, lg, rhs) if row @ u - r <= tol * (1 + abs(r))]
+        if self.envelope is not None and np.any(self.envelope.A @ u >= self.envelope.b - tol * (1 + np.abs(self.envelope.b))):
+            names.append("actuators")
+        return tuple(names)

@@ -1,0 +1,327 @@
+"""The GT-MAB's 6-DOF model (paper section II): one source of truth for the controller, the simulator and the emulator.
+
+State x = (v, w, p, Theta) in R^12, as in the paper:
+    v = (vx, vy, vz)        body-frame linear velocity of the CB (m/s)         x[0:3]
+    w = (wx, wy, wz)        body-frame angular velocity (rad/s)                x[3:6]
+    p = (x, y, z)           NED position of the CB (m)                         x[6:9]
+    Theta = (phi, theta, psi)  ZYX Euler angles (rad)                          x[9:12]
+Input u = (fx, fy, fz, tau_z) applied at the gondola (fz < 0 pushes up).
+
+Dynamics (3): tau = M nu_dot + C(nu) nu + D nu + G(x), tau = L u, and the kinematics (1): eta_dot = J(x) nu.
+The control-affine form (4)-(7): nu_dot = K u + N(x) nu + F(x).
+
+Two notes where this code departs from the printed paper (see docs/model.md):
+- J_dot: the printed J_dot has R_b^n in its upper-left block; d/dt(R v) = R v_dot + R S(w) v, so the block is
+  R_dot = R S(w). Tests check sigma_ddot = A + B u against finite differences of the dynamics.
+- L: the matrix printed as (2) lost its row order; the cross product (0, 0, r_tg) x (fx, fy, 0) gives
+  torque_x = -r_tg fy, torque_y = +r_tg fx, which is what is used here (gt-mab.md section 1).
+The optional net weight (weight minus buoyancy, + down; the real blimp was ~0.014 N heavy) is a force only: the
+restoring torque comes from the full weight at the CG, as in the paper.
+
+`derivative()` evaluates the same equations in plain floats for the integrators (a 60 s flight at 1 kHz is 240,000
+evaluations); a test holds it equal to the matrix form.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from groundstation.config import VehicleSettings
+from groundstation.rotations import GIMBAL_LOCK_MARGIN, GimbalLockError, euler_to_matrix
+
+STATE_SIZE = 12
+INPUT_SIZE = 4
+# Rows of eta that are the outputs sigma = (x, y, z, psi): the paper's W.
+OUTPUT_ROWS = (0, 1, 2, 5)
+
+
+def skew(a: Sequence[float]) -> np.ndarray:
+    """S(a): the cross-product matrix, S(a) b = a x b."""
+    ax, ay, az = a
+    return np.array([[0.0, -az, ay], [az, 0.0, -ax], [-ay, ax, 0.0]])
+
+
+def rotation(euler: Sequence[float]) -> np.ndarray:
+    """R_b^n(Theta) = Rz(psi) Ry(theta) Rx(phi): body to NED (Fossen eq. 2.31)."""
+    phi, theta, psi = euler
+    return euler_to_matrix(phi, theta, psi)
+
+
+def _check_pitch(theta: float) -> float:
+    ct = math.cos(theta)
+    if abs(ct) < GIMBAL_LOCK_MARGIN:
+        raise GimbalLockError(f"pitch {math.degrees(theta):.6f} deg is at +-90 deg: Euler rates T(phi, theta) are singular")
+    return ct
+
+
+def euler_rate_matrix(phi: float, theta: float) -> np.ndarray:
+    """T(phi, theta): Theta_dot = T w (Fossen eq. 2.41). Raises GimbalLockError at pitch +-90 deg."""
+    ct = _check_pitch(theta)
+    sf, cf = math.sin(phi), math.cos(phi)
+    tt = math.sin(theta) / ct
+    return np.array([[1.0, sf * tt, cf * tt], [0.0, cf, -sf], [0.0, sf / ct, cf / ct]])
+
+
+def euler_rate_matrix_dot(phi: float, theta: float, phi_dot: float, theta_dot: float) -> np.ndarray:
+    """dT/dt along (phi_dot, theta_dot)."""
+    ct = _check_pitch(theta)
+    sf, cf = math.sin(phi), math.cos(phi)
+    st = math.sin(theta)
+    tt = st / ct
+    sec2 = 1.0 / (ct * ct)
+    d_phi = np.array([[0.0, cf * tt, -sf * tt], [0.0, -sf, -cf], [0.0, cf / ct, -sf / ct]])
+    d_theta = np.array([[0.0, sf * sec2, cf * sec2], [0.0, 0.0, 0.0], [0.0, sf * st * sec2, cf * st * sec2]])
+    return d_phi * phi_dot + d_theta * theta_dot
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """The model's numbers, taken from VehicleSettings (and optionally scaled: a plant that differs from the model)."""
+
+    m_rb: float
+    inertia: tuple[float, float, float]
+    added_mass: tuple[float, float, float]
+    r_z_gb: float
+    r_z_tg: float
+    damping_linear: tuple[float, float, float]
+    damping_angular: tuple[float, float, float]
+    gravity: float
+    net_weight_n: float = 0.0
+
+    @classmethod
+    def from_settings(cls, v: VehicleSettings) -> Parameters:
+        return cls(v.m_rb, tuple(v.inertia), tuple(v.added_mass), v.r_z_gb, v.r_z_tg,
+                   tuple(v.damping_linear), tuple(v.damping_angular), v.gravity, v.net_weight_n)
+
+    @property
+    def f_zg(self) -> float:
+        """f_z,g = m_RB g: the weight whose moment about the CB is the restoring torque."""
+        return self.m_rb * self.gravity
+
+
+class BlimpModel:
+    """M^CB, C(nu), D^CB, G^CB(x), L, K, N(x), F(x), R_b^n, T, J, J_dot and the state derivative."""
+
+    def __init__(self, params: Parameters | VehicleSettings) -> None:
+        if isinstance(params, VehicleSettings):
+            params = Parameters.from_settings(params)
+        self.params = params
+        p = params
+        r_g = np.array([0.0, 0.0, p.r_z_gb])
+        self.r_g = r_g
+        s_r = skew(r_g)
+        i_g = np.diag(p.inertia)
+        # M_RB^CB = H(r)^T diag(m I, I_g) H(r), H(r) = [[I, S(r)^T], [0, I]]  (rigid body moved from CG to CB).
+        h = np.block([[np.eye(3), s_r.T], [np.zeros((3, 3)), np.eye(3)]])
+        m_rb_cg = np.block([[p.m_rb * np.eye(3), np.zeros((3, 3))], [np.zeros((3, 3)), i_g]])
+        self.M_RB = h.T @ m_rb_cg @ h
+        self.M_A = np.diag([*p.added_mass, 0.0, 0.0, 0.0])
+        self.M = self.M_RB + self.M_A
+        self.M_inv = np.linalg.inv(self.M)
+        self.D = np.diag([*p.damping_linear, *p.damping_angular])
+        r = p.r_z_tg
+        # Columns: fx, fy, fz, tau_z. Rows: forces x y z, torques x y z (torque from (0, 0, r) x (fx, fy, 0)).
+        self.L = np.array(
+            [
+                [1.0, 0.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0, 0.0],
+                [0.0, 0.0, 1.0, 0.0],
+                [0.0, -r, 0.0, 0.0],
+                [r, 0.0, 0.0, 0.0],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
+        self.K = self.M_inv @ self.L
+        # Plain-float copies for derivative(): the entries M and M^-1 can have with the CG on the z axis.
+        pattern = ((0, 0), (0, 4), (1, 1), (1, 3), (2, 2), (3, 1), (3, 3), (4, 0), (4, 4), (5, 5))
+        mask = np.zeros((6, 6), dtype=bool)
+        for i, j in pattern:
+            mask[i, j] = True
+        for name, mat in (("M", self.M), ("M^-1", self.M_inv)):
+            if np.any(np.abs(mat[~mask]) > 1e-15 * np.abs(mat).max()):
+                raise ValueError(f"{name} has couplings outside the CG-on-z-axis pattern")  # guards derivative()
+        self._m_pattern = tuple(float(self.M[i, j]) for i, j in pattern)
+        self._minv_pattern = tuple(float(self.M_inv[i, j]) for i, j in pattern)
+        self._d = tuple(float(d) for d in np.diag(self.D))
+        self._net_weight = float(p.net_weight_n)
+        self._restoring = float(p.r_z_gb * p.f_zg)
+        self._r_tg = float(p.r_z_tg)
+
+    # ----------------------------------------------------------------------------------- the paper's matrices
+    def coriolis(self, nu: Sequence[float]) -> np.ndarray:
+        """C(M, nu) (Fossen): [[0, -S(M11 v + M12 w)], [-S(M11 v + M12 w), -S(M21 v + M22 w)]]."""
+        nu = np.asarray(nu, dtype=float)
+        a = self.M @ nu
+        s1 = skew(a[:3])
+        s2 = skew(a[3:])
+        return np.block([[np.zeros((3, 3)), -s1], [-s1, -s2]])
+
+    def gravity_vector(self, euler: Sequence[float]) -> np.ndarray:
+        """G^CB(x) = -[f_net^b; r_g/b x f_g^b], f_g^b = R^-1 (0, 0, f_z,g); f_net^b the optional net weight."""
+        r = rotation(euler)
+        down_b = r.T @ np.array([0.0, 0.0, 1.0])
+        f_g = self.params.f_zg * down_b
+        return -np.concatenate([self.params.net_weight_n * down_b, np.cross(self.r_g, f_g)])
+
+    def N(self, x: Sequence[float]) -> np.ndarray:
+        """N(x) = -M^-1 (C(nu) + D)  (6)."""
+        x = np.asarray(x, dtype=float)
+        return -self.M_inv @ (self.coriolis(x[:6]) + self.D)
+
+    def F(self, x: Sequence[float]) -> np.ndarray:
+        """F(x) = -M^-1 G(x)  (7)."""
+        x = np.asarray(x, dtype=float)
+        return -self.M_inv @ self.gravity_vector(x[9:12])
+
+    def J(self, x: Sequence[float]) -> np.ndarray:
+        """J(x) = diag(R_b^n, T): eta_dot = J nu  (1)."""
+        x = np.asarray(x, dtype=float)
+        j = np.zeros((6, 6))
+        j[:3, :3] = rotation(x[9:12])
+        j[3:, 3:] = euler_rate_matrix(x[9], x[10])
+        return j
+
+    def J_dot(self, x: Sequence[float]) -> np.ndarray:
+        """dJ/dt = diag(R S(w), T_dot(phi_dot, theta_dot)) along the state's own motion."""
+        x = np.asarray(x, dtype=float)
+        r = rotation(x[9:12])
+        t = euler_rate_matrix(x[9], x[10])
+        euler_dot = t @ x[3:6]
+        jd = np.zeros((6, 6))
+        jd[:3, :3] = r @ skew(x[3:6])
+        jd[3:, 3:] = euler_rate_matrix_dot(x[9], x[10], euler_dot[0], euler_dot[1])
+        return jd
+
+    def nu_dot(self, x: Sequence[float], u: Sequence[float]) -> np.ndarray:
+        """nu_dot = K u + N(x) nu + F(x)  (4), in matrix form."""
+        x = np.asarray(x, dtype=float)
+        return self.K @ np.asarray(u, dtype=float) + self.N(x) @ x[:6] + self.F(x)
+
+    def state_derivative_matrix_form(self, x: Sequence[float], u: Sequence[float]) -> np.ndarray:
+        """x_dot from the matrices above (slow; the reference that derivative() is tested against)."""
+        x = np.asarray(x, dtype=float)
+        return np.concatenate([self.nu_dot(x, u), self.J(x) @ x[:6]])
+
+    # ----------------------------------------------------------------------------------- fast evaluation
+    def derivative(self, x: Sequence[float], u: Sequence[float]) -> list[float]:
+        """x_dot = f(x) + g(x) u in plain floats: the same equations as the matrix form, for integrators.
+
+        With the CG on the body z axis, M and M^-1 couple only (vx, wy) and (vy, wx); the products below use
+        that pattern (checked in __init__).
+        """
+        vx, vy, vz, wx, wy, wz, _, _, _, phi, theta, psi = x
+        fx, fy, fz, tz = u
+        m00, m04, m11, m13, m22, m31, m33, m40, m44, m55 = self._m_pattern
+        # a = M nu = (a1, a2)
+        a1x = m00 * vx + m04 * wy
+        a1y = m11 * vy + m13 * wx
+        a1z = m22 * vz
+        a2x = m31 * vy + m33 * wx
+        a2y = m40 * vx + m44 * wy
+        a2z = m55 * wz
+        # C(nu) nu = [w x a1 ; v x a1 + w x a2]
+        c0 = wy * a1z - wz * a1y
+        c1 = wz * a1x - wx * a1z
+        c2 = wx * a1y - wy * a1x
+        c3 = (vy * a1z - vz * a1y) + (wy * a2z - wz * a2y)
+        c4 = (vz * a1x - vx * a1z) + (wz * a2x - wx * a2z)
+        c5 = (vx * a1y - vy * a1x) + (wx * a2y - wy * a2x)
+        sf, cf = math.sin(phi), math.cos(phi)
+        st, ct = math.sin(theta), math.cos(theta)
+        sp, cp = math.sin(psi), math.cos(psi)
+        # Body-frame "down": the third row of R_b^n.
+        dx, dy, dz = -st, ct * sf, ct * cf
+        wnet, rf, r, d = self._net_weight, self._restoring, self._r_tg, self._d
+        # G = -[w_net down ; r_g x f_zg down], r_g x (a, b, c) = (-r_gb b, r_gb a, 0)
+        r0 = fx - c0 - d[0] * vx + wnet * dx
+        r1 = fy - c1 - d[1] * vy + wnet * dy
+        r2 = fz - c2 - d[2] * vz + wnet * dz
+        r3 = -r * fy - c3 - d[3] * wx - rf * dy
+        r4 = r * fx - c4 - d[4] * wy + rf * dx
+        r5 = tz - c5 - d[5] * wz
+        i00, i04, i11, i13, i22, i31, i33, i40, i44, i55 = self._minv_pattern
+        if abs(ct) < GIMBAL_LOCK_MARGIN:
+            raise GimbalLockError(f"pitch {math.degrees(theta):.6f} deg is at +-90 deg: Euler rates are singular")
+        tt = st / ct
+        return [
+            i00 * r0 + i04 * r4,
+            i11 * r1 + i13 * r3,
+            i22 * r2,
+            i31 * r1 + i33 * r3,
+            i40 * r0 + i44 * r4,
+            i55 * r5,
+            # Kinematics: p_dot = R v, Theta_dot = T w.
+            cp * ct * vx + (-sp * cf + cp * st * sf) * vy + (sp * sf + cp * cf * st) * vz,
+            sp * ct * vx + (cp * cf + sf * st * sp) * vy + (-cp * sf + st * sp * cf) * vz,
+            -st * vx + ct * sf * vy + ct * cf * vz,
+            wx + sf * tt * wy + cf * tt * wz,
+            cf * wy - sf * wz,
+            (sf * wy + cf * wz) / ct,
+        ]
+
+    def rk4_step(self, x: Sequence[float], u: Sequence[float], dt: float) -> list[float]:
+        """One classical Runge-Kutta step with u held constant (explicit Euler pumps energy into the 0.5 Hz swing)."""
+        f = self.derivative
+        k1 = f(x, u)
+        h = 0.5 * dt
+        k2 = f([xi + h * ki for xi, ki in zip(x, k1)], u)
+        k3 = f([xi + h * ki for xi, ki in zip(x, k2)], u)
+        k4 = f([xi + dt * ki for xi, ki in zip(x, k3)], u)
+        s = dt / 6.0
+        return [xi + s * (a + 2.0 * b + 2.0 * c + e) for xi, a, b, c, e in zip(x, k1, k2, k3, k4)]
+
+    # ----------------------------------------------------------------------------------- output dynamics
+    def output_dynamics(self, x: Sequence[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(a, b, eta_dot): eta_ddot = a(x) + b(x) u for all six of (p, Theta), a = J (N nu + F) + J_dot nu, b = J K.
+
+        Theorem 1's A and B are rows OUTPUT_ROWS (x, y, z, psi); the roll and pitch rows feed the HOCBF.
+        Evaluated block by block (J and J_dot are block diagonal): p_ddot = R (v_dot + w x v) and
+        Theta_ddot = T w_dot + T_dot w.
+        """
+        xs = [float(c) for c in x]
+        v = xs[0:3]
+        w = xs[3:6]
+        phi, theta = xs[9], xs[10]
+        drift = self.derivative(xs, (0.0, 0.0, 0.0, 0.0))  # N(x) nu + F(x), and eta_dot
+        r = rotation(xs[9:12])
+        t = euler_rate_matrix(phi, theta)
+        wxv = (w[1] * v[2] - w[2] * v[1], w[2] * v[0] - w[0] * v[2], w[0] * v[1] - w[1] * v[0])
+        t_dot = euler_rate_matrix_dot(phi, theta, drift[9], drift[10])
+        a = np.empty(6)
+        a[:3] = r @ np.array([drift[0] + wxv[0], drift[1] + wxv[1], drift[2] + wxv[2]])
+        a[3:] = t @ np.array(drift[3:6]) + t_dot @ np.array(w)
+        b = np.empty((6, 4))
+        b[:3] = r @ self.K[:3]
+        b[3:] = t @ self.K[3:]
+        return a, b, np.array(drift[6:12])
+
+    def output_dynamics_matrix_form(self, x: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+        """The same as output_dynamics() with the full 6x6 J, J_dot, N and F (the reference in tests)."""
+        x = np.asarray(x, dtype=float)
+        j = self.J(x)
+        a = j @ (self.F(x) + self.N(x) @ x[:6]) + self.J_dot(x) @ x[:6]
+        return a, j @ self.K
+
+    def output_matrices(self, x: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+        """Theorem 1: sigma_ddot = A(x) + B(x) u with sigma = (x, y, z, psi)."""
+        a, b, _ = self.output_dynamics(x)
+        rows = list(OUTPUT_ROWS)
+        return a[rows], b[rows]
+
+    def beta(self) -> tuple[float, float]:
+        """(beta_1, beta_2) of Theorem 1 with the inertias about the CB: I_y - m r_gb r_tg, I_x - m r_gb r_tg."""
+        p = self.params
+        coupling = p.m_rb * p.r_z_gb * p.r_z_tg
+        return self.M[4, 4] - coupling, self.M[3, 3] - coupling
+
+
+def hover_state(position: Sequence[float] = (0.0, 0.0, 0.0), yaw: float = 0.0) -> np.ndarray:
+    """A level blimp at rest at `position` with heading `yaw`."""
+    x = np.zeros(STATE_SIZE)
+    x[6:9] = position
+    x[11] = yaw
+    return x

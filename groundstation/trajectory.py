@@ -1,0 +1,157 @@
+"""The paper's reference trajectories, relative to the start pose, with analytic first and second derivatives.
+
+As flown (gt-mab.md section 5), psi held at the start yaw:
+- line: x = x0 + 0.05 t for 40 s, then a 20 s settle (hold);
+- helix: x = x0 + r (1 - cos(2 pi t / T)), y = y0 + r sin(2 pi t / T), z = z0 - h t / T for T = 40 s, then a 20 s
+  settle at (x0, y0, z0 - h). The reference starts with a velocity step (dy/dt = 2 pi r / T = 0.118 m/s at t = 0),
+  exactly as flown;
+- sawtooth: 180 s around a 0.5 m square (legs +x, +y, -x, -y, 45 s each) while z climbs 0.5 m in the first half of
+  every leg and comes back down in the second half.
+
+`speed` K > 1 replays the motion K times faster (the paper's 'aggressive' runs): p(t) = p1(K t), v = K p1',
+a = K^2 p1''. The settle phase afterwards is not sped up. Second derivatives are exact away from the kinks of the
+piecewise-linear paths (line start/end, sawtooth corners), where they are zero as in the paper's references.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from groundstation.config import TrajectoryKind, TrajectorySettings
+
+
+@dataclass(frozen=True)
+class Reference:
+    """y_d = (x, y, z, psi) and its first two derivatives at one time (NED, rad)."""
+
+    y: np.ndarray
+    y_dot: np.ndarray
+    y_ddot: np.ndarray
+    phase: str = "track"  # "track" while moving, "settle" while holding the end point, "done" after
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.y[:3]
+
+    @property
+    def yaw(self) -> float:
+        return float(self.y[3])
+
+
+class Trajectory:
+    """Base class: a motion of `move_duration` seconds (at speed 1) followed by a settle hold."""
+
+    name = "trajectory"
+
+    def __init__(self, start_position: np.ndarray, start_yaw: float, speed: float, settle_s: float, move_duration: float) -> None:
+        if not speed > 0:
+            raise ValueError(f"speed must be > 0, got {speed}")
+        self.start = np.asarray(start_position, dtype=float).copy()
+        self.yaw0 = float(start_yaw)
+        self.speed = float(speed)
+        self.settle_s = float(settle_s)
+        self.move_duration_1x = float(move_duration)
+
+    @property
+    def move_duration(self) -> float:
+        """Moving time at this speed."""
+        return self.move_duration_1x / self.speed
+
+    @property
+    def duration(self) -> float:
+        """Moving time plus settle time."""
+        return self.move_duration + self.settle_s
+
+    def offset(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Offset from the start, and its derivatives, at time s of the speed-1 motion (0 <= s <= move_duration_1x)."""
+        raise NotImplementedError
+
+    def __call__(self, t: float) -> Reference:
+        """The reference at time t since the start of the trajectory."""
+        k = self.speed
+        if t < self.move_duration:
+            s = max(t, 0.0) * k
+            d, dd, ddd = self.offset(s)
+            phase = "track"
+            vel, acc = dd * k, ddd * k * k
+        else:
+            d, _, _ = self.offset(self.move_duration_1x)
+            vel = acc = np.zeros(3)
+            phase = "settle" if t < self.duration else "done"
+        y = np.array([*(self.start + d), self.yaw0])
+        return Reference(y=y, y_dot=np.array([*vel, 0.0]), y_ddot=np.array([*acc, 0.0]), phase=phase)
+
+
+class Line(Trajectory):
+    name = "line"
+
+    def __init__(self, start_position, start_yaw, settings, speed: float = 1.0) -> None:
+        super().__init__(start_position, start_yaw, speed, settings.settle_s, settings.duration_s)
+        self.v = settings.speed_mps
+
+    def offset(self, s: float):
+        return np.array([self.v * s, 0.0, 0.0]), np.array([self.v, 0.0, 0.0]), np.zeros(3)
+
+
+class Helix(Trajectory):
+    name = "helix"
+
+    def __init__(self, start_position, start_yaw, settings, speed: float = 1.0) -> None:
+        super().__init__(start_position, start_yaw, speed, settings.settle_s, settings.period_s)
+        self.r = settings.radius_m
+        self.period = settings.period_s
+        self.climb = settings.climb_m
+
+    def offset(self, s: float):
+        w = 2.0 * math.pi / self.period
+        c, sn = math.cos(w * s), math.sin(w * s)
+        r, h, T = self.r, self.climb, self.period
+        d = np.array([r * (1.0 - c), r * sn, -h * s / T])
+        dd = np.array([r * w * sn, r * w * c, -h / T])
+        ddd = np.array([r * w * w * c, -r * w * w * sn, 0.0])
+        return d, dd, ddd
+
+
+class Sawtooth(Trajectory):
+    name = "sawtooth"
+    LEGS = ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0))
+
+    def __init__(self, start_position, start_yaw, settings, speed: float = 1.0) -> None:
+        super().__init__(start_position, start_yaw, speed, settings.settle_s, 4 * settings.leg_s)
+        self.side = settings.side_m
+        self.leg = settings.leg_s
+        self.height = settings.height_m
+
+    def offset(self, s: float):
+        leg = min(int(s // self.leg), 3)
+        tau = s - leg * self.leg
+        corner = np.zeros(2)
+        for i in range(leg):
+            corner += self.side * np.array(self.LEGS[i])
+        dx, dy = self.LEGS[leg]
+        speed = self.side / self.leg
+        xy = corner + speed * tau * np.array([dx, dy])
+        half = self.leg / 2.0
+        climb_rate = self.height / half
+        if tau < half:
+            z, vz = -climb_rate * tau, -climb_rate
+        else:
+            z, vz = -self.height + climb_rate * (tau - half), climb_rate
+        return np.array([xy[0], xy[1], z]), np.array([speed * dx, speed * dy, vz]), np.zeros(3)
+
+
+def make_trajectory(kind: TrajectoryKind, settings: TrajectorySettings, start_position, start_yaw: float = 0.0, speed: float = 1.0) -> Trajectory:
+    """The named trajectory of the configuration, starting at (start_position, start_yaw)."""
+    classes = {"line": (Line, settings.line), "helix": (Helix, settings.helix), "sawtooth": (Sawtooth, settings.sawtooth)}
+    if kind not in classes:
+        raise ValueError(f"unknown trajectory {kind!r}: expected one of {', '.join(classes)}")
+    cls, own = classes[kind]
+    return cls(start_position, start_yaw, own, speed)
+
+
+def cbf_gamma_override(kind: TrajectoryKind, settings: TrajectorySettings) -> float | None:
+    """The gamma this trajectory was flown with, when it overrides the controller's (the sawtooth: 1)."""
+    return getattr(settings, kind).cbf_gamma
