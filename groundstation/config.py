@@ -68,7 +68,7 @@ class QpSettings:
     eps_abs: float = option(1e-7, "OSQP absolute tolerance (tight: the CBF rows are thin half-spaces).", gt=0, le=1e-3)
     eps_rel: float = option(1e-7, "OSQP relative tolerance.", gt=0, le=1e-3)
     max_iter: int = option(4000, "OSQP iteration cap; hitting it is a solver failure with a defined fallback.", ge=10)
-    slack_weight: float = option(1e6, "Weight of the CBF slack in the fallback QP solved when the hard QP is infeasible.", gt=0)
+    slack_weight: float = option(1e3, "Weight of the CBF slack (rows normalised: slack in N) in the relaxed QP solved when the hard QP is infeasible.", gt=0)
     actuator_margin: float = option(1.0, "Fraction of the fans' thrust envelope the QP may use.", gt=0, le=1.0)
 
 
@@ -204,6 +204,9 @@ class NatNetSettings:
     version: str | None = option(None, "Force a bitstream version (\"4.1\"); null learns it from the server info.")
     keepalive_s: float = option(1.0, "Unicast keep-alive period.", gt=0, unit="s")
     echo_interval_s: float = option(0.25, "Clock-sync echo period once converged.", gt=0, unit="s")
+    clock_window_s: float = option(30.0, "Echo exchanges older than this are dropped from the clock fit (min-RTT filter and skew).", gt=1, unit="s")
+    connect_retry_s: float = option(1.0, "Resend NAT_CONNECT / model-definition requests this often until the server answers.", gt=0, unit="s")
+    receive_buffer_bytes: int = option(1 << 20, "SO_RCVBUF asked for on the client's sockets (the kernel caps it at net.core.rmem_max).", ge=65536)
     frame: MocapFrameSettings = option(MocapFrameSettings(), "Motive frame to NED.")
 
 
@@ -259,6 +262,8 @@ class MotiveEmulatorSettings:
     rigid_body_id: int = option(1, "Streamed rigid-body id.", ge=0)
     rigid_body_name: str = option("blimp", "Streamed rigid-body name (model definitions).")
     hpc_frequency: int = option(10_000_000, "High-resolution clock frequency reported in the server info.", gt=0, unit="Hz")
+    software_latency_s: float = option(0.0009, "Camera data received to transmit (Motive's software latency; 0.5-1.1 ms in the real capture).", ge=0, unit="s")
+    unicast_timeout_s: float = option(5.0, "A unicast client that sent nothing (no keep-alive) for this long gets no more frames.", gt=0, unit="s")
 
 
 @dataclass(frozen=True)
@@ -291,6 +296,8 @@ class TelemetrySettings:
 class LogSettings:
     directory: str = option("flights", "Where flight logs go (created if missing).")
     flush_interval_s: float = option(0.1, "The log writer flushes at least this often.", gt=0, le=0.2, unit="s")
+    compression: Literal["zstd", "lz4", "none"] = option("zstd", "Compression of the MCAP chunks (one chunk per flush).")
+    max_backlog_mib: float = option(64.0, "Records the pipe to the writer cannot take yet are held in memory up to this much; beyond it they are dropped and counted.", gt=0, unit="MiB")
 
 
 @dataclass(frozen=True)

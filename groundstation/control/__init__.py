@@ -20,14 +20,14 @@ __all__ = [
 ]
 
 
-def actuator_envelope(config: SystemConfig) -> Envelope | None:
-    """The fans' wrench envelope (A w <= b) from the gondola's mixer and thrust tables."""
-    try:
-        from firmware_bridge.mixer import Mixer
-    except ImportError:  # the mixer is part of the bridge package; without it the QP has no actuator rows
-        return None
-    rows, bounds = Mixer(config.actuators).envelope()
-    return Envelope(rows, bounds)
+def actuator_envelope(config: SystemConfig) -> Envelope:
+    """The fans' wrench envelope (A w <= b, exact) from the gondola's mixer and thrust tables."""
+    import numpy as np
+
+    from firmware_bridge.mixer import Mixer
+
+    env = Mixer(config.actuators).envelope
+    return Envelope(np.array(env.rows, dtype=float), np.array(env.bounds, dtype=float))
 
 
 def make_controller(kind: ControllerKind, config: SystemConfig, rate_hz: float | None = None,

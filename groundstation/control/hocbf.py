@@ -37,6 +37,7 @@ from groundstation.rotations import wrap_pi
 from groundstation.trajectory import Reference
 
 _INF = 1e30  # OSQP's infinity
+_MIN_ROW_NORM = 1e-9  # |L_g Psi| below this: the barrier cannot be steered by the input at this state
 
 
 @dataclass(frozen=True)
@@ -84,20 +85,45 @@ class HocbfFilter:
         }
         self.names = ["cbf_phi", "cbf_theta"] + (["cbf_yaw"] if settings.yaw.enabled else [])
         if envelope is not None and settings.actuator_limits:
-            margin = settings.qp.actuator_margin
-            self.envelope: Envelope | None = Envelope(np.asarray(envelope.A, float), np.asarray(envelope.b, float) * margin)
+            # Rows normalised to unit length: every row of the QP is then a half-space in input units (N), which
+            # keeps OSQP well conditioned without its own rescaling.
+            a_env = np.asarray(envelope.A, float)
+            norms = np.linalg.norm(a_env, axis=1)
+            b_env = np.asarray(envelope.b, float) * settings.qp.actuator_margin
+            self.envelope: Envelope | None = Envelope(a_env / norms[:, None], b_env / norms)
         else:
             self.envelope = None
         self.counters = {"solved": 0, "inactive": 0, "infeasible_relaxed": 0, "solver_failed": 0}
+        self._reach = self._envelope_reach()
         self._setup_solvers()
 
     # ------------------------------------------------------------------------------------------- setup
+    def _envelope_reach(self) -> float:
+        """Radius of a ball around 0 containing the envelope (from its bounding box, by linear programs)."""
+        if self.envelope is None:
+            return math.inf
+        from scipy.optimize import linprog
+
+        corner = []
+        for j in range(4):
+            extent = 0.0
+            for sign in (1.0, -1.0):
+                c = np.zeros(4)
+                c[j] = -sign
+                res = linprog(c, A_ub=self.envelope.A, b_ub=self.envelope.b, bounds=[(None, None)] * 4, method="highs")
+                if res.status != 0:
+                    return math.inf
+                extent = max(extent, abs(res.x[j]))
+            corner.append(extent)
+        return float(np.linalg.norm(corner))
+
     def _setup_solvers(self) -> None:
         n_cbf = len(self.names)
         n_env = 0 if self.envelope is None else len(self.envelope.b)
         qp = self.settings.qp
         common = dict(verbose=False, eps_abs=qp.eps_abs, eps_rel=qp.eps_rel, max_iter=qp.max_iter,
-                      polishing=False, warm_starting=True, eps_prim_inf=1e-9, eps_dual_inf=1e-9)
+                      polishing=False, warm_starting=True, eps_prim_inf=1e-9, eps_dual_inf=1e-9,
+                      scaling=0)  # rows are normalised already; OSQP's own equilibration only slowed convergence here
         # Hard QP: rows [cbf (dense pattern, updated each tick); envelope (constant)].
         a_cbf = np.ones((n_cbf, 4))  # placeholder values fix a dense sparsity pattern
         rows = [a_cbf] + ([self.envelope.A] if self.envelope is not None else [])
@@ -177,31 +203,49 @@ class HocbfFilter:
             self.counters["inactive"] += 1
             return u_nominal.copy(), CbfReport("inactive", (), barrier, psi, solve_time_s=time.perf_counter() - t0)
 
-        self._hard.update(q=-2.0 * u_nominal, l=np.concatenate([rhs, self._hard_lower_env()]), Ax=lg.ravel(), Ax_idx=self._hard_cbf_idx)
-        res = self._hard.solve()
-        status = res.info.status
-        if status == "solved" or (status == "solved inaccurate" and self._acceptable(res.x, lg, rhs)):
-            u = np.asarray(res.x, dtype=float).copy()
-            if np.all(np.isfinite(u)):
-                self.counters["solved"] += 1
-                return u, CbfReport("solved", self._active(u, lg, rhs), barrier, psi, 0.0, res.info.iter, time.perf_counter() - t0)
-        if "primal infeasible" in status:
+        # Normalise each row to unit length, so the QP is a Euclidean projection in input units (well conditioned
+        # for OSQP) and a slack is a distance in newtons. A row with L_g Psi ~ 0 cannot be steered by the input
+        # (at a zero angle): it is left out, and if it is violated the hard QP counts as infeasible.
+        # Likewise a row whose normalised margin lies beyond the envelope's reach: no admissible input satisfies it.
+        norms = np.linalg.norm(lg, axis=1)
+        safe_norms = np.where(norms > _MIN_ROW_NORM, norms, 1.0)
+        rhs_scaled = rhs / safe_norms
+        steerable = (norms > _MIN_ROW_NORM) & (rhs_scaled <= self._reach)
+        lg_n = np.where(steerable[:, None], lg / safe_norms[:, None], 0.0)
+        rhs_n = np.where(steerable, rhs_scaled, -_INF)
+        unsteerable_violated = bool(np.any(~steerable & (rhs > 0.0)))
+
+        status = "unsolved"
+        iterations = 0
+        if not unsteerable_violated:
+            self._hard.update(q=-2.0 * u_nominal, l=np.concatenate([rhs_n, self._hard_lower_env()]), Ax=lg_n.ravel(),
+                              Ax_idx=self._hard_cbf_idx)
+            res = self._hard.solve()
+            status, iterations = res.info.status, res.info.iter
+            if status == "solved" or (status == "solved inaccurate" and self._acceptable(res.x, lg_n, rhs_n)):
+                u = np.asarray(res.x, dtype=float).copy()
+                if np.all(np.isfinite(u)):
+                    self.counters["solved"] += 1
+                    return u, CbfReport("solved", self._active(u, lg_n, rhs_n), barrier, psi, 0.0, iterations,
+                                        time.perf_counter() - t0)
+        if unsteerable_violated or "primal infeasible" in status:
             n = len(rows)
             q = np.concatenate([-2.0 * u_nominal, np.zeros(n)])
-            l_soft = np.concatenate([rhs, np.zeros(n), self._hard_lower_env()])
-            self._soft.update(q=q, l=l_soft, Ax=lg.ravel(), Ax_idx=self._soft_cbf_idx)
+            l_soft = np.concatenate([np.where(steerable, rhs_n, -_INF), np.zeros(n), self._hard_lower_env()])
+            self._soft.update(q=q, l=l_soft, Ax=lg_n.ravel(), Ax_idx=self._soft_cbf_idx)
             soft = self._soft.solve()
+            iterations += soft.info.iter
             if soft.info.status in ("solved", "solved inaccurate") and np.all(np.isfinite(soft.x)):
                 u = np.asarray(soft.x[:4], dtype=float).copy()
                 slack = float(np.max(np.maximum(rhs - lg @ u, 0.0)))
                 self.counters["infeasible_relaxed"] += 1
-                return u, CbfReport("infeasible_relaxed", self._active(u, lg, rhs), barrier, psi, slack, soft.info.iter,
+                return u, CbfReport("infeasible_relaxed", self._active(u, lg_n, rhs_n), barrier, psi, slack, iterations,
                                     time.perf_counter() - t0)
         self.counters["solver_failed"] += 1
         u = env.scale_into(u_nominal) if env is not None else u_nominal.copy()
         if not np.all(np.isfinite(u)):
             u = np.zeros(4)
-        return u, CbfReport("solver_failed", (), barrier, psi, 0.0, res.info.iter, time.perf_counter() - t0)
+        return u, CbfReport("solver_failed", (), barrier, psi, 0.0, iterations, time.perf_counter() - t0)
 
     def _hard_lower_env(self) -> np.ndarray:
         return -_INF * np.ones(0 if self.envelope is None else len(self.envelope.b))

@@ -1,0 +1,266 @@
+"""Mocap pose + IMU gyro -> the paper's 12-state, latency-compensated to the control tick.
+
+- Position and world velocity: a constant-velocity Kalman filter per NED axis, updated at each mocap sample's
+  camera mid-exposure time (on the local clock, from NatNet clock sync) and predicted to the tick time. Velocity
+  goes into the body frame with the estimated attitude (the paper's v is body-frame).
+- Attitude: the newest valid mocap attitude, carried forward to the tick time by integrating the bias-corrected
+  gyro over the few milliseconds of mocap latency (mocap is accurate to ~0.05 deg; the gyro only bridges the gap).
+- Body rates: the BNO055 gyro minus a bias estimated slowly against mocap (integrated gyro vs mocap rotation over
+  half-second windows). When the IMU is silent for `imu_timeout_s`, the rates come from differentiated mocap
+  attitude, low-pass filtered, and `Estimate.rates_source` says "mocap".
+- Ride-through: samples with tracking_valid = 0 are not used (the filter coasts on its prediction and the gyro);
+  a sample farther than `outlier_gate_m` from the prediction is rejected as a single bad sample; after
+  `max_consecutive_outliers` rejections in a row the filter re-initialises on mocap (the blimp really is there).
+- Yaw is unwrapped (continuous).
+The estimator is pure computation: no clocks, no I/O. Callers pass times (local monotonic seconds).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from groundstation.config import EstimatorSettings
+from groundstation.rotations import (
+    quat_conjugate,
+    quat_from_rotation_vector,
+    quat_multiply,
+    quat_to_euler,
+    quat_to_matrix,
+    quat_to_rotation_vector,
+    unwrap,
+)
+
+BIAS_WINDOW_S = 0.5
+IMU_HISTORY_S = 1.0
+
+
+@dataclass(frozen=True)
+class MocapMeasurement:
+    t: float                               # camera mid-exposure, local monotonic s
+    position: tuple[float, float, float]   # NED, m
+    quaternion: tuple[float, float, float, float]  # body -> NED, (w, x, y, z)
+    tracking_valid: bool = True
+
+
+@dataclass(frozen=True)
+class ImuMeasurement:
+    t: float                               # sensor read time on the local clock
+    gyro: tuple[float, float, float]       # body FRD, rad/s
+
+
+@dataclass(frozen=True)
+class Estimate:
+    x: np.ndarray            # (v_b, w_b, p, Theta) as in the paper, psi unwrapped
+    valid: bool              # False until the first valid mocap sample
+    rates_source: str        # "imu" or "mocap"
+    mocap_age_s: float       # tick time - exposure time of the newest valid mocap sample
+    imu_age_s: float         # tick time - time of the newest IMU sample (inf if none)
+    coasting: bool           # no valid mocap in the newest frames (tracking lost or samples rejected)
+
+
+class _AxisFilter:
+    """Constant-velocity Kalman filter on one axis: state (p, v), white-acceleration process noise."""
+
+    __slots__ = ("p", "v", "P", "q", "r")
+
+    def __init__(self, q: float, r: float) -> None:
+        self.q, self.r = q, r
+        self.p = self.v = 0.0
+        self.P = [1.0, 0.0, 0.0, 1.0]
+
+    def reset(self, p: float) -> None:
+        self.p, self.v = p, 0.0
+        self.P = [self.r, 0.0, 0.0, 0.05**2]
+
+    def predicted(self, dt: float) -> tuple[float, float, list[float]]:
+        p00, p01, p10, p11 = self.P
+        q = self.q
+        n00 = p00 + dt * (p01 + p10) + dt * dt * p11 + q * dt**3 / 3.0
+        n01 = p01 + dt * p11 + q * dt * dt / 2.0
+        n11 = p11 + q * dt
+        return self.p + dt * self.v, self.v, [n00, n01, n01, n11]
+
+    def update(self, dt: float, z: float) -> float:
+        """Predict by dt, then fuse measurement z; returns the innovation."""
+        p, v, P = self.predicted(dt)
+        innov = z - p
+        s = P[0] + self.r
+        k0, k1 = P[0] / s, P[2] / s
+        self.p, self.v = p + k0 * innov, v + k1 * innov
+        self.P = [(1 - k0) * P[0], (1 - k0) * P[1], P[2] - k1 * P[0], P[3] - k1 * P[1]]
+        return innov
+
+
+class StateEstimator:
+    """Feed it `add_mocap` / `add_imu` as samples arrive; ask `estimate(t)` at every tick."""
+
+    def __init__(self, settings: EstimatorSettings) -> None:
+        self.s = settings
+        r = settings.position_noise_m**2
+        q = settings.acceleration_noise**2
+        self.axes = [_AxisFilter(q, r) for _ in range(3)]
+        self.t_pos: float | None = None          # time of the filter state
+        self.q_mocap: np.ndarray | None = None    # newest valid mocap attitude
+        self.t_mocap = -math.inf
+        self.prev_mocap: tuple[float, np.ndarray] | None = None
+        self.imu: deque[ImuMeasurement] = deque()
+        self.bias = np.zeros(3)
+        self.bias_window: tuple[float, np.ndarray] | None = None
+        self.mocap_rates = np.zeros(3)
+        self.yaw = 0.0
+        self.outliers_in_row = 0
+        self.last_sample_valid = False
+        self.counts = {"mocap": 0, "untracked": 0, "rejected": 0, "reinitialised": 0, "out_of_order": 0, "imu": 0}
+
+    # ---------------------------------------------------------------------------------------- inputs
+    def add_mocap(self, m: MocapMeasurement) -> bool:
+        """Fuse one mocap sample; False when it was not used (untracked, out of order, rejected)."""
+        if not m.tracking_valid:
+            self.counts["untracked"] += 1
+            self.last_sample_valid = False
+            return False
+        if self.t_pos is not None and m.t <= self.t_mocap:
+            self.counts["out_of_order"] += 1
+            return False
+        q = np.asarray(m.quaternion, dtype=float)
+        q /= np.linalg.norm(q)
+        if self.t_pos is None:
+            self._reinitialise(m, q)
+            return True
+        dt = m.t - self.t_pos
+        predicted = [ax.predicted(dt)[0] for ax in self.axes]
+        jump = math.dist(predicted, m.position)
+        if jump > self.s.outlier_gate_m:
+            self.outliers_in_row += 1
+            self.counts["rejected"] += 1
+            if self.outliers_in_row < self.s.max_consecutive_outliers:
+                self.last_sample_valid = False
+                return False
+            self.counts["reinitialised"] += 1
+            self._reinitialise(m, q)
+            return True
+        self.outliers_in_row = 0
+        for ax, z in zip(self.axes, m.position):
+            ax.update(dt, z)
+        self.t_pos = m.t
+        self._update_attitude(m.t, q)
+        self.counts["mocap"] += 1
+        self.last_sample_valid = True
+        return True
+
+    def add_imu(self, m: ImuMeasurement) -> None:
+        """Store one gyro sample (kept for about a second, for latency compensation and bias estimation)."""
+        if self.imu and m.t <= self.imu[-1].t:
+            return
+        self.imu.append(m)
+        self.counts["imu"] += 1
+        while self.imu and self.imu[0].t < m.t - IMU_HISTORY_S:
+            self.imu.popleft()
+
+    # ---------------------------------------------------------------------------------------- output
+    def estimate(self, t: float) -> Estimate:
+        """The 12-state at time t (predicted forward from the newest samples)."""
+        x = np.zeros(12)
+        imu_age = t - self.imu[-1].t if self.imu else math.inf
+        if self.t_pos is None or self.q_mocap is None:
+            return Estimate(x, False, "imu" if imu_age < self.s.imu_timeout_s else "mocap", math.inf, imu_age, True)
+        dt = t - self.t_pos
+        pos, vel = [], []
+        for ax in self.axes:
+            p, v, _ = ax.predicted(dt)
+            pos.append(p)
+            vel.append(v)
+        use_imu = imu_age < self.s.imu_timeout_s
+        q = self.q_mocap
+        if use_imu:
+            q = quat_multiply(q, self._gyro_rotation(self.t_mocap, t))
+            rates = np.asarray(self.imu[-1].gyro) - self.bias
+        else:
+            rates = self.mocap_rates
+            q = quat_multiply(q, quat_from_rotation_vector(rates * max(t - self.t_mocap, 0.0)))
+        euler = quat_to_euler(q)
+        r = quat_to_matrix(q)
+        x[0:3] = r.T @ np.asarray(vel)
+        x[3:6] = rates
+        x[6:9] = pos
+        x[9:11] = euler[:2]
+        x[11] = unwrap(self.yaw, float(euler[2]))
+        coasting = not self.last_sample_valid
+        return Estimate(x, True, "imu" if use_imu else "mocap", t - self.t_mocap, imu_age, coasting)
+
+    # ---------------------------------------------------------------------------------------- internals
+    def _reinitialise(self, m: MocapMeasurement, q: np.ndarray) -> None:
+        for ax, z in zip(self.axes, m.position):
+            ax.reset(z)
+        self.t_pos = m.t
+        self.outliers_in_row = 0
+        self.prev_mocap = None
+        self.bias_window = None
+        self._update_attitude(m.t, q)
+        self.yaw = float(quat_to_euler(q)[2])
+        self.counts["mocap"] += 1
+        self.last_sample_valid = True
+
+    def _update_attitude(self, t: float, q: np.ndarray) -> None:
+        if self.prev_mocap is not None:
+            t0, q0 = self.prev_mocap
+            dt = t - t0
+            if 0 < dt < 0.1:
+                # Fallback body rates: rotation between consecutive frames, low-pass filtered.
+                measured = quat_to_rotation_vector(quat_multiply(quat_conjugate(q0), q)) / dt
+                alpha = 1.0 - math.exp(-2 * math.pi * self.s.rate_filter_hz * dt)
+                self.mocap_rates = self.mocap_rates + alpha * (measured - self.mocap_rates)
+            else:
+                self.mocap_rates = np.zeros(3)
+        self._update_bias(t, q)
+        self.prev_mocap = (t, q)
+        self.q_mocap = q
+        self.t_mocap = t
+        self.yaw = unwrap(self.yaw, float(quat_to_euler(q)[2]))
+
+    def _update_bias(self, t: float, q: np.ndarray) -> None:
+        """Compare the gyro's integrated rotation with mocap's over ~0.5 s windows; low-pass the difference."""
+        if self.s.gyro_bias_gain <= 0 or not self.imu:
+            self.bias_window = None
+            return
+        if self.bias_window is None:
+            self.bias_window = (t, q)
+            return
+        t0, q0 = self.bias_window
+        span = t - t0
+        if span < BIAS_WINDOW_S:
+            return
+        self.bias_window = (t, q)
+        if self.imu[0].t > t0 or self.imu[-1].t < t - 0.05:
+            return  # the gyro does not cover the window
+        mocap_rot = quat_to_rotation_vector(quat_multiply(quat_conjugate(q0), q))
+        gyro_rot = quat_to_rotation_vector(self._gyro_rotation(t0, t, corrected=False))
+        measured_bias = (gyro_rot - mocap_rot) / span
+        k = min(1.0, self.s.gyro_bias_gain * span)
+        self.bias = self.bias + k * (measured_bias - self.bias)
+
+    def _gyro_rotation(self, t0: float, t1: float, corrected: bool = True) -> np.ndarray:
+        """Rotation (body frame, as a quaternion) from integrating the gyro from t0 to t1 (zero-order hold)."""
+        q = np.array([1.0, 0.0, 0.0, 0.0])
+        if t1 <= t0 or not self.imu:
+            return q
+        bias = self.bias if corrected else np.zeros(3)
+        samples = self.imu
+        # Index of the last sample at or before t0 (rates hold until the next sample).
+        start = 0
+        for i in range(len(samples) - 1, -1, -1):
+            if samples[i].t <= t0:
+                start = i
+                break
+        for i in range(start, len(samples)):
+            seg_start = max(samples[i].t, t0)
+            seg_end = min(samples[i + 1].t, t1) if i + 1 < len(samples) else t1
+            if seg_end <= seg_start:
+                continue
+            w = np.asarray(samples[i].gyro) - bias
+            q = quat_multiply(q, quat_from_rotation_vector(w * (seg_end - seg_start)))
+        return q
