@@ -1,0 +1,759 @@
+"""Crash-safe streaming flight log: MCAP written by a child process, fed over a pipe by the control loop.
+
+The control loop must never block on file I/O, so the log is split in two (docs/flightlog.md):
+
+- `FlightLog.write(channel, t, data)` runs in the ground-station process: it pickles the record, stamps it with
+  the hand-over time and writes it to a non-blocking pipe (enlarged to 1 MiB). When the pipe is full, the rest
+  waits in a bounded in-memory backlog that later writes (or the asyncio loop, when the pipe drains) push on;
+  beyond the bound records are dropped and counted. It never raises into the caller.
+- A writer process, started with multiprocessing *spawn* (a forked copy of a process with an open Zenoh session
+  hangs), turns records into MCAP messages (JSON with a JSON schema per channel, readable by Foxglove) in
+  chunks that it closes and flushes to the file at least every `flush_interval_s`. It ignores SIGINT and ends
+  when the pipe reaches EOF: after `close()`, or when the ground station died (SIGKILL closes the pipe too). On
+  SIGTERM it takes what is in the pipe and ends. In every one of these cases it finalises the file (summary,
+  footer). If the writer itself is killed, the file still reads back up to its last flush.
+
+`read_flight_log(path)` yields `LogRecord(channel, t, data)` and stops cleanly at a truncated end;
+`read_metadata(path)` returns the first record (the flight's metadata); `inspect_flight_log(path)` counts.
+Times: `t` is the record's own time in `time.monotonic()` seconds; the MCAP log_time is t in ns and the
+publish_time the monotonic ns at which the record was handed to `write()`.
+"""
+
+from __future__ import annotations
+
+import atexit
+import dataclasses
+import json
+import logging
+import math
+import multiprocessing
+import os
+import pickle
+import select
+import signal
+import struct
+import threading
+import time
+from collections import deque
+from collections.abc import Collection, Iterator, Mapping
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, NamedTuple
+
+FORMAT_NAME = "groundstation-flightlog"  # the MCAP header's profile
+FORMAT_VERSION = 1
+METADATA_CHANNEL = "metadata"
+END_CHANNEL = "log_end"
+# Written by close(): carries the ground station's counters into the writer's log_end record; never stored.
+_CLOSE_CHANNEL = "\x00close"
+DEFAULT_PIPE_BYTES = 1 << 20
+_FRAME = struct.Struct("<I")  # each pipe frame: payload length, then the pickled record
+_MAX_FRAME_BYTES = 256 << 20  # a larger length can only be a corrupt stream
+_log = logging.getLogger(__name__)
+
+
+class LogRecord(NamedTuple):
+    """One record of a flight log: channel name, its own time (monotonic s) and its payload."""
+
+    channel: str
+    t: float
+    data: dict
+
+
+class FlightLogError(Exception):
+    """A flight log cannot be created, or a file is not a flight log."""
+
+
+# ================================================================================================ metadata
+def flight_metadata(config: Any, *, controller: str, trajectory: str, rate_hz: float, **extra: Any) -> dict[str, Any]:
+    """The metadata record of a flight: effective config (a SystemConfig or a plain dict), versions, start time,
+    controller, trajectory, rate, plus any `extra` keys."""
+    import platform
+    import sys
+    from importlib import metadata as package_metadata
+
+    from firmware_bridge.typed_config import to_plain
+    from groundstation import __version__
+
+    versions = {"groundstation": __version__, "python": sys.version.split()[0], "platform": platform.platform()}
+    for package in ("numpy", "mcap", "osqp", "eclipse-zenoh"):
+        try:
+            versions[package] = package_metadata.version(package)
+        except package_metadata.PackageNotFoundError:
+            versions[package] = None
+    now = time.time()
+    return {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "start_time_unix": now,
+        "start_time_utc": datetime.fromtimestamp(now, timezone.utc).isoformat(),
+        # Pairs the monotonic clock of every record with the wall clock at the start.
+        "start_monotonic": time.monotonic(),
+        "host": platform.node(),
+        "controller": controller,
+        "trajectory": trajectory,
+        "rate_hz": float(rate_hz),
+        "versions": versions,
+        "config": config if isinstance(config, Mapping) else to_plain(config),
+        **extra,
+    }
+
+
+def new_log_path(directory: str | Path, label: str = "flight") -> Path:
+    """A fresh path `directory/label-YYYYmmdd-HHMMSS.mcap` (with -2, -3 ... if taken); the directory is created."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    stem = f"{label}-{time.strftime('%Y%m%d-%H%M%S')}"
+    path = directory / f"{stem}.mcap"
+    n = 2
+    while path.exists():
+        path = directory / f"{stem}-{n}.mcap"
+        n += 1
+    return path
+
+
+# ================================================================================================ ground-station side
+@dataclass
+class WriteStats:
+    """Counters of the ground-station side of the log."""
+
+    records_queued: int = 0  # accepted: in the pipe, or waiting in the backlog
+    records_dropped: int = 0  # backlog full, writer gone, or written after close
+    records_rejected: int = 0  # could not be pickled
+    backlog_bytes: int = 0
+    max_backlog_bytes: int = 0
+    backlog_episodes: int = 0  # times the pipe was full and the backlog started
+
+
+@dataclass(frozen=True)
+class ClosedLog:
+    """What close() reports: the file, both sides' counters and how the writer ended."""
+
+    path: Path
+    stats: WriteStats
+    writer: dict[str, Any] = field(default_factory=dict)
+    writer_exitcode: int | None = None
+
+
+class FlightLog:
+    """A flight log being written. Create it before the flight, `write()` from the loop, `close()` after.
+
+    `write` is safe to call from several threads (e.g. a Zenoh callback and the asyncio loop).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        metadata: Mapping[str, Any],
+        *,
+        flush_interval_s: float = 0.1,
+        compression: str = "zstd",
+        max_backlog_bytes: int = 64 << 20,
+        pipe_buffer_bytes: int = DEFAULT_PIPE_BYTES,
+        start_timeout_s: float = 30.0,
+    ) -> None:
+        self.path = Path(path)
+        self.stats = WriteStats()
+        self._max_backlog = int(max_backlog_bytes)
+        self._lock = threading.Lock()
+        self._backlog: deque[bytes | memoryview] = deque()
+        self._loop: Any = None  # the asyncio loop whose add_writer drains the backlog, while one is registered
+        self._closed = False
+        self._writer_gone_reason: str | None = None
+        self._rejected_channels: set[str] = set()
+        self._closed_log: ClosedLog | None = None
+        self._create_file()
+        ctx = multiprocessing.get_context("spawn")
+        data_read, self._data_write = ctx.Pipe(duplex=False)
+        status_read, status_write = ctx.Pipe(duplex=False)
+        self._fd = self._data_write.fileno()
+        self.pipe_buffer_bytes = _enlarge_pipe(self._fd, pipe_buffer_bytes)
+        self._process = ctx.Process(
+            target=_writer_main, name="flightlog-writer", daemon=False,
+            args=(data_read, status_write, str(self.path), float(flush_interval_s), compression),
+        )
+        self._process.start()
+        # Only the child keeps the read end: if it dies, our writes fail with EPIPE instead of filling the pipe.
+        data_read.close()
+        status_write.close()
+        self._status = status_read
+        self._wait_until_ready(start_timeout_s)
+        os.set_blocking(self._fd, False)
+        # A flight that ends without close() (exception, sys.exit) still hands the writer its EOF before
+        # multiprocessing's exit handler joins the (non-daemon) writer.
+        atexit.register(self.close)
+        self.write(METADATA_CHANNEL, time.monotonic(), dict(metadata))
+
+    @classmethod
+    def open(cls, settings: Any, metadata: Mapping[str, Any], path: str | Path | None = None, label: str = "flight") -> FlightLog:
+        """A log configured by `LogSettings`, at `path` or at a new path in `settings.directory`."""
+        return cls(
+            path if path is not None else new_log_path(settings.directory, label),
+            metadata,
+            flush_interval_s=settings.flush_interval_s,
+            compression=settings.compression,
+            max_backlog_bytes=int(settings.max_backlog_mib * (1 << 20)),
+        )
+
+    def _create_file(self) -> None:
+        # Created here so that a bad directory or an existing log fails in the caller, before the flight.
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with open(self.path, "xb"):
+                pass
+        except FileExistsError:
+            raise FlightLogError(f"{self.path}: already exists (a flight log is never overwritten)") from None
+        except OSError as exc:
+            raise FlightLogError(f"{self.path}: cannot create the log: {exc.strerror}") from exc
+
+    def _wait_until_ready(self, timeout_s: float) -> None:
+        try:
+            if not self._status.poll(timeout_s):
+                raise FlightLogError(f"{self.path}: the log writer did not start within {timeout_s:g} s")
+            kind, detail = self._status.recv()
+        except (EOFError, OSError):
+            kind, detail = "error", f"the writer process exited (code {self._process.exitcode})"
+        except FlightLogError:
+            self._process.kill()
+            self._remove_if_empty()
+            raise
+        if kind != "ready":
+            self._process.join(5.0)
+            self._remove_if_empty()
+            raise FlightLogError(f"{self.path}: the log writer failed to start: {detail}")
+        self.writer_pid: int = detail
+
+    def _remove_if_empty(self) -> None:
+        try:
+            if self.path.stat().st_size == 0:
+                self.path.unlink()
+        except OSError:
+            pass
+
+    # -------------------------------------------------------------------------------------------- hot path
+    def write(self, channel: str, t: float, data: Mapping[str, Any]) -> bool:
+        """Queue one record without blocking. Returns False when it was dropped (see `stats`); never raises."""
+        try:
+            payload = pickle.dumps((channel, t, time.monotonic_ns(), data), pickle.HIGHEST_PROTOCOL)
+        except Exception as exc:  # an object that cannot be pickled must not stop the control loop
+            self._reject(channel, exc)
+            return False
+        frame = _FRAME.pack(len(payload)) + payload
+        with self._lock:
+            if self._closed or self._writer_gone_reason is not None:
+                self.stats.records_dropped += 1
+                return False
+            if self._backlog:
+                self._drain_locked()
+                if self._backlog:
+                    return self._hold_locked(frame)
+            try:
+                written = os.write(self._fd, frame)
+            except BlockingIOError:
+                written = 0
+            except OSError as exc:
+                self._writer_gone_locked(exc)
+                self.stats.records_dropped += 1
+                return False
+            self.stats.records_queued += 1
+            if written < len(frame):
+                # The frame is partly in the pipe: its remainder must follow, whatever the bound.
+                self._start_backlog_locked(memoryview(frame)[written:])
+            return True
+
+    def _hold_locked(self, frame: bytes) -> bool:
+        if self.stats.backlog_bytes + len(frame) > self._max_backlog:
+            self.stats.records_dropped += 1
+            return False
+        self._backlog.append(frame)
+        self.stats.records_queued += 1
+        self._add_backlog_bytes(len(frame))
+        return True
+
+    def _start_backlog_locked(self, rest: memoryview) -> None:
+        self._backlog.append(rest)
+        self._add_backlog_bytes(len(rest))
+        self.stats.backlog_episodes += 1
+        if self._loop is None:
+            import asyncio
+
+            try:
+                loop = asyncio.get_running_loop()
+            except RuntimeError:
+                return  # not on an event loop: the next write drains
+            loop.add_writer(self._fd, self._on_writable)
+            self._loop = loop
+
+    def _add_backlog_bytes(self, n: int) -> None:
+        self.stats.backlog_bytes += n
+        if self.stats.backlog_bytes > self.stats.max_backlog_bytes:
+            self.stats.max_backlog_bytes = self.stats.backlog_bytes
+
+    def _drain_locked(self) -> None:
+        while self._backlog:
+            head = self._backlog[0]
+            try:
+                written = os.write(self._fd, head)
+            except BlockingIOError:
+                return
+            except OSError as exc:
+                self._writer_gone_locked(exc)
+                return
+            self.stats.backlog_bytes -= written
+            if written < len(head):
+                self._backlog[0] = memoryview(head)[written:]
+                return
+            self._backlog.popleft()
+
+    def _on_writable(self) -> None:
+        # Called by the asyncio loop (its own thread) when the pipe has room again.
+        with self._lock:
+            self._drain_locked()
+            if not self._backlog and self._loop is not None:
+                self._loop.remove_writer(self._fd)
+                self._loop = None
+
+    def _writer_gone_locked(self, exc: OSError) -> None:
+        self._writer_gone_reason = f"{type(exc).__name__}: {exc}"
+        self.stats.records_dropped += len(self._backlog)
+        self._backlog.clear()
+        self.stats.backlog_bytes = 0
+        _log.error("flight log %s: the writer process is gone (%s); further records are dropped", self.path, exc)
+
+    def _reject(self, channel: str, exc: Exception) -> None:
+        with self._lock:
+            self.stats.records_rejected += 1
+            first = channel not in self._rejected_channels
+            self._rejected_channels.add(channel)
+        if first:
+            _log.error("flight log %s: a %r record cannot be serialised (%s); such records are dropped", self.path, channel, exc)
+
+    # -------------------------------------------------------------------------------------------- state, close
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes accepted but not yet in the pipe."""
+        return self.stats.backlog_bytes
+
+    @property
+    def writer_alive(self) -> bool:
+        """Whether the writer process still runs (a system call: not for the control tick)."""
+        return self._process.is_alive()
+
+    def close(self, timeout_s: float = 30.0) -> ClosedLog:
+        """Hand everything to the writer, let it finalise the file, wait for it. Safe to call twice."""
+        if self._closed_log is not None:
+            return self._closed_log
+        atexit.unregister(self.close)
+        # The writer puts these counters into the log_end record (dropped records are not in the file).
+        self.write(_CLOSE_CHANNEL, time.monotonic(), dataclasses.asdict(self.stats))
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            self._closed = True
+            while self._backlog and self._writer_gone_reason is None and time.monotonic() < deadline:
+                select.select([], [self._fd], [], max(0.0, deadline - time.monotonic()))
+                self._drain_locked()
+            if self._backlog:
+                self.stats.records_dropped += len(self._backlog)
+                _log.error("flight log %s: %d records could not be handed to the writer", self.path, len(self._backlog))
+                self._backlog.clear()
+            if self._loop is not None:
+                try:
+                    self._loop.remove_writer(self._fd)
+                except Exception:  # the loop may already be closed
+                    pass
+                self._loop = None
+        self._data_write.close()  # EOF for the writer: it finalises the file
+        self._process.join(max(1.0, deadline - time.monotonic()))
+        if self._process.is_alive():
+            _log.error("flight log %s: the writer did not finish within %g s; terminating it", self.path, timeout_s)
+            self._process.terminate()
+            self._process.join(10.0)
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join()
+        writer: dict[str, Any] = {}
+        try:
+            while self._status.poll(0):
+                kind, detail = self._status.recv()
+                if kind == "done":
+                    writer = detail
+        except (EOFError, OSError):
+            pass
+        self._status.close()
+        self._closed_log = ClosedLog(self.path, dataclasses.replace(self.stats), writer, self._process.exitcode)
+        return self._closed_log
+
+    def __enter__(self) -> FlightLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _enlarge_pipe(fd: int, size: int) -> int:
+    """Ask for a pipe buffer of `size` bytes (capped by /proc/sys/fs/pipe-max-size); returns what the pipe has."""
+    import fcntl
+
+    set_size = getattr(fcntl, "F_SETPIPE_SZ", None)
+    get_size = getattr(fcntl, "F_GETPIPE_SZ", None)
+    if set_size is None or get_size is None:  # not Linux: keep the default buffer
+        return 0
+    try:
+        return fcntl.fcntl(fd, set_size, size)
+    except OSError:
+        try:
+            limit = int(Path("/proc/sys/fs/pipe-max-size").read_text())
+            return fcntl.fcntl(fd, set_size, min(size, limit))
+        except (OSError, ValueError):
+            return fcntl.fcntl(fd, get_size)
+
+
+# ================================================================================================ writer process
+class _McapSink:
+    """Records -> MCAP messages on one channel per record channel, with a JSON schema inferred from the first."""
+
+    def __init__(self, path: str, compression: str) -> None:
+        from mcap.writer import CompressionType, IndexType, Writer
+
+        kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+        if compression not in kinds:
+            raise ValueError(f"compression: expected one of {', '.join(kinds)}, got {compression!r}")
+        self._file = open(path, "wb")
+        # Chunks are closed on every flush (Writer.flush); chunk_size only bounds a chunk within one interval.
+        self._writer = Writer(self._file, chunk_size=512 * 1024, compression=kinds[compression], index_types=IndexType.ALL)
+        self._writer.start(profile=FORMAT_NAME, library=f"groundstation.flightlog/{FORMAT_VERSION}")
+        self._file.flush()
+        self._channel_ids: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        self.rejected = 0
+        self.first_rejection: str | None = None
+        self.close_info: dict[str, Any] | None = None
+        self._dirty = False
+
+    def add(self, channel: str, t: float, publish_ns: int, data: Any) -> None:
+        if channel == _CLOSE_CHANNEL:
+            self.close_info = dict(data)
+            return
+        channel_id = self._channel_ids.get(channel)
+        if channel_id is None:
+            channel_id = self._register(channel, data)
+        body = json.dumps({"t": t, "data": data}, separators=(",", ":"), default=_json_default).encode()
+        seq = self._sequence[channel] = (self._sequence[channel] + 1) & 0xFFFFFFFF
+        publish_time = publish_ns if isinstance(publish_ns, int) and 0 <= publish_ns < (1 << 64) else 0
+        self._writer.add_message(channel_id, log_time=_to_ns(t), data=body, publish_time=publish_time, sequence=seq)
+        self.counts[channel] = self.counts.get(channel, 0) + 1
+        self._dirty = True
+
+    def _register(self, channel: str, data: Any) -> int:
+        schema = {
+            "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "title": channel,
+            "type": "object",
+            "properties": {"t": {"type": "number", "description": "record time, time.monotonic() s"}, "data": _schema_of(data)},
+        }
+        schema_id = self._writer.register_schema(channel, "jsonschema", json.dumps(schema).encode())
+        channel_id = self._writer.register_channel(channel, "json", schema_id)
+        self._channel_ids[channel] = channel_id
+        self._sequence[channel] = 0
+        return channel_id
+
+    def add_frame(self, payload: memoryview) -> None:
+        try:
+            channel, t, publish_ns, data = pickle.loads(payload)
+            self.add(channel, t, publish_ns, data)
+        except Exception as exc:  # one bad record must not end the log
+            self.rejected += 1
+            if self.first_rejection is None:
+                self.first_rejection = f"{type(exc).__name__}: {exc}"
+
+    def flush(self) -> None:
+        if self._dirty:
+            self._writer.flush()  # closes the chunk in progress and flushes the file to the kernel
+            self._dirty = False
+
+    def finish(self, reason: str, partial_frame_bytes: int) -> dict[str, Any]:
+        summary = {
+            "reason": reason,
+            "records_written": sum(self.counts.values()),
+            "records_rejected": self.rejected,
+            "first_rejection": self.first_rejection,
+            "partial_frame_bytes": partial_frame_bytes,
+            "ground_station": self.close_info,
+        }
+        self.add(END_CHANNEL, time.monotonic(), time.monotonic_ns(), summary)
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())  # once per flight: the finished log survives a power cut too
+        self._file.close()
+        return summary
+
+
+def _writer_main(data_conn: Any, status_conn: Any, path: str, flush_interval_s: float, compression: str) -> None:
+    """Entry point of the writer process: pipe frames -> MCAP, flushed every flush_interval_s, finalised at the end."""
+    # Ctrl-C reaches the whole process group; the writer ends on EOF, after the ground station, not before it.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        sink = _McapSink(path, compression)
+    except Exception as exc:
+        status_conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    status_conn.send(("ready", os.getpid()))
+    fd = data_conn.fileno()
+    pending = bytearray()
+    reason = "unknown"
+    try:
+        reason = _pump(fd, sink, pending, flush_interval_s, stop)
+    except Exception as exc:  # a bug or a corrupt stream: finalise what we have
+        reason = f"writer error: {type(exc).__name__}: {exc}"
+        raise
+    finally:
+        summary = sink.finish(reason, len(pending))
+        try:
+            status_conn.send(("done", summary))
+        except OSError:
+            pass  # the ground station is gone
+
+
+def _pump(fd: int, sink: _McapSink, pending: bytearray, flush_interval_s: float, stop: threading.Event) -> str:
+    next_flush = time.monotonic() + flush_interval_s
+    while True:
+        if stop.is_set():
+            os.set_blocking(fd, False)
+            _read_available(fd, sink, pending)
+            return "writer terminated (SIGTERM)"
+        readable, _, _ = select.select([fd], [], [], max(0.0, next_flush - time.monotonic()))
+        if readable:
+            chunk = os.read(fd, 1 << 20)
+            if not chunk:
+                return "closed" if sink.close_info is not None else "ground station vanished (pipe EOF without close)"
+            pending += chunk
+            _consume_frames(pending, sink)
+        now = time.monotonic()
+        if now >= next_flush:
+            sink.flush()
+            next_flush = now + flush_interval_s
+
+
+def _read_available(fd: int, sink: _McapSink, pending: bytearray) -> None:
+    while True:
+        try:
+            chunk = os.read(fd, 1 << 20)
+        except BlockingIOError:
+            return
+        if not chunk:
+            return
+        pending += chunk
+        _consume_frames(pending, sink)
+
+
+def _consume_frames(pending: bytearray, sink: _McapSink) -> None:
+    """Hand every complete frame in `pending` to the sink and remove it; a partial frame stays."""
+    view = memoryview(pending)
+    pos, end = 0, len(pending)
+    try:
+        while end - pos >= _FRAME.size:
+            (size,) = _FRAME.unpack_from(view, pos)
+            if size > _MAX_FRAME_BYTES:
+                raise ValueError(f"corrupt pipe stream: frame of {size} bytes")
+            stop = pos + _FRAME.size + size
+            if stop > end:
+                break
+            sink.add_frame(view[pos + _FRAME.size : stop])
+            pos = stop
+    finally:
+        view.release()
+    del pending[:pos]
+
+
+def _to_ns(t: float) -> int:
+    """Seconds -> non-negative integer ns for MCAP (a NaN or negative time becomes 0, the record is kept)."""
+    if not (t >= 0.0) or math.isinf(t):
+        return 0
+    return min(int(round(t * 1e9)), (1 << 64) - 1)
+
+
+def _json_default(obj: Any) -> Any:
+    tolist = getattr(obj, "tolist", None)  # numpy arrays and scalars
+    if callable(tolist):
+        return tolist()
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return dataclasses.asdict(obj)
+    if isinstance(obj, (set, frozenset)):
+        return sorted(obj, key=repr)
+    if isinstance(obj, (bytes, bytearray)):
+        return obj.hex()
+    return str(obj)
+
+
+def _schema_of(value: Any) -> dict[str, Any]:
+    """A descriptive JSON schema of a value (leaves nullable: later records may hold null)."""
+    if isinstance(value, Mapping):
+        return {"type": "object", "properties": {str(k): _schema_of(v) for k, v in value.items()}}
+    if isinstance(value, (list, tuple)):
+        return {"type": "array", "items": _schema_of(value[0]) if value else {}}
+    if isinstance(value, bool):
+        return {"type": ["boolean", "null"]}
+    if isinstance(value, (int, float)):
+        return {"type": ["number", "null"]}
+    if isinstance(value, str):
+        return {"type": ["string", "null"]}
+    if hasattr(value, "tolist"):
+        return _schema_of(value.tolist())
+    return {}
+
+
+# ================================================================================================ reader
+class _Truncated(Exception):
+    def __init__(self, offset: int, at_boundary: bool) -> None:
+        self.offset = offset
+        self.at_boundary = at_boundary
+
+
+class _ExactReads:
+    """A file for mcap's StreamReader on which a short read raises: the file ends inside a record."""
+
+    def __init__(self, handle: Any) -> None:
+        self._handle = handle
+
+    def read(self, n: int = -1) -> bytes:
+        offset = self._handle.tell()
+        data = self._handle.read(n)
+        if n > 0 and len(data) < n:
+            # Reading the 1-byte opcode and getting nothing: the file stops between records.
+            raise _Truncated(offset, at_boundary=(n == 1 and not data))
+        return data
+
+
+_MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
+
+
+class FlightLogReader:
+    """Reads a flight log front to back, tolerating a truncated end. After iterating, `finalised` says whether
+    the footer was reached and `problem` (if any) how the file ended."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.finalised = False
+        self.problem: str | None = None
+
+    @property
+    def truncated(self) -> bool:
+        return not self.finalised
+
+    def messages(self, channels: Collection[str] | None = None) -> Iterator[tuple[str, Any]]:
+        """(channel, mcap Message) pairs, not decoded: for counting and time ranges."""
+        from mcap.exceptions import McapError
+        from mcap.records import Channel, Footer, Header, Message
+        from mcap.stream_reader import StreamReader
+
+        wanted = None if channels is None else frozenset(channels)
+        try:
+            handle = open(self.path, "rb")
+        except OSError as exc:
+            raise FlightLogError(f"{self.path}: cannot open: {exc.strerror}") from exc
+        with handle:
+            head = handle.read(len(_MAGIC))
+            if head != _MAGIC[: len(head)]:
+                raise FlightLogError(f"{self.path}: not a flight log (not an MCAP file)")
+            if len(head) < len(_MAGIC):
+                self.problem = "empty: the writer never wrote the header" if not head else "file ends inside the header"
+                return
+            handle.seek(0)
+            topics: dict[int, str] = {}
+            try:
+                for record in StreamReader(_ExactReads(handle), validate_crcs=True).records:
+                    if isinstance(record, Message):
+                        topic = topics.get(record.channel_id)
+                        if topic is None:
+                            raise FlightLogError(f"{self.path}: message on unknown channel id {record.channel_id}")
+                        if wanted is None or topic in wanted:
+                            yield topic, record
+                    elif isinstance(record, Channel):
+                        topics[record.id] = record.topic
+                    elif isinstance(record, Header) and record.profile != FORMAT_NAME:
+                        raise FlightLogError(f"{self.path}: an MCAP file, but not a flight log (profile {record.profile!r}, expected {FORMAT_NAME!r})")
+                    elif isinstance(record, Footer):
+                        self.finalised = True
+            except FlightLogError:
+                raise
+            except _Truncated as exc:
+                self.problem = ("ends after its last complete record (no footer)" if exc.at_boundary
+                                else f"ends inside a record at byte {exc.offset} (partial last record)")
+            except (McapError, ValueError, struct.error) as exc:  # includes a chunk whose CRC does not match
+                self.problem = f"corrupt data after byte {handle.tell()}: {exc}"
+            except Exception as exc:  # e.g. a zstd error on a damaged chunk
+                self.problem = f"unreadable data after byte {handle.tell()}: {type(exc).__name__}: {exc}"
+
+    def records(self, channels: Collection[str] | None = None) -> Iterator[LogRecord]:
+        """The records, in file order, optionally only those on `channels`."""
+        for topic, message in self.messages(channels):
+            try:
+                body = json.loads(message.data)
+                yield LogRecord(topic, body["t"], body["data"])
+            except (ValueError, KeyError, TypeError) as exc:
+                raise FlightLogError(f"{self.path}: undecodable {topic!r} message at log time {message.log_time} ns: {exc}") from exc
+
+
+def read_flight_log(path: str | Path, channels: Collection[str] | None = None) -> Iterator[LogRecord]:
+    """Iterate the records of a flight log (all, or those on `channels`); a truncated file ends early, cleanly."""
+    return FlightLogReader(path).records(channels)
+
+
+def read_metadata(path: str | Path) -> dict[str, Any]:
+    """The flight's metadata: the first record of the log. Raises FlightLogError if the file has none."""
+    reader = FlightLogReader(path)
+    for record in reader.records():
+        if record.channel != METADATA_CHANNEL:
+            raise FlightLogError(f"{path}: not a flight log: the first record is on {record.channel!r}, not {METADATA_CHANNEL!r}")
+        return record.data
+    raise FlightLogError(f"{path}: holds no records (the log {reader.problem or 'is empty'})")
+
+
+@dataclass(frozen=True)
+class FlightLogInfo:
+    """What `groundstation log info` prints."""
+
+    path: Path
+    size_bytes: int
+    finalised: bool
+    problem: str | None
+    channels: dict[str, int]
+    first_t: float | None
+    last_t: float | None
+    metadata: dict[str, Any] | None
+    end: dict[str, Any] | None
+
+    @property
+    def duration_s(self) -> float:
+        return (self.last_t - self.first_t) if self.first_t is not None and self.last_t is not None else 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["path"] = str(self.path)
+        d["duration_s"] = self.duration_s
+        d.pop("metadata")
+        meta = self.metadata or {}
+        d["flight"] = {k: meta.get(k) for k in ("start_time_utc", "controller", "trajectory", "rate_hz", "host")}
+        return d
+
+
+def inspect_flight_log(path: str | Path) -> FlightLogInfo:
+    """Channels and counts, time span, metadata and how the log ended, without decoding every record."""
+    reader = FlightLogReader(path)
+    counts: dict[str, int] = {}
+    first = last = None
+    metadata = end = None
+    for topic, message in reader.messages():
+        counts[topic] = counts.get(topic, 0) + 1
+        t = message.log_time * 1e-9
+        first = t if first is None else min(first, t)
+        last = t if last is None else max(last, t)
+        if topic == METADATA_CHANNEL and metadata is None:
+            metadata = json.loads(message.data)["data"]
+        elif topic == END_CHANNEL:
+            end = json.loads(message.data)["data"]
+    return FlightLogInfo(Path(path), Path(path).stat().st_size, reader.finalised, reader.problem, counts, first, last, metadata, end)
