@@ -65,9 +65,10 @@ class YawBarrierSettings:
 
 @dataclass(frozen=True)
 class QpSettings:
-    eps_abs: float = option(1e-7, "OSQP absolute tolerance (tight: the CBF rows are thin half-spaces).", gt=0, le=1e-3)
-    eps_rel: float = option(1e-7, "OSQP relative tolerance.", gt=0, le=1e-3)
+    eps_abs: float = option(1e-8, "OSQP absolute tolerance (tight: the CBF rows are thin half-spaces).", gt=0, le=1e-3)
+    eps_rel: float = option(1e-8, "OSQP relative tolerance.", gt=0, le=1e-3)
     max_iter: int = option(4000, "OSQP iteration cap; hitting it is a solver failure with a defined fallback.", ge=10)
+    polish: bool = option(True, "OSQP solution polishing: the exact answer on the active set OSQP found (the QP only runs when a row is active).")
     slack_weight: float = option(1e3, "Weight of the CBF slack (rows normalised: slack in N) in the relaxed QP solved when the hard QP is infeasible.", gt=0)
     actuator_margin: float = option(1.0, "Fraction of the fans' thrust envelope the QP may use.", gt=0, le=1.0)
 

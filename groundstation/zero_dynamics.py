@@ -90,7 +90,6 @@ def _frequency_and_damping(eigs: np.ndarray) -> tuple[float, float]:
 def analyze(model: BlimpModel) -> ZeroDynamicsReport:
     """Eigenvalues, frequency, damping and Remark 2's conditions of the linearised zero dynamics."""
     eigs = np.linalg.eigvals(linearized_zero_dynamics(model))
-    eigs = sorted(eigs, key=lambda z: (round(z.real, 9), -z.imag))
     p = model.params
     stable = osc = True
     for axis in (0, 1):
@@ -106,4 +105,6 @@ def analyze(model: BlimpModel) -> ZeroDynamicsReport:
     idx = [3, 4, 9, 10]
     ol = np.linalg.eigvals(a[np.ix_(idx, idx)])
     wn_ol, zeta_ol = _frequency_and_damping(ol)
-    return ZeroDynamicsReport(list(eigs), closed_form_eigenvalues(p), wn, zeta, bool(stable), bool(osc), wn_ol, zeta_ol)
+    order = lambda z: (round(z.real, 9), round(z.imag, 9))  # noqa: E731
+    closed = sorted(closed_form_eigenvalues(p), key=order)
+    return ZeroDynamicsReport(sorted(eigs, key=order), closed, wn, zeta, bool(stable), bool(osc), wn_ol, zeta_ol)

@@ -37,7 +37,7 @@ from groundstation.rotations import wrap_pi
 from groundstation.trajectory import Reference
 
 _INF = 1e30  # OSQP's infinity
-_MIN_ROW_NORM = 1e-9  # |L_g Psi| below this: the barrier cannot be steered by the input at this state
+_MIN_ROW_NORM = 1e-6  # |L_g Psi| below this: the barrier cannot be steered by the input at this state
 
 
 @dataclass(frozen=True)
@@ -122,7 +122,7 @@ class HocbfFilter:
         n_env = 0 if self.envelope is None else len(self.envelope.b)
         qp = self.settings.qp
         common = dict(verbose=False, eps_abs=qp.eps_abs, eps_rel=qp.eps_rel, max_iter=qp.max_iter,
-                      polishing=False, warm_starting=True, eps_prim_inf=1e-9, eps_dual_inf=1e-9,
+                      polishing=qp.polish, warm_starting=True, eps_prim_inf=1e-9, eps_dual_inf=1e-9,
                       scaling=0)  # rows are normalised already; OSQP's own equilibration only slowed convergence here
         # Hard QP: rows [cbf (dense pattern, updated each tick); envelope (constant)].
         a_cbf = np.ones((n_cbf, 4))  # placeholder values fix a dense sparsity pattern
@@ -206,21 +206,23 @@ class HocbfFilter:
         # Normalise each row to unit length, so the QP is a Euclidean projection in input units (well conditioned
         # for OSQP) and a slack is a distance in newtons. A row with L_g Psi ~ 0 cannot be steered by the input
         # (at a zero angle): it is left out, and if it is violated the hard QP counts as infeasible.
-        # Likewise a row whose normalised margin lies beyond the envelope's reach: no admissible input satisfies it.
+        # A row whose normalised margin lies beyond the envelope's reach cannot be met by any admissible input: the
+        # hard QP is skipped, and the relaxed QP gets the row with its margin clipped to that reach (it then pushes as
+        # hard as the fans allow in the barrier's direction, and stays well conditioned).
         norms = np.linalg.norm(lg, axis=1)
-        safe_norms = np.where(norms > _MIN_ROW_NORM, norms, 1.0)
+        steerable = norms > _MIN_ROW_NORM
+        safe_norms = np.where(steerable, norms, 1.0)
         rhs_scaled = rhs / safe_norms
-        steerable = (norms > _MIN_ROW_NORM) & (rhs_scaled <= self._reach)
         lg_n = np.where(steerable[:, None], lg / safe_norms[:, None], 0.0)
-        rhs_n = np.where(steerable, rhs_scaled, -_INF)
-        unsteerable_violated = bool(np.any(~steerable & (rhs > 0.0)))
+        rhs_n = np.where(steerable, np.minimum(rhs_scaled, self._reach), -_INF)
+        unsteerable_violated = bool(np.any(~steerable & (rhs > 0.0)) or np.any(steerable & (rhs_scaled > self._reach)))
 
         status = "unsolved"
         iterations = 0
-        if not unsteerable_violated:
+        if not unsteerable_violated:  # else the hard QP is infeasible for sure
             self._hard.update(q=-2.0 * u_nominal, l=np.concatenate([rhs_n, self._hard_lower_env()]), Ax=lg_n.ravel(),
                               Ax_idx=self._hard_cbf_idx)
-            res = self._hard.solve()
+            res = self._hard.solve(raise_error=False)
             status, iterations = res.info.status, res.info.iter
             if status == "solved" or (status == "solved inaccurate" and self._acceptable(res.x, lg_n, rhs_n)):
                 u = np.asarray(res.x, dtype=float).copy()
@@ -233,7 +235,7 @@ class HocbfFilter:
             q = np.concatenate([-2.0 * u_nominal, np.zeros(n)])
             l_soft = np.concatenate([np.where(steerable, rhs_n, -_INF), np.zeros(n), self._hard_lower_env()])
             self._soft.update(q=q, l=l_soft, Ax=lg_n.ravel(), Ax_idx=self._soft_cbf_idx)
-            soft = self._soft.solve()
+            soft = self._soft.solve(raise_error=False)
             iterations += soft.info.iter
             if soft.info.status in ("solved", "solved inaccurate") and np.all(np.isfinite(soft.x)):
                 u = np.asarray(soft.x[:4], dtype=float).copy()

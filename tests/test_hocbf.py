@@ -1,0 +1,161 @@
+"""HOCBF safety filter: Lie derivatives against the dynamics, OSQP against an exact QP solver, the fallbacks."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import quadprog
+
+from groundstation.config import CbfSettings, SystemConfig, YawBarrierSettings
+from groundstation.control import actuator_envelope, make_controller
+from groundstation.control.hocbf import HocbfFilter
+from groundstation.model import BlimpModel
+from groundstation.rotations import wrap_pi
+from groundstation.trajectory import Reference
+
+CONFIG = SystemConfig()
+MODEL = BlimpModel(CONFIG.vehicle)
+ENVELOPE = actuator_envelope(CONFIG)
+
+
+def _psi_of(name, x, t, ref0, settings, quartic):
+    """Psi_i(x, t) straight from its definition: h_dot + gamma h, with y_dot from the kinematics."""
+    eta_dot = np.asarray(MODEL.derivative(x, np.zeros(4))[9:12])
+    if name == "cbf_phi":
+        y, yd, lim, g = x[9], eta_dot[0], math.radians(settings.phi_limit_deg), settings.gamma_phi
+    elif name == "cbf_theta":
+        y, yd, lim, g = x[10], eta_dot[1], math.radians(settings.theta_limit_deg), settings.gamma_theta
+    else:
+        y_ref = ref0.y[3] + ref0.y_dot[3] * t + 0.5 * ref0.y_ddot[3] * t * t
+        y = wrap_pi(x[11] - y_ref)
+        yd = eta_dot[2] - (ref0.y_dot[3] + ref0.y_ddot[3] * t)
+        lim, g = math.radians(settings.yaw.limit_deg), settings.yaw.gamma
+    if quartic:
+        return -(y**3) * yd + g * 0.25 * (lim**4 - y**4)
+    return -y * yd + g * 0.5 * (lim**2 - y**2)
+
+
+@pytest.mark.parametrize("quartic", [False, True])
+def test_lie_derivatives_match_the_dynamics_for_roll_pitch_and_yaw(quartic):
+    settings = dataclasses.replace(CbfSettings(), barrier="quartic" if quartic else "quadratic",
+                                   yaw=YawBarrierSettings(enabled=True, limit_deg=10, gamma=3))
+    filt = HocbfFilter(settings, None)
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        x = np.zeros(12)
+        x[0:3] = rng.uniform(-0.2, 0.2, 3)
+        x[3:6] = rng.uniform(-0.4, 0.4, 3)
+        x[9:12] = rng.uniform(-0.3, 0.3, 3)
+        u = rng.normal(size=4) * np.array([0.03, 0.03, 0.03, 1e-3])
+        ref = Reference(y=np.array([0, 0, 0, rng.uniform(-0.2, 0.2)]), y_dot=np.array([0, 0, 0, rng.uniform(-0.1, 0.1)]),
+                        y_ddot=np.array([0, 0, 0, rng.uniform(-0.05, 0.05)]))
+        a, b, eta_dot = MODEL.output_dynamics(x)
+        rows = filt.rows(x, a, b, eta_dot[3:6], ref)
+        h = 1e-5
+        xp, xm = MODEL.rk4_step(x, u, h), MODEL.rk4_step(x, u, -h)
+        for row in rows:
+            gamma = filt.gamma[row.name]
+            psi_dot_numeric = (_psi_of(row.name, xp, h, ref, settings, quartic) - _psi_of(row.name, xm, -h, ref, settings, quartic)) / (2 * h)
+            lf_psi = -gamma * row.psi - row.rhs
+            assert row.lg @ u + lf_psi == pytest.approx(psi_dot_numeric, rel=1e-5, abs=1e-8)
+            assert row.psi == pytest.approx(_psi_of(row.name, x, 0.0, ref, settings, quartic), rel=1e-12, abs=1e-15)
+
+
+def _exact(u_nom, lg, rhs, env_a, env_b):
+    """min ||mu - u||^2 s.t. lg mu >= rhs, env_a mu <= env_b, by Goldfarb-Idnani (quadprog); None if infeasible."""
+    c = np.vstack([lg, -env_a]).T
+    bnd = np.concatenate([rhs, -env_b])
+    try:
+        return quadprog.solve_qp(2.0 * np.eye(4), 2.0 * u_nom, c, bnd)[0]
+    except ValueError:
+        return None
+
+
+def test_osqp_agrees_with_an_exact_solver_on_10000_random_instances():
+    filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE)
+    rng = np.random.default_rng(2024)
+    limit = math.radians(5)
+    statuses = {}
+    worst = 0.0
+    for i in range(10_000):
+        x = np.zeros(12)
+        x[0:3] = rng.uniform(-0.15, 0.15, 3)
+        x[3:6] = rng.uniform(-0.15, 0.15, 3)
+        x[9:11] = rng.uniform(-1.1 * limit, 1.1 * limit, 2)
+        x[11] = rng.uniform(-math.pi, math.pi)
+        u_nom = rng.normal(size=4) * np.array([0.04, 0.04, 0.03, 1e-3])
+        ref = Reference(np.zeros(4), np.zeros(4), np.zeros(4))
+        a, b, eta_dot = MODEL.output_dynamics(x)
+        rows = filt.rows(x, a, b, eta_dot[3:6], ref)
+        u, report = filt.filter(u_nom, rows)
+        statuses[report.status] = statuses.get(report.status, 0) + 1
+        lg = np.array([r.lg for r in rows])
+        rhs = np.array([r.rhs for r in rows])
+        norms = np.linalg.norm(lg, axis=1)
+        exact = _exact(u_nom, lg / norms[:, None], rhs / norms, filt.envelope.A, filt.envelope.b)
+        if report.status in ("inactive", "solved"):
+            assert exact is not None, f"instance {i}: OSQP solved a problem the exact solver finds infeasible"
+            err = float(np.max(np.abs(u - exact)))
+            worst = max(worst, err)
+            assert err < 2e-6, f"instance {i}: |u_osqp - u_exact| = {err:.3g}"
+            assert np.all(lg @ u >= rhs - 1e-6 * (1 + np.abs(rhs))) and filt.envelope.contains(u, 1e-6)
+        else:
+            assert report.status == "infeasible_relaxed", report.status
+            assert exact is None
+            assert filt.envelope.contains(u, 1e-6)  # the fans' limits are never given up
+    assert statuses.get("inactive", 0) > 1000 and statuses.get("solved", 0) > 1000 and statuses.get("infeasible_relaxed", 0) > 10, statuses
+    assert worst < 2e-6
+
+
+def test_active_constraints_are_reported():
+    filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE)
+    x = np.zeros(12)
+    x[10] = math.radians(4.9)   # pitched near the limit...
+    x[4] = 0.05                  # ...and pitching further
+    a, b, eta_dot = MODEL.output_dynamics(x)
+    ref = Reference(np.zeros(4), np.zeros(4), np.zeros(4))
+    u, report = filt.filter(np.array([0.05, 0.0, 0.0, 0.0]), filt.rows(x, a, b, eta_dot[3:6], ref))
+    assert report.status == "solved" and "cbf_theta" in report.active
+    assert u[0] < 0.05  # the forward push (which pitches the nose) is reduced
+    u2, report2 = filt.filter(np.array([0.5, 0.0, 0.0, 0.0]), filt.rows(np.zeros(12), *MODEL.output_dynamics(np.zeros(12))[:2],
+                                                                        np.zeros(3), ref))
+    assert "actuators" in report2.active and ENVELOPE.contains(u2, 1e-6)
+
+
+def test_infeasible_qp_falls_back_and_is_counted():
+    filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE)
+    x = np.zeros(12)
+    x[10] = math.radians(6.0)  # beyond the limit and rotating away fast: no admissible input can recover in one tick
+    x[4] = 0.8
+    a, b, eta_dot = MODEL.output_dynamics(x)
+    u, report = filt.filter(np.zeros(4), filt.rows(x, a, b, eta_dot[3:6], Reference(np.zeros(4), np.zeros(4), np.zeros(4))))
+    assert report.status == "infeasible_relaxed" and report.slack > 0
+    assert filt.counters["infeasible_relaxed"] == 1
+    assert ENVELOPE.contains(u, 1e-6) and u[0] < 0  # pushes back as hard as the fans allow
+
+
+def test_solver_failure_has_a_defined_fallback():
+    settings = dataclasses.replace(CONFIG.controller.cbf, qp=dataclasses.replace(CONFIG.controller.cbf.qp, max_iter=10))
+    filt = HocbfFilter(settings, ENVELOPE)
+    x = np.zeros(12)
+    x[10] = math.radians(4.9)
+    x[4] = 0.05
+    a, b, eta_dot = MODEL.output_dynamics(x)
+    u_nom = np.array([0.2, 0.0, 0.0, 0.0])
+    u, report = filt.filter(u_nom, filt.rows(x, a, b, eta_dot[3:6], Reference(np.zeros(4), np.zeros(4), np.zeros(4))))
+    assert report.status == "solver_failed" and filt.counters["solver_failed"] == 1
+    assert ENVELOPE.contains(u, 1e-9)
+    assert np.allclose(u / np.linalg.norm(u), u_nom / np.linalg.norm(u_nom))  # nominal direction, scaled into the envelope
+
+
+def test_controller_kinds_share_one_interface():
+    ref = Reference(np.array([0.1, 0, -1, 0]), np.zeros(4), np.zeros(4))
+    x = np.zeros(12)
+    x[8] = -1
+    for kind in ("fbl-cbf", "fbl", "lqr"):
+        out = make_controller(kind, CONFIG, 20).step(0.0, x, ref)
+        assert out.u.shape == (4,) and np.all(np.isfinite(out.u))
+        assert out.u[0] > 0  # all push towards the reference ahead
