@@ -51,7 +51,8 @@ def _as_array(name: str, value: Sequence | np.ndarray, columns: int | None) -> n
             raise ValueError(f"{name}: expected a 1-D array of samples, got shape {arr.shape}")
     elif arr.ndim != 2 or arr.shape[1] != columns:
         raise ValueError(f"{name}: expected an array of shape (N, {columns}), got shape {arr.shape}")
-    bad = np.flatnonzero(~np.isfinite(arr).reshape(len(arr), -1).all(axis=1))
+    finite = np.isfinite(arr)
+    bad = np.flatnonzero(~(finite.all(axis=1) if arr.ndim == 2 else finite))
     if bad.size:
         raise ValueError(f"{name}: non-finite values in {bad.size} sample(s), first at index {int(bad[0])}")
     return arr

@@ -83,6 +83,9 @@ def read_paper_csv(path: str | Path, required: Sequence[str] = PAPER_COLUMNS) ->
             raise PaperCsvError(f"{path}: not a readable CSV file: {exc}") from exc
         index = {name.strip(): i for i, name in enumerate(header)}
         missing = [name for name in required if name not in index]
+        if missing and len(missing) == len(required):
+            raise PaperCsvError(f"{path}: not in the paper's CSV layout: the header has none of the columns "
+                                f"{', '.join(required[:4])}, ... (first header cell: {header[0][:40]!r})")
         if missing:
             raise PaperCsvError(f"{path}: missing column{'s' if len(missing) > 1 else ''} {', '.join(repr(m) for m in missing)}"
                                 f" (the header has {len(header)} columns: {', '.join(h.strip() for h in header[:6])}, ...)")
