@@ -207,7 +207,7 @@ class MotorBoard:
         return (
             _S * (f2 + f3 - f1 - f4),
             _S * (f1 + f2 - f3 - f4),
-            -(f5 + f6),
+            0.0 - (f5 + f6),  # (0.0 - x: no negative zero for fans at rest)
             0.25 * self.fan_spacing_m * (f1 + f3 - f2 - f4),
         )
 

@@ -1,0 +1,549 @@
+"""The bridge process on the Pi: Zenoh commands -> motor-board packets, BNO055 -> Zenoh, with its own failsafe.
+
+Threads (a Pi Zero 2 W has four cores; the work per thread is tens of microseconds):
+- Zenoh's callback threads: the command callback (decode, check, mix, encode and write the packet at once, under
+  the motor lock), the ground-station liveliness callback and the e-stop callback (both cut the fans at once);
+- `motor`: the steady re-send of the current packet (last valid command, or zeros), the command watchdog, reopening
+  a failed motor port, and the status publisher;
+- `imu`: the BNO055 (initialise, 100 Hz burst reads, retries, re-initialisation) and blimp/<id>/imu;
+- the main thread waits for SIGINT/SIGTERM and then closes everything (`close()`, zeros first, the Zenoh session
+  last, on every path).
+
+Failsafe (what goes to the motor board):
+- a command is *valid* when it decodes, is newer than the newest seen in its epoch, is finite, is within the
+  sanity limits, is armed, no e-stop is latched, and (with `require_groundstation`) the ground station's
+  liveliness token is present. Anything else is counted by reason and not applied.
+- zeros are written: at the latest `command_timeout_s` after the last valid command (the watchdog is scheduled
+  `WATCHDOG_GUARD_S` early to absorb scheduling jitter); at once when the ground station's token disappears; at
+  once on a disarmed command; at once on an e-stop; at shutdown. Zeros are then re-sent at `resend_rate_hz` until
+  a valid command arrives.
+- e-stop: any sample on blimp/<id>/estop latches it (even one that does not decode). It is released by a
+  disarmed command (the ground station acknowledges by disarming); armed commands after that fly again.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import serial
+import zenoh
+
+from firmware_bridge.bno055 import Bno055, Bno055Error, GpioReset
+from firmware_bridge.config import BridgeConfig
+from firmware_bridge.imu import ImuFrames
+from firmware_bridge.mixer import Mixer
+from firmware_bridge.motor_packet import PacketEncoder
+from firmware_bridge.wire import (
+    IMU_FLAG_QUAT_INVALID,
+    IMU_FLAG_REINITIALISED,
+    NEVER_US,
+    STATUS_FLAG_ESTOP_LATCHED,
+    STATUS_FLAG_GROUNDSTATION_ALIVE,
+    STATUS_FLAG_IMU_OK,
+    STATUS_FLAG_MOTOR_OPEN,
+    STATUS_FLAG_SATURATED,
+    BridgeState,
+    BridgeStatus,
+    ImuPacket,
+    RejectReason,
+    WireError,
+    decode_command,
+    encode_imu,
+    encode_status,
+)
+from firmware_bridge.zenoh_session import blimp_keys, open_session
+
+log = logging.getLogger("firmware_bridge")
+
+WATCHDOG_GUARD_S = 0.005
+_TRIP_INDEX = {
+    BridgeState.TIMEOUT: 0,
+    BridgeState.GROUNDSTATION_LOST: 1,
+    BridgeState.DISARMED: 2,
+    BridgeState.ESTOP: 3,
+}
+
+
+class _RateLimitedLog:
+    """Log the first occurrence of a kind of error, then at most one line per `interval_s` with a count."""
+
+    def __init__(self, interval_s: float = 5.0) -> None:
+        self.interval_s = interval_s
+        self._last: dict[str, float] = {}
+        self._suppressed: collections.Counter[str] = collections.Counter()
+
+    def __call__(self, kind: str, msg: str, *args: object) -> None:
+        now = time.monotonic()
+        last = self._last.get(kind)
+        if last is not None and now - last < self.interval_s:
+            self._suppressed[kind] += 1
+            return
+        self._last[kind] = now
+        n = self._suppressed.pop(kind, 0)
+        log.warning(msg + (f" (and {n} more since the last report)" if n else ""), *args)
+
+
+@dataclass
+class _Counters:
+    received: int = 0
+    accepted: int = 0
+    serial_errors: int = 0
+    serial_reopens: int = 0
+    imu_errors: int = 0
+    imu_reinits: int = 0
+    imu_samples: int = 0
+    packets_written: int = 0
+    epoch_changes: int = 0
+    estops: int = 0
+
+
+class Bridge:
+    """One bridge: `start()`, then `close()` (always; safe to call after a failed start, and twice)."""
+
+    def __init__(
+        self,
+        config: BridgeConfig,
+        *,
+        motor_port: str | None = None,
+        imu_port: str | None = None,
+        listen: Sequence[str] | None = None,
+        connect: Sequence[str] | None = None,
+        imu_enabled: bool | None = None,
+        admin: bool = False,
+    ) -> None:
+        self.config = config
+        b = config.bridge
+        self.settings = b
+        self.motor_port = motor_port or b.motor_port
+        self.imu_port = imu_port or b.imu_port
+        self.imu_enabled = b.imu_enabled if imu_enabled is None else imu_enabled
+        self.listen = list(config.link.bridge.listen if listen is None else listen)
+        self.connect = list(config.link.bridge.connect if connect is None else connect)
+        self.admin = admin
+        self.keys = blimp_keys(config.link, config.blimp.id)
+        self.mixer = Mixer(config.actuators)
+        self.encoder = PacketEncoder(config.actuators)
+        self.frames = ImuFrames(b.imu_mounting)
+        self.zero_packet = self.encoder.zero_packet
+        self.timeout_ns = int(max(b.command_timeout_s - min(WATCHDOG_GUARD_S, 0.1 * b.command_timeout_s), 0.001) * 1e9)
+        self.resend_period_s = 1.0 / b.resend_rate_hz
+        self.status_period_s = 1.0 / b.status_rate_hz
+
+        self._lock = threading.RLock()  # motor port, failsafe state, command counters
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._warn = _RateLimitedLog()
+        self.counters = _Counters()
+        self.rejected = [0] * len(RejectReason)
+        self.trips = [0, 0, 0, 0]
+        self.state = BridgeState.STARTING
+        self.packet = self.zero_packet  # what the motor board gets now (and on every re-send)
+        self.estop_latched = False
+        self.gs_alive = False
+        self.epoch: int | None = None
+        self.newest_seq: int | None = None
+        self.last_valid_ns: int | None = None
+        self.last_cmd_seq = 0
+        self.last_cmd_sender_ns = 0
+        self.last_cmd_latency_us = NEVER_US
+        self.saturation_scale = 1.0
+        self.latencies_ns: collections.deque[int] = collections.deque(maxlen=200_000)
+        self.imu_ok = False
+        self._motor: serial.Serial | None = None
+        self._next_reopen = 0.0
+        self._status_seq = 0
+        self._imu_seq = 0
+        self._t0_ns = time.monotonic_ns()
+        self._session: zenoh.Session | None = None
+        self._token = None
+        self._subscribers: list = []
+        self._imu_pub = None
+        self._status_pub = None
+        self._closed = False
+
+    # ================================================================== life cycle
+    def start(self) -> None:
+        """Open the motor port (or schedule its reopening), the Zenoh session, the subscribers and the threads."""
+        with self._lock:
+            self._open_motor_locked()
+            self._write_locked(self.zero_packet)
+        self._session = open_session(self.listen, self.connect, self.config.link, admin=self.admin)
+        s = self._session
+        self._imu_pub = s.declare_publisher(self.keys.imu, priority=zenoh.Priority.DATA_HIGH, express=True)
+        self._status_pub = s.declare_publisher(self.keys.status, express=True)
+        # Keep every declared entity referenced: a dropped liveliness subscriber is undeclared.
+        self._subscribers = [
+            s.liveliness().declare_subscriber(self.keys.alive_groundstation, self._on_groundstation, history=True),
+            s.declare_subscriber(self.keys.estop, self._on_estop),
+            s.declare_subscriber(self.keys.cmd, self._on_command),
+        ]
+        self._token = s.liveliness().declare_token(self.keys.alive_bridge)
+        self._spawn("motor", self._motor_loop)
+        if self.imu_enabled:
+            self._spawn("imu", self._imu_loop)
+
+    def _spawn(self, name: str, target) -> None:
+        t = threading.Thread(target=self._guard(target), name=f"bridge-{name}", daemon=True)
+        self._threads.append(t)
+        t.start()
+
+    def _guard(self, target):
+        def run() -> None:
+            while not self._stop.is_set():
+                try:
+                    target()
+                    return
+                except Exception:  # a bug must not stop the failsafe: log, cut the fans, and run the loop again
+                    log.exception("bridge thread %s failed; restarting it", threading.current_thread().name)
+                    with self._lock:
+                        self._failsafe_locked(BridgeState.TIMEOUT if self.state == BridgeState.ACTIVE else self.state)
+                    self._stop.wait(0.1)
+
+        return run
+
+    @property
+    def session(self) -> zenoh.Session | None:
+        return self._session
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until `stop()` is called (True) or `timeout` passes (False)."""
+        return self._stop.wait(timeout)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def close(self) -> None:
+        """Stop the threads, send zeros, close the ports and the Zenoh session (in that order)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        with self._lock:
+            self.state = BridgeState.STOPPING
+            self.packet = self.zero_packet
+            self._write_locked(self.zero_packet)
+            self._close_motor_locked()
+        try:
+            if self._status_pub is not None:
+                self._status_pub.put(encode_status(self.snapshot()))
+        except Exception:  # the session may already be gone
+            pass
+        if self._session is not None:
+            try:
+                self._session.close()
+            finally:
+                self._session = None
+
+    # ================================================================== motor line
+    def _open_motor_locked(self) -> bool:
+        try:
+            self._motor = serial.Serial(
+                self.motor_port, self.settings.motor_baud, timeout=0, write_timeout=self.settings.motor_write_timeout_s,
+                exclusive=True,
+            )
+        except (serial.SerialException, OSError, ValueError) as exc:
+            self._motor = None
+            self.counters.serial_errors += 1
+            self._next_reopen = time.monotonic() + self.settings.reopen_interval_s
+            self._warn("motor-open", "motor port %s: cannot open: %s", self.motor_port, exc)
+            return False
+        return True
+
+    def _close_motor_locked(self) -> None:
+        if self._motor is not None:
+            try:
+                self._motor.close()
+            except Exception:
+                pass
+            self._motor = None
+
+    def _write_locked(self, packet: bytes) -> bool:
+        m = self._motor
+        if m is None:
+            return False
+        try:
+            m.write(packet)
+        except (serial.SerialException, OSError) as exc:  # includes SerialTimeoutException
+            self.counters.serial_errors += 1
+            self._warn("motor-write", "motor port %s: write failed: %s; reopening", self.motor_port, exc)
+            self._close_motor_locked()
+            self._next_reopen = time.monotonic() + self.settings.reopen_interval_s
+            return False
+        self.counters.packets_written += 1
+        return True
+
+    def _failsafe_locked(self, state: BridgeState) -> None:
+        """Zeros to the motor board now, and a trip counted if the fans were flying."""
+        if self.state == BridgeState.ACTIVE and state in _TRIP_INDEX:
+            self.trips[_TRIP_INDEX[state]] += 1
+            log.warning("failsafe: %s (fans to zero)", state.name.lower())
+        if self.state != BridgeState.STOPPING:
+            self.state = state
+        self.packet = self.zero_packet
+        self._write_locked(self.zero_packet)
+
+    def _motor_loop(self) -> None:
+        next_resend = time.monotonic()
+        next_status = time.monotonic()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            with self._lock:
+                if self.state == BridgeState.ACTIVE and self.last_valid_ns is not None:
+                    if time.monotonic_ns() - self.last_valid_ns >= self.timeout_ns:
+                        self._failsafe_locked(BridgeState.TIMEOUT)
+                if self._motor is None and now >= self._next_reopen:
+                    if self._open_motor_locked():
+                        self.counters.serial_reopens += 1
+                        log.info("motor port %s reopened", self.motor_port)
+                        self._write_locked(self.packet)
+                        next_resend = now + self.resend_period_s
+                if now >= next_resend:
+                    self._write_locked(self.packet)
+                    next_resend += self.resend_period_s
+                    if next_resend < now:  # fell behind (a stall): keep the rate, drop the missed slots
+                        next_resend = now + self.resend_period_s
+                wake = next_resend
+                if self.state == BridgeState.ACTIVE and self.last_valid_ns is not None:
+                    wake = min(wake, now + (self.last_valid_ns + self.timeout_ns - time.monotonic_ns()) * 1e-9)
+                if self._motor is None:
+                    wake = min(wake, self._next_reopen)
+            if now >= next_status:
+                self._publish_status()
+                next_status += self.status_period_s
+                if next_status < now:
+                    next_status = now + self.status_period_s
+            wake = min(wake, next_status)
+            self._stop.wait(max(0.0, wake - time.monotonic()))
+
+    # ================================================================== Zenoh callbacks
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        t_rx = time.monotonic_ns()
+        try:
+            self.handle_command(sample.payload.to_bytes(), t_rx)
+        except Exception:
+            log.exception("command handling failed")
+
+    def _reject_locked(self, reason: RejectReason) -> None:
+        self.rejected[reason] += 1
+
+    def handle_command(self, raw: bytes, t_rx_ns: int | None = None) -> RejectReason | None:
+        """Judge one command payload and, if valid, write its packet. Returns the reject reason (None: applied)."""
+        t_rx = time.monotonic_ns() if t_rx_ns is None else t_rx_ns
+        b = self.settings
+        with self._lock:
+            self.counters.received += 1
+            try:
+                cmd = decode_command(raw)
+            except WireError as exc:
+                self._warn("cmd-malformed", "malformed command: %s", exc)
+                self._reject_locked(RejectReason.MALFORMED)
+                return RejectReason.MALFORMED
+            if cmd.epoch != self.epoch:
+                if self.epoch is not None:
+                    self.counters.epoch_changes += 1
+                    log.info("command epoch changed %s -> %s: sequence restarts", self.epoch, cmd.epoch)
+                self.epoch = cmd.epoch
+                self.newest_seq = None
+            if self.newest_seq is not None and cmd.seq <= self.newest_seq:
+                self._reject_locked(RejectReason.STALE)
+                return RejectReason.STALE
+            self.newest_seq = cmd.seq
+            if not cmd.is_finite():
+                self._reject_locked(RejectReason.NOT_FINITE)
+                return RejectReason.NOT_FINITE
+            if (abs(cmd.fx) > b.max_force_n or abs(cmd.fy) > b.max_force_n or abs(cmd.fz) > b.max_force_n
+                    or abs(cmd.tau_z) > b.max_torque_nm):
+                self._reject_locked(RejectReason.OVER_LIMIT)
+                return RejectReason.OVER_LIMIT
+            if not cmd.armed:
+                if self.estop_latched:
+                    self.estop_latched = False
+                    log.info("e-stop released by a disarmed command")
+                self._reject_locked(RejectReason.DISARMED)
+                self._failsafe_locked(BridgeState.DISARMED)
+                return RejectReason.DISARMED
+            if self.estop_latched:
+                self._reject_locked(RejectReason.ESTOP)
+                return RejectReason.ESTOP
+            if b.require_groundstation and not self.gs_alive:
+                self._reject_locked(RejectReason.NO_GROUNDSTATION)
+                return RejectReason.NO_GROUNDSTATION
+            mix = self.mixer.mix(cmd.wrench)
+            packet = self.encoder.encode(mix.duties)
+            self.packet = packet
+            self.state = BridgeState.ACTIVE
+            self.last_valid_ns = t_rx
+            self.last_cmd_seq = cmd.seq
+            self.last_cmd_sender_ns = cmd.sender_time_ns
+            self.saturation_scale = mix.scale
+            self.counters.accepted += 1
+            if self._write_locked(packet):
+                lat = time.monotonic_ns() - t_rx
+                self.latencies_ns.append(lat)
+                self.last_cmd_latency_us = min(lat // 1000, NEVER_US - 1)
+            return None
+
+    def _on_groundstation(self, sample: zenoh.Sample) -> None:
+        try:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            with self._lock:
+                self.gs_alive = alive
+                if not alive:
+                    log.warning("ground station liveliness token gone")
+                    if self.state == BridgeState.ACTIVE:
+                        self._failsafe_locked(BridgeState.GROUNDSTATION_LOST)
+                else:
+                    log.info("ground station present")
+        except Exception:
+            log.exception("liveliness handling failed")
+
+    def _on_estop(self, sample: zenoh.Sample) -> None:
+        try:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            with self._lock:
+                self.counters.estops += 1
+                self.estop_latched = True
+                self._failsafe_locked(BridgeState.ESTOP)
+            log.warning("e-stop received: fans off, latched until a disarmed command")
+        except Exception:
+            log.exception("e-stop handling failed")
+
+    # ================================================================== status
+    def snapshot(self) -> BridgeStatus:
+        with self._lock:
+            now = time.monotonic_ns()
+            c = self.counters
+            flags = 0
+            if self._motor is not None:
+                flags |= STATUS_FLAG_MOTOR_OPEN
+            if self.imu_ok:
+                flags |= STATUS_FLAG_IMU_OK
+            if self.gs_alive:
+                flags |= STATUS_FLAG_GROUNDSTATION_ALIVE
+            if self.estop_latched:
+                flags |= STATUS_FLAG_ESTOP_LATCHED
+            if self.saturation_scale < 1.0:
+                flags |= STATUS_FLAG_SATURATED
+            age = NEVER_US if self.last_valid_ns is None else min((now - self.last_valid_ns) // 1000, NEVER_US - 1)
+            self._status_seq += 1
+            return BridgeStatus(
+                seq=self._status_seq, t_pub_ns=now, state=self.state, flags=flags, received=c.received,
+                accepted=c.accepted, rejected=tuple(self.rejected), trips=tuple(self.trips),  # type: ignore[arg-type]
+                serial_errors=c.serial_errors, serial_reopens=c.serial_reopens, imu_errors=c.imu_errors,
+                imu_reinits=c.imu_reinits, imu_samples=c.imu_samples, packets_written=c.packets_written,
+                epoch_changes=c.epoch_changes, estops=c.estops, last_cmd_seq=self.last_cmd_seq, last_cmd_age_us=age,
+                last_cmd_latency_us=self.last_cmd_latency_us, last_cmd_sender_time_ns=self.last_cmd_sender_ns,
+                saturation_scale=self.saturation_scale, uptime_ms=(now - self._t0_ns) // 1_000_000,
+            )
+
+    def _publish_status(self) -> None:
+        pub = self._status_pub
+        if pub is None:
+            return
+        try:
+            pub.put(encode_status(self.snapshot()))
+        except Exception as exc:
+            self._warn("status", "status publish failed: %s", exc)
+
+    def latency_summary(self) -> dict:
+        """Command received -> motor packet written, over every applied command (microseconds)."""
+        lat = sorted(self.latencies_ns)
+        if not lat:
+            return {"n": 0}
+
+        def q(p: float) -> float:
+            return lat[min(len(lat) - 1, int(math.ceil(p * len(lat))) - 1)] / 1000.0
+
+        return {"n": len(lat), "p50_us": q(0.5), "p90_us": q(0.9), "p99_us": q(0.99), "max_us": lat[-1] / 1000.0}
+
+    # ================================================================== IMU
+    def _imu_loop(self) -> None:
+        b = self.settings
+        period = 1.0 / b.imu_rate_hz
+        gpio = GpioReset(b.imu_reset_gpio) if b.imu_reset_gpio is not None else None
+        first_init = True
+        while not self._stop.is_set():
+            port = None
+            try:
+                port = serial.Serial(self.imu_port, b.imu_baud, timeout=b.imu_response_timeout_s, exclusive=True)
+                drv = Bno055(port, retries=3, response_timeout_s=b.imu_response_timeout_s)
+                drv.initialise(reset=True, boot_timeout_s=b.imu_boot_timeout_s, gpio=gpio)
+                if not first_init:
+                    self.counters.imu_reinits += 1
+                first_init = False
+                log.info("BNO055 on %s initialised (IMUPLUS)", self.imu_port)
+                self._imu_read_loop(drv, period)
+            except (Bno055Error, serial.SerialException, OSError) as exc:
+                self.counters.imu_errors += 1
+                self.imu_ok = False
+                self._warn("imu", "BNO055 on %s: %s; retrying in %.1f s", self.imu_port, exc, b.imu_retry_s)
+            finally:
+                if port is not None:
+                    try:
+                        port.close()
+                    except Exception:
+                        pass
+            self.imu_ok = False
+            self._stop.wait(b.imu_retry_s)
+
+    def _imu_read_loop(self, drv: Bno055, period: float) -> None:
+        """Read and publish at `period` until `imu_max_failures` reads in a row fail (then return to re-init)."""
+        fails = 0
+        reinitialised = True
+        next_t = time.monotonic()
+        pub = self._imu_pub
+        while not self._stop.is_set():
+            t0 = time.monotonic_ns()
+            try:
+                sample = drv.read_sample()
+            except Bno055Error as exc:
+                fails += 1
+                self.counters.imu_errors += 1
+                self.imu_ok = False
+                self._warn("imu-read", "BNO055 read failed (%d in a row): %s", fails, exc)
+                if fails >= self.settings.imu_max_failures:
+                    raise
+            else:
+                t1 = time.monotonic_ns()
+                fails = 0
+                self.imu_ok = True
+                self.counters.imu_samples += 1
+                qn = math.sqrt(sum(c * c for c in sample.quat))
+                flags = (IMU_FLAG_REINITIALISED if reinitialised else 0) | (IMU_FLAG_QUAT_INVALID if abs(qn - 1.0) > 0.05 else 0)
+                reinitialised = False
+                self._imu_seq += 1
+                packet = ImuPacket(
+                    seq=self._imu_seq, t_read_ns=(t0 + t1) // 2, t_pub_ns=0,
+                    gyro=self.frames.vector_to_body(sample.gyro),
+                    quat=self.frames.quat_to_ned(sample.quat) if qn > 0 else (1.0, 0.0, 0.0, 0.0),
+                    accel=self.frames.vector_to_body(sample.lin_acc),
+                    calib=sample.calib, sys_status=sample.sys_status, flags=flags,
+                )
+                if pub is not None:
+                    try:
+                        pub.put(encode_imu(_with_pub_time(packet)))
+                    except Exception as exc:
+                        self._warn("imu-pub", "IMU publish failed: %s", exc)
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay < -period:  # a stall (failed reads): restart the schedule
+                next_t = time.monotonic()
+                delay = 0.0
+            if delay > 0:
+                self._stop.wait(delay)
+
+
+def _with_pub_time(p: ImuPacket) -> ImuPacket:
+    return ImuPacket(
+        seq=p.seq, t_read_ns=p.t_read_ns, t_pub_ns=time.monotonic_ns(), gyro=p.gyro, quat=p.quat, accel=p.accel,
+        calib=p.calib, sys_status=p.sys_status, flags=p.flags,
+    )

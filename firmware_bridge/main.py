@@ -1,0 +1,134 @@
+"""`firmware-bridge`: the bridge on the blimp's Raspberry Pi (see firmware_bridge/bridge.py and docs/bridge.md).
+
+    firmware-bridge --config /etc/blimp/gt-mab.yaml
+    firmware-bridge --config config/gt-mab.yaml --motor-port /dev/pts/5 --imu-port /dev/pts/6 \\
+        --listen tcp/127.0.0.1:0 --print-locators          # against `groundstation emulate gondola`
+
+Exit status: 0 after SIGINT/SIGTERM, 2 for a configuration error, 1 if the Zenoh session cannot be opened.
+Serial and IMU failures never end the process: they are retried and reported in blimp/<id>/bridge/status.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import resource
+import signal
+import sys
+import threading
+import time
+
+from firmware_bridge.typed_config import ConfigError, merge
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="firmware-bridge", description=__doc__.splitlines()[0])
+    p.add_argument("--config", action="append", default=[], metavar="FILE",
+                   help="system config YAML (repeatable, merged in order); only blimp/link/actuators/bridge are read")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                   help="override one option, e.g. --set bridge.command_timeout_s=0.2 (repeatable)")
+    p.add_argument("--id", help="blimp id (overrides blimp.id)")
+    p.add_argument("--motor-port", metavar="DEV", help="motor-board serial device (overrides bridge.motor_port)")
+    p.add_argument("--imu-port", metavar="DEV", help="BNO055 serial device (overrides bridge.imu_port)")
+    p.add_argument("--no-imu", action="store_true", help="do not drive the BNO055 (motor bridge only)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:0 (repeatable; replaces link.bridge.listen)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to (repeatable; replaces link.bridge.connect)")
+    p.add_argument("--print-locators", action="store_true",
+                   help="print 'LOCATORS [..]' (the real listening endpoints, JSON) on stdout once the session is open")
+    p.add_argument("--stats-on-exit", action="store_true",
+                   help="print 'STATS {..}' (JSON: latency, counters, CPU time) on stdout at shutdown")
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    return p
+
+
+def _parse_assignment(text: str) -> dict:
+    import yaml
+
+    if "=" not in text:
+        raise ConfigError(text, "expected KEY=VALUE (for example bridge.command_timeout_s=0.2)")
+    key, value = text.split("=", 1)
+    parts = [p for p in key.strip().split(".") if p]
+    if not parts:
+        raise ConfigError(text, "expected a dotted key before '='")
+    out: dict = {}
+    node = out
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    node[parts[-1]] = yaml.safe_load(value)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
+                        format="%(asctime)s firmware-bridge %(levelname)s %(message)s")
+    from firmware_bridge.config import load_bridge_config
+
+    try:
+        overrides: dict = {}
+        for text in args.overrides:
+            overrides = merge(overrides, _parse_assignment(text))
+        if args.id:
+            overrides = merge(overrides, {"blimp": {"id": args.id}})
+        config = load_bridge_config(args.config, overrides)
+    except ConfigError as exc:
+        print(f"firmware-bridge: configuration error: {exc}", file=sys.stderr)
+        return 2
+
+    from firmware_bridge.bridge import Bridge
+
+    stop = threading.Event()
+
+    def on_signal(signum, _frame) -> None:
+        logging.getLogger("firmware_bridge").info("signal %d: shutting down", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+    bridge = Bridge(
+        config, motor_port=args.motor_port, imu_port=args.imu_port, listen=args.listen, connect=args.connect,
+        imu_enabled=False if args.no_imu else None, admin=args.print_locators,
+    )
+    t_start = time.monotonic()
+    try:
+        try:
+            bridge.start()
+        except Exception as exc:  # zenoh.ZError for a bad endpoint, a port in use, ...
+            print(f"firmware-bridge: cannot start: {exc}", file=sys.stderr)
+            return 1
+        if args.print_locators:
+            from firmware_bridge.zenoh_session import own_locators
+
+            print("LOCATORS " + json.dumps(own_locators(bridge.session)), flush=True)
+        print("READY", flush=True)
+        while not stop.wait(0.2):
+            pass
+    finally:
+        bridge.close()
+        if args.stats_on_exit:
+            ru = resource.getrusage(resource.RUSAGE_SELF)
+            snap = bridge.snapshot()
+            stats = {
+                "latency": bridge.latency_summary(),
+                "cpu_s": ru.ru_utime + ru.ru_stime,
+                "wall_s": time.monotonic() - t_start,
+                "max_rss_kb": ru.ru_maxrss,
+                "received": snap.received,
+                "accepted": snap.accepted,
+                "rejected": list(snap.rejected),
+                "trips": list(snap.trips),
+                "packets_written": snap.packets_written,
+                "serial_errors": snap.serial_errors,
+                "imu_samples": snap.imu_samples,
+                "imu_errors": snap.imu_errors,
+            }
+            print("STATS " + json.dumps(stats), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,428 @@
+"""Zenoh payloads between the ground station and the bridge: versioned, little-endian, fixed size.
+
+Every payload starts with a version byte (`VERSION` = 1 for all of them); a decoder accepts exactly its own size and
+version and raises a `WireError` subclass for anything else. Times are `time.monotonic_ns()` of the process named
+in the field (the sender's clock for the command, the bridge's for IMU and status); the clocks of two machines are
+not compared, except through echoes (`BridgeStatus.last_cmd_sender_time_ns` is the command's own time sent back,
+so the ground station measures a round trip on its own clock).
+
+| payload | key | size | encode | decode |
+|---|---|---|---|---|
+| command | blimp/<id>/cmd | 40 | `encode_command` | `decode_command` -> `Command` |
+| IMU sample | blimp/<id>/imu | 64 | `encode_imu` | `decode_imu` -> `ImuPacket` |
+| bridge status | blimp/<id>/bridge/status | 128 | `encode_status` | `decode_status` -> `BridgeStatus` |
+| e-stop | blimp/<id>/estop | 16 | `encode_estop` | `decode_estop` -> `EStop` |
+
+The byte-by-byte layouts are in docs/wire-formats.md (kept equal to the struct formats below by a test).
+No numpy: this module runs on the Pi and is imported by the ground station.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+VERSION = 1
+
+
+class WireError(ValueError):
+    """A payload that cannot be decoded (or a value that cannot be encoded)."""
+
+
+class WireSizeError(WireError):
+    """The payload does not have the fixed size of its kind."""
+
+
+class WireVersionError(WireError):
+    """The payload's version byte is not one this code speaks."""
+
+
+class WireValueError(WireError):
+    """A field is out of range (encode), or a reserved field is not zero (decode)."""
+
+
+def _check_size(data: bytes, st: struct.Struct, what: str) -> None:
+    if len(data) != st.size:
+        raise WireSizeError(f"{what}: expected {st.size} bytes, got {len(data)}")
+    if data[0] != VERSION:
+        raise WireVersionError(f"{what}: version {data[0]} is not supported (this code speaks version {VERSION})")
+
+
+def _u32(value: int, name: str) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= 0xFFFFFFFF:
+        raise WireValueError(f"{name} must be an integer 0..2^32-1, got {value!r}")
+    return value
+
+
+def _u64(value: int, name: str) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= 0xFFFFFFFFFFFFFFFF:
+        raise WireValueError(f"{name} must be an integer 0..2^64-1, got {value!r}")
+    return value
+
+
+def _f32(value: float, name: str, allow_non_finite: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise WireValueError(f"{name} must be a number, got {value!r}") from None
+    if not allow_non_finite and not math.isfinite(v):
+        raise WireValueError(f"{name} must be finite, got {v!r}")
+    if math.isfinite(v) and abs(v) > 3.4e38:
+        raise WireValueError(f"{name} does not fit a float32: {v!r}")
+    return v
+
+
+# --------------------------------------------------------------------------------------------- command
+CMD_FLAG_ARMED = 0x01
+CMD_FLAGS_KNOWN = CMD_FLAG_ARMED
+
+# version u8, flags u8, reserved u16, epoch u32, seq u32, reserved u32, sender_time_ns u64, fx fy fz tau_z f32
+COMMAND = struct.Struct("<BBHIIIQ4f")
+assert COMMAND.size == 40
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """A wrench command from the ground station (body FRD at the gondola; N, N m; fz < 0 is up)."""
+
+    seq: int
+    fx: float
+    fy: float
+    fz: float
+    tau_z: float
+    armed: bool = True
+    sender_time_ns: int = 0
+    epoch: int = 0  # chosen at random by each ground-station process; a new epoch restarts the sequence
+
+    @property
+    def wrench(self) -> tuple[float, float, float, float]:
+        return (self.fx, self.fy, self.fz, self.tau_z)
+
+    @property
+    def flags(self) -> int:
+        return CMD_FLAG_ARMED if self.armed else 0
+
+    def is_finite(self) -> bool:
+        return all(math.isfinite(v) for v in (self.fx, self.fy, self.fz, self.tau_z))
+
+
+def encode_command(
+    seq: int,
+    fx: float,
+    fy: float,
+    fz: float,
+    tau_z: float,
+    *,
+    armed: bool = True,
+    sender_time_ns: int | None = None,
+    epoch: int = 0,
+    allow_non_finite: bool = False,
+) -> bytes:
+    """40 bytes for blimp/<id>/cmd. `sender_time_ns` defaults to `time.monotonic_ns()` now.
+
+    Non-finite values raise `WireValueError` unless `allow_non_finite` (tests of the bridge's rejection).
+    """
+    t = time.monotonic_ns() if sender_time_ns is None else sender_time_ns
+    return COMMAND.pack(
+        VERSION,
+        CMD_FLAG_ARMED if armed else 0,
+        0,
+        _u32(epoch, "epoch"),
+        _u32(seq, "seq"),
+        0,
+        _u64(t, "sender_time_ns"),
+        _f32(fx, "fx", allow_non_finite),
+        _f32(fy, "fy", allow_non_finite),
+        _f32(fz, "fz", allow_non_finite),
+        _f32(tau_z, "tau_z", allow_non_finite),
+    )
+
+
+def decode_command(data: bytes | bytearray | memoryview) -> Command:
+    """Decode a command (values are not judged here: the bridge checks finiteness and limits)."""
+    raw = bytes(data)
+    _check_size(raw, COMMAND, "command")
+    _v, flags, res0, epoch, seq, res1, t, fx, fy, fz, tz = COMMAND.unpack(raw)
+    if flags & ~CMD_FLAGS_KNOWN or res0 or res1:
+        raise WireValueError(f"command: unknown flag bits 0x{flags & ~CMD_FLAGS_KNOWN:02X} or reserved fields not zero")
+    return Command(seq=seq, fx=fx, fy=fy, fz=fz, tau_z=tz, armed=bool(flags & CMD_FLAG_ARMED), sender_time_ns=t, epoch=epoch)
+
+
+# --------------------------------------------------------------------------------------------- IMU
+IMU_FLAG_REINITIALISED = 0x01  # first sample after the BNO055 was (re)initialised
+IMU_FLAG_QUAT_INVALID = 0x02  # quaternion far from unit norm (fusion not running yet); do not use it
+IMU_FLAGS_KNOWN = IMU_FLAG_REINITIALISED | IMU_FLAG_QUAT_INVALID
+
+# version u8, flags u8, calib u8, sys_status u8, seq u32, t_read_ns u64, t_pub_ns u64,
+# gyro xyz f32 (rad/s, body), quat wxyz f32 (body->NED), lin acc xyz f32 (m/s^2, body)
+IMU = struct.Struct("<BBBBIQQ3f4f3f")
+assert IMU.size == 64
+
+
+@dataclass(frozen=True, slots=True)
+class ImuPacket:
+    """One BNO055 sample rotated into the body frame (FRD).
+
+    `t_read_ns`: bridge monotonic time at the middle of the register read; `t_pub_ns`: just before publishing.
+    `quat`: (w, x, y, z), body -> NED, heading relative to the BNO055's start (IMUPLUS has no magnetometer).
+    `calib`: the BNO055 CALIB_STAT byte (sys << 6 | gyr << 4 | acc << 2 | mag, each 0..3).
+    `sys_status`: the BNO055 SYS_STATUS byte (5 = fusion running).
+    """
+
+    seq: int
+    t_read_ns: int
+    t_pub_ns: int
+    gyro: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+    accel: tuple[float, float, float]
+    calib: int = 0
+    sys_status: int = 0
+    flags: int = 0
+
+    @property
+    def reinitialised(self) -> bool:
+        return bool(self.flags & IMU_FLAG_REINITIALISED)
+
+    @property
+    def quat_valid(self) -> bool:
+        return not self.flags & IMU_FLAG_QUAT_INVALID
+
+    @property
+    def calib_gyro(self) -> int:
+        return (self.calib >> 4) & 3
+
+    @property
+    def calib_sys(self) -> int:
+        return (self.calib >> 6) & 3
+
+    @property
+    def calib_accel(self) -> int:
+        return (self.calib >> 2) & 3
+
+
+def encode_imu(p: ImuPacket) -> bytes:
+    """64 bytes for blimp/<id>/imu."""
+    if len(p.gyro) != 3 or len(p.quat) != 4 or len(p.accel) != 3:
+        raise WireValueError("imu: gyro and accel need 3 values, quat 4")
+    for name, v in (("calib", p.calib), ("sys_status", p.sys_status), ("flags", p.flags)):
+        if not isinstance(v, int) or not 0 <= v <= 255:
+            raise WireValueError(f"imu: {name} must be a byte, got {v!r}")
+    return IMU.pack(
+        VERSION, p.flags, p.calib, p.sys_status, _u32(p.seq, "seq"), _u64(p.t_read_ns, "t_read_ns"), _u64(p.t_pub_ns, "t_pub_ns"),
+        *(_f32(v, "gyro") for v in p.gyro), *(_f32(v, "quat") for v in p.quat), *(_f32(v, "accel") for v in p.accel),
+    )
+
+
+def decode_imu(data: bytes | bytearray | memoryview) -> ImuPacket:
+    raw = bytes(data)
+    _check_size(raw, IMU, "imu")
+    v = IMU.unpack(raw)
+    _ver, flags, calib, sys_status, seq, t_read, t_pub = v[:7]
+    if flags & ~IMU_FLAGS_KNOWN:
+        raise WireValueError(f"imu: unknown flag bits 0x{flags & ~IMU_FLAGS_KNOWN:02X}")
+    return ImuPacket(
+        seq=seq, t_read_ns=t_read, t_pub_ns=t_pub, gyro=tuple(v[7:10]), quat=tuple(v[10:14]), accel=tuple(v[14:17]),  # type: ignore[arg-type]
+        calib=calib, sys_status=sys_status, flags=flags,
+    )
+
+
+# --------------------------------------------------------------------------------------------- bridge status
+class BridgeState(IntEnum):
+    """What the bridge sends to the motor board now."""
+
+    STARTING = 0  # no valid command since start: zeros
+    ACTIVE = 1  # the last valid command's packet
+    TIMEOUT = 2  # failsafe: no valid command for command_timeout_s: zeros
+    GROUNDSTATION_LOST = 3  # failsafe: the ground station's liveliness token went away: zeros
+    DISARMED = 4  # the ground station disarmed: zeros
+    ESTOP = 5  # latched e-stop: zeros until a disarmed command, then armed ones
+    STOPPING = 6  # shutting down: zeros
+
+
+class RejectReason(IntEnum):
+    """Why a command was not applied (one counter each in the status)."""
+
+    MALFORMED = 0  # wrong size, version, flags or reserved bytes
+    NOT_FINITE = 1
+    OVER_LIMIT = 2  # |f| > max_force_n or |tau_z| > max_torque_nm
+    STALE = 3  # seq not newer than the newest seen in this epoch
+    DISARMED = 4  # armed flag clear (the bridge disarms)
+    ESTOP = 5  # e-stop latched
+    NO_GROUNDSTATION = 6  # the ground station's liveliness token is absent
+
+
+N_REASONS = len(RejectReason)
+
+STATUS_FLAG_MOTOR_OPEN = 0x01
+STATUS_FLAG_IMU_OK = 0x02
+STATUS_FLAG_GROUNDSTATION_ALIVE = 0x04
+STATUS_FLAG_ESTOP_LATCHED = 0x08
+STATUS_FLAG_SATURATED = 0x10  # the last applied command was scaled into the fan envelope
+NEVER_US = 0xFFFFFFFF
+
+# version u8, state u8, flags u8, reserved u8, seq u32, t_pub_ns u64,
+# received u32, accepted u32, rejected[7] u32, trips[4] u32 (timeout, gs lost, disarm, estop),
+# serial_errors u32, serial_reopens u32, imu_errors u32, imu_reinits u32, imu_samples u32, packets_written u32,
+# epoch_changes u32, estops u32, last_cmd_seq u32, last_cmd_age_us u32, last_cmd_latency_us u32,
+# last_cmd_sender_time_ns u64, saturation_scale f32, uptime_ms u32
+STATUS = struct.Struct("<BBBBIQ" + "II" + "7I" + "4I" + "7I" + "4I" + "Q" + "f" + "I")
+assert STATUS.size == 128, STATUS.size
+
+TRIP_CAUSES = ("timeout", "groundstation_lost", "disarm", "estop")
+
+
+@dataclass(frozen=True, slots=True)
+class BridgeStatus:
+    """The bridge's counters and failsafe state (blimp/<id>/bridge/status, a few Hz)."""
+
+    seq: int = 0
+    t_pub_ns: int = 0
+    state: BridgeState = BridgeState.STARTING
+    flags: int = 0
+    received: int = 0  # every sample on blimp/<id>/cmd
+    accepted: int = 0
+    rejected: tuple[int, ...] = (0,) * N_REASONS  # indexed by RejectReason
+    trips: tuple[int, int, int, int] = (0, 0, 0, 0)  # failsafe trips (from ACTIVE) by TRIP_CAUSES
+    serial_errors: int = 0  # motor-line open/write failures
+    serial_reopens: int = 0
+    imu_errors: int = 0  # failed or missing BNO055 responses
+    imu_reinits: int = 0
+    imu_samples: int = 0
+    packets_written: int = 0
+    epoch_changes: int = 0
+    estops: int = 0  # e-stop messages received
+    last_cmd_seq: int = 0
+    last_cmd_age_us: int = NEVER_US  # since the last valid command was received; NEVER_US: none yet
+    last_cmd_latency_us: int = NEVER_US  # that command: received -> motor packet written
+    last_cmd_sender_time_ns: int = 0  # that command's sender_time_ns, echoed
+    saturation_scale: float = 1.0
+    uptime_ms: int = 0
+
+    def rejected_by(self, reason: RejectReason) -> int:
+        return self.rejected[int(reason)]
+
+    @property
+    def failsafe(self) -> bool:
+        return self.state != BridgeState.ACTIVE
+
+    @property
+    def trips_total(self) -> int:
+        return sum(self.trips)
+
+    @property
+    def last_cmd_age_s(self) -> float | None:
+        return None if self.last_cmd_age_us == NEVER_US else self.last_cmd_age_us * 1e-6
+
+    @property
+    def motor_open(self) -> bool:
+        return bool(self.flags & STATUS_FLAG_MOTOR_OPEN)
+
+    @property
+    def imu_ok(self) -> bool:
+        return bool(self.flags & STATUS_FLAG_IMU_OK)
+
+    @property
+    def groundstation_alive(self) -> bool:
+        return bool(self.flags & STATUS_FLAG_GROUNDSTATION_ALIVE)
+
+    @property
+    def estop_latched(self) -> bool:
+        return bool(self.flags & STATUS_FLAG_ESTOP_LATCHED)
+
+
+def _sat32(v: int) -> int:
+    return min(max(int(v), 0), 0xFFFFFFFF)
+
+
+def encode_status(s: BridgeStatus) -> bytes:
+    """128 bytes for blimp/<id>/bridge/status (counters saturate at 2^32-1)."""
+    if len(s.rejected) != N_REASONS or len(s.trips) != 4:
+        raise WireValueError(f"status: expected {N_REASONS} reject counters and 4 trip counters")
+    return STATUS.pack(
+        VERSION, int(s.state), s.flags & 0xFF, 0, _sat32(s.seq), _u64(s.t_pub_ns, "t_pub_ns"),
+        _sat32(s.received), _sat32(s.accepted), *(_sat32(v) for v in s.rejected), *(_sat32(v) for v in s.trips),
+        _sat32(s.serial_errors), _sat32(s.serial_reopens), _sat32(s.imu_errors), _sat32(s.imu_reinits),
+        _sat32(s.imu_samples), _sat32(s.packets_written), _sat32(s.epoch_changes),
+        _sat32(s.estops), _sat32(s.last_cmd_seq), _sat32(s.last_cmd_age_us), _sat32(s.last_cmd_latency_us),
+        _u64(s.last_cmd_sender_time_ns, "last_cmd_sender_time_ns"), _f32(s.saturation_scale, "saturation_scale"),
+        _sat32(s.uptime_ms),
+    )
+
+
+def decode_status(data: bytes | bytearray | memoryview) -> BridgeStatus:
+    raw = bytes(data)
+    _check_size(raw, STATUS, "status")
+    v = STATUS.unpack(raw)
+    _ver, state, flags, res0, seq, t_pub = v[:6]
+    if res0:
+        raise WireValueError("status: reserved field not zero")
+    try:
+        st = BridgeState(state)
+    except ValueError:
+        raise WireValueError(f"status: unknown state {state}") from None
+    i = 6
+    received, accepted = v[i], v[i + 1]
+    i += 2
+    rejected = tuple(v[i:i + N_REASONS])
+    i += N_REASONS
+    trips = tuple(v[i:i + 4])
+    i += 4
+    (serial_errors, serial_reopens, imu_errors, imu_reinits, imu_samples, packets_written, epoch_changes) = v[i:i + 7]
+    i += 7
+    estops, last_seq, age_us, lat_us = v[i:i + 4]
+    i += 4
+    sender_t, scale, uptime = v[i], v[i + 1], v[i + 2]
+    return BridgeStatus(
+        seq=seq, t_pub_ns=t_pub, state=st, flags=flags, received=received, accepted=accepted, rejected=rejected,
+        trips=trips, serial_errors=serial_errors, serial_reopens=serial_reopens, imu_errors=imu_errors,  # type: ignore[arg-type]
+        imu_reinits=imu_reinits, imu_samples=imu_samples, packets_written=packets_written, epoch_changes=epoch_changes,
+        estops=estops, last_cmd_seq=last_seq, last_cmd_age_us=age_us, last_cmd_latency_us=lat_us,
+        last_cmd_sender_time_ns=sender_t, saturation_scale=scale, uptime_ms=uptime,
+    )
+
+
+# --------------------------------------------------------------------------------------------- e-stop
+class EStopSource(IntEnum):
+    UNKNOWN = 0
+    GROUNDSTATION = 1
+    DASHBOARD = 2
+    OPERATOR = 3  # a person with a button / script
+    BRIDGE = 4
+
+
+# version u8, source u8, reason u16, seq u32, sender_time_ns u64
+ESTOP = struct.Struct("<BBHIQ")
+assert ESTOP.size == 16
+
+
+@dataclass(frozen=True, slots=True)
+class EStop:
+    """An emergency stop. Any sample on blimp/<id>/estop stops the fans, even one that does not decode."""
+
+    source: EStopSource = EStopSource.UNKNOWN
+    reason: int = 0  # free code of the sender (0: unspecified)
+    seq: int = 0
+    sender_time_ns: int = field(default=0)
+
+
+def encode_estop(source: EStopSource | int = EStopSource.UNKNOWN, reason: int = 0, seq: int = 0,
+                 sender_time_ns: int | None = None) -> bytes:
+    """16 bytes for blimp/<id>/estop."""
+    if not 0 <= int(source) <= 255 or not 0 <= reason <= 0xFFFF:
+        raise WireValueError("estop: source must be a byte and reason 0..65535")
+    t = time.monotonic_ns() if sender_time_ns is None else sender_time_ns
+    return ESTOP.pack(VERSION, int(source), reason, _u32(seq, "seq"), _u64(t, "sender_time_ns"))
+
+
+def decode_estop(data: bytes | bytearray | memoryview) -> EStop:
+    raw = bytes(data)
+    _check_size(raw, ESTOP, "estop")
+    _v, source, reason, seq, t = ESTOP.unpack(raw)
+    try:
+        src = EStopSource(source)
+    except ValueError:
+        src = EStopSource.UNKNOWN
+    return EStop(source=src, reason=reason, seq=seq, sender_time_ns=t)
