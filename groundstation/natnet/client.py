@@ -1,0 +1,516 @@
+"""The asyncio NatNet client: multicast or unicast, version from the server info, rigid body by name or id,
+echo clock sync, newest-frame-only decoding, NED samples.
+
+Usage (inside a running loop)::
+
+    client = NatNetClient(config.natnet, on_sample=log.write)   # rigid body from settings.rigid_body
+    await client.start()           # binds and starts talking; does not wait for the server
+    sample = client.latest()       # O(1): the newest MocapSample of the selected body, or None
+    client.tracking_valid, client.stats, client.clock.converged
+    await client.stop()            # idempotent; closes the sockets on every path
+
+Sockets: the command socket is bound to (local_address, 0) and talks to server:command_port. In multicast
+the data socket is bound to ('', data_port) with SO_REUSEADDR, IP_MULTICAST_ALL off (only our group) and
+joins the group on local_address (reference section 2.2). In unicast there is no data socket: Motive sends
+frames to the command endpoint, which sends NAT_KEEPALIVE every keepalive_s.
+
+Receive path: `loop.add_reader` callbacks drain a socket without blocking; of the frames found waiting only
+the newest (by frame number) is decoded, the older ones are counted as superseded. A malformed datagram is
+counted and dropped, never raised. The version is learned from NAT_SERVERINFO (or forced by
+`settings.version`); NAT_CONNECT is resent every connect_retry_s until the server answers, after a run of
+malformed frames (the bitstream may have changed), when the frame params say the bitstream changed, and
+while the server has been silent for three retry periods (it may have restarted).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import socket
+import time
+from collections.abc import Callable
+
+from groundstation.natnet.clock import ClockSync
+from groundstation.natnet.codec import decode, decode_frame, encode
+from groundstation.natnet.frame_data import FrameOfData
+from groundstation.natnet.frames import MotiveFrame, euler_zyx
+from groundstation.natnet.messages import (
+    Connect,
+    ConnectionOptions,
+    Disconnect,
+    EchoRequest,
+    EchoResponse,
+    KeepAlive,
+    MessageString,
+    Request,
+    RequestModelDef,
+    Response,
+    ServerInfo,
+    UnrecognizedRequest,
+)
+from groundstation.natnet.modeldef import ModelDefinitions
+from groundstation.natnet.samples import MocapSample, NatNetStats
+from groundstation.natnet.wire import I32, NatNetError, Version, layout_for
+from groundstation.rotations import unwrap
+
+log = logging.getLogger(__name__)
+
+_FROM_SETTINGS = object()
+MAX_DRAIN = 512  # datagrams per readiness callback: bounded so the loop's other work (the control tick) runs
+RESTART_GAP = 1000  # a frame number this far back is a server restart, not reordering
+MALFORMED_STREAK = 5
+ECHO_BURST_S = 0.02  # echo period until the clock sync has converged
+IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)  # Linux; absent from Python's socket module
+
+
+class NatNetClient:
+    """See the module docstring. `rigid_body`: a name or an id (int, or digits); None selects nothing
+    (frames are still decoded: `latest_frame`)."""
+
+    def __init__(self, settings, rigid_body: str | int | None = _FROM_SETTINGS, *,  # type: ignore[assignment]
+                 on_sample: Callable[[MocapSample], None] | None = None,
+                 on_frame: Callable[[FrameOfData, float], None] | None = None) -> None:
+        self.settings = settings
+        self.multicast = settings.transport == "multicast"
+        self.rigid_body = settings.rigid_body if rigid_body is _FROM_SETTINGS else rigid_body
+        self.on_sample = on_sample
+        self.on_frame = on_frame
+        self.frame = MotiveFrame(settings.frame)
+        self.clock = ClockSync(window_s=settings.clock_window_s)
+        self.stats = NatNetStats()
+        self.forced_version = layout_for(Version.parse(settings.version)).version if settings.version else None
+        self.version: Version | None = self.forced_version
+        self.server_info: ServerInfo | None = None
+        self.model_definitions: ModelDefinitions | None = None
+        self.rigid_body_id: int | None = None
+        self.rigid_body_name: str | None = None
+        if isinstance(self.rigid_body, int) or (isinstance(self.rigid_body, str) and self.rigid_body.strip().isdigit()):
+            self.rigid_body_id = int(self.rigid_body)  # an id needs no model definitions
+        self._latest: MocapSample | None = None
+        self._latest_frame: FrameOfData | None = None
+        self._latest_frame_arrival = math.nan
+        self._tracking_valid = False
+        self._psi: float | None = None
+        self._last_frame_number: int | None = None
+        self._malformed_streak = 0
+        self._cmd: socket.socket | None = None
+        self._data: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._task: asyncio.Task | None = None
+        self._readers: list[int] = []
+        self._server_addr = (settings.server_address, settings.command_port)
+        self._last_heard = -math.inf
+        self._next_connect = 0.0
+        self._next_modeldef = math.inf
+        self._next_echo = math.inf
+        self._next_keepalive = 0.0
+        self._request_lock: asyncio.Lock | None = None
+        self._pending_request: asyncio.Future | None = None
+        self._sample_event: asyncio.Event | None = None
+        self._started = False
+
+    # ------------------------------------------------------------------ public
+    def latest(self) -> MocapSample | None:
+        """The newest sample of the selected rigid body (O(1))."""
+        return self._latest
+
+    @property
+    def latest_frame(self) -> FrameOfData | None:
+        """The newest accepted frame, as decoded (Motive frame, wire order)."""
+        return self._latest_frame
+
+    @property
+    def latest_frame_arrival(self) -> float:
+        return self._latest_frame_arrival
+
+    @property
+    def tracking_valid(self) -> bool:
+        """True if the newest accepted frame had the selected body, tracked."""
+        return self._tracking_valid
+
+    async def start(self) -> None:
+        """Open the sockets and start the connect / echo / keep-alive task; raises OSError if binding fails."""
+        if self._started:
+            return
+        self._loop = asyncio.get_running_loop()
+        self._request_lock = asyncio.Lock()
+        self._sample_event = asyncio.Event()
+        try:
+            self._cmd = self._command_socket()
+            self._add_reader(self._cmd)
+            if self.multicast:
+                self._data = self._data_socket()
+                self._add_reader(self._data)
+        except BaseException:
+            self._close_sockets()
+            raise
+        self._started = True
+        self._task = self._loop.create_task(self._housekeeping(), name="natnet-client")
+
+    async def stop(self) -> None:
+        """Stop and close everything (idempotent). In unicast, tells the server with NAT_DISCONNECT."""
+        if not self._started:
+            self._close_sockets()
+            return
+        self._started = False
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            try:
+                await task
+            except (asyncio.CancelledError, Exception):
+                pass
+        if not self.multicast and self.server_info is not None:
+            self._send(Disconnect())
+        if self._pending_request is not None and not self._pending_request.done():
+            self._pending_request.set_exception(ConnectionError("NatNet client stopped"))
+        self._close_sockets()
+        if self._sample_event is not None:
+            self._sample_event.set()
+
+    async def __aenter__(self) -> NatNetClient:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        await self.stop()
+
+    async def wait_for_sample(self, timeout: float = 5.0, *, synced: bool = False,
+                              predicate: Callable[[MocapSample], bool] | None = None) -> MocapSample:
+        """The first sample newer than the current one (clock-synced if `synced`, and satisfying
+        `predicate`); TimeoutError after `timeout` s."""
+        assert self._sample_event is not None, "start() the client first"
+        after = self._latest.frame_number if self._latest is not None else None
+        deadline = time.monotonic() + timeout
+        while True:
+            s = self._latest
+            if (s is not None and s.frame_number != after and (not synced or s.clock_synced)
+                    and (predicate is None or predicate(s))):
+                return s
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or not self._started:
+                raise TimeoutError(f"no {'synced ' if synced else ''}mocap sample within {timeout:g} s")
+            self._sample_event.clear()
+            try:
+                await asyncio.wait_for(self._sample_event.wait(), remaining)
+            except asyncio.TimeoutError:
+                pass
+
+    async def request(self, command: str, timeout: float = 1.0) -> Response:
+        """Send a NAT_REQUEST (e.g. 'FrameRate') and wait for its NAT_RESPONSE. Raises NatNetError if the
+        server did not recognise it, TimeoutError if it did not answer."""
+        assert self._request_lock is not None and self._loop is not None, "start() the client first"
+        async with self._request_lock:  # responses are not tagged: one request in flight at a time
+            future = self._loop.create_future()
+            self._pending_request = future
+            try:
+                self._send(Request(command))
+                return await asyncio.wait_for(future, timeout)
+            finally:
+                self._pending_request = None
+
+    # ------------------------------------------------------------------ sockets
+    def _command_socket(self) -> socket.socket:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.setblocking(False)
+            self._set_rcvbuf(s)
+            s.bind((self.settings.local_address, 0))
+        except BaseException:
+            s.close()
+            raise
+        return s
+
+    def _data_socket(self) -> socket.socket:
+        st = self.settings
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.setblocking(False)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # several listeners may share Motive's port
+            self._set_rcvbuf(s)
+            try:
+                s.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)  # only the groups this socket joined
+            except OSError:
+                pass
+            s.bind(("", st.data_port))  # not the NIC address: Linux drops group-addressed datagrams then
+            s.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
+                         socket.inet_aton(st.multicast_group) + socket.inet_aton(st.local_address))
+        except BaseException:
+            s.close()
+            raise
+        return s
+
+    def _set_rcvbuf(self, s: socket.socket) -> None:
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.settings.receive_buffer_bytes)
+        except OSError:
+            pass  # keep the kernel default
+
+    def _add_reader(self, s: socket.socket) -> None:
+        assert self._loop is not None
+        self._loop.add_reader(s.fileno(), self._drain, s)
+        self._readers.append(s.fileno())
+
+    def _close_sockets(self) -> None:
+        loop = self._loop
+        for fd in self._readers:
+            if loop is not None and not loop.is_closed():
+                try:
+                    loop.remove_reader(fd)
+                except (ValueError, OSError):
+                    pass
+        self._readers.clear()
+        for name in ("_cmd", "_data"):
+            s = getattr(self, name)
+            if s is not None:
+                s.close()
+                setattr(self, name, None)
+
+    def _send(self, message) -> None:
+        if self._cmd is None:
+            return
+        try:
+            self._cmd.sendto(encode(message, self.version), self._server_addr)
+        except (OSError, NatNetError) as exc:
+            self.stats.send_errors += 1
+            self.stats.last_error = f"send {type(message).__name__}: {exc}"
+
+    # ------------------------------------------------------------------ periodic work
+    def _connect_message(self) -> Connect:
+        wanted = self.forced_version if (self.forced_version and not self.multicast) else None
+        bitstream = (wanted.major, wanted.minor, 0, 0) if wanted else (0, 0, 0, 0)
+        return Connect("groundstation", (0, 1, 0, 0), (4, 2, 0, 0), ConnectionOptions(False, bitstream))
+
+    async def _housekeeping(self) -> None:
+        st = self.settings
+        while True:
+            now = time.monotonic()
+            silent = now - self._last_heard > 3 * st.connect_retry_s
+            if (self.server_info is None or silent) and now >= self._next_connect:
+                self._send(self._connect_message())
+                self._next_connect = now + st.connect_retry_s
+            if now >= self._next_modeldef:
+                self._send(RequestModelDef())
+                self._next_modeldef = now + st.connect_retry_s
+            if now >= self._next_echo:
+                self._send(EchoRequest(self.clock.request_stamp(time.monotonic_ns())))
+                self._next_echo = now + (st.echo_interval_s if self.clock.converged else ECHO_BURST_S)
+            if not self.multicast and self.server_info is not None and now >= self._next_keepalive:
+                self._send(KeepAlive())
+                self._next_keepalive = now + st.keepalive_s
+            wake = min(self._next_connect if self.server_info is None else math.inf, self._next_modeldef,
+                       self._next_echo, self._next_keepalive if not self.multicast else math.inf)
+            await asyncio.sleep(min(max(wake - time.monotonic(), 0.001), 0.05))
+
+    # ------------------------------------------------------------------ receive path
+    def _drain(self, sock: socket.socket) -> None:
+        stats = self.stats
+        frames: list[tuple[int, bytes, float]] = []
+        for _ in range(MAX_DRAIN):
+            try:
+                data = sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # e.g. ECONNREFUSED from an ICMP error: nothing to read
+                stats.last_error = f"recv: {exc}"
+                break
+            t = time.monotonic()
+            stats.received += 1
+            if len(data) >= 8 and data[0] == 7 and data[1] == 0:  # NAT_FRAMEOFDATA: only peek for now
+                stats.frames += 1
+                stats.note_arrival(t)
+                frames.append((I32.unpack_from(data, 4)[0], data, t))
+            else:
+                self._control(data, t)
+        if frames:
+            if len(frames) > stats.max_batch:
+                stats.max_batch = len(frames)
+            self._frames(frames)
+
+    def _control(self, data: bytes, t: float) -> None:
+        try:
+            message = decode(data, self.version)
+        except NatNetError as exc:
+            self.stats.malformed += 1
+            self.stats.last_error = str(exc)
+            return
+        self._last_heard = t
+        if isinstance(message, EchoResponse):
+            self.clock.on_response(message.request_stamp, message.server_ticks, t)
+        elif isinstance(message, ServerInfo):
+            self._on_server_info(message)
+        elif isinstance(message, ModelDefinitions):
+            self._on_model_definitions(message)
+        elif isinstance(message, (Response, UnrecognizedRequest)):
+            future = self._pending_request
+            if future is not None and not future.done():
+                if isinstance(message, Response):
+                    future.set_result(message)
+                else:
+                    future.set_exception(NatNetError("the server did not recognise the request",
+                                                     message_id=message.message_id))
+        elif isinstance(message, MessageString):
+            log.info("Motive says: %s", message.text)
+
+    def _on_server_info(self, info: ServerInfo) -> None:
+        old = self.server_info
+        self.server_info = info
+        if self.forced_version is None:
+            try:
+                self.version = layout_for(info.version).version
+            except NatNetError as exc:
+                self.version = None
+                self.stats.last_error = str(exc)
+                log.error("%s", exc)
+        self.clock.set_frequency(info.hpc_frequency)
+        if old is None or old != info:
+            log.info("NatNet server %r %s, NatNet %s, %s", info.name, ".".join(map(str, info.app_version)),
+                     info.version, "multicast" if info.is_multicast else "unicast")
+            self._next_modeldef = time.monotonic()
+            self._next_echo = time.monotonic()
+            if info.is_multicast != self.multicast:
+                log.warning("the server streams %s but the client is configured for %s",
+                            "multicast" if info.is_multicast else "unicast", self.settings.transport)
+            if self.multicast and info.data_port != self.settings.data_port:
+                log.warning("the server streams to data port %d, the client listens on %d", info.data_port,
+                            self.settings.data_port)
+
+    def _on_model_definitions(self, defs: ModelDefinitions) -> None:
+        self.model_definitions = defs
+        self._next_modeldef = math.inf
+        if self.rigid_body is None:
+            return
+        found = defs.find_rigid_body(self.rigid_body)
+        if found is None:
+            if self.rigid_body_id is None:
+                log.warning("rigid body %r is not among %s", self.rigid_body, [rb.name for rb in defs.rigid_bodies])
+            return
+        if found.id != self.rigid_body_id:
+            self._psi = None
+        self.rigid_body_id, self.rigid_body_name = found.id, found.name
+
+    def _frames(self, batch: list[tuple[int, bytes, float]]) -> None:
+        stats = self.stats
+        version = self.version
+        if version is None:
+            stats.waiting_version += len(batch)
+            return
+        if len(batch) > 1:
+            batch.sort(key=lambda item: item[0], reverse=True)  # newest frame number first
+        frame = None
+        t_arrival = 0.0
+        rest: list[tuple[int, bytes, float]] = []
+        for i, (_, data, t) in enumerate(batch):
+            try:
+                frame = decode_frame(data, version)
+            except NatNetError as exc:
+                stats.malformed += 1
+                stats.last_error = str(exc)
+                self._malformed_streak += 1
+                if self._malformed_streak >= MALFORMED_STREAK:
+                    self._next_connect = 0.0  # maybe the bitstream changed: ask for the server info again
+                    self.server_info = None if self.forced_version is None else self.server_info
+                    self._malformed_streak = 0
+                continue
+            t_arrival = t
+            rest = batch[i + 1:]
+            break
+        if frame is None:
+            return
+        self._malformed_streak = 0
+        self._last_heard = t_arrival
+        n = frame.frame_number
+        last = self._last_frame_number
+        if last is not None and n <= last and last - n <= RESTART_GAP:
+            if n == last:
+                stats.duplicates += 1
+            else:
+                stats.out_of_order += 1
+            self._classify_skipped(rest, last, n)
+            return
+        if last is not None and n < last:
+            stats.restarts += 1
+            last = None
+        seen_between = self._classify_skipped(rest, last, n)
+        if last is not None:
+            stats.missing += max(0, n - last - 1 - seen_between)
+        self._last_frame_number = n
+        stats.accepted += 1
+        if frame.params & 0x08:  # bitstream version changed: re-read the server info
+            self._next_connect = 0.0
+            if self.forced_version is None:
+                self.server_info = None
+        if frame.params & 0x02:  # the tracked-model list changed
+            self._next_modeldef = time.monotonic()
+        self._use(frame, t_arrival)
+
+    def _classify_skipped(self, rest: list[tuple[int, bytes, float]], last: int | None, newest: int) -> int:
+        """Count the frames skipped unread in a batch; returns how many lay between `last` and `newest`."""
+        stats = self.stats
+        between = 0
+        for fn, _, _ in rest:
+            if last is None or fn > last:
+                stats.superseded += 1
+                if fn < newest:
+                    between += 1
+            elif fn == last:
+                stats.duplicates += 1
+            else:
+                stats.out_of_order += 1
+        return between
+
+    def _use(self, frame: FrameOfData, t_arrival: float) -> None:
+        self._latest_frame = frame
+        self._latest_frame_arrival = t_arrival
+        if self.on_frame is not None:
+            try:
+                self.on_frame(frame, t_arrival)
+            except Exception:
+                self.stats.callback_errors += 1
+                log.exception("on_frame callback failed")
+        info = self.server_info
+        freq = self.clock.hpc_frequency or (info.hpc_frequency if info else 0)
+        system = (frame.transmit - frame.mid_exposure) / freq if freq else 0.0
+        synced = self.clock.converged
+        if synced:
+            t_exposure = self.clock.local_time(frame.mid_exposure)
+            t_transmit = self.clock.local_time(frame.transmit)
+            self.stats.note_latency(system, t_arrival - t_transmit, t_arrival - t_exposure)
+        else:
+            t_exposure, t_transmit = t_arrival - system, t_arrival
+            self.stats.note_latency(system, None, system)
+        rb_id = self.rigid_body_id
+        if rb_id is None:
+            return
+        rb = frame.rigid_body(rb_id)
+        if rb is None:
+            self.stats.rigid_body_absent += 1
+            self._tracking_valid = False
+            return
+        q = self.frame.quaternion_to_ned(rb.orientation)
+        valid = rb.tracking_valid and q is not None
+        if q is None:
+            q = self._latest.quaternion if self._latest is not None else (1.0, 0.0, 0.0, 0.0)
+        phi, theta, psi = euler_zyx(q)
+        if self._psi is not None:
+            psi = unwrap(self._psi, psi)
+        if valid:
+            self._psi = psi
+        sample = MocapSample(frame.frame_number, rb_id, t_exposure, t_arrival, t_transmit,
+                             self.frame.position_to_ned(rb.position), q, (phi, theta, psi), valid, rb.mean_error,
+                             synced, frame.timestamp)
+        self._latest = sample
+        self._tracking_valid = valid
+        self.stats.samples += 1
+        if self.on_sample is not None:
+            try:
+                self.on_sample(sample)
+            except Exception:
+                self.stats.callback_errors += 1
+                log.exception("on_sample callback failed")
+        if self._sample_event is not None:
+            self._sample_event.set()
+
+
+__all__ = ["MocapSample", "NatNetClient", "NatNetStats"]
