@@ -1,0 +1,98 @@
+"""`groundstation sim`: the lock-step simulator (faster than real time), with the paper's metrics."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from groundstation.cli import add_config_arguments, config_from_args
+
+METRIC_LABELS = [
+    ("mean_position_error_m", "mean position error", "m", 4),
+    ("rms_position_error_m", "RMS position error", "m", 4),
+    ("mean_yaw_error_deg", "mean |psi error|", "deg", 3),
+    ("peak_roll_deg", "peak |phi|", "deg", 3),
+    ("peak_pitch_deg", "peak |theta|", "deg", 3),
+]
+
+
+def add_flight_arguments(p: argparse.ArgumentParser) -> None:
+    """--controller/--trajectory/--speed/--rate/--gamma, shared by sim and fly."""
+    p.add_argument("--controller", choices=["fbl-cbf", "fbl", "lqr"], default=None, help="default: config controller.kind")
+    p.add_argument("--trajectory", choices=["line", "helix", "sawtooth"], default="helix")
+    p.add_argument("--speed", type=float, default=1.0, help="speed factor K of the motion (the paper's 'aggressive' runs)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ", help="control rate (default: config loop.rate_hz)")
+    p.add_argument("--gamma", type=float, default=None, help="override the CBF gammas (default: as flown for the trajectory)")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="lock-step simulation of one flight with the paper's metrics")
+    add_config_arguments(p)
+    add_flight_arguments(p)
+    p.add_argument("--realism", choices=["ideal", "lab"], default=None, help="default: config sim.realism")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: the whole trajectory)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--log", metavar="FILE", help="write a flight log (MCAP, as flown: metadata, tick and truth records)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from groundstation.sim import LockstepSimulator, SimOptions
+
+    config = config_from_args(args)
+    if args.rate is not None and not 20 <= args.rate <= 500:
+        print("groundstation sim: --rate must be within 20..500 Hz", file=sys.stderr)
+        return 2
+    options = SimOptions(controller=args.controller or config.controller.kind, trajectory=args.trajectory, speed=args.speed,
+                         rate_hz=args.rate, realism=args.realism, duration_s=args.duration, gamma=args.gamma)
+    sim = LockstepSimulator(config, options)
+    result = sim.run()
+    metrics = result.metrics()
+    if args.log:
+        write_sim_log(args.log, config, result, sim)
+        metrics["log"] = args.log
+    if args.json:
+        print(json.dumps(metrics))
+    else:
+        print_metrics(metrics)
+    return 0
+
+
+def print_metrics(m: dict) -> None:
+    """The terminal summary of one simulated flight."""
+    print(f"{m['controller']} on {m['trajectory']} x{m['speed']:g} at {m['rate_hz']:g} Hz, {m['realism']} realism: "
+          f"{m['simulated_s']:.1f} s simulated in {m['wall_time_s']:.2f} s")
+    for key, label, unit, digits in METRIC_LABELS:
+        print(f"  {label:<22} {m[key]:.{digits}f} {unit}")
+    print(f"  CBF active on {100 * m['cbf_active_fraction']:.1f} % of {m['ticks']} ticks "
+          f"(relaxed {m['cbf_infeasible']}, solver fallbacks {m['cbf_solver_failed']}); controller errors {m['controller_errors']}")
+    print(f"  controller compute p50 {m['compute_p50_us']:.0f} us, p99 {m['compute_p99_us']:.0f} us, max {m['compute_max_us']:.0f} us")
+
+
+def write_sim_log(path: str, config, result, sim) -> None:
+    """The simulated flight as a flight log (the same channels and tick keys a real flight writes)."""
+    import numpy as np
+
+    from groundstation.flightlog import FlightLog, flight_metadata
+
+    opts = result.options
+    meta = flight_metadata(config, controller=opts.controller, trajectory=opts.trajectory, rate_hz=result.rate_hz,
+                           source="sim", realism=opts.realism, speed=opts.speed)
+    with FlightLog(path, meta, flush_interval_s=config.log.flush_interval_s) as log:
+        import time
+
+        t0 = time.monotonic()  # records carry monotonic-like times: the flight starts when the log does
+        dt = 1.0 / result.rate_hz
+        for k, t_sim in enumerate(result.t):
+            t = t0 + float(t_sim)
+            ref = sim.trajectory(float(t_sim))
+            err = np.array([*(result.estimate[k, 6:9] - ref.y[:3]), result.estimate[k, 11] - ref.y[3]])
+            log.write("tick", t, {
+                "k": k, "t_release": t, "t_start": t, "t_publish": t, "t_flight": float(t_sim),
+                "state": result.estimate[k].tolist(), "u": result.u[k].tolist(), "u_nominal": result.u_nominal[k].tolist(),
+                "ref": ref.y.tolist(), "ref_dot": ref.y_dot.tolist(), "ref_ddot": ref.y_ddot.tolist(), "error": err.tolist(),
+                "compute_s": float(result.compute_s[k]), "cbf_status": result.cbf_status[k], "cbf_active": [],
+                "safety": "flying", "controller": opts.controller, "dt": dt,
+            })
+            log.write("truth", t, {"state": result.state[k].tolist()})
