@@ -234,6 +234,9 @@ class FlightLog:
     # -------------------------------------------------------------------------------------------- hot path
     def write(self, channel: str, t: float, data: Mapping[str, Any]) -> bool:
         """Queue one record without blocking. Returns False when it was dropped (see `stats`); never raises."""
+        return self._write(channel, t, data, bounded=True)
+
+    def _write(self, channel: str, t: float, data: Mapping[str, Any], bounded: bool) -> bool:
         try:
             payload = pickle.dumps((channel, t, time.monotonic_ns(), data), pickle.HIGHEST_PROTOCOL)
         except Exception as exc:  # an object that cannot be pickled must not stop the control loop
@@ -247,7 +250,7 @@ class FlightLog:
             if self._backlog:
                 self._drain_locked()
                 if self._backlog:
-                    return self._hold_locked(frame)
+                    return self._hold_locked(frame, bounded)
             try:
                 written = os.write(self._fd, frame)
             except BlockingIOError:
@@ -262,8 +265,8 @@ class FlightLog:
                 self._start_backlog_locked(memoryview(frame)[written:])
             return True
 
-    def _hold_locked(self, frame: bytes) -> bool:
-        if self.stats.backlog_bytes + len(frame) > self._max_backlog:
+    def _hold_locked(self, frame: bytes, bounded: bool) -> bool:
+        if bounded and self.stats.backlog_bytes + len(frame) > self._max_backlog:
             self.stats.records_dropped += 1
             return False
         self._backlog.append(frame)
@@ -346,7 +349,7 @@ class FlightLog:
             return self._closed_log
         atexit.unregister(self.close)
         # The writer puts these counters into the log_end record (dropped records are not in the file).
-        self.write(_CLOSE_CHANNEL, time.monotonic(), dataclasses.asdict(self.stats))
+        self._write(_CLOSE_CHANNEL, time.monotonic(), dataclasses.asdict(self.stats), bounded=False)
         deadline = time.monotonic() + timeout_s
         with self._lock:
             self._closed = True
@@ -518,36 +521,42 @@ def _writer_main(data_conn: Any, status_conn: Any, path: str, flush_interval_s: 
             pass  # the ground station is gone
 
 
+# The writer polls the pipe instead of waiting in select(): a reader blocked on the pipe is woken by every
+# write, and that wake-up is paid inside the control loop's write() (about 2 us more per record, measured).
+_POLL_S = 0.02
+_READ_BUDGET = 8 << 20  # bytes per poll before the flush deadline is looked at again
+
+
 def _pump(fd: int, sink: _McapSink, pending: bytearray, flush_interval_s: float, stop: threading.Event) -> str:
+    os.set_blocking(fd, False)
     next_flush = time.monotonic() + flush_interval_s
     while True:
-        if stop.is_set():
-            os.set_blocking(fd, False)
-            _read_available(fd, sink, pending)
+        terminated = stop.is_set()
+        if _read_available(fd, sink, pending):
+            return "closed" if sink.close_info is not None else "ground station vanished (pipe EOF without close)"
+        if terminated:
             return "writer terminated (SIGTERM)"
-        readable, _, _ = select.select([fd], [], [], max(0.0, next_flush - time.monotonic()))
-        if readable:
-            chunk = os.read(fd, 1 << 20)
-            if not chunk:
-                return "closed" if sink.close_info is not None else "ground station vanished (pipe EOF without close)"
-            pending += chunk
-            _consume_frames(pending, sink)
         now = time.monotonic()
         if now >= next_flush:
             sink.flush()
             next_flush = now + flush_interval_s
+        time.sleep(max(0.0, min(_POLL_S, next_flush - time.monotonic())))
 
 
-def _read_available(fd: int, sink: _McapSink, pending: bytearray) -> None:
-    while True:
+def _read_available(fd: int, sink: _McapSink, pending: bytearray) -> bool:
+    """Consume what the pipe holds now (up to a budget); True at EOF (every write end closed)."""
+    taken = 0
+    while taken < _READ_BUDGET:
         try:
             chunk = os.read(fd, 1 << 20)
         except BlockingIOError:
-            return
+            return False
         if not chunk:
-            return
+            return True
+        taken += len(chunk)
         pending += chunk
         _consume_frames(pending, sink)
+    return False
 
 
 def _consume_frames(pending: bytearray, sink: _McapSink) -> None:
