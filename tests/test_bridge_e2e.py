@@ -1,0 +1,250 @@
+"""End to end, with real processes: a `firmware-bridge` process on the emulated gondola's ptys, stand-in
+ground-station processes over Zenoh on 127.0.0.1, SIGKILL / SIGSTOP of the ground station, random bytes on the
+motor line, SIGTERM of the bridge."""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from firmware_bridge.mixer import Mixer
+from firmware_bridge.motor_packet import PacketEncoder, PacketError, decode
+from firmware_bridge.wire import BridgeState, decode_imu, decode_status
+from firmware_bridge.zenoh_session import blimp_keys, open_session
+from firmware_bridge.config import LinkSettings
+from groundstation.config import SystemConfig
+from groundstation.emulator.gondola import Gondola
+
+pytestmark = pytest.mark.e2e
+REPO = Path(__file__).resolve().parent.parent
+ZERO = bytes(PacketEncoder().zero_packet)
+
+
+def packet_for(wrench) -> bytes:
+    return PacketEncoder().encode(Mixer().duties(wrench))
+
+
+class Lines:
+    """Reads a child's stdout on a thread so a test can wait for a line with a timeout."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self.q: queue.Queue[str] = queue.Queue()
+        self.all: list[str] = []
+        threading.Thread(target=self._pump, args=(proc,), daemon=True).start()
+
+    def _pump(self, proc) -> None:
+        for line in proc.stdout:
+            self.all.append(line)
+            self.q.put(line)
+
+    def wait_for(self, prefix: str, timeout: float) -> str:
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise AssertionError(f"no line starting with {prefix!r} within {timeout} s; got {self.all!r}")
+            try:
+                line = self.q.get(timeout=left)
+            except queue.Empty:
+                continue
+            if line.startswith(prefix):
+                return line
+
+
+class Lab:
+    def __init__(self, tmp: Path) -> None:
+        self.packets: list[tuple[float, bytes]] = []
+        self.lock = threading.Lock()
+        self.gondola = Gondola(SystemConfig(), realism="ideal", link_dir=tmp / "dev", imu_reset_time_s=0.05,
+                               on_packet=self._on_packet)
+        self.gondola.start()
+        self.bridge = subprocess.Popen(
+            [sys.executable, "-m", "firmware_bridge.main", "--motor-port", self.gondola.motor_path,
+             "--imu-port", self.gondola.imu_path, "--listen", "tcp/127.0.0.1:0", "--print-locators", "--stats-on-exit",
+             "--set", "bridge.imu_reset_gpio=null", "--log-level", "WARNING"],
+            cwd=REPO, stdout=subprocess.PIPE, text=True,
+        )
+        self.bridge_out = Lines(self.bridge)
+        self.locators = json.loads(self.bridge_out.wait_for("LOCATORS", 15).split(" ", 1)[1])
+        self.bridge_out.wait_for("READY", 10)
+        self.keys = blimp_keys(LinkSettings(), "01")
+        self.session = open_session(connect=self.locators)
+        self.status = None
+        self.imu: list = []
+        self.subs = [
+            self.session.declare_subscriber(self.keys.status, self._on_status),
+            self.session.declare_subscriber(self.keys.imu, lambda s: self.imu.append(decode_imu(s.payload.to_bytes()))),
+        ]
+        self.standins: list[subprocess.Popen] = []
+
+    def _on_packet(self, _t, p) -> None:
+        with self.lock:
+            self.packets.append((time.monotonic(), p.to_bytes()))
+
+    def _on_status(self, sample) -> None:
+        self.status = decode_status(sample.payload.to_bytes())
+
+    def last_packet(self) -> bytes | None:
+        with self.lock:
+            return self.packets[-1][1] if self.packets else None
+
+    def since(self, t: float) -> list[tuple[float, bytes]]:
+        with self.lock:
+            return [x for x in self.packets if x[0] >= t]
+
+    def wait_packet(self, packet: bytes, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.last_packet() == packet:
+                return True
+            time.sleep(0.002)
+        return False
+
+    def groundstation(self, wrench, *extra: str) -> subprocess.Popen:
+        p = subprocess.Popen(
+            [sys.executable, str(REPO / "tests" / "gs_standin.py"), "--connect", json.dumps(self.locators),
+             "--wrench", *map(str, wrench), *extra],
+            cwd=REPO, stdout=subprocess.PIPE, text=True,
+        )
+        self.standins.append(p)
+        Lines(p).wait_for("READY", 15)
+        return p
+
+    def close(self) -> None:
+        for p in self.standins:
+            if p.poll() is None:
+                p.kill()
+            p.wait(5)
+        try:
+            self.session.close()
+        finally:
+            if self.bridge.poll() is None:
+                self.bridge.terminate()
+                try:
+                    self.bridge.wait(10)
+                except subprocess.TimeoutExpired:
+                    self.bridge.kill()
+                    self.bridge.wait(5)
+            self.gondola.close()
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    lab = Lab(tmp_path_factory.mktemp("lab"))
+    try:
+        yield lab
+    finally:
+        lab.close()
+
+
+def test_sigkill_of_the_groundstation_zeros_the_fans_and_a_new_one_flies(lab):
+    w = (0.01, -0.005, -0.02, 1e-4)
+    gs = lab.groundstation(w)
+    assert lab.wait_packet(packet_for(w), 3.0)
+    time.sleep(0.2)
+    t_kill = time.monotonic()
+    gs.send_signal(signal.SIGKILL)
+    gs.wait(5)
+    assert lab.wait_packet(ZERO, 1.0)
+    first_zero = next(t for t, p in lab.since(t_kill) if p == ZERO)
+    assert first_zero - t_kill <= 0.3, first_zero - t_kill
+    assert lab.gondola.wrench() == (0.0, 0.0, 0.0, 0.0)
+    time.sleep(0.3)
+    assert all(p == ZERO for _, p in lab.since(first_zero))  # zeros until valid commands resume
+    # the bridge is still there: a new ground station (new epoch) flies again
+    w2 = (0.0, 0.01, -0.03, 0.0)
+    gs2 = lab.groundstation(w2)
+    assert lab.wait_packet(packet_for(w2), 3.0)
+    deadline = time.monotonic() + 2
+    while time.monotonic() < deadline and (lab.status is None or lab.status.state != BridgeState.ACTIVE):
+        time.sleep(0.01)
+    s = lab.status
+    assert s.state == BridgeState.ACTIVE and s.trips[1] >= 1 and s.epoch_changes >= 1
+    gs2.kill()
+    gs2.wait(5)
+    assert lab.wait_packet(ZERO, 1.0)
+
+
+def test_frozen_groundstation_hits_the_command_watchdog(lab):
+    """SIGSTOP: no FIN, the token lives on until the lease (1 s); the 250 ms watchdog must act first."""
+    w = (0.0, 0.0, -0.04, 0.0)
+    gs = lab.groundstation(w)
+    assert lab.wait_packet(packet_for(w), 3.0)
+    trips_before = lab.status.trips[0] if lab.status else 0
+    t_stop = time.monotonic()
+    gs.send_signal(signal.SIGSTOP)
+    try:
+        assert lab.wait_packet(ZERO, 1.0)
+        first_zero = next(t for t, p in lab.since(t_stop) if p == ZERO)
+        assert first_zero - t_stop <= 0.25 + 0.05, first_zero - t_stop  # 250 ms after the last command, or less
+        time.sleep(0.3)
+        assert lab.status.trips[0] == trips_before + 1
+    finally:
+        gs.send_signal(signal.SIGCONT)
+        gs.kill()
+        gs.wait(5)
+
+
+def test_random_bytes_on_the_motor_line_never_command_a_new_wrench(lab):
+    w = (0.005, 0.01, -0.015, -2e-4)
+    gs = lab.groundstation(w)
+    assert lab.wait_packet(packet_for(w), 3.0)
+    rng = random.Random(20261212)
+    fd = os.open(lab.gondola.motor_path, os.O_WRONLY | os.O_NOCTTY)
+    bursts = []
+    t0 = time.monotonic()
+    try:
+        while time.monotonic() - t0 < 1.5:
+            burst = bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 60)))
+            os.write(fd, burst)  # one write: the tty layer keeps it whole between the bridge's packets
+            bursts.append(burst)
+            time.sleep(0.003)
+    finally:
+        os.close(fd)
+    time.sleep(0.1)
+    taken = {p for t, p in lab.since(t0)}
+    spelled = set()
+    for burst in bursts:  # packets a burst spells out on its own (the 2-bit checksum lets some through)
+        for i in range(len(burst) - 8):
+            try:
+                decode(burst[i:i + 9])
+                spelled.add(burst[i:i + 9])
+            except PacketError:
+                pass
+    assert taken <= {packet_for(w), ZERO} | spelled
+    assert lab.last_packet() == packet_for(w)
+    stats = lab.gondola.stats()
+    assert stats["packets_bad"] + stats["skipped_bytes"] > 1000
+    gs.kill()
+    gs.wait(5)
+
+
+def test_imu_stream_over_zenoh(lab):
+    n0 = len(lab.imu)
+    time.sleep(0.5)
+    got = lab.imu[n0:]
+    assert len(got) >= 30
+    last = got[-1]
+    assert last.quat == pytest.approx((1.0, 0.0, 0.0, 0.0), abs=1e-3)  # the gondola's level blimp at rest
+    assert last.gyro == pytest.approx((0.0, 0.0, 0.0), abs=2e-3)
+    assert lab.status.imu_ok and lab.status.imu_samples > 50
+
+
+def test_sigterm_stops_the_bridge_cleanly_with_zeros(lab):
+    t = time.monotonic()
+    lab.bridge.send_signal(signal.SIGTERM)
+    assert lab.bridge.wait(10) == 0
+    stats = json.loads(lab.bridge_out.wait_for("STATS", 5).split(" ", 1)[1])
+    assert stats["accepted"] > 100 and stats["latency"]["n"] > 100
+    assert lab.last_packet() == ZERO
+    assert time.monotonic() - t < 5

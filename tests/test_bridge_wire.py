@@ -1,0 +1,126 @@
+"""Zenoh payloads: fixed sizes, little-endian layouts, round trips, typed errors."""
+
+from __future__ import annotations
+
+import math
+import random
+import struct
+
+import pytest
+
+from firmware_bridge import wire
+from firmware_bridge.wire import (
+    BridgeState,
+    BridgeStatus,
+    Command,
+    EStopSource,
+    ImuPacket,
+    RejectReason,
+    WireSizeError,
+    WireValueError,
+    WireVersionError,
+    decode_command,
+    decode_estop,
+    decode_imu,
+    decode_status,
+    encode_command,
+    encode_estop,
+    encode_imu,
+    encode_status,
+)
+
+
+def test_sizes():
+    assert len(encode_command(1, 0, 0, 0, 0)) == 40
+    assert len(encode_imu(ImuPacket(1, 2, 3, (0, 0, 0), (1, 0, 0, 0), (0, 0, 0)))) == 64
+    assert len(encode_status(BridgeStatus())) == 128
+    assert len(encode_estop()) == 16
+
+
+def test_command_layout_is_little_endian_at_documented_offsets():
+    raw = encode_command(0x01020304, 0.5, -0.25, 1.0, 2e-3, armed=True, sender_time_ns=0x1122334455667788, epoch=0xA0B0C0D0)
+    assert raw[0] == 1 and raw[1] == 0x01 and raw[2:4] == b"\0\0"
+    assert raw[4:8] == bytes([0xD0, 0xC0, 0xB0, 0xA0])  # epoch
+    assert raw[8:12] == bytes([4, 3, 2, 1])  # seq
+    assert raw[12:16] == b"\0\0\0\0"
+    assert raw[16:24] == (0x1122334455667788).to_bytes(8, "little")
+    assert struct.unpack("<4f", raw[24:40]) == pytest.approx((0.5, -0.25, 1.0, 2e-3))
+
+
+def test_command_round_trip():
+    rng = random.Random(1)
+    for _ in range(500):
+        seq, t, ep = rng.getrandbits(32), rng.getrandbits(64), rng.getrandbits(32)
+        w = [rng.uniform(-1, 1) for _ in range(4)]
+        armed = rng.random() < 0.5
+        c = decode_command(encode_command(seq, *w, armed=armed, sender_time_ns=t, epoch=ep))
+        assert (c.seq, c.sender_time_ns, c.epoch, c.armed) == (seq, t, ep, armed)
+        assert c.wrench == pytest.approx(w, rel=1e-6)
+        assert isinstance(c, Command)
+
+
+def test_command_errors():
+    good = encode_command(1, 0, 0, 0, 0)
+    with pytest.raises(WireSizeError):
+        decode_command(good[:-1])
+    with pytest.raises(WireVersionError):
+        decode_command(bytes([2]) + good[1:])
+    with pytest.raises(WireValueError):
+        decode_command(good[:1] + bytes([0x80]) + good[2:])  # unknown flag
+    with pytest.raises(WireValueError):
+        encode_command(1, math.nan, 0, 0, 0)
+    with pytest.raises(WireValueError):
+        encode_command(-1, 0, 0, 0, 0)
+    with pytest.raises(WireValueError):
+        encode_command(1, 1e39, 0, 0, 0)
+    c = decode_command(encode_command(1, math.nan, 0, math.inf, 0, allow_non_finite=True))
+    assert not c.is_finite()
+
+
+def test_imu_round_trip():
+    p = ImuPacket(7, 10**12, 10**12 + 5000, (0.1, -0.2, 0.3), (0.9, 0.1, -0.3, 0.2), (1.0, 2.0, -3.0),
+                  calib=0xFC, sys_status=5, flags=wire.IMU_FLAG_REINITIALISED)
+    q = decode_imu(encode_imu(p))
+    assert (q.seq, q.t_read_ns, q.t_pub_ns, q.calib, q.sys_status, q.flags) == (7, 10**12, 10**12 + 5000, 0xFC, 5, 1)
+    assert q.gyro == pytest.approx(p.gyro) and q.quat == pytest.approx(p.quat) and q.accel == pytest.approx(p.accel)
+    assert q.reinitialised and q.quat_valid and q.calib_gyro == 3 and q.calib_sys == 3 and q.calib_accel == 3
+    raw = encode_imu(p)
+    assert struct.unpack_from("<3f", raw, 24) == pytest.approx(p.gyro)
+    assert struct.unpack_from("<4f", raw, 36) == pytest.approx(p.quat)
+    with pytest.raises(WireSizeError):
+        decode_imu(raw + b"\0")
+    with pytest.raises(WireValueError):
+        decode_imu(raw[:1] + bytes([0x40]) + raw[2:])
+
+
+def test_status_round_trip_and_saturation():
+    s = BridgeStatus(seq=9, t_pub_ns=123, state=BridgeState.TIMEOUT, flags=wire.STATUS_FLAG_MOTOR_OPEN | wire.STATUS_FLAG_IMU_OK,
+                     received=100, accepted=90, rejected=(1, 2, 3, 4, 0, 0, 0), trips=(2, 1, 0, 0), serial_errors=3,
+                     serial_reopens=1, imu_errors=4, imu_reinits=1, imu_samples=1000, packets_written=500, epoch_changes=1,
+                     estops=0, last_cmd_seq=77, last_cmd_age_us=250_000, last_cmd_latency_us=150,
+                     last_cmd_sender_time_ns=987654321, saturation_scale=0.75, uptime_ms=60000)
+    assert decode_status(encode_status(s)) == s
+    assert s.rejected_by(RejectReason.STALE) == 4 and s.trips_total == 3 and s.failsafe
+    assert s.motor_open and s.imu_ok and not s.groundstation_alive
+    assert s.last_cmd_age_s == pytest.approx(0.25)
+    big = BridgeStatus(received=2**40)
+    assert decode_status(encode_status(big)).received == 2**32 - 1
+    raw = bytearray(encode_status(s))
+    raw[1] = 99
+    with pytest.raises(WireValueError):
+        decode_status(bytes(raw))
+
+
+def test_estop_round_trip():
+    e = decode_estop(encode_estop(EStopSource.DASHBOARD, reason=3, seq=5, sender_time_ns=42))
+    assert (e.source, e.reason, e.seq, e.sender_time_ns) == (EStopSource.DASHBOARD, 3, 5, 42)
+    with pytest.raises(WireSizeError):
+        decode_estop(b"\x01")
+
+
+def test_docs_match_the_struct_layouts(repo_root):
+    """docs/wire-formats.md states the same sizes as the code."""
+    text = (repo_root / "docs" / "wire-formats.md").read_text()
+    for name, st in (("command", wire.COMMAND), ("IMU", wire.IMU), ("status", wire.STATUS), ("e-stop", wire.ESTOP)):
+        assert f"{st.size} bytes" in text, name
+        assert f"`{st.format}`" in text, name
