@@ -60,8 +60,8 @@ safety:
   landing_ramp_s: 1.0
   auto_arm: true
   arm_timeout_s: 15.0
-estimator: {position_noise_m: 0.0005, acceleration_noise: 0.5, outlier_gate_m: 0.15, max_consecutive_outliers: 3, attitude_gain: 5.0,
-  gyro_bias_gain: 0.2, imu_timeout_s: 0.1, rate_filter_hz: 8.0}
+estimator: {position_noise_m: 0.0005, acceleration_noise: 0.05, outlier_gate_m: 0.15, max_consecutive_outliers: 3,
+  gyro_bias_gain: 0.2, imu_timeout_s: 0.1, rate_filter_hz: 3.0}
 natnet:
   server_address: 127.0.0.1
   local_address: 127.0.0.1

@@ -174,13 +174,12 @@ class SafetySettings:
 @dataclass(frozen=True)
 class EstimatorSettings:
     position_noise_m: float = option(0.0005, "Mocap position noise (1 sigma) assumed by the Kalman filter.", gt=0, unit="m")
-    acceleration_noise: float = option(0.5, "White-acceleration process noise density of the position filter.", gt=0, unit="m/s^2/sqrt(Hz)")
+    acceleration_noise: float = option(0.05, "White-acceleration process noise density of the position filter.", gt=0, unit="m/s^2/sqrt(Hz)")
     outlier_gate_m: float = option(0.15, "A mocap position this far from the prediction is rejected as a bad sample.", gt=0, unit="m")
     max_consecutive_outliers: int = option(3, "After this many rejected samples in a row the filter re-initialises on mocap.", ge=1)
-    attitude_gain: float = option(5.0, "Complementary-filter gain pulling the gyro-propagated attitude to mocap.", gt=0, unit="1/s")
     gyro_bias_gain: float = option(0.2, "Gain of the gyro-bias estimate (0 disables bias estimation).", ge=0, unit="1/s")
     imu_timeout_s: float = option(0.1, "Without IMU data for this long, body rates come from differentiated mocap attitude.", gt=0, unit="s")
-    rate_filter_hz: float = option(8.0, "Cut-off of the low-pass on mocap-derived rates (fallback only).", gt=0, unit="Hz")
+    rate_filter_hz: float = option(3.0, "Cut-off of the low-pass on mocap-derived rates (fallback only).", gt=0, unit="Hz")
 
 
 # --------------------------------------------------------------------------------------------- natnet

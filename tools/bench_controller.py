@@ -1,0 +1,103 @@
+#!/usr/bin/env python3
+"""Benchmark: one FBL + HOCBF control tick (FBL, HOCBF rows, OSQP QP), and the lock-step simulator's speed.
+
+Ticks are replayed from simulated lab flights (the states and references the controller really meets), in order,
+so OSQP's warm start behaves as in flight. Reported separately: every tick, and the ticks where the QP had to run
+(the nominal FBL command violated a barrier or the fans' envelope). Wall clock (time.perf_counter_ns), not CPU time.
+
+    python tools/bench_controller.py [--repeat N] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+
+from groundstation.config import SystemConfig
+from groundstation.control import make_controller
+from groundstation.sim import LockstepSimulator, SimOptions
+from groundstation.trajectory import cbf_gamma_override
+
+PAPER_MEDIAN_MS = 9.0  # Python + Gurobi, CPU time of one call (gt-mab.md section 5)
+
+
+def recorded_flights(config):
+    """(states, references, rate, gamma) of a few lab flights: nominal and aggressive."""
+    runs = [("helix", 1.0, 20.0), ("sawtooth", 1.0, 20.0), ("line", 3.0, 100.0), ("sawtooth", 8.0, 100.0)]
+    out = []
+    for trajectory, speed, rate in runs:
+        sim = LockstepSimulator(config, SimOptions("fbl-cbf", trajectory, speed, rate, "lab"))
+        res = sim.run()
+        refs = [sim.trajectory(float(t)) for t in res.t]
+        out.append((f"{trajectory} x{speed:g} @ {rate:g} Hz", res.estimate, refs, rate, cbf_gamma_override(trajectory, config.trajectories)))
+    return out
+
+
+def time_ticks(config, flights, repeat):
+    all_ns, qp_ns, statuses = [], [], {}
+    for _, states, refs, rate, gamma in flights:
+        for _ in range(repeat):
+            controller = make_controller("fbl-cbf", config, rate, gamma=gamma)
+            for k, (x, ref) in enumerate(zip(states, refs)):
+                t0 = time.perf_counter_ns()
+                out = controller.step(k / rate, x, ref)
+                dt = time.perf_counter_ns() - t0
+                all_ns.append(dt)
+                statuses[out.cbf.status] = statuses.get(out.cbf.status, 0) + 1
+                if out.cbf.status != "inactive":
+                    qp_ns.append(dt)
+    return np.array(all_ns) / 1e3, np.array(qp_ns) / 1e3, statuses
+
+
+def percentiles(us):
+    return {"p50_us": float(np.percentile(us, 50)), "p99_us": float(np.percentile(us, 99)), "max_us": float(us.max()), "n": int(len(us))}
+
+
+def sim_speed(config):
+    out = {}
+    for realism in ("ideal", "lab"):
+        sim = LockstepSimulator(config, SimOptions("fbl-cbf", "line", 1.0, 100.0, realism))
+        t0 = time.perf_counter()
+        res = sim.run()
+        out[realism] = {"simulated_s": float(res.t[-1]), "wall_s": time.perf_counter() - t0, "physics_step_s": sim.dt}
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    config = SystemConfig()
+    flights = recorded_flights(config)
+    all_us, qp_us, statuses = time_ticks(config, flights, args.repeat)
+    result = {
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}",
+        "flights": [f[0] for f in flights],
+        "tick_all": percentiles(all_us),
+        "tick_qp_ran": percentiles(qp_us),
+        "statuses": statuses,
+        "paper_median_ms": PAPER_MEDIAN_MS,
+        "speedup_vs_paper_median": PAPER_MEDIAN_MS * 1e3 / float(np.percentile(all_us, 50)),
+        "sim_60s_100hz_1khz": sim_speed(config),
+    }
+    if args.json:
+        print(json.dumps(result, indent=1))
+        return
+    print(f"machine: {result['machine']}")
+    for key, label in (("tick_all", "every tick"), ("tick_qp_ran", "ticks where the QP ran")):
+        p = result[key]
+        print(f"FBL+HOCBF tick, {label:<24} p50 {p['p50_us']:7.1f} us  p99 {p['p99_us']:7.1f} us  max {p['max_us']:8.1f} us  (n={p['n']})")
+    print(f"statuses: {statuses}")
+    print(f"paper (Python + Gurobi): median {PAPER_MEDIAN_MS} ms -> {result['speedup_vs_paper_median']:.0f}x faster at the median")
+    for realism, s in result["sim_60s_100hz_1khz"].items():
+        print(f"lock-step sim, {realism:<5}: {s['simulated_s']:.0f} s at 100 Hz control, {1 / s['physics_step_s']:.0f} Hz physics in {s['wall_s']:.2f} s")
+
+
+if __name__ == "__main__":
+    main()
