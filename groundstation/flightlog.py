@@ -39,7 +39,10 @@ from collections.abc import Collection, Iterator, Mapping
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+if TYPE_CHECKING:
+    from groundstation.config import LogSettings
 
 FORMAT_NAME = "groundstation-flightlog"  # the MCAP header's profile
 FORMAT_VERSION = 1
@@ -186,7 +189,7 @@ class FlightLog:
         self.write(METADATA_CHANNEL, time.monotonic(), dict(metadata))
 
     @classmethod
-    def open(cls, settings: Any, metadata: Mapping[str, Any], path: str | Path | None = None, label: str = "flight") -> FlightLog:
+    def open(cls, settings: LogSettings, metadata: Mapping[str, Any], path: str | Path | None = None, label: str = "flight") -> FlightLog:
         """A log configured by `LogSettings`, at `path` or at a new path in `settings.directory`."""
         return cls(
             path if path is not None else new_log_path(settings.directory, label),
@@ -344,7 +347,8 @@ class FlightLog:
         return self._process.is_alive()
 
     def close(self, timeout_s: float = 30.0) -> ClosedLog:
-        """Hand everything to the writer, let it finalise the file, wait for it. Safe to call twice."""
+        """Hand everything to the writer, let it finalise the file and wait for it (typically 20-100 ms; from a
+        running event loop use `await loop.run_in_executor(None, log.close)`). Safe to call twice."""
         if self._closed_log is not None:
             return self._closed_log
         atexit.unregister(self.close)

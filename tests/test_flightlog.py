@@ -104,6 +104,12 @@ def test_round_trip_keeps_every_record_its_time_and_values(tmp_path):
     assert info.finalised and info.problem is None
     assert info.channels == {"metadata": 1, "tick": 300, "mocap": 30, "event": 1, END_CHANNEL: 1}
     assert info.end["ground_station"]["records_queued"] == 1 + 300 + 30 + 1
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:  # a finalised file has the summary other MCAP tools look for
+        summary = make_reader(f).get_summary()
+    by_topic = {c.topic: summary.statistics.channel_message_counts[i] for i, c in summary.channels.items()}
+    assert by_topic == info.channels
     assert 0 < info.duration_s < 60
 
 
