@@ -167,8 +167,33 @@ class PacketEncoder:
         return MotorPacket(tuple(throttles), direction, self.packet_id)  # type: ignore[arg-type]
 
     def encode(self, duties: Sequence[float]) -> bytes:
-        """Bytes for six duties in motor order."""
-        return self.packet(duties).to_bytes()
+        """Bytes for six duties in motor order (same as `packet(duties).to_bytes()`, without the dataclass)."""
+        if len(duties) != N_CHANNELS:
+            raise ValueError(f"expected {N_CHANNELS} duties, got {len(duties)}")
+        steps = self.steps
+        out = bytearray(LEN_NO_ID if self.packet_id is None else LEN_WITH_ID)
+        out[0] = SYNC
+        direction = 0
+        total = 0
+        for ch, motor in enumerate(self.channel_motors):
+            d = duties[motor - 1]
+            if not math.isfinite(d):
+                raise ValueError(f"duty of motor {motor} is not finite: {d!r}")
+            a = -d if d < 0.0 else d
+            t = int(math.floor((1.0 if a > 1.0 else a) * steps + 0.5))
+            if t > steps:
+                t = steps
+            out[1 + ch] = t
+            total += t
+            if d < 0.0 and t > 0:
+                direction |= 1 << ch
+        out[7] = direction
+        total += direction
+        if self.packet_id is not None:
+            out[8] = self.packet_id
+            total += self.packet_id
+        out[-1] = (total % 4) + 251
+        return bytes(out)
 
     def duties(self, packet: MotorPacket) -> tuple[float, ...]:
         """What a packet asks of each motor (motor order 1..6): signed throttle / steps, clamped to [-1, 1]."""

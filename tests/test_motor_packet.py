@@ -101,3 +101,13 @@ def test_encode_validates():
         encode((0,) * 5)
     with pytest.raises(ValueError):
         PacketEncoder().encode((0, 0, 0, 0, float("nan"), 0))
+
+
+def test_fast_encode_equals_the_packet_path():
+    rng = random.Random(9)
+    for pid in (None, 17):
+        enc = PacketEncoder(ActuatorSettings(packet_id=pid))
+        for _ in range(3000):
+            d = [rng.uniform(-1.2, 1.2) for _ in range(6)]
+            d[rng.randrange(6)] = rng.choice([0.0, -0.0, 1.0, -1.0, 0.002, -0.002])
+            assert enc.encode(d) == enc.packet(d).to_bytes()

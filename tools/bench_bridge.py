@@ -1,0 +1,206 @@
+#!/usr/bin/env python3
+"""Benchmark the bridge: command received -> motor packet written, and the bridge's CPU share at 100 Hz commands.
+
+Runs a real `firmware-bridge` process on the emulated gondola's pseudo-terminals (motor board and BNO055, IMU at
+100 Hz), and this process as the ground station over Zenoh on 127.0.0.1 (token, REAL_TIME/express publisher).
+Every command has its own wrench, so every motor packet can be matched to the command that caused it.
+
+Reported:
+- bridge-internal latency, command received (Zenoh callback entry) -> motor packet written (write() returned),
+  measured by the bridge itself on its monotonic clock for every applied command (printed by --stats-on-exit);
+- end-to-end latency, publisher put() here -> first arrival of that packet at the emulated board (CLOCK_MONOTONIC
+  is one clock for all processes of the machine);
+- the bridge process's CPU share (user + system time from /proc/<pid>/stat over the window / wall time, in % of one
+  core), idle (IMU at 100 Hz, re-send at 50 Hz, no commands) and with commands at --rate.
+
+    python tools/bench_bridge.py [--seconds 20] [--rate 100] [--no-imu] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from firmware_bridge.config import LinkSettings  # noqa: E402
+from firmware_bridge.mixer import Mixer  # noqa: E402
+from firmware_bridge.motor_packet import PacketEncoder  # noqa: E402
+from firmware_bridge.wire import encode_command  # noqa: E402
+from firmware_bridge.zenoh_session import blimp_keys, open_session, wait_matching  # noqa: E402
+
+
+def quantiles(values: list[float]) -> dict:
+    v = sorted(values)
+    if not v:
+        return {"n": 0}
+
+    def q(p: float) -> float:
+        return v[min(len(v) - 1, max(0, int(round(p * len(v))) - 1))]
+
+    return {"n": len(v), "p50": q(0.50), "p90": q(0.90), "p99": q(0.99), "p99.9": q(0.999), "max": v[-1]}
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    ticks = os.sysconf("SC_CLK_TCK")
+    return (int(fields[11]) + int(fields[12])) / ticks  # utime, stime
+
+
+def machine() -> str:
+    model = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{platform.machine()}, {os.cpu_count()} CPUs ({model}), Linux {platform.release()}, Python {platform.python_version()}"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0, help="measurement window with commands (default 20)")
+    ap.add_argument("--idle-seconds", type=float, default=5.0, help="window without commands for the idle CPU share")
+    ap.add_argument("--rate", type=float, default=100.0, help="command rate in Hz (default 100)")
+    ap.add_argument("--no-imu", action="store_true", help="run the bridge without the BNO055")
+    ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    args = ap.parse_args()
+
+    from groundstation.config import SystemConfig
+    from groundstation.emulator.gondola import Gondola
+
+    arrivals: list[tuple[int, bytes]] = []
+    lock = threading.Lock()
+
+    def on_packet(_t, p) -> None:
+        now = time.monotonic_ns()
+        with lock:
+            arrivals.append((now, p.to_bytes()))
+
+    mixer, encoder = Mixer(), PacketEncoder()
+    # A cycle of distinct wrenches: every command's packet differs from the previous and the next ones.
+    wrenches = [(0.002 * (i % 7), 0.0015 * (i % 5), -0.004 - 0.0005 * (i % 61), 1e-5 * (i % 3)) for i in range(420)]
+    packets = [encoder.encode(mixer.duties(w)) for w in wrenches]
+
+    gondola = Gondola(SystemConfig(), realism="ideal", imu_reset_time_s=0.05, on_packet=on_packet)
+    gondola.start()
+    cmd = [sys.executable, "-m", "firmware_bridge.main", "--motor-port", gondola.motor_path, "--imu-port", gondola.imu_path,
+           "--listen", "tcp/127.0.0.1:0", "--print-locators", "--stats-on-exit", "--set", "bridge.imu_reset_gpio=null",
+           "--log-level", "WARNING"]
+    if args.no_imu:
+        cmd.append("--no-imu")
+    bridge = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
+    session = None
+    try:
+        locators = None
+        for line in bridge.stdout:
+            if line.startswith("LOCATORS"):
+                locators = json.loads(line.split(" ", 1)[1])
+            if line.startswith("READY"):
+                break
+        if locators is None:
+            raise SystemExit("the bridge did not start")
+        keys = blimp_keys(LinkSettings(), "01")
+        session = open_session(connect=locators)
+        token = session.liveliness().declare_token(keys.alive_groundstation)  # noqa: F841 (kept alive)
+        import zenoh
+
+        pub = session.declare_publisher(keys.cmd, priority=zenoh.Priority.REAL_TIME, express=True,
+                                        congestion_control=zenoh.CongestionControl.DROP)
+        if not wait_matching(pub, 10.0):
+            raise SystemExit("no route to the bridge's command subscriber")
+        time.sleep(1.0)  # IMU initialised, token seen
+
+        # ---------------------------------------------------------------- idle window
+        c0, t0 = cpu_seconds(bridge.pid), time.monotonic()
+        time.sleep(args.idle_seconds)
+        idle_share = (cpu_seconds(bridge.pid) - c0) / (time.monotonic() - t0)
+
+        # ---------------------------------------------------------------- commands
+        sends: list[tuple[int, int]] = []  # (put time ns, index into packets)
+        period = 1.0 / args.rate
+        seq = 0
+        with lock:
+            arrivals.clear()
+        c0, t0 = cpu_seconds(bridge.pid), time.monotonic()
+        nxt = t0
+        while time.monotonic() - t0 < args.seconds:
+            seq += 1
+            i = seq % len(wrenches)
+            t_put = time.monotonic_ns()
+            pub.put(encode_command(seq, *wrenches[i], sender_time_ns=t_put))
+            sends.append((t_put, i))
+            nxt += period
+            delay = nxt - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        wall = time.monotonic() - t0
+        busy_share = (cpu_seconds(bridge.pid) - c0) / wall
+        time.sleep(0.2)
+
+        with lock:
+            arr = list(arrivals)
+        # end to end: first arrival of command k's packet after its put and before the next command's put
+        e2e, unmatched, j = [], 0, 0
+        for k, (t_put, i) in enumerate(sends):
+            t_next = sends[k + 1][0] if k + 1 < len(sends) else t_put + int(1e9)
+            while j < len(arr) and arr[j][0] < t_put:
+                j += 1
+            hit = next((t for t, p in arr[j:j + 8] if p == packets[i] and t < t_next + int(50e6)), None)
+            if hit is None:
+                unmatched += 1
+            else:
+                e2e.append((hit - t_put) / 1000.0)
+    finally:
+        if session is not None:
+            session.close()
+        bridge.terminate()
+        out, _ = bridge.communicate(timeout=15)
+        gondola.close()
+    stats = next((json.loads(line.split(" ", 1)[1]) for line in out.splitlines() if line.startswith("STATS")), {})
+    internal = stats.get("latency", {})
+    e2e_q = quantiles(e2e)
+
+    result = {
+        "machine": machine(),
+        "rate_hz": args.rate,
+        "seconds": round(wall, 2),
+        "commands_sent": len(sends),
+        "bridge_accepted": stats.get("accepted"),
+        "internal_rx_to_write_us": internal,
+        "end_to_end_put_to_board_us": e2e_q,
+        "unmatched_commands": unmatched,
+        "cpu_share_idle_pct": round(100 * idle_share, 2),
+        "cpu_share_at_rate_pct": round(100 * busy_share, 2),
+        "imu": not args.no_imu,
+        "bridge_max_rss_kb": stats.get("max_rss_kb"),
+    }
+    print(f"machine: {result['machine']}")
+    print(f"commands: {len(sends)} at {args.rate:g} Hz over {wall:.1f} s; bridge applied {stats.get('accepted')}; "
+          f"IMU {'on (100 Hz)' if not args.no_imu else 'off'}")
+    print("latency (us)                         n      p50      p90      p99      max")
+    if internal.get("n"):
+        print(f"  received -> packet written  {internal['n']:8d} {internal['p50_us']:8.1f} {internal['p90_us']:8.1f} "
+              f"{internal['p99_us']:8.1f} {internal['max_us']:8.1f}   (target p99 <= 1000)")
+    if e2e_q.get("n"):
+        print(f"  put -> packet at the board  {e2e_q['n']:8d} {e2e_q['p50']:8.1f} {e2e_q['p90']:8.1f} "
+              f"{e2e_q['p99']:8.1f} {e2e_q['max']:8.1f}   ({unmatched} unmatched)")
+    print(f"bridge CPU share: idle {result['cpu_share_idle_pct']:.1f} %, at {args.rate:g} Hz commands "
+          f"{result['cpu_share_at_rate_pct']:.1f} % of one core; max RSS {stats.get('max_rss_kb')} kB")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
