@@ -38,6 +38,7 @@ import logging
 import math
 import random
 import socket
+import struct
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -73,7 +74,9 @@ TICK_OFFSET_S = 7 * 86400.0  # HPC clock = monotonic + a week, so nobody can get
 APP_VERSIONS = {(3, 0): (2, 1, 0, 0), (3, 1): (2, 2, 0, 0), (4, 0): (3, 0, 0, 0), (4, 1): (3, 1, 0, 0),
                 (4, 2): (3, 4, 0, 2)}  # Motive releases that stream each bitstream (reference section 8)
 DEFAULT_MARKERS = ((0.20, 0.0, 0.05), (-0.15, 0.10, 0.0), (-0.15, -0.10, 0.0), (0.0, 0.0, 0.30))  # FRD, metres
-IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)
+_F1, _F3, _F4 = struct.Struct("<f"), struct.Struct("<3f"), struct.Struct("<4f")
+_MARKER_SIZE = _F1.unpack(_F1.pack(0.014))[0]
+_MARKER_RESIDUAL = _F1.unpack(_F1.pack(2e-4))[0]
 
 
 # ------------------------------------------------------------------------------------------ pose sources
@@ -577,14 +580,17 @@ class MotiveEmulator:
             n = math.sqrt(sum(c * c for c in q))
             q = tuple(c / n for c in q)
         mf = self.motive_frame
-        wire = RigidBodyData(body.id, mf.position_to_motive(position), mf.quaternion_to_motive(q),
-                             0.0 if self.ideal else abs(self.rng.gauss(3e-4, 5e-5)), 1)
+        # Rounded to float32 here so that `history` holds exactly what the wire carries.
+        wire = RigidBodyData(body.id, _F3.unpack(_F3.pack(*mf.position_to_motive(position))),
+                             _F4.unpack(_F4.pack(*mf.quaternion_to_motive(q))),
+                             _F1.unpack(_F1.pack(0.0 if self.ideal else abs(self.rng.gauss(3e-4, 5e-5))))[0], 1)
         self._last_wire[body.id] = wire
         markers = []
         for i, offset in enumerate(body.markers):
             world = _rotate(q, offset)
             p_ned = (position[0] + world[0], position[1] + world[1], position[2] + world[2])
-            markers.append(LabeledMarker((body.id << 16) | (i + 1), mf.position_to_motive(p_ned), 0.014, 0x0A, 2e-4))
+            markers.append(LabeledMarker((body.id << 16) | (i + 1), _F3.unpack(_F3.pack(*mf.position_to_motive(p_ned))),
+                                         _MARKER_SIZE, 0x0A, _MARKER_RESIDUAL))
         return wire, markers
 
     def _send_garbage(self) -> None:

@@ -59,6 +59,8 @@ log = logging.getLogger(__name__)
 _FROM_SETTINGS = object()
 MAX_DRAIN = 512  # datagrams per readiness callback: bounded so the loop's other work (the control tick) runs
 RESTART_GAP = 1000  # a frame number this far back is a server restart, not reordering
+RESTART_STREAK = 10  # ... and so are this many older frames in a row
+RELEARN_S = 0.2  # least time between two re-reads of the server info forced by malformed frames
 MALFORMED_STREAK = 5
 ECHO_BURST_S = 0.02  # echo period until the clock sync has converged
 IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)  # Linux; absent from Python's socket module
@@ -94,6 +96,9 @@ class NatNetClient:
         self._psi: float | None = None
         self._last_frame_number: int | None = None
         self._malformed_streak = 0
+        self._backward_streak = 0
+        self._relearn_at = -math.inf
+        self._want_server_info = False
         self._cmd: socket.socket | None = None
         self._data: socket.socket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -287,7 +292,7 @@ class NatNetClient:
         while True:
             now = time.monotonic()
             silent = now - self._last_heard > 3 * st.connect_retry_s
-            if (self.server_info is None or silent) and now >= self._next_connect:
+            if (self.server_info is None or self._want_server_info or silent) and now >= self._next_connect:
                 self._send(self._connect_message())
                 self._next_connect = now + st.connect_retry_s
             if now >= self._next_modeldef:
@@ -356,6 +361,7 @@ class NatNetClient:
     def _on_server_info(self, info: ServerInfo) -> None:
         old = self.server_info
         self.server_info = info
+        self._want_server_info = False
         if self.forced_version is None:
             try:
                 self.version = layout_for(info.version).version
@@ -408,10 +414,11 @@ class NatNetClient:
                 stats.malformed += 1
                 stats.last_error = str(exc)
                 self._malformed_streak += 1
-                if self._malformed_streak >= MALFORMED_STREAK:
-                    self._next_connect = 0.0  # maybe the bitstream changed: ask for the server info again
-                    self.server_info = None if self.forced_version is None else self.server_info
-                    self._malformed_streak = 0
+                # The frame params are the last 6 bytes in every version (PacketClient's trick): a frame in a
+                # new bitstream says so even when it no longer decodes in the old one.
+                changed = len(data) >= 10 and data[-6] & 0x08
+                if changed or self._malformed_streak >= MALFORMED_STREAK:
+                    self._relearn_version()
                 continue
             t_arrival = t
             rest = batch[i + 1:]
@@ -422,28 +429,39 @@ class NatNetClient:
         self._last_heard = t_arrival
         n = frame.frame_number
         last = self._last_frame_number
-        if last is not None and n <= last and last - n <= RESTART_GAP:
-            if n == last:
-                stats.duplicates += 1
-            else:
-                stats.out_of_order += 1
-            self._classify_skipped(rest, last, n)
-            return
-        if last is not None and n < last:
-            stats.restarts += 1
+        if last is not None and n <= last:
+            if n < last:
+                self._backward_streak += 1
+            if n == last or (last - n <= RESTART_GAP and self._backward_streak < RESTART_STREAK):
+                if n == last:
+                    stats.duplicates += 1
+                else:
+                    stats.out_of_order += 1
+                self._classify_skipped(rest, last, n)
+                return
+            stats.restarts += 1  # far back, or back for a while: the server restarted its frame counter
             last = None
+        self._backward_streak = 0
         seen_between = self._classify_skipped(rest, last, n)
         if last is not None:
             stats.missing += max(0, n - last - 1 - seen_between)
         self._last_frame_number = n
         stats.accepted += 1
         if frame.params & 0x08:  # bitstream version changed: re-read the server info
-            self._next_connect = 0.0
-            if self.forced_version is None:
-                self.server_info = None
+            self._relearn_version()
         if frame.params & 0x02:  # the tracked-model list changed
             self._next_modeldef = time.monotonic()
         self._use(frame, t_arrival)
+
+    def _relearn_version(self) -> None:
+        """Ask for the server info now (its NatNet version may have changed), at most every RELEARN_S."""
+        self._malformed_streak = 0
+        now = time.monotonic()
+        if self.forced_version is None and now - self._relearn_at >= RELEARN_S:
+            self._relearn_at = now
+            self._want_server_info = True  # housekeeping retries until a server info arrives
+            self._send(self._connect_message())
+            self._next_connect = now + self.settings.connect_retry_s
 
     def _classify_skipped(self, rest: list[tuple[int, bytes, float]], last: int | None, newest: int) -> int:
         """Count the frames skipped unread in a batch; returns how many lay between `last` and `newest`."""

@@ -1,0 +1,87 @@
+"""`groundstation natnet decode`, `groundstation natnet listen` and `groundstation emulate mocap`, run as a person would."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+FIXTURES = Path(__file__).resolve().parent / "data" / "natnet"
+
+
+def run(*args: str, timeout: float = 30) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "groundstation", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_decode_json_prints_one_object_per_file():
+    files = sorted(str(p) for p in FIXTURES.glob("*.bin"))
+    out = run("natnet", "decode", "--json", *files)
+    assert out.returncode == 0, out.stderr
+    objects = [json.loads(line) for line in out.stdout.splitlines()]
+    assert [o["file"] for o in objects] == files
+    by_name = {Path(o["file"]).name: o for o in objects}
+    assert by_name["connect_packet_v3.bin"]["message_id"] == 0
+    assert by_name["serverinfo_packet_v3.bin"]["hpc_frequency"] == 3312787
+    frame = by_name["mocapframe_packet_v3.bin"]
+    assert frame["message_id"] == 7 and frame["frame_number"] == 162734
+    assert frame["timestamp"] == pytest.approx(162734 / 120)
+    assert "3.0" in frame["natnet_versions"] and "4.1" not in frame["natnet_versions"]
+    (rb,) = frame["rigid_bodies"]
+    assert rb["id"] == 2 and rb["tracking_valid"] is True
+    assert rb["position"] == pytest.approx([0.17445, 1.44713, -0.73430], abs=1e-5)
+    assert rb["quaternion"] == pytest.approx([-0.05459, 0.50995, 0.04370, -0.85736], abs=1e-5)  # x, y, z, w
+    assert rb["mean_error"] == pytest.approx(5.152e-4, rel=1e-3)
+
+
+def test_decode_text_and_errors(tmp_path):
+    bad = tmp_path / "bad.bin"
+    data = (FIXTURES / "mocapframe_packet_v3.bin").read_bytes()
+    bad.write_bytes(data[:100])
+    out = run("natnet", "decode", str(FIXTURES / "mocapframe_packet_v3.bin"), str(bad))
+    assert out.returncode == 1
+    assert "rigid body 2: position (0.17445, 1.44713, -0.73430)" in out.stdout and "tracked" in out.stdout
+    assert "bad.bin" in out.stderr and "at byte 2" in out.stderr  # the header declares more than the file holds
+    forced = run("natnet", "decode", "--json", "--natnet", "4.1", str(FIXTURES / "mocapframe_packet_v3.bin"))
+    assert forced.returncode == 1 and "NatNet 4.1" in json.loads(forced.stdout)["error"]
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("transport", ["multicast", "unicast"])
+def test_emulate_mocap_and_listen(transport):
+    port, data_port = free_port(), free_port()
+    flags = ["--unicast"] if transport == "unicast" else []
+    server = subprocess.Popen([sys.executable, "-m", "groundstation", "emulate", "mocap", "--natnet", "4.2", "--rate", "240",
+                               "--command-port", str(port), "--data-port", str(data_port), "--path", "hover",
+                               "--duration", "6", *flags], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        banner = server.stdout.readline()
+        assert "NatNet 4.2" in banner and f"127.0.0.1:{port}" in banner and "240 Hz" in banner, banner
+        out = run("natnet", "listen", "--json", "--duration", "2.2", "--command-port", str(port), "--data-port",
+                  str(data_port), *flags)
+    finally:
+        server.terminate()
+        rest, err = server.communicate(timeout=10)
+    assert out.returncode == 0, out.stderr
+    last = json.loads(out.stdout.splitlines()[-1])
+    assert last["version"] == "4.2" and last["server"]["multicast"] == (transport == "multicast")
+    assert last["rate_hz"] == pytest.approx(240, rel=0.1)
+    assert last["clock"]["converged"] and last["tracking_valid"] and last["counts"]["malformed"] == 0
+    assert 3 < last["latency_ms"]["total"] < 30
+    (rb,) = last["rigid_bodies"]
+    assert rb["name"] == "blimp" and rb["position_ned"] == pytest.approx([0.0, 0.0, -1.0], abs=5e-3)
+    assert server.returncode == 0 and "sent" in rest, err
+
+
+def test_emulate_mocap_refuses_a_rate_above_360():
+    out = run("emulate", "mocap", "--rate", "500", "--command-port", "0", "--duration", "0.1")
+    assert out.returncode == 2 and "360" in out.stdout

@@ -1,0 +1,297 @@
+"""The asyncio client against the Motive emulator over real UDP on 127.0.0.1: poses and clock-synced exposure
+times equal the emulator's truth, rigid bodies by name or id, faults, backlog, requests, version changes,
+restarts and clean shutdown. Every test picks its own ports (command port 0, a free data port)."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import math
+import os
+import socket
+import threading
+import time
+
+import pytest
+
+from groundstation.config import FaultSettings, NatNetSettings, SystemConfig
+from groundstation.emulator.motive import TICK_OFFSET_S, CirclePath, EmulatedBody, HoverPath, MotiveEmulator
+from groundstation.natnet import NatNetError
+from groundstation.natnet.client import NatNetClient
+from groundstation.natnet.frames import euler_zyx
+
+pytestmark = pytest.mark.e2e
+CONFIG = SystemConfig()
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def emulator(source=None, **overrides) -> MotiveEmulator:
+    overrides.setdefault("command_port", 0)
+    overrides.setdefault("data_port", free_port())
+    return MotiveEmulator.from_config(CONFIG, source or CirclePath(period_s=8.0), **overrides)
+
+
+def client_for(em: MotiveEmulator, rigid_body=dataclasses.MISSING, **changes) -> NatNetClient:
+    settings = dataclasses.replace(CONFIG.natnet, command_port=em.command_port, data_port=em.data_port,
+                                   transport="multicast" if em.multicast else "unicast", **changes)
+    if rigid_body is dataclasses.MISSING:
+        return NatNetClient(settings)
+    return NatNetClient(settings, rigid_body)
+
+
+def angle_between(q1, q2) -> float:
+    dot = abs(sum(a * b for a, b in zip(q1, q2)))
+    return 2 * math.acos(min(1.0, dot))
+
+
+async def collect(client: NatNetClient, seconds: float) -> list:
+    samples = []
+    client.on_sample = samples.append
+    await asyncio.sleep(seconds)
+    client.on_sample = None
+    return samples
+
+
+@pytest.mark.parametrize("transport, version", [("multicast", "3.0"), ("multicast", "4.2"), ("unicast", "4.1"),
+                                                ("unicast", "4.0")])
+def test_stream_decodes_to_the_emulators_truth_on_the_local_clock(transport, version):
+    async def main():
+        em = emulator(transport=transport, natnet_version=version)
+        await em.start()
+        client = client_for(em)
+        try:
+            await client.start()
+            await client.wait_for_sample(5.0, synced=True)
+            samples = await collect(client, 0.6)
+        finally:
+            await client.stop()
+            await em.stop()
+        return em, client, samples
+
+    em, client, samples = asyncio.run(main())
+    assert str(client.version) == version and client.clock.converged
+    assert len(samples) >= 0.6 * 120 * 0.7
+    sent = {f.frame_number: f for f in em.history}
+    noise = CONFIG.realism.position_noise_m
+    for s in samples:
+        truth = sent[s.frame_number]
+        pose = truth.truth[1]
+        assert s.rigid_body_id == 1 and s.tracking_valid and s.clock_synced
+        assert max(abs(a - b) for a, b in zip(s.position, pose.position)) < 6 * noise + 1e-5
+        assert math.degrees(angle_between(s.quaternion, pose.quaternion)) < 0.5
+        assert abs(s.t_exposure - truth.t_exposure) < 0.5e-3  # the clock sync puts the exposure where it was
+        assert abs(s.t_transmit - truth.t_transmit) < 0.5e-3
+        assert s.t_exposure < s.t_transmit <= s.t_arrival + 0.5e-3
+        assert s.timestamp == pytest.approx(s.frame_number / 120)
+    s = samples[-1]
+    assert s.euler[:2] == pytest.approx(euler_zyx(s.quaternion)[:2])
+    assert math.remainder(s.euler[2] - euler_zyx(s.quaternion)[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
+    st = client.stats
+    assert st.malformed == 0 and st.missing == 0 and st.out_of_order == 0
+    assert 3e-3 < st.system_latency_s < 20e-3 and st.network_latency_s < 5e-3
+    # local - server offset: the emulator's HPC clock runs a week ahead of CLOCK_MONOTONIC
+    assert client.clock.offset_at(time.monotonic()) == pytest.approx(-TICK_OFFSET_S, abs=0.5e-3)
+
+
+def test_rigid_bodies_by_name_or_id_and_yaw_unwrapping():
+    bodies = [EmulatedBody(1, "blimp", CirclePath(center=(0.0, 0.0, -1.0), radius_m=0.5, period_s=1.0)),
+              EmulatedBody(7, "wand", HoverPath((1.0, 2.0, -0.5), yaw_deg=-45.0))]
+
+    async def main():
+        em = emulator(bodies)
+        await em.start()
+        by_name, by_id = client_for(em, "wand"), client_for(em, 1)
+        try:
+            await by_name.start()
+            await by_id.start()
+            wand = await by_name.wait_for_sample(5.0)
+            blimp_samples = await collect(by_id, 1.6)
+        finally:
+            await by_name.stop()
+            await by_id.stop()
+            await em.stop()
+        return wand, blimp_samples, by_name
+
+    wand, blimp, by_name = asyncio.run(main())
+    assert by_name.rigid_body_id == 7 and by_name.rigid_body_name == "wand"
+    assert wand.rigid_body_id == 7 and wand.position == pytest.approx((1.0, 2.0, -0.5), abs=3e-3)
+    assert math.degrees(wand.euler[2]) == pytest.approx(-45.0, abs=0.5)
+    assert {s.rigid_body_id for s in blimp} == {1}
+    yaws = [s.euler[2] for s in blimp]
+    assert max(abs(b - a) for a, b in zip(yaws, yaws[1:])) < 0.2  # continuous across +-pi
+    assert yaws[-1] - yaws[0] > 1.4 * 2 * math.pi  # more than a full turn, unwrapped
+
+
+def test_scripted_faults_are_seen_and_counted():
+    faults = [FaultSettings("tracking_lost", 0.3, 0.3), FaultSettings("drop_frames", 0.8, 0.25),
+              FaultSettings("freeze", 1.3, 0.25), FaultSettings("garbage", 1.8, 0.3)]
+
+    async def main():
+        em = emulator(HoverPath(), faults=faults)
+        await em.start()
+        client = client_for(em)
+        lost_seen = []
+        try:
+            await client.start()
+            samples = await collect(client, 0.0)
+            client.on_sample = lambda s: (samples.append(s), lost_seen.append(client.tracking_valid))
+            while time.monotonic() - em.t0 < 2.3:
+                await asyncio.sleep(0.05)
+        finally:
+            await client.stop()
+            await em.stop()
+        return em, client, samples, lost_seen
+
+    em, client, samples, tracking = asyncio.run(main())
+    t0 = em.t0
+    lost = [s for s in samples if 0.3 <= s.t_exposure - t0 < 0.6]
+    assert lost and not any(s.tracking_valid for s in lost)
+    assert all(s.tracking_valid for s in samples if s.t_exposure - t0 > 0.65)
+    assert False in tracking and tracking[-1] is True
+    frozen_pose = lost[0].position
+    assert all(s.position == frozen_pose for s in lost)  # Motive repeats the last solved pose
+    st, es = client.stats, em.stats
+    assert es.dropped > 20 and es.frozen > 20 and es.garbage > 20
+    assert st.duplicates == es.frozen
+    assert st.missing == es.dropped + es.frozen  # frozen periods also skip frame numbers
+    assert st.malformed > 0.8 * es.garbage
+    assert not [s for s in samples if 1.3 <= s.t_exposure - t0 < 1.55]  # nothing new while frozen
+    assert [s for s in samples if s.t_exposure - t0 > 1.8]  # the stream goes on through the garbage
+
+
+def test_a_stalled_loop_decodes_only_the_newest_frame():
+    """The emulator runs in its own thread; the client's loop is blocked for 150 ms (a stuck tick)."""
+    em = emulator(rate_hz=360.0)
+    ready = threading.Event()
+    stop = threading.Event()
+
+    def serve():
+        async def run():
+            await em.start()
+            ready.set()
+            while not stop.is_set():
+                await asyncio.sleep(0.01)
+            await em.stop()
+        asyncio.run(run())
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    assert ready.wait(5)
+
+    async def main():
+        client = client_for(em)
+        try:
+            await client.start()
+            await client.wait_for_sample(5.0)
+            before = client.stats.superseded
+            time.sleep(0.15)  # blocks the loop: ~54 frames pile up in the socket buffer
+            await asyncio.sleep(0)
+            await asyncio.sleep(0.001)
+            newest_sent = em.history[-1].frame_number
+            latest = client.latest()
+            return client, before, newest_sent, latest
+        finally:
+            await client.stop()
+
+    try:
+        client, before, newest_sent, latest = asyncio.run(main())
+    finally:
+        stop.set()
+        thread.join(5)
+    st = client.stats
+    assert st.superseded - before >= 20 and st.max_batch >= 20
+    assert latest.frame_number >= newest_sent - 2
+    assert st.missing == 0 and st.malformed == 0
+
+
+def test_requests_version_switch_and_unicast_bookkeeping():
+    async def main():
+        em = emulator(transport="unicast", natnet_version="4.2")
+        await em.start()
+        client = client_for(em)
+        try:
+            await client.start()
+            await client.wait_for_sample(5.0)
+            assert len(em.clients) == 1
+            rate = (await client.request("FrameRate")).as_float
+            bitstream = (await client.request("Bitstream")).text
+            with pytest.raises(NatNetError, match="recognise"):
+                await client.request("NoSuchCommand")
+            switched = (await client.request("Bitstream,4.0")).as_int
+            deadline = time.monotonic() + 3
+            while client.version != (4, 0) and time.monotonic() < deadline:
+                await asyncio.sleep(0.02)
+            after = await client.wait_for_sample(2.0)
+        finally:
+            await client.stop()
+            await asyncio.sleep(0.05)
+            clients_after_stop = len(em.clients)
+            await em.stop()
+        return rate, bitstream, switched, client, after, clients_after_stop
+
+    rate, bitstream, switched, client, after, clients_after_stop = asyncio.run(main())
+    assert rate == 120.0 and bitstream == "Bitstream,4.2.0" and switched == 0
+    assert client.version == (4, 0) and after.tracking_valid
+    assert client.stats.malformed <= 2  # the change is noticed from the first frame's params
+    assert clients_after_stop == 0  # NAT_DISCONNECT on stop
+
+
+def test_a_restarted_server_is_followed():
+    async def main():
+        em = emulator()
+        await em.start()
+        client = client_for(em)
+        try:
+            await client.start()
+            await client.wait_for_sample(5.0)
+            await asyncio.sleep(0.5)
+            port, data_port = em.command_port, em.data_port
+            await em.stop()
+            em2 = emulator(command_port=port, data_port=data_port)
+            await em2.start()
+            try:
+                sample = await client.wait_for_sample(3.0, predicate=lambda s: s.frame_number < 50)
+            finally:
+                await em2.stop()
+        finally:
+            await client.stop()
+        return client, sample
+
+    client, sample = asyncio.run(main())
+    assert client.stats.restarts == 1 and sample.frame_number < 50
+
+
+def _open_fds() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
+def test_start_failure_and_double_stop_close_every_socket():
+    blocker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # no SO_REUSEADDR: the data port is taken
+    blocker.bind(("", 0))
+    port = blocker.getsockname()[1]
+
+    async def main():
+        settings = dataclasses.replace(NatNetSettings(), command_port=free_port(), data_port=port)
+        before = _open_fds()
+        client = NatNetClient(settings)
+        with pytest.raises(OSError):
+            await client.start()
+        assert _open_fds() == before
+        await client.stop()
+        ok = NatNetClient(dataclasses.replace(settings, data_port=free_port()))
+        await ok.start()
+        await ok.start()  # idempotent
+        assert _open_fds() > before
+        await ok.stop()
+        await ok.stop()
+        assert _open_fds() == before and ok.latest() is None and not ok.tracking_valid
+
+    try:
+        asyncio.run(main())
+    finally:
+        blocker.close()
