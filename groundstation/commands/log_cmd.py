@@ -58,7 +58,12 @@ def run_info(args: argparse.Namespace) -> int:
         print(f"state:      finalised ({(info.end or {}).get('reason', 'no log_end record')})")
     else:
         print(f"state:      NOT finalised: {info.problem}; records up to the last flush are readable")
-    print(f"flight:     {flight['controller']} / {flight['trajectory']} at {flight['rate_hz']} Hz, started {flight['start_time_utc']} on {flight['host']}")
+    if info.metadata is None:
+        print("flight:     no metadata record")
+    elif flight["controller"] is not None:
+        print(f"flight:     {flight['controller']} / {flight['trajectory']} at {flight['rate_hz']} Hz, started {flight['start_time_utc']} on {flight['host']}")
+    else:
+        print(f"metadata:   keys {', '.join(sorted(info.metadata))}")
     print(f"duration:   {info.duration_s:.3f} s")
     width = max((len(c) for c in info.channels), default=0)
     for channel, count in info.channels.items():
