@@ -303,6 +303,7 @@ class LogSettings:
 @dataclass(frozen=True)
 class DashboardSettings:
     refresh_hz: float = option(4.0, "Dashboard redraw rate (its own process).", gt=0, le=30, unit="Hz")
+    stale_after_s: float = option(1.0, "The dashboard marks telemetry stale when none arrived for this long.", gt=0, le=60, unit="s")
 
 
 # --------------------------------------------------------------------------------------------- the whole file
