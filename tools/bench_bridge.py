@@ -73,6 +73,7 @@ def main() -> int:
     ap.add_argument("--idle-seconds", type=float, default=5.0, help="window without commands for the idle CPU share")
     ap.add_argument("--rate", type=float, default=100.0, help="command rate in Hz (default 100)")
     ap.add_argument("--no-imu", action="store_true", help="run the bridge without the BNO055")
+    ap.add_argument("--realtime", type=int, metavar="PRIO", help="start the bridge with --realtime PRIO (SCHED_FIFO)")
     ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = ap.parse_args()
 
@@ -99,6 +100,8 @@ def main() -> int:
            "--log-level", "WARNING"]
     if args.no_imu:
         cmd.append("--no-imu")
+    if args.realtime is not None:
+        cmd += ["--realtime", str(args.realtime)]
     bridge = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
     session = None
     try:
@@ -176,6 +179,7 @@ def main() -> int:
         "rate_hz": args.rate,
         "seconds": round(wall, 2),
         "commands_sent": len(sends),
+        "bridge_received": stats.get("received"),
         "bridge_accepted": stats.get("accepted"),
         "internal_rx_to_write_us": internal,
         "end_to_end_put_to_board_us": e2e_q,
@@ -183,11 +187,16 @@ def main() -> int:
         "cpu_share_idle_pct": round(100 * idle_share, 2),
         "cpu_share_at_rate_pct": round(100 * busy_share, 2),
         "imu": not args.no_imu,
+        "realtime": args.realtime,
+        "bridge_rejected": stats.get("rejected"),
+        "load_average": os.getloadavg(),
         "bridge_max_rss_kb": stats.get("max_rss_kb"),
     }
     print(f"machine: {result['machine']}")
-    print(f"commands: {len(sends)} at {args.rate:g} Hz over {wall:.1f} s; bridge applied {stats.get('accepted')}; "
-          f"IMU {'on (100 Hz)' if not args.no_imu else 'off'}")
+    print(f"commands: {len(sends)} at {args.rate:g} Hz over {wall:.1f} s; bridge received {stats.get('received')}, "
+          f"applied {stats.get('accepted')}; IMU {'on (100 Hz)' if not args.no_imu else 'off'}; "
+          f"SCHED_FIFO {args.realtime if args.realtime is not None else 'off'}; "
+          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     print("latency (us)                         n      p50      p90      p99      max")
     if internal.get("n"):
         print(f"  received -> packet written  {internal['n']:8d} {internal['p50_us']:8.1f} {internal['p90_us']:8.1f} "
