@@ -387,6 +387,9 @@ class MotiveEmulator:
             except NatNetError as exc:
                 self.stats.bad_requests += 1
                 log.debug("ignored a bad request from %s: %s", addr, exc)
+            except Exception:  # a bug answering one request must not stop the command channel
+                self.stats.bad_requests += 1
+                log.exception("request from %s failed", addr)
 
     def _handle(self, datagram: bytes, addr, t_received: float) -> None:
         message_id, size = peek_header(datagram)

@@ -288,25 +288,35 @@ class NatNetClient:
         return Connect("groundstation", (0, 1, 0, 0), (4, 2, 0, 0), ConnectionOptions(False, bitstream))
 
     async def _housekeeping(self) -> None:
-        st = self.settings
         while True:
-            now = time.monotonic()
-            silent = now - self._last_heard > 3 * st.connect_retry_s
-            if (self.server_info is None or self._want_server_info or silent) and now >= self._next_connect:
-                self._send(self._connect_message())
-                self._next_connect = now + st.connect_retry_s
-            if now >= self._next_modeldef:
-                self._send(RequestModelDef())
-                self._next_modeldef = now + st.connect_retry_s
-            if now >= self._next_echo:
-                self._send(EchoRequest(self.clock.request_stamp(time.monotonic_ns())))
-                self._next_echo = now + (st.echo_interval_s if self.clock.converged else ECHO_BURST_S)
-            if not self.multicast and self.server_info is not None and now >= self._next_keepalive:
-                self._send(KeepAlive())
-                self._next_keepalive = now + st.keepalive_s
-            wake = min(self._next_connect if self.server_info is None else math.inf, self._next_modeldef,
-                       self._next_echo, self._next_keepalive if not self.multicast else math.inf)
-            await asyncio.sleep(min(max(wake - time.monotonic(), 0.001), 0.05))
+            try:
+                delay = self._housekeeping_step()
+            except Exception:  # never let a bug end connect/echo/keep-alive silently
+                log.exception("NatNet client housekeeping failed")
+                delay = 0.05
+            await asyncio.sleep(delay)
+
+    def _housekeeping_step(self) -> float:
+        """Send what is due (connect, model-definition request, echo, keep-alive); returns the sleep until
+        the next thing is due (at most 50 ms, so that deadlines set meanwhile by the receive path are met)."""
+        st = self.settings
+        now = time.monotonic()
+        silent = now - self._last_heard > 3 * st.connect_retry_s
+        if (self.server_info is None or self._want_server_info or silent) and now >= self._next_connect:
+            self._send(self._connect_message())
+            self._next_connect = now + st.connect_retry_s
+        if now >= self._next_modeldef:
+            self._send(RequestModelDef())
+            self._next_modeldef = now + st.connect_retry_s
+        if now >= self._next_echo:
+            self._send(EchoRequest(self.clock.request_stamp(time.monotonic_ns())))
+            self._next_echo = now + (st.echo_interval_s if self.clock.converged else ECHO_BURST_S)
+        if not self.multicast and self.server_info is not None and now >= self._next_keepalive:
+            self._send(KeepAlive())
+            self._next_keepalive = now + st.keepalive_s
+        wake = min(self._next_connect if self.server_info is None else math.inf, self._next_modeldef,
+                   self._next_echo, self._next_keepalive if not self.multicast else math.inf)
+        return min(max(wake - time.monotonic(), 0.001), 0.05)
 
     # ------------------------------------------------------------------ receive path
     def _drain(self, sock: socket.socket) -> None:

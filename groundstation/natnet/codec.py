@@ -69,7 +69,8 @@ def decode(datagram: bytes, version: Version | tuple[int, ...] | None = None) ->
         message = cls.read(reader, version)
     except NatNetError:
         raise
-    except (ValueError, TypeError, OverflowError, MemoryError) as exc:  # a decoder bug, reported in the typed error
+    except Exception as exc:  # noqa: BLE001 - a decoder bug must still come out as the typed error (the fuzz
+        # test checks that this never happens)
         raise reader.error(f"undecodable ({type(exc).__name__}: {exc})") from None
     reader.expect_end()
     return message
