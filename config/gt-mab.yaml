@@ -58,6 +58,7 @@ safety:
     min_ned: [-3.0, -3.0, -3.0]
     max_ned: [3.0, 3.0, -0.1]
   landing_ramp_s: 1.0
+  arm_hold_s: 1.0
   auto_arm: true
   arm_timeout_s: 15.0
 estimator: {position_noise_m: 0.0005, acceleration_noise: 0.05, outlier_gate_m: 0.15, max_consecutive_outliers: 3,

@@ -166,6 +166,7 @@ class SafetySettings:
     missed_deadline_streak: int = option(10, "Abort after this many consecutive missed releases.", ge=1)
     geofence: GeofenceSettings = option(GeofenceSettings(), "Box the blimp must stay in.")
     landing_ramp_s: float = option(1.0, "After the trajectory ends, commands ramp to zero over this long.", ge=0, unit="s")
+    arm_hold_s: float = option(1.0, "After arming, hold the start pose this long before the trajectory starts.", ge=0, unit="s")
     auto_arm: bool = option(True, "Arm by itself once mocap, IMU and bridge are fresh (the dashboard's 'a' key otherwise).")
     arm_timeout_s: float = option(15.0, "Give up (exit non-zero) when arming preconditions are not met within this long.", gt=0, unit="s")
 

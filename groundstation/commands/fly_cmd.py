@@ -1,0 +1,139 @@
+"""`groundstation fly`: a real-time flight against the lab emulator (`--emulator`) or a real blimp.
+
+With --emulator, fly starts (spawned, never forked) the lab emulator (plant, Motive, gondola on ptys) and a
+`firmware-bridge` attached to its pseudo-terminals, then flies through the real paths: NatNet over UDP on
+127.0.0.1, Zenoh between ground station and bridge, serial bytes between bridge and gondola. Without it, fly
+connects to the Motive server (`natnet`) and the bridge (`link.groundstation.connect`) of the configuration.
+
+Exit status: 0 landed, 3 aborted (the reason is printed and logged), 4 never armed, 2 configuration error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import dataclasses
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from groundstation.cli import add_config_arguments, config_from_args
+from groundstation.commands.sim_cmd import add_flight_arguments
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("fly", help="fly a trajectory in real time, against the emulator or a real blimp")
+    add_config_arguments(p)
+    add_flight_arguments(p)
+    p.add_argument("--emulator", action="store_true", help="start the lab emulator and a bridge on its ptys (127.0.0.1 only)")
+    p.add_argument("--log", metavar="FILE", help="flight log path (default: a new file in config log.directory)")
+    p.add_argument("--dashboard", choices=["auto", "on", "off"], default="auto",
+                   help="live dashboard in its own process: auto = when stdout is a terminal")
+    p.add_argument("--run-info", metavar="FILE", help="write the children's pids, endpoints and log path here (JSON)")
+    p.add_argument("--stay", action="store_true", help="keep the session after landing or an abort (reset and re-arm)")
+    p.add_argument("--no-report", action="store_true", help="do not print the report at the end")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = config_from_args(args)
+    rate = args.rate or config.loop.rate_hz
+    if not 20 <= rate <= 500:
+        print("groundstation fly: --rate must be within 20..500 Hz", file=sys.stderr)
+        return 2
+    return asyncio.run(_fly(args, config, rate))
+
+
+async def _fly(args, config, rate: float) -> int:
+    import yaml
+
+    from firmware_bridge.typed_config import to_plain
+    from groundstation.children import Children
+    from groundstation.flight import Flight, FlightPlan
+    from groundstation.flightlog import FlightLog, flight_metadata, new_log_path
+    from groundstation.link import GroundLink
+
+    controller = args.controller or config.controller.kind
+    log_path = Path(args.log) if args.log else new_log_path(config.log.directory, f"{args.trajectory}-{controller}")
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    label = log_path.stem
+    children = Children(log_path.parent, label)
+    plan = FlightPlan(controller, args.trajectory, args.speed, rate, args.gamma, stay=args.stay)
+    interactive = args.dashboard == "on" or (args.dashboard == "auto" and sys.stdout.isatty())
+    natnet = config.natnet
+    if args.emulator:
+        link = GroundLink(config, listen=["tcp/127.0.0.1:0"], connect=[], admin=True)
+    else:
+        link = GroundLink(config, admin=True)
+    link.open()
+    flight_log = None
+    outcome = None
+    try:
+        endpoints = link.locators()
+        if args.emulator:
+            config_path = log_path.with_suffix(".config.yaml")
+            config_path.write_text(yaml.safe_dump(to_plain(config), sort_keys=False))
+            info = children.start_emulator(config, endpoints)
+            natnet = dataclasses.replace(natnet, server_address="127.0.0.1", local_address="127.0.0.1",
+                                         command_port=info["command_port"], data_port=info["data_port"],
+                                         transport=info["transport"], multicast_group=info["multicast_group"])
+            children.start_bridge(config_path, info["motor_port"], info["imu_port"], endpoints)
+        if interactive:
+            children.start_dashboard(config, endpoints, config.blimp.id)
+        if args.run_info:
+            Path(args.run_info).write_text(json.dumps({"pid": os.getpid(), "children": children.pids(),
+                                                       "endpoints": endpoints, "log": str(log_path)}))
+        meta = flight_metadata(config, controller=controller, trajectory=args.trajectory, rate_hz=rate,
+                               source="emulator" if args.emulator else "lab", same_clock=bool(args.emulator),
+                               speed=args.speed, endpoints=endpoints)
+        flight_log = FlightLog.open(config.log, meta, path=log_path)
+        writer = None if interactive else _status_writer()
+        flight = Flight(config, plan, link, natnet, flight_log, on_flight_start=children.flight_started, status_writer=writer)
+        if not interactive:
+            print(f"flying {controller} on {args.trajectory} x{args.speed:g} at {rate:g} Hz"
+                  f"{' against the emulator' if args.emulator else ''}; log {log_path}", flush=True)
+        outcome = await flight.run()
+    finally:
+        if flight_log is not None:
+            await asyncio.get_running_loop().run_in_executor(None, flight_log.close)
+        link.close()
+        codes = children.stop_all()
+    if outcome is None:
+        return 1
+    print(f"flight ended: {outcome.final_state} ({outcome.reason})", flush=True)
+    if not args.no_report:
+        _print_report(log_path)
+    if outcome.final_state == "aborted":
+        return 3
+    return 0 if outcome.flown else 4
+
+
+def _status_writer():
+    """A writer for one status line per second that can never block the loop (the line is dropped instead)."""
+    fd = sys.stdout.fileno()
+
+    def write(line: str) -> None:
+        data = (line + "\n").encode()
+        blocking = os.get_blocking(fd)
+        try:
+            os.set_blocking(fd, False)
+            os.write(fd, data)
+        except (BlockingIOError, OSError):
+            pass
+        finally:
+            os.set_blocking(fd, blocking)
+
+    return write
+
+
+def _print_report(log_path: Path) -> None:
+    try:
+        from groundstation.report import build_report, format_report
+    except ImportError:
+        return
+    try:
+        print(format_report(build_report(log_path)))
+    except Exception as exc:  # the flight is over and logged: a report problem must not hide that
+        print(f"report: {exc}", file=sys.stderr)

@@ -1,0 +1,225 @@
+"""The lab emulator: the blimp's physics, Motive and the gondola, in real time, in one process.
+
+What it replaces is only hardware: the plant (RK4 at `emulator.physics_rate_hz`, `lab` realism by default),
+OptiTrack Motive (a NatNet server on 127.0.0.1 whose pose source is the plant), and the gondola's motor board and
+BNO055 on two pseudo-terminals (a real `firmware-bridge` opens them). Every physics step reads the wrench the
+emulated fans make (with their lag) and integrates the plant; the NatNet server and the BNO055 sample the plant's
+recent history. The true state is published on `blimp/<id>/emulator/truth` for estimator-error measurements.
+
+Run it as a child of `groundstation fly --emulator` (`lab_process_main`, started with multiprocessing spawn: it
+reports its pty paths and ports on a pipe, takes "flight started" / "stop" messages, and exits when its parent
+goes away), or alone: `groundstation emulate lab`.
+
+Scripted faults (`emulator.faults`) count from the flight's start when the parent says when that is, else from
+the emulator's start.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import bisect
+import dataclasses
+import logging
+import math
+import os
+import signal
+import time
+from collections import deque
+from typing import Any
+
+from groundstation.config import SystemConfig
+from groundstation.emulator.bno055 import ImuTruth
+from groundstation.emulator.gondola import Gondola
+from groundstation.emulator.motive import MocapPose, MotiveEmulator
+from groundstation.emulator.plant import Plant
+from groundstation.rotations import euler_to_quat
+
+log = logging.getLogger(__name__)
+HISTORY_S = 0.25  # how far back the pose sources can look (Motive samples ~5 ms after exposure)
+
+
+class PlantHistory:
+    """The plant's recent poses, for sources that sample it after the fact (Motive's exposure time)."""
+
+    def __init__(self) -> None:
+        self.t: deque[float] = deque()
+        self.poses: deque[tuple] = deque()
+
+    def add(self, t: float, x: list[float]) -> None:
+        self.t.append(t)
+        self.poses.append((tuple(x[6:9]), tuple(euler_to_quat(x[9], x[10], x[11]))))
+        while self.t and self.t[0] < t - HISTORY_S:
+            self.t.popleft()
+            self.poses.popleft()
+
+    def pose_at(self, t: float) -> MocapPose | None:
+        if not self.t:
+            return None
+        i = bisect.bisect_right(self.t, t) - 1  # the last step at or before t (1 ms steps: no need to interpolate)
+        position, quaternion = self.poses[max(i, 0)]
+        return MocapPose(position, quaternion)
+
+
+class LabEmulator:
+    """Plant + Motive + gondola. `await run()` until `stop()`; `ready` holds the device paths and ports."""
+
+    def __init__(self, config: SystemConfig, *, zenoh_connect: list[str] | None = None,
+                 command_port: int | None = None, data_port: int | None = None) -> None:
+        self.config = config
+        em = config.emulator
+        lab = em.realism == "lab"
+        self.plant = Plant(config.vehicle, config.realism if lab else None, em.start_ned, math.radians(em.start_yaw_deg))
+        self.history = PlantHistory()
+        self.dt = 1.0 / em.physics_rate_hz
+        self._truth_now = ImuTruth(tuple(self.plant.quaternion()), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        gondola_faults = dataclasses.replace(em, faults=())  # scheduled here, relative to the flight
+        self.gondola = Gondola(dataclasses.replace(config, emulator=gondola_faults), truth=lambda _t: self._truth_now)
+        overrides: dict[str, Any] = {"faults": ()}
+        if command_port is not None:
+            overrides["command_port"] = command_port
+        if data_port is not None:
+            overrides["data_port"] = data_port
+        self.motive = MotiveEmulator.from_config(config, self.history.pose_at, **overrides)
+        self.zenoh_connect = zenoh_connect
+        self._session = None
+        self._truth_pub = None
+        self._stop = asyncio.Event()
+        self.t_start = math.nan
+        self.t_flight: float | None = None
+        self.steps = 0
+        self.max_step_lag_s = 0.0
+        self.ready: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------------------------------- faults
+    def schedule_faults(self, t0: float) -> None:
+        """Start the scripted faults counting from monotonic time t0 (the flight's start)."""
+        faults = self.config.emulator.faults
+        shift = t0 - self.motive.t0
+        self.motive.faults = tuple(dataclasses.replace(f, start_s=f.start_s + shift) for f in faults if f.kind != "imu_silent")
+        g0 = t0 - (time.monotonic() - self.gondola.now())
+        for f in faults:
+            if f.kind == "imu_silent":
+                self.gondola.set_imu_silent(f.duration_s, start_s=g0 + f.start_s)
+        self.t_flight = t0
+
+    # ------------------------------------------------------------------------------------------- running
+    async def run(self, on_ready=None) -> None:
+        """Serve until stop(); `on_ready(info)` is called once everything listens."""
+        self.gondola.start()
+        try:
+            await self.motive.start()
+            try:
+                self._open_zenoh()
+                self.t_start = time.monotonic()
+                self.ready = {"motor_port": self.gondola.motor_path, "imu_port": self.gondola.imu_path,
+                              "command_port": self.motive.command_port, "data_port": self.motive.data_port,
+                              "multicast_group": self.motive.settings.multicast_group,
+                              "transport": self.motive.settings.transport, "pid": os.getpid()}
+                if not self.config.emulator.faults:
+                    pass
+                elif self.t_flight is None:
+                    self.schedule_faults(self.t_start)  # standalone: relative to our start until told otherwise
+                if on_ready is not None:
+                    on_ready(self.ready)
+                await self._physics()
+            finally:
+                await self.motive.stop()
+        finally:
+            self.gondola.close()
+            if self._session is not None:
+                self._session.close()
+                self._session = None
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _open_zenoh(self) -> None:
+        if self.zenoh_connect is None:
+            return
+        from firmware_bridge.zenoh_session import key, open_session
+        from groundstation.link import TRUTH_KEY
+
+        self._session = open_session(connect=self.zenoh_connect, link=self.config.link)
+        self._truth_pub = self._session.declare_publisher(key(self.config.link, self.config.blimp.id, *TRUTH_KEY.split("/")))
+
+    async def _physics(self) -> None:
+        """Advance the plant to 'now' in fixed steps; wake every step (the asyncio timer granularity is ~1 ms)."""
+        from groundstation.link import encode_truth
+
+        dt = self.dt
+        t = time.monotonic()
+        self.history.add(t, self.plant.x)
+        truth_period = 1.0 / self.config.emulator.truth_rate_hz
+        next_truth = t
+        g_offset = time.monotonic() - self.gondola.now()  # gondola clock = monotonic - offset
+        while not self._stop.is_set():
+            now = time.monotonic()
+            lag = now - t
+            if lag > 0.2:  # a stall (debugger, suspended VM): do not replay it at full physics resolution
+                self.max_step_lag_s = max(self.max_step_lag_s, lag)
+                t = now - dt
+            while t + dt <= now:
+                self.plant.set_wrench(self.gondola.wrench(t - g_offset))
+                self.plant.step(dt)
+                t += dt
+                self.steps += 1
+                x = self.plant.x
+                self.history.add(t, x)
+                self._truth_now = ImuTruth(tuple(self.plant.quaternion()), tuple(x[3:6]), tuple(self.plant.linear_acceleration_body()))
+                if t >= next_truth and self._truth_pub is not None:
+                    self._truth_pub.put(encode_truth(t, x))
+                    next_truth += truth_period
+            try:
+                await asyncio.wait_for(self._stop.wait(), timeout=max(0.0, t + dt - time.monotonic()))
+            except asyncio.TimeoutError:
+                pass
+
+    def stats(self) -> dict[str, Any]:
+        return {"steps": self.steps, "max_step_lag_s": self.max_step_lag_s, "motive": dataclasses.asdict(self.motive.stats),
+                "gondola": self.gondola.stats()}
+
+
+# ============================================================================================== child process
+def lab_process_main(config: SystemConfig, control, zenoh_connect: list[str] | None) -> None:
+    """Entry point of the emulator child (multiprocessing spawn): serves until told to stop or orphaned.
+
+    `control` is a duplex Connection: we send {"ready": info} once, then accept {"flight_start": t0} and
+    {"stop": True}. EOF on it (the parent died) stops us after a short linger, so the bridge's own failsafe can
+    still be observed on the emulated motor board.
+    """
+    logging.basicConfig(level=logging.WARNING, format="emulator: %(message)s")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the whole group: the parent decides
+
+    async def main() -> None:
+        emulator = LabEmulator(config, zenoh_connect=zenoh_connect)
+        loop = asyncio.get_running_loop()
+        loop.add_signal_handler(signal.SIGTERM, emulator.stop)
+        packets: list[tuple[float, bool]] = []  # (time, fans off) of every motor packet, for the parent's tests
+
+        def on_packet(t: float, packet) -> None:
+            packets.append((time.monotonic(), not any(packet.throttles)))
+
+        emulator.gondola._on_packet = on_packet
+
+        def readable() -> None:
+            try:
+                while control.poll():
+                    msg = control.recv()
+                    if "flight_start" in msg:
+                        emulator.schedule_faults(float(msg["flight_start"]))
+                    if msg.get("stop"):
+                        emulator.stop()
+                    if msg.get("packets"):
+                        control.send({"packets": list(packets)})
+            except (EOFError, OSError):
+                loop.remove_reader(control.fileno())
+                loop.call_later(float(os.environ.get("GS_EMULATOR_LINGER_S", "2.0")), emulator.stop)
+
+        loop.add_reader(control.fileno(), readable)
+        await emulator.run(on_ready=lambda info: control.send({"ready": info}))
+        try:
+            control.send({"stopped": emulator.stats()})
+        except (OSError, EOFError):
+            pass
+
+    asyncio.run(main())

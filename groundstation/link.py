@@ -1,0 +1,234 @@
+"""The ground station's Zenoh link: commands up, IMU and bridge status down, liveliness, e-stops, telemetry.
+
+No callbacks: every subscription uses a RingChannel polled by the control tick with `try_recv()`, so no Python
+thread competes with the tick for the GIL, nothing can block Zenoh's receive task (a stalled FIFO would flap
+the session), and no callback subscriber can hang the interpreter at exit. Rings keep the newest samples; IMU
+and truth rings are sized to hold what arrives between ticks with room to spare (sequence numbers expose loss).
+
+The bridge's clock is not ours: `OneWayClock` maps its timestamps onto the local monotonic clock with the minimum
+observed (arrival - sent) over a sliding window (transport delay is then taken as that minimum, ~0.1-1 ms on
+Wi-Fi; on one host the two clocks are the same and the offset is the pure transport delay).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import zenoh
+from zenoh.handlers import RingChannel
+
+from firmware_bridge import wire
+from firmware_bridge.zenoh_session import key, open_session, own_locators
+from groundstation.config import SystemConfig
+from groundstation.telemetry import TelemetryError, decode_operator
+
+TRUTH_KEY = "emulator/truth"
+
+
+class OneWayClock:
+    """Maps a remote monotonic clock to ours: local = remote + min over the window of (arrival - remote)."""
+
+    def __init__(self, window_s: float = 10.0) -> None:
+        self.window_s = window_s
+        self._samples: deque[tuple[float, float]] = deque()  # (arrival, arrival - remote)
+        self.offset = math.nan
+
+    def observe(self, remote_s: float, arrival_s: float) -> None:
+        d = arrival_s - remote_s
+        samples = self._samples
+        while samples and samples[-1][1] >= d:  # a monotonic deque: the front is the window's minimum
+            samples.pop()
+        samples.append((arrival_s, d))
+        while samples[0][0] < arrival_s - self.window_s:
+            samples.popleft()
+        self.offset = samples[0][1]
+
+    def to_local(self, remote_s: float) -> float:
+        return remote_s + self.offset
+
+
+@dataclass
+class LinkCounters:
+    imu: int = 0
+    imu_lost: int = 0          # gaps in the IMU sequence numbers
+    imu_bad: int = 0
+    status: int = 0
+    status_bad: int = 0
+    operator_bad: int = 0
+    estops: int = 0
+    commands: int = 0
+    telemetry: int = 0
+    truth: int = 0
+
+
+@dataclass
+class ImuSample:
+    seq: int
+    t_read: float              # local clock
+    t_arrival: float
+    packet: wire.ImuPacket
+
+
+@dataclass
+class LinkInputs:
+    """What arrived since the previous poll."""
+
+    imu: list[ImuSample] = field(default_factory=list)
+    status: wire.BridgeStatus | None = None
+    status_arrival: float = math.nan
+    bridge_events: list[bool] = field(default_factory=list)   # liveliness: True = appeared, False = gone
+    estops: list[str] = field(default_factory=list)           # sources of e-stop messages
+    operator: list[str] = field(default_factory=list)         # arm / disarm / reset / land
+    truth: list[tuple[float, list[float]]] = field(default_factory=list)
+
+
+def encode_truth(t: float, state) -> bytes:
+    """The emulator's true state: version byte, monotonic time, the 12-state (little-endian doubles)."""
+    import struct
+
+    return struct.pack("<Bd12d", 1, t, *state)
+
+
+def decode_truth(payload: bytes) -> tuple[float, list[float]]:
+    import struct
+
+    if len(payload) != 105 or payload[0] != 1:
+        raise ValueError(f"truth: expected 105 bytes of version 1, got {len(payload)}")
+    values = struct.unpack("<Bd12d", payload)
+    return values[1], list(values[2:])
+
+
+class GroundLink:
+    """Open with `open()` (or `with`), poll every tick, publish commands; `close()` on every path."""
+
+    def __init__(self, config: SystemConfig, listen: list[str] | None = None, connect: list[str] | None = None,
+                 admin: bool = False) -> None:
+        self.config = config
+        self.blimp = config.blimp.id
+        ep = config.link.groundstation
+        self.listen = list(ep.listen if listen is None else listen)
+        self.connect = list(ep.connect if connect is None else connect)
+        self.admin = admin
+        self.session: zenoh.Session | None = None
+        self.counters = LinkCounters()
+        self.bridge_clock = OneWayClock()
+        self.bridge_alive = False
+        self._last_imu_seq: int | None = None
+        self._seq = 0
+        self.epoch = int.from_bytes(__import__("os").urandom(4), "little")
+
+    def key(self, *parts: str) -> str:
+        return key(self.config.link, self.blimp, *parts)
+
+    def open(self) -> GroundLink:
+        self.session = s = open_session(self.listen, self.connect, self.config.link, admin=self.admin)
+        try:
+            self._cmd = s.declare_publisher(self.key("cmd"), priority=zenoh.Priority.REAL_TIME, express=True,
+                                            congestion_control=zenoh.CongestionControl.DROP)
+            self._estop_pub = s.declare_publisher(self.key("estop"), priority=zenoh.Priority.REAL_TIME, express=True)
+            self._telemetry = s.declare_publisher(self.key("telemetry"), priority=zenoh.Priority.DATA_LOW,
+                                                  congestion_control=zenoh.CongestionControl.DROP)
+            self._imu = s.declare_subscriber(self.key("imu"), RingChannel(64))
+            self._status = s.declare_subscriber(self.key("bridge", "status"), RingChannel(4))
+            self._estop = s.declare_subscriber(self.key("estop"), RingChannel(16))
+            self._operator = s.declare_subscriber(self.key("operator"), RingChannel(16))
+            self._truth = s.declare_subscriber(self.key(*TRUTH_KEY.split("/")), RingChannel(256))
+            self._alive = s.liveliness().declare_subscriber(self.key("alive", "bridge"), RingChannel(16), history=True)
+            self._token = s.liveliness().declare_token(self.key("alive", "groundstation"))
+        except Exception:
+            self.close()
+            raise
+        return self
+
+    def locators(self) -> list[str]:
+        """The endpoints this session really listens on (needs admin=True)."""
+        assert self.session is not None
+        return own_locators(self.session)
+
+    def close(self) -> None:
+        """Undeclare and close (idempotent); the bridge sees the liveliness token vanish at once."""
+        if self.session is not None:
+            try:
+                self.session.close()
+            finally:
+                self.session = None
+
+    def __enter__(self) -> GroundLink:
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------------------------------- tick side
+    def poll(self, now: float) -> LinkInputs:
+        """Everything that arrived since the last poll (non-blocking)."""
+        out = LinkInputs()
+        c = self.counters
+        while (sample := self._imu.try_recv()) is not None:
+            try:
+                p = wire.decode_imu(sample.payload.to_bytes())
+            except wire.WireError:
+                c.imu_bad += 1
+                continue
+            self.bridge_clock.observe(p.t_pub_ns * 1e-9, now)
+            if self._last_imu_seq is not None and p.seq > self._last_imu_seq + 1:
+                c.imu_lost += p.seq - self._last_imu_seq - 1
+            self._last_imu_seq = p.seq
+            c.imu += 1
+            out.imu.append(ImuSample(p.seq, self.bridge_clock.to_local(p.t_read_ns * 1e-9), now, p))
+        latest = None
+        while (sample := self._status.try_recv()) is not None:
+            latest = sample
+        if latest is not None:
+            try:
+                out.status = wire.decode_status(latest.payload.to_bytes())
+                out.status_arrival = now
+                c.status += 1
+            except wire.WireError:
+                c.status_bad += 1
+        while (sample := self._alive.try_recv()) is not None:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            self.bridge_alive = alive
+            out.bridge_events.append(alive)
+        while (sample := self._estop.try_recv()) is not None:
+            c.estops += 1
+            try:  # any sample on the key is an e-stop, even one that does not decode (as on the bridge)
+                out.estops.append(wire.decode_estop(sample.payload.to_bytes()).source.name.lower())
+            except wire.WireError:
+                out.estops.append("undecodable message")
+        while (sample := self._operator.try_recv()) is not None:
+            try:
+                out.operator.append(decode_operator(sample.payload.to_bytes())["action"])
+            except TelemetryError:
+                c.operator_bad += 1
+        while (sample := self._truth.try_recv()) is not None:
+            try:
+                out.truth.append(decode_truth(sample.payload.to_bytes()))
+                c.truth += 1
+            except ValueError:
+                pass
+        return out
+
+    def send_command(self, u, armed: bool, t_send: float) -> int:
+        """Publish one command; returns its sequence number."""
+        self._seq += 1
+        payload = wire.encode_command(self._seq, float(u[0]), float(u[1]), float(u[2]), float(u[3]), armed=armed,
+                                      sender_time_ns=int(t_send * 1e9), epoch=self.epoch)
+        self._cmd.put(payload)
+        self.counters.commands += 1
+        return self._seq
+
+    def send_estop(self, reason: int = 0) -> None:
+        """Tell the bridge directly (it cuts the fans itself, latched)."""
+        self._estop_pub.put(wire.encode_estop(wire.EStopSource.GROUNDSTATION, reason))
+
+    def publish_telemetry(self, payload: bytes) -> None:
+        self._telemetry.put(payload)
+        self.counters.telemetry += 1
+
+
+def monotonic() -> float:
+    return time.monotonic()
