@@ -356,6 +356,9 @@ class Bridge:
                 self._reject_locked(RejectReason.STALE)
                 return RejectReason.STALE
             self.newest_seq = cmd.seq
+            if self.state == BridgeState.STOPPING:  # shutting down: the last packet must stay zeros
+                self._reject_locked(RejectReason.DISARMED)
+                return RejectReason.DISARMED
             if not cmd.is_finite():
                 self._reject_locked(RejectReason.NOT_FINITE)
                 return RejectReason.NOT_FINITE

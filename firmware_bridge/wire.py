@@ -20,6 +20,7 @@ No numpy: this module runs on the Pi and is imported by the ground station.
 from __future__ import annotations
 
 import math
+import os
 import struct
 import time
 from dataclasses import dataclass, field
@@ -107,6 +108,11 @@ class Command:
 
     def is_finite(self) -> bool:
         return all(math.isfinite(v) for v in (self.fx, self.fy, self.fz, self.tau_z))
+
+
+def new_epoch() -> int:
+    """A random non-zero epoch for a ground-station process (use one per process start, with seq from 1)."""
+    return int.from_bytes(os.urandom(4), "little") or 1
 
 
 def encode_command(

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import random
 import signal
 import sys
 import time
@@ -20,7 +19,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from firmware_bridge.config import LinkSettings  # noqa: E402
-from firmware_bridge.wire import encode_command  # noqa: E402
+from firmware_bridge.wire import encode_command, new_epoch  # noqa: E402
 from firmware_bridge.zenoh_session import blimp_keys, open_session, wait_matching  # noqa: E402
 
 
@@ -47,7 +46,7 @@ def main() -> int:
             return 1
         time.sleep(0.05)  # let the token reach the bridge before the first command
         print("READY", flush=True)
-        epoch = random.getrandbits(32)
+        epoch = new_epoch()
         period = 1.0 / args.rate
         t0 = time.monotonic()
         nxt = t0

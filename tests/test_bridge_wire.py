@@ -124,3 +124,8 @@ def test_docs_match_the_struct_layouts(repo_root):
     for name, st in (("command", wire.COMMAND), ("IMU", wire.IMU), ("status", wire.STATUS), ("e-stop", wire.ESTOP)):
         assert f"{st.size} bytes" in text, name
         assert f"`{st.format}`" in text, name
+
+
+def test_new_epoch_is_random_and_non_zero():
+    epochs = {wire.new_epoch() for _ in range(50)}
+    assert len(epochs) > 45 and 0 not in epochs and all(0 < e < 2**32 for e in epochs)
