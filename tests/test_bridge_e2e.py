@@ -248,3 +248,53 @@ def test_sigterm_stops_the_bridge_cleanly_with_zeros(lab):
     assert stats["accepted"] > 100 and stats["latency"]["n"] > 100
     assert lab.last_packet() == ZERO
     assert time.monotonic() - t < 5
+
+
+def test_bridge_that_connects_reconnects_after_the_listener_restarts(tmp_path):
+    """Topology with the bridge as the connecting side: the ground station's listener goes away and comes back on
+    the same port; the bridge reconnects by itself and applies the new ground station's commands."""
+    from firmware_bridge.wire import encode_command, new_epoch
+
+    packets: list[bytes] = []
+    g = Gondola(SystemConfig(), realism="ideal", on_packet=lambda _t, p: packets.append(p.to_bytes()))
+    g.start()
+    keys = blimp_keys(LinkSettings(), "01")
+    gs = open_session(listen=["tcp/127.0.0.1:0"], admin=True)
+    bridge = None
+    try:
+        from firmware_bridge.zenoh_session import own_locators, wait_matching
+
+        loc = own_locators(gs)
+        bridge = subprocess.Popen(
+            [sys.executable, "-m", "firmware_bridge.main", "--motor-port", g.motor_path, "--no-imu", "--connect", loc[0],
+             "--listen", "tcp/127.0.0.1:0", "--log-level", "WARNING"], cwd=REPO, stdout=subprocess.PIPE, text=True)
+        Lines(bridge).wait_for("READY", 15)
+
+        def fly(session, wrench, epoch) -> bool:
+            tok = session.liveliness().declare_token(keys.alive_groundstation)
+            pub = session.declare_publisher(keys.cmd)
+            assert wait_matching(pub, 10.0)
+            want = packet_for(wrench)
+            deadline = time.monotonic() + 5
+            seq = 0
+            while time.monotonic() < deadline:
+                seq += 1
+                pub.put(encode_command(seq, *wrench, epoch=epoch))
+                if packets and packets[-1] == want:
+                    tok.undeclare()
+                    return True
+                time.sleep(0.01)
+            return False
+
+        assert fly(gs, (0.01, 0.0, -0.01, 0.0), new_epoch())
+        gs.close()
+        time.sleep(0.3)
+        assert packets[-1] == ZERO  # the ground station went away: zeros
+        gs = open_session(listen=loc)  # the same endpoint again
+        assert fly(gs, (0.0, 0.01, -0.02, 0.0), new_epoch())
+    finally:
+        gs.close()
+        if bridge is not None:
+            bridge.terminate()
+            assert bridge.wait(10) == 0
+        g.close()
