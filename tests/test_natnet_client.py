@@ -149,9 +149,10 @@ def test_scripted_faults_are_seen_and_counted():
 
     em, client, samples, tracking = asyncio.run(main())
     t0 = em.t0
-    lost = [s for s in samples if 0.3 <= s.t_exposure - t0 < 0.6]
-    assert lost and not any(s.tracking_valid for s in lost)
-    assert all(s.tracking_valid for s in samples if s.t_exposure - t0 > 0.65)
+    hit = {kind: {f.frame_number for f in em.history if kind in f.faults} for kind in ("tracking_lost", "freeze")}
+    lost = [s for s in samples if s.frame_number in hit["tracking_lost"]]
+    assert len(lost) > 20 and not any(s.tracking_valid for s in lost)
+    assert all(s.tracking_valid for s in samples if s.frame_number not in hit["tracking_lost"])
     assert False in tracking and tracking[-1] is True
     frozen_pose = lost[0].position
     assert all(s.position == frozen_pose for s in lost)  # Motive repeats the last solved pose
@@ -160,7 +161,7 @@ def test_scripted_faults_are_seen_and_counted():
     assert st.duplicates == es.frozen
     assert st.missing == es.dropped + es.frozen  # frozen periods also skip frame numbers
     assert st.malformed > 0.8 * es.garbage
-    assert not [s for s in samples if 1.3 <= s.t_exposure - t0 < 1.55]  # nothing new while frozen
+    assert hit["freeze"] and not [s for s in samples if s.frame_number in hit["freeze"]]  # nothing new while frozen
     assert [s for s in samples if s.t_exposure - t0 > 1.8]  # the stream goes on through the garbage
 
 

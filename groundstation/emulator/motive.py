@@ -50,7 +50,6 @@ from groundstation.natnet.frames import MotiveFrame, quat_mul
 from groundstation.natnet.messages import (
     Connect,
     Disconnect,
-    Discovery,
     EchoRequest,
     EchoResponse,
     KeepAlive,
@@ -199,7 +198,7 @@ class SentFrame:
     t_exposure: float  # true mid-exposure, local monotonic seconds
     t_transmit: float | None  # when it was sent (None: dropped)
     truth: dict[int, MocapPose | None]  # rigid-body id -> true pose (before noise)
-    frame: FrameOfData | None  # as encoded (None: dropped)
+    frame: FrameOfData | None  # as encoded (None: dropped, or frozen: the previous datagram was re-sent)
     faults: frozenset[str] = frozenset()
 
 
@@ -525,6 +524,7 @@ class MotiveEmulator:
         if "freeze" in faults and self._last_datagram is not None:
             self.stats.frozen += 1
             self._transmit(self._last_datagram)
+            self._record(SentFrame(k, t_exp, time.monotonic(), {}, None, faults))
             return
         truth = {}
         bodies, labeled, sets = [], [], []
