@@ -1,0 +1,41 @@
+"""`groundstation report LOG [--json] [--plots DIR] [--bridge-clock-offset S]`: the after-flight report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="after-flight report of a flight log: tracking, CBF, safety, latency, deadlines")
+    p.add_argument("log", metavar="LOG", help="flight log (.mcap)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the terminal report")
+    p.add_argument("--plots", metavar="DIR", help="also write PNG figures (path, attitude, latency) into DIR")
+    p.add_argument("--bridge-clock-offset", type=float, default=None, metavar="S",
+                   help="bridge clock minus ground-station clock, seconds: lets a log without same_clock report "
+                        "the stages that cross the two clocks")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from groundstation.report import FlightLogError, ReportError, build_report, format_report, write_plots
+
+    try:
+        report = build_report(args.log, bridge_clock_offset_s=args.bridge_clock_offset)
+    except (FlightLogError, OSError) as exc:
+        print(f"groundstation report: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(report.as_dict(), indent=2, allow_nan=False))
+    else:
+        print(format_report(report))
+    if args.plots:
+        try:
+            written = write_plots(report, args.plots)
+        except (ReportError, OSError) as exc:
+            print(f"groundstation report: {exc}", file=sys.stderr)
+            return 1
+        for path in written:
+            print(f"wrote {path}", file=sys.stderr)
+    return 0

@@ -1,0 +1,498 @@
+"""The after-flight report of one flight log: tracking, CBF activity, safety, per-stage latency, deadlines.
+
+`build_report(path)` reads the log once and returns a `FlightReport` (`as_dict()` for JSON); `format_report`
+turns it into the terminal report `fly` prints at the end of every flight; `write_plots` draws the paper-style
+figures (3-D path against the reference, roll and pitch against the CBF limits) and latency histograms.
+
+Every section works with what the log has: a simulator log has no mocap, bridge or deadline channels, an old
+or truncated log may lack keys or end early (the report says so and reports what it read). The paper's
+metrics come from `groundstation.metrics.tracking_metrics`; the latency stages are defined in
+`groundstation.report_latency` and docs/report.md.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from groundstation.flightlog import END_CHANNEL, METADATA_CHANNEL, FlightLogError, FlightLogReader
+from groundstation.metrics import TrackingMetrics, tracking_metrics, wrapped_difference
+from groundstation.report_latency import (
+    BridgeTimes,
+    DeadlineReport,
+    StageLatency,
+    TickTimes,
+    bridge_times,
+    deadlines_from_record,
+    deadlines_from_ticks,
+    stage_latencies,
+)
+
+__all__ = ["FlightReport", "ReportError", "build_report", "format_report", "write_plots", "FlightLogError"]
+
+# Channels the report decodes; the others (mocap, imu, ...) are only counted.
+_DECODED = ("tick", "truth", "event", "bridge_status", "bridge_timing", "deadline", END_CHANNEL)
+# QP outcomes in which the safety filter ran and shaped the command (as `groundstation sim` counts them).
+ENGAGED_STATUSES = ("solved", "infeasible_relaxed", "solver_failed")
+# Truth samples further apart than this are not interpolated between (the emulator writes them at 100 Hz).
+_TRUTH_MAX_GAP_S = 0.05
+
+
+class ReportError(Exception):
+    """The report cannot do what was asked (e.g. plots without matplotlib)."""
+
+
+# ============================================================================ the report
+@dataclass(frozen=True)
+class LogSummary:
+    """Which flight, and how its log ended."""
+
+    path: str
+    source: str | None
+    controller: str | None
+    trajectory: str | None
+    speed: float | None
+    rate_hz: float | None
+    same_clock: bool
+    same_clock_inferred: bool  # not in the metadata: taken from the source (sim and emulator share one clock)
+    bridge_clock_offset_s: float | None
+    finalised: bool
+    problem: str | None  # how a truncated log ends
+    end_reason: str | None
+    records_dropped: int
+    channels: dict[str, int]
+    duration_s: float
+    ticks: int
+
+
+@dataclass(frozen=True)
+class EstimatorError:
+    """RMS of the estimate (the tick's state) minus the true state, over ticks with a truth sample."""
+
+    samples: int
+    velocity_rms_mps: float
+    rate_rms_dps: float
+    position_rms_m: float
+    attitude_rms_deg: float
+
+
+@dataclass(frozen=True)
+class TrackingReport:
+    """The paper's metrics over the flying phase and over all rows (the paper-csv rows), on the estimate, and on
+    the true state while flying when the log has a truth channel."""
+
+    flying: TrackingMetrics | None
+    all_rows: TrackingMetrics | None
+    flying_truth: TrackingMetrics | None
+    excluded_rows: int  # rows with a t_flight but a missing or non-finite state or reference
+    estimator: EstimatorError | None
+
+
+@dataclass(frozen=True)
+class CbfActivity:
+    """What the safety filter did, over all ticks."""
+
+    ticks: int
+    engaged: int
+    engaged_fraction: float
+    by_status: dict[str, int]
+    constraints: dict[str, int]  # ticks on which each row was active
+    phi_limit_deg: float | None
+    theta_limit_deg: float | None
+    enforced: bool  # the controller has a CBF (statuses other than "none")
+    roll_beyond_limit: int  # flying ticks with |phi| above the limit
+    pitch_beyond_limit: int
+
+
+@dataclass(frozen=True)
+class SafetyEventEntry:
+    t_s: float  # seconds since the trajectory started (negative before it)
+    state: str | None
+    kind: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class BridgeSummary:
+    """The bridge's status messages: its last state and what its counters added during the log."""
+
+    status_messages: int
+    last_state: str
+    trips: dict[str, int]
+    rejected: dict[str, int]
+
+
+@dataclass(frozen=True)
+class SafetyReport:
+    events: list[SafetyEventEntry]
+    final_state: str | None
+    ticks_by_state: dict[str, int]
+    bridge: BridgeSummary | None
+
+
+@dataclass
+class FlightSeries:
+    """Time series for the plots (not part of the JSON). Angles in rad, times in s since the trajectory start."""
+
+    t: np.ndarray
+    position: np.ndarray  # (N, 3) estimate, NED
+    position_ref: np.ndarray
+    roll: np.ndarray
+    pitch: np.ndarray
+    cbf_engaged: np.ndarray  # bool per tick: the QP ran and shaped the command (status solved/relaxed/failed)
+    cbf_rows: dict[str, np.ndarray]  # bool per tick for each constraint row seen in cbf_active
+    flying: np.ndarray  # bool per tick
+    position_truth: np.ndarray | None
+    latency_ms: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class FlightReport:
+    """Everything `groundstation report` shows about one flight."""
+
+    log: LogSummary
+    tracking: TrackingReport
+    cbf: CbfActivity
+    safety: SafetyReport
+    latency: list[StageLatency]
+    deadlines: DeadlineReport | None
+    series: FlightSeries = field(repr=False, compare=False)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain, strict-JSON dict (non-finite numbers become null); the plot series are left out."""
+        out = {
+            "log": asdict(self.log),
+            "tracking": asdict(self.tracking),
+            "cbf": asdict(self.cbf),
+            "safety": asdict(self.safety),
+            "latency": [stage.as_dict() for stage in self.latency],
+            "deadlines": None if self.deadlines is None else self.deadlines.as_dict(),
+        }
+        return _finite_or_none(out)
+
+
+# ============================================================================ reading
+@dataclass
+class _RawLog:
+    metadata: dict[str, Any]
+    records: dict[str, list[tuple[float, dict[str, Any]]]]
+    counts: dict[str, int]
+    finalised: bool
+    problem: str | None
+    first_t: float | None
+    last_t: float | None
+
+
+def _read(path: Path) -> _RawLog:
+    """One pass over the file: every channel counted, the report's channels decoded."""
+    import json
+
+    reader = FlightLogReader(path)
+    records: dict[str, list[tuple[float, dict[str, Any]]]] = {name: [] for name in _DECODED}
+    counts: dict[str, int] = {}
+    metadata: dict[str, Any] | None = None
+    first_t = last_t = None
+    for topic, message in reader.messages():
+        if metadata is None:
+            if topic != METADATA_CHANNEL:
+                raise FlightLogError(f"{path}: not a flight log: the first record is on {topic!r}, not {METADATA_CHANNEL!r}")
+            metadata = _decode(path, topic, message, json)[1]
+        counts[topic] = counts.get(topic, 0) + 1
+        if topic in records:
+            t, data = _decode(path, topic, message, json)
+            records[topic].append((t, data))
+            if topic != END_CHANNEL and isinstance(t, (int, float)) and math.isfinite(t):
+                first_t = t if first_t is None else min(first_t, t)
+                last_t = t if last_t is None else max(last_t, t)
+    if metadata is None:
+        raise FlightLogError(f"{path}: holds no records (the log {reader.problem or 'is empty'})")
+    return _RawLog(metadata, records, counts, reader.finalised, reader.problem, first_t, last_t)
+
+
+def _decode(path: Path, topic: str, message: Any, json: Any) -> tuple[float, dict[str, Any]]:
+    try:
+        body = json.loads(message.data)
+        data = body["data"]
+        return float(body["t"]), data if isinstance(data, dict) else {}
+    except (ValueError, KeyError, TypeError) as exc:
+        raise FlightLogError(f"{path}: undecodable {topic!r} record at log time {message.log_time} ns: {exc}") from exc
+
+
+# ============================================================================ building
+def build_report(path: str | Path, *, bridge_clock_offset_s: float | None = None) -> FlightReport:
+    """Read a flight log and compute its report.
+
+    `bridge_clock_offset_s` (bridge clock minus ground-station clock) lets a real flight whose bridge runs on
+    another machine report the stages that cross the two clocks; logs with `same_clock` need none.
+    Raises FlightLogError for a file that is not a flight log; a truncated log is reported as far as it reads.
+    """
+    path = Path(path)
+    raw = _read(path)
+    meta = raw.metadata
+    ticks = [data for _, data in raw.records["tick"]]
+    tick_t = np.array([t for t, _ in raw.records["tick"]], dtype=float)
+    source = meta.get("source") if isinstance(meta.get("source"), str) else None
+    same_clock_logged = meta.get("same_clock")
+    same_clock = bool(same_clock_logged) if isinstance(same_clock_logged, bool) else source in ("sim", "emulator")
+    offset = bridge_clock_offset_s if bridge_clock_offset_s is not None else (0.0 if same_clock else None)
+    simulated = source == "sim"
+    rate_hz = _number(meta.get("rate_hz"))
+
+    state = _vectors(ticks, "state", 12)
+    ref = _vectors(ticks, "ref", 4)
+    t_flight = _scalars(ticks, "t_flight")
+    t0 = _trajectory_start(tick_t, t_flight, raw)
+    flight_time = np.where(np.isfinite(t_flight), t_flight, tick_t - t0)
+    safety_states = [str(d.get("safety")) if d.get("safety") is not None else None for d in ticks]
+    flying = np.array([s == "flying" for s in safety_states], dtype=bool)
+    truth = _truth_at(tick_t, raw.records["truth"])
+
+    tracking = _tracking(state, ref, t_flight, flying, truth)
+    cbf = _cbf_activity(ticks, state, flying, meta)
+    safety = _safety(ticks, tick_t, safety_states, raw, t0)
+    times = _tick_times(ticks)
+    bridge: BridgeTimes | None = bridge_times([d for _, d in raw.records["bridge_timing"]],
+                                              [d for _, d in raw.records["bridge_status"]])
+    latency, samples = stage_latencies(times, bridge, offset, simulated)
+    deadline_records = raw.records["deadline"]
+    if deadline_records:
+        from groundstation.latency_histogram import LatencyHistogram
+
+        deadlines: DeadlineReport | None = deadlines_from_record(deadline_records[-1][1], LatencyHistogram.decode)
+    else:
+        deadlines = deadlines_from_ticks(times, rate_hz, simulated) if ticks else None
+
+    end = raw.records[END_CHANNEL][-1][1] if raw.records[END_CHANNEL] else {}
+    log = LogSummary(
+        path=str(path), source=source, controller=_text(meta.get("controller")), trajectory=_text(meta.get("trajectory")),
+        speed=_number(meta.get("speed")), rate_hz=rate_hz, same_clock=same_clock,
+        same_clock_inferred=not isinstance(same_clock_logged, bool), bridge_clock_offset_s=offset,
+        finalised=raw.finalised, problem=raw.problem, end_reason=_text(end.get("reason")),
+        records_dropped=int(((end.get("ground_station") or {}).get("records_dropped")) or 0),
+        channels=dict(raw.counts), duration_s=(raw.last_t - raw.first_t) if raw.first_t is not None else 0.0,
+        ticks=len(ticks),
+    )
+    series = FlightSeries(
+        t=flight_time, position=state[:, 6:9], position_ref=ref[:, :3], roll=state[:, 9], pitch=state[:, 10],
+        cbf_engaged=np.array([d.get("cbf_status") in ENGAGED_STATUSES for d in ticks], dtype=bool),
+        cbf_rows={name: np.array([name in (d.get("cbf_active") or ()) for d in ticks], dtype=bool) for name in cbf.constraints},
+        flying=flying, position_truth=None if truth is None else truth[0][:, 6:9], latency_ms=samples,
+    )
+    return FlightReport(log, tracking, cbf, safety, latency, deadlines, series)
+
+
+def _trajectory_start(tick_t: np.ndarray, t_flight: np.ndarray, raw: _RawLog) -> float:
+    """Monotonic time of t_flight = 0: from the ticks that have a t_flight, else the first tick or record."""
+    known = np.isfinite(t_flight) & np.isfinite(tick_t)
+    if known.any():
+        return float(np.median(tick_t[known] - t_flight[known]))
+    if len(tick_t):
+        return float(tick_t[0])
+    start = _number(raw.metadata.get("start_monotonic"))
+    return start if start is not None else (raw.first_t or 0.0)
+
+
+def _truth_at(tick_t: np.ndarray, truth: list[tuple[float, dict[str, Any]]]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The true state at each tick time, linearly interpolated between truth samples; (states, valid mask)."""
+    if not truth or not len(tick_t):
+        return None
+    t = np.array([r[0] for r in truth], dtype=float)
+    states = _vectors([r[1] for r in truth], "state", 12)
+    keep = np.isfinite(t) & np.isfinite(states).all(axis=1)
+    t, states = t[keep], states[keep]
+    if not len(t):
+        return None
+    order = np.argsort(t, kind="stable")
+    t, states = t[order], states[order]
+    lo = np.searchsorted(t, tick_t, side="right") - 1
+    hi = np.searchsorted(t, tick_t, side="left")
+    valid = (lo >= 0) & (hi < len(t))
+    lo_c, hi_c = np.clip(lo, 0, len(t) - 1), np.clip(hi, 0, len(t) - 1)
+    valid &= (t[hi_c] - t[lo_c]) <= _TRUTH_MAX_GAP_S
+    at_ticks = np.column_stack([np.interp(tick_t, t, states[:, i]) for i in range(12)])
+    at_ticks[~valid] = np.nan
+    return at_ticks, valid
+
+
+def _metrics(state: np.ndarray, ref: np.ndarray, rows: np.ndarray) -> TrackingMetrics | None:
+    if not rows.any():
+        return None
+    s, r = state[rows], ref[rows]
+    return tracking_metrics(s[:, 6:9], r[:, :3], s[:, 11], r[:, 3], s[:, 9], s[:, 10])
+
+
+def _tracking(state: np.ndarray, ref: np.ndarray, t_flight: np.ndarray, flying: np.ndarray,
+              truth: tuple[np.ndarray, np.ndarray] | None) -> TrackingReport:
+    usable = np.isfinite(state[:, 6:12]).all(axis=1) & np.isfinite(ref).all(axis=1)
+    # "All rows" are the rows `log export --format paper-csv` writes: every tick with a t_flight.
+    rows = np.isfinite(t_flight)
+    flight_truth = estimator = None
+    if truth is not None:
+        true_state, valid = truth
+        flight_truth = _metrics(true_state, ref, flying & valid & np.isfinite(ref).all(axis=1))
+        estimator = _estimator_error(state, true_state, valid & np.isfinite(state).all(axis=1))
+    return TrackingReport(_metrics(state, ref, flying & usable), _metrics(state, ref, rows & usable), flight_truth,
+                          int((rows & ~usable).sum()), estimator)
+
+
+def _estimator_error(estimate: np.ndarray, truth: np.ndarray, rows: np.ndarray) -> EstimatorError | None:
+    if not rows.any():
+        return None
+    e, t = estimate[rows], truth[rows]
+
+    def rms(diff: np.ndarray) -> float:
+        return float(math.sqrt(float(np.mean(np.sum(diff * diff, axis=1)))))
+
+    attitude = wrapped_difference(e[:, 9:12], t[:, 9:12])
+    return EstimatorError(int(rows.sum()), rms(e[:, 0:3] - t[:, 0:3]), math.degrees(rms(e[:, 3:6] - t[:, 3:6])),
+                          rms(e[:, 6:9] - t[:, 6:9]), math.degrees(rms(attitude)))
+
+
+def _cbf_activity(ticks: list[dict[str, Any]], state: np.ndarray, flying: np.ndarray, meta: Mapping[str, Any]) -> CbfActivity:
+    statuses = Counter(str(d["cbf_status"]) for d in ticks if d.get("cbf_status") is not None)
+    constraints: Counter[str] = Counter()
+    for d in ticks:
+        active = d.get("cbf_active")
+        if isinstance(active, list):
+            constraints.update(str(name) for name in set(active))
+    counted = sum(statuses.values())
+    engaged = sum(statuses[s] for s in ENGAGED_STATUSES)
+    cbf_config = ((meta.get("config") or {}).get("controller") or {}).get("cbf") or {}
+    phi_limit, theta_limit = _number(cbf_config.get("phi_limit_deg")), _number(cbf_config.get("theta_limit_deg"))
+
+    def beyond(column: int, limit: float | None) -> int:
+        if limit is None:
+            return 0
+        angle = np.abs(state[flying, column])
+        return int((np.isfinite(angle) & (angle > math.radians(limit))).sum())
+
+    return CbfActivity(
+        ticks=counted, engaged=engaged, engaged_fraction=engaged / counted if counted else 0.0,
+        by_status=dict(statuses.most_common()), constraints=dict(sorted(constraints.items())),
+        phi_limit_deg=phi_limit, theta_limit_deg=theta_limit,
+        enforced=any(s not in ("none", "controller_error") for s in statuses),
+        roll_beyond_limit=beyond(9, phi_limit), pitch_beyond_limit=beyond(10, theta_limit),
+    )
+
+
+def _safety(ticks: list[dict[str, Any]], tick_t: np.ndarray, safety_states: list[str | None], raw: _RawLog,
+            t0: float) -> SafetyReport:
+    events = []
+    for t, data in raw.records["event"]:
+        state = _text(data.get("state"))
+        kind = _text(data.get("kind")) or ("transition" if state else "event")
+        events.append(SafetyEventEntry(t - t0, state, kind, str(data.get("reason", ""))))
+    final = next((s for s in reversed(safety_states) if s is not None), None)
+    last_tick_t = float(tick_t[-1]) if len(tick_t) else -math.inf
+    for t, data in raw.records["event"]:
+        # A transition logged after the last tick (an abort at the end) is the final state.
+        if t > last_tick_t and _text(data.get("state")):
+            final = _text(data.get("state"))
+    by_state = Counter(s for s in safety_states if s is not None)
+    return SafetyReport(events, final, dict(by_state), _bridge_summary([d for _, d in raw.records["bridge_status"]]))
+
+
+def _bridge_summary(status: list[dict[str, Any]]) -> BridgeSummary | None:
+    if not status:
+        return None
+    from firmware_bridge.wire import TRIP_CAUSES, BridgeState, RejectReason
+
+    first, last = status[0], status[-1]
+    state = last.get("state")
+    try:
+        state_name = BridgeState(int(state)).name.lower() if not isinstance(state, str) else state.lower()
+    except (TypeError, ValueError):
+        state_name = str(state)
+
+    def grew(key: str, names: list[str]) -> dict[str, int]:
+        before, after = first.get(key) or [], last.get(key) or []
+        out = {}
+        for i, name in enumerate(names):
+            if i < len(after):
+                delta = int(after[i]) - int(before[i] if i < len(before) else 0)
+                if delta:
+                    out[name] = delta
+        return out
+
+    return BridgeSummary(len(status), state_name, grew("trips", list(TRIP_CAUSES)),
+                         grew("rejected", [r.name.lower() for r in RejectReason]))
+
+
+def _tick_times(ticks: list[dict[str, Any]]) -> TickTimes:
+    keys = ("t_release", "t_start", "t_publish", "t_estimate", "t_control", "mocap_exposure", "mocap_arrival",
+            "lateness_s", "compute_s", "dt", "k", "missed")
+    c = {key: _scalars(ticks, key) for key in keys}
+    return TickTimes(c["t_release"], c["t_start"], c["t_publish"], c["t_estimate"], c["t_control"], c["mocap_exposure"],
+                     c["mocap_arrival"], c["lateness_s"], c["compute_s"], c["dt"], c["k"], c["missed"])
+
+
+# ============================================================================ small helpers
+def _number(value: Any) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        return None
+    return float(value)
+
+
+def _text(value: Any) -> str | None:
+    return value if isinstance(value, str) else None
+
+
+def _scalars(rows: list[dict[str, Any]], key: str) -> np.ndarray:
+    """One float per row (NaN where the key is missing, null or not a number)."""
+    out = np.full(len(rows), math.nan)
+    for i, row in enumerate(rows):
+        value = row.get(key)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            out[i] = value
+    return out
+
+
+def _vectors(rows: list[dict[str, Any]], key: str, width: int) -> np.ndarray:
+    """(N, width) floats; a row whose value is missing or of another length is all NaN."""
+    out = np.full((len(rows), width), math.nan)
+    for i, row in enumerate(rows):
+        value = row.get(key)
+        if isinstance(value, list) and len(value) == width:
+            try:
+                out[i] = [math.nan if v is None else float(v) for v in value]
+            except (TypeError, ValueError):
+                pass
+    return out
+
+
+def _finite_or_none(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_none(v) for v in value]
+    return value
+
+
+# ============================================================================ output
+def format_report(report: FlightReport) -> str:
+    """The terminal report (fits 100 columns)."""
+    from groundstation.report_text import format_text
+
+    return format_text(report)
+
+
+def write_plots(report: FlightReport | str | Path, directory: str | Path) -> list[Path]:
+    """Write the report's figures as PNGs into `directory` (created if needed); returns the files written.
+
+    `<log stem>-path.png`: the 3-D path against the reference (the paper's Fig. 2) with a top view;
+    `<log stem>-attitude.png`: roll and pitch against the +-CBF limits, CBF-engaged spans shaded (Fig. 3);
+    `<log stem>-latency.png`: a histogram per latency stage with data. Needs matplotlib (the `plots` extra).
+    """
+    if not isinstance(report, FlightReport):
+        report = build_report(report)
+    from groundstation.report_plots import write_figures
+
+    return write_figures(report, Path(directory))

@@ -1,0 +1,213 @@
+"""PNG figures of a FlightReport: the 3-D path (the paper's Fig. 2), roll and pitch against the CBF limits
+(Fig. 3) and latency histograms. matplotlib is imported here only, on the Agg canvas (no pyplot, no display,
+no global backend switch), so the rest of the ground station never needs it.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from groundstation.report_latency import SIMULATED_CLOCK_NOTE
+
+if TYPE_CHECKING:
+    from groundstation.report import FlightReport
+
+
+def write_figures(report: FlightReport, directory: Path) -> list[Path]:
+    """Draw every figure the report has data for into `directory`; returns the paths written."""
+    from groundstation.report import ReportError
+
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError as exc:
+        raise ReportError("plots need matplotlib, which is not installed: pip install 'groundstation[plots]'") from exc
+    directory.mkdir(parents=True, exist_ok=True)
+    stem = Path(report.log.path).stem
+    written = []
+    for suffix, draw in (("path", _path_figure), ("attitude", _attitude_figure), ("latency", _latency_figure)):
+        fig = draw(Figure, report)
+        if fig is None:
+            continue
+        FigureCanvasAgg(fig)
+        out = directory / f"{stem}-{suffix}.png"
+        fig.savefig(out, dpi=110)
+        written.append(out)
+    return written
+
+
+def _title(report: FlightReport) -> str:
+    log = report.log
+    speed = f" x{log.speed:g}" if log.speed is not None else ""
+    rate = f", {log.rate_hz:g} Hz" if log.rate_hz is not None else ""
+    return f"{log.controller or '?'} on {log.trajectory or '?'}{speed}{rate} ({log.source or 'unknown source'}): {Path(log.path).name}"
+
+
+def _path_figure(Figure: Any, report: FlightReport) -> Any | None:
+    s = report.series
+    flown = np.isfinite(s.position).all(axis=1)
+    has_ref = np.isfinite(s.position_ref).all(axis=1)
+    if not flown.any():
+        return None
+    fig = Figure(figsize=(15, 5.2), layout="constrained")
+    # Constrained layout does not see the 3-D axes' z label: keep room for it between the panels.
+    fig.get_layout_engine().set(wspace=0.1)
+    fig.suptitle(_title(report))
+    # NED drawn as east, north, up: a right-handed view, seen as from above the room.
+    def enu(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return p[:, 1], p[:, 0], -p[:, 2]
+
+    grid = fig.add_gridspec(1, 3, width_ratios=(1.35, 1, 1))
+    ax3 = fig.add_subplot(grid[0], projection="3d")
+    top = fig.add_subplot(grid[1])
+    err = fig.add_subplot(grid[2])
+    ref_pts, pos_pts = s.position_ref[has_ref], s.position[flown]
+    ax3.plot(*enu(ref_pts), "k--", lw=1.2, label="reference")
+    ax3.plot(*enu(pos_pts), color="tab:blue", lw=1.2, label="flown (estimate)")
+    ax3.scatter(*enu(pos_pts[:1]), color="tab:green", s=25, label="start")
+    ax3.scatter(*enu(pos_pts[-1:]), color="tab:red", marker="s", s=25, label="end")
+    ax3.set_xlabel("east  y [m]")
+    ax3.set_ylabel("north  x [m]")
+    ax3.set_zlabel("up  -z [m]", labelpad=8)
+    both = np.vstack([ref_pts, pos_pts])
+    spans = [max(float(np.ptp(c)), 0.05) for c in enu(both)]
+    ax3.set_box_aspect(spans)
+    ax3.legend(loc="upper left", fontsize=8)
+    ax3.set_title("3-D path")
+
+    top.plot(ref_pts[:, 1], ref_pts[:, 0], "k--", lw=1.2, label="reference")
+    top.plot(pos_pts[:, 1], pos_pts[:, 0], color="tab:blue", lw=1.2, label="flown (estimate)")
+    if s.position_truth is not None:
+        truth = s.position_truth[np.isfinite(s.position_truth).all(axis=1)]
+        top.plot(truth[:, 1], truth[:, 0], color="tab:orange", lw=0.8, alpha=0.8, label="true (simulated)")
+    top.set_aspect("equal", adjustable="datalim")
+    top.set_xlabel("east  y [m]")
+    top.set_ylabel("north  x [m]")
+    top.set_title("top view")
+    top.grid(alpha=0.3)
+    top.legend(fontsize=8)
+
+    rows = flown & has_ref
+    distance = np.linalg.norm(s.position_ref[rows] - s.position[rows], axis=1)
+    err.plot(s.t[rows], distance, color="tab:blue", lw=1.0)
+    _shade_not_flying(err, s.t, s.flying)
+    m = report.tracking.flying or report.tracking.all_rows
+    if m is not None:
+        err.axhline(m.mean_position_error_m, color="k", ls=":", lw=1,
+                    label=f"mean {m.mean_position_error_m:.3f} m, RMS {m.rms_position_error_m:.3f} m")
+        err.legend(fontsize=8, loc="upper right")
+    err.set_xlabel("flight time [s]")
+    err.set_ylabel("|p_ref - p| [m]")
+    err.set_title("position error")
+    err.grid(alpha=0.3)
+    return fig
+
+
+def _attitude_figure(Figure: Any, report: FlightReport) -> Any | None:
+    s = report.series
+    if not (np.isfinite(s.roll).any() or np.isfinite(s.pitch).any()):
+        return None
+    c = report.cbf
+    fig = Figure(figsize=(12, 6.8), layout="constrained")
+    fig.suptitle(_title(report))
+    axes = fig.subplots(2, 1, sharex=True)
+    enforced = "CBF limit" if c.enforced else "CBF limit (not enforced by this controller)"
+    for ax, angle, limit, name, row, peak in (
+        (axes[0], s.roll, c.phi_limit_deg, "roll phi", "cbf_phi", _peak(report, "peak_roll_deg")),
+        (axes[1], s.pitch, c.theta_limit_deg, "pitch theta", "cbf_theta", _peak(report, "peak_pitch_deg")),
+    ):
+        degrees = np.degrees(angle)
+        ax.plot(s.t, degrees, color="tab:blue", lw=0.9, label="estimate")
+        if limit is not None:
+            ax.axhline(limit, color="tab:red", ls="--", lw=1.2, label=f"{enforced} +-{limit:g} deg")
+            ax.axhline(-limit, color="tab:red", ls="--", lw=1.2)
+            largest = float(np.nanmax(np.abs(degrees))) if np.isfinite(degrees).any() else 0.0
+            bound = max(limit * 1.25, largest * 1.1)
+            ax.set_ylim(-bound, bound)
+        _shade_cbf(ax, s, row)
+        _shade_not_flying(ax, s.t, s.flying)
+        _mark_events(ax, report)
+        ax.set_ylabel(f"{name} [deg]")
+        if peak is not None:
+            ax.set_title(f"{name}: peak {peak:.2f} deg while flying", fontsize=10)
+        ax.grid(alpha=0.3)
+    handles: dict[str, Any] = {}
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(label, handle)
+    fig.legend(handles.values(), handles.keys(), loc="outside lower center", ncols=len(handles), fontsize=8)
+    axes[1].set_xlabel("flight time [s]")
+    return fig
+
+
+def _shade_cbf(ax: Any, s: Any, row: str) -> None:
+    """Shade where this axis' barrier row was active; without row data, where the filter was engaged at all."""
+    transform = ax.get_xaxis_transform()
+    if s.cbf_rows:
+        active = s.cbf_rows.get(row)
+        if active is not None and active.any():
+            ax.fill_between(s.t, 0, 1, where=active, transform=transform, color="tab:orange", alpha=0.3, lw=0,
+                            step="mid", label=f"{row} active")
+    elif s.cbf_engaged.any():
+        ax.fill_between(s.t, 0, 1, where=s.cbf_engaged, transform=transform, color="tab:orange", alpha=0.25, lw=0,
+                        step="mid", label="CBF filter engaged (active rows not logged)")
+
+
+def _peak(report: FlightReport, key: str) -> float | None:
+    m = report.tracking.flying
+    return None if m is None else getattr(m, key)
+
+
+def _shade_not_flying(ax: Any, t: np.ndarray, flying: np.ndarray) -> None:
+    """Grey where the supervisor was not in "flying" (armed before take-off, landing, aborted)."""
+    if len(t) and not flying.all():
+        ax.fill_between(t, 0, 1, where=~flying, transform=ax.get_xaxis_transform(), color="0.5", alpha=0.15, lw=0,
+                        step="mid", label="not flying")
+
+
+def _mark_events(ax: Any, report: FlightReport) -> None:
+    for event in report.safety.events:
+        if not math.isfinite(event.t_s):
+            continue
+        ax.axvline(event.t_s, color="0.3", ls=":", lw=1)
+        ax.text(event.t_s, 0.98, f" {event.state or event.kind}", transform=ax.get_xaxis_transform(), fontsize=7,
+                va="top", ha="left", color="0.3", rotation=90)
+
+
+def _latency_figure(Figure: Any, report: FlightReport) -> Any | None:
+    # A simulated clock's stages (lock-step: every lateness 0) measure nothing: left out of the figure.
+    stages = [stage for stage in report.latency if stage.stats is not None and stage.name in report.series.latency_ms
+              and stage.note != SIMULATED_CLOCK_NOTE]
+    if not stages:
+        return None
+    cols = min(3, len(stages))
+    rows = math.ceil(len(stages) / cols)
+    fig = Figure(figsize=(5 * cols, 3.3 * rows + 0.6), layout="constrained")
+    fig.suptitle(f"latency per stage, ms: {_title(report)}")
+    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
+    for ax, stage in zip(axes, stages):
+        values = report.series.latency_ms[stage.name]
+        st = stage.stats
+        low, high = float(values.min()), float(values.max())
+        if high > low:
+            ax.hist(values, bins=np.linspace(low, high, 61), color="tab:blue", alpha=0.8)
+        else:  # one value: a bar of width 1 % of it (or 1 us) would be invisible as a histogram; say it instead
+            width = max(abs(low) * 0.01, 1e-3)
+            ax.bar([low], [len(values)], width=width, color="tab:blue", alpha=0.8)
+            ax.text(0.5, 0.5, f"all {len(values)} samples {low:.3f} ms", transform=ax.transAxes, ha="center")
+        ax.set_yscale("log")
+        for value, style, name in ((st.p50_ms, "-", "p50"), (st.p99_ms, "--", "p99"), (st.p999_ms, "-.", "p99.9"),
+                                   (st.max_ms, ":", "max")):
+            ax.axvline(value, color="tab:red", ls=style, lw=1, label=f"{name} {value:.3f}")
+        ax.set_title(f"{stage.label} ({st.count} samples)" + (f"\n{stage.note}" if stage.note else ""), fontsize=10)
+        ax.set_xlabel("ms")
+        ax.set_ylabel("ticks")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    for ax in axes[len(stages):]:
+        ax.set_visible(False)
+    return fig
