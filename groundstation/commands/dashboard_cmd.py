@@ -1,0 +1,30 @@
+"""`groundstation dashboard [--blimp ID] [--connect ENDPOINT ...] [--plain]`: the live view of one blimp."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from groundstation.cli import add_config_arguments
+
+    p = sub.add_parser("dashboard", help="live view of a blimp (telemetry over Zenoh); keys: a arm, d disarm, "
+                                         "space E-STOP, r reset, q quit the view (never the flight)")
+    add_config_arguments(p)
+    p.add_argument("--blimp", metavar="ID", help="blimp id (default: config blimp.id)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint of the ground station, e.g. tcp/127.0.0.1:7448 (repeatable; "
+                        "default: config link.groundstation.listen)")
+    p.add_argument("--plain", action="store_true",
+                   help="print a status line a second instead of the live view (the default when stdout is not a terminal)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from groundstation.cli import config_from_args
+    from groundstation.dashboard.app import run_dashboard
+
+    config = config_from_args(args)
+    endpoints = args.connect or list(config.link.groundstation.listen)
+    blimp_id = args.blimp or config.blimp.id
+    return run_dashboard(config, endpoints, blimp_id, plain=True if args.plain else None)

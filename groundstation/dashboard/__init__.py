@@ -1,0 +1,26 @@
+"""`groundstation dashboard`: a live rich view of one blimp, in its own process, fed by telemetry over Zenoh.
+
+Entry points for other commands:
+- `run_dashboard(config, connect_endpoints, blimp_id) -> int` (groundstation.dashboard.app): the interactive view;
+- `status_line(telemetry) -> str` (groundstation.dashboard.status): the plain one-line status, pure and rich-free.
+
+Both are loaded on first use, so importing this package for `status_line` does not import rich or Zenoh.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["run_dashboard", "status_line"]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "run_dashboard":
+        from groundstation.dashboard.app import run_dashboard
+
+        return run_dashboard
+    if name == "status_line":
+        from groundstation.dashboard.status import status_line
+
+        return status_line
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

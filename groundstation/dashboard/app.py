@@ -1,0 +1,180 @@
+"""The dashboard process: poll telemetry, read keys, redraw at `dashboard.refresh_hz`, until `q` or a signal.
+
+It runs in its own process (never inside the control loop's: a rich refresh holds the GIL for ~10 ms, see
+docs/dashboard.md). One thread does everything: it waits on the keyboard with a short timeout, so a key (the
+e-stop above all) is acted on within milliseconds rather than at the next frame, polls the telemetry ring every
+TELEMETRY_POLL_S (often enough to see nearly every message at 20 Hz, so undecodable ones are counted), and redraws
+when a frame is due or a key changed something. The terminal settings and the Zenoh session are restored and
+closed on every exit path: `q`, Ctrl-C, SIGTERM, SIGHUP, or an exception.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from typing import TextIO
+
+from rich.console import Console
+from rich.live import Live
+from rich.panel import Panel
+from rich.text import Text
+
+from firmware_bridge.zenoh_session import open_session
+from groundstation.dashboard.keyboard import Keyboard
+from groundstation.dashboard.link import DashboardLink
+from groundstation.dashboard.model import DashboardState
+from groundstation.dashboard.status import status_line, waiting_line
+from groundstation.dashboard.view import build_view
+from groundstation.telemetry import decode_telemetry
+
+TELEMETRY_POLL_S = 0.02
+PLAIN_INTERVAL_S = 1.0
+OPERATOR_LABELS = {"arm": "ARM", "disarm": "DISARM", "reset": "RESET"}
+
+
+def run_dashboard(config, connect_endpoints: Sequence[str], blimp_id: str, *, plain: bool | None = None) -> int:
+    """Run the dashboard of blimp `blimp_id`, connecting to `connect_endpoints` (the ground station listens there).
+
+    `config` is the SystemConfig (link settings, `dashboard.refresh_hz`, `dashboard.stale_after_s`). The live view
+    needs a terminal on stdout; with `plain` (default: when stdout is not a terminal) it prints a status line a
+    second instead. Returns 0 after `q`; SIGTERM/SIGHUP raise SystemExit(128 + the signal number) and Ctrl-C
+    raises KeyboardInterrupt, each after the terminal was restored and the session closed. Call it in the main
+    thread of a process of its own (spawned, never forked from a process that opened a Zenoh session).
+    """
+    if plain is None:
+        plain = not sys.stdout.isatty()
+    endpoints = [str(e) for e in connect_endpoints]
+    with _signals_raise():
+        session = open_session(connect=endpoints, link=config.link)
+        try:
+            link = DashboardLink(session, config.link, blimp_id)
+            state = DashboardState(link.telemetry_key, time.monotonic(), config.dashboard.stale_after_s, tuple(endpoints))
+            if plain:
+                return _run_plain(link, state, sys.stdout)
+            return _run_live(link, state, config.dashboard.refresh_hz)
+        finally:
+            session.close()
+
+
+def poll_telemetry(link: DashboardLink, state: DashboardState, now: float) -> bool:
+    """Take the newest telemetry payload into `state` (undecodable ones are counted); True if one arrived."""
+    payload = link.latest_payload()
+    if payload is None:
+        return False
+    try:
+        message = decode_telemetry(payload)
+    except Exception as exc:  # anything a sender can put on the key must end up counted, never raised
+        state.on_bad(f"{type(exc).__name__}: {exc}"[:120], now)
+        return True
+    state.on_telemetry(message, now)
+    return True
+
+
+def handle_action(link: DashboardLink, state: DashboardState, action: str, now: float) -> None:
+    """Publish what a key asks for and put a confirmation (or the failure) in the view."""
+    try:
+        if action == "estop":
+            sent = link.estop()
+            label, level = "E-STOP", "alarm"
+        else:
+            sent = link.request(action)
+            label, level = OPERATOR_LABELS.get(action, action.upper()), "info"
+    except Exception as exc:  # a closed or broken session must not end the view the operator is watching
+        state.note(f"{action.upper()} NOT SENT: {exc}", "alarm", now)
+        return
+    note = f"{label} sent (seq {sent.seq}) on {sent.key}"
+    if not sent.matched:
+        note += " - no subscriber yet!"
+        level = "alarm" if action == "estop" else "warn"
+    state.note(note, level, now)
+
+
+# ---------------------------------------------------------------------------------------------- the two views
+def _run_live(link: DashboardLink, state: DashboardState, refresh_hz: float) -> int:
+    period = 1.0 / refresh_hz
+    console = Console()
+    with Keyboard() as keyboard, Live(console=console, screen=True, auto_refresh=False,
+                                      redirect_stdout=False, redirect_stderr=False) as live:
+        state.keyboard = keyboard.available
+        next_frame = time.monotonic()
+        while True:
+            now = time.monotonic()
+            poll_telemetry(link, state, now)
+            if now >= next_frame:
+                live.update(_render(state, now, console), refresh=True)
+                next_frame = max(next_frame + period, now)  # after a long stall, no burst of catch-up frames
+            actions = keyboard.wait(min(next_frame, now + TELEMETRY_POLL_S) - time.monotonic())
+            for action in actions:
+                if action == "quit":
+                    return 0
+                handle_action(link, state, action, time.monotonic())
+            if actions:
+                next_frame = time.monotonic()  # show the confirmation now, not at the next frame
+
+
+def _render(state: DashboardState, now: float, console: Console):
+    width, height = console.size
+    try:
+        return build_view(state, now, width, height)
+    except Exception as exc:  # telemetry that decodes but breaks a panel: say so, keep the keys working
+        return Panel(Text(f"cannot render the telemetry: {type(exc).__name__}: {exc}\n"
+                          "keys still work: [space] E-STOP  [q] quit view"), border_style="red")
+
+
+def _run_plain(link: DashboardLink, state: DashboardState, out: TextIO) -> int:
+    next_line = time.monotonic()
+    while True:
+        now = time.monotonic()
+        poll_telemetry(link, state, now)
+        if now >= next_line:
+            next_line += PLAIN_INTERVAL_S
+            out.write(_plain_line(state, now) + "\n")
+            out.flush()
+        time.sleep(TELEMETRY_POLL_S)
+
+
+def _plain_line(state: DashboardState, now: float) -> str:
+    if state.latest is None:
+        return waiting_line(state.telemetry_key, state.waited_s(now))
+    line = status_line(state.latest)
+    if state.is_stale(now):
+        line = f"[telemetry stale {state.age_s(now):.1f} s] {line}"
+    if state.bad:
+        line += f" | bad telemetry {state.bad}"
+    return line
+
+
+# ---------------------------------------------------------------------------------------------- signals
+@contextlib.contextmanager
+def _signals_raise() -> Iterator[None]:
+    """SIGTERM/SIGHUP raise SystemExit (128 + signum) so every `finally` runs; later signals are ignored.
+
+    Ignoring repeats matters: a second SIGTERM (or Ctrl-C) while the terminal is being restored or the session
+    closed would otherwise abort the clean-up half way. SIGINT keeps raising KeyboardInterrupt, once.
+    """
+    exiting = False
+
+    def on_signal(signum: int, _frame) -> None:
+        nonlocal exiting
+        if exiting:
+            return
+        exiting = True
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise SystemExit(128 + signum)
+
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread; the caller then owns the signals
+        return
+    watched = (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)
+    previous = {s: signal.signal(s, on_signal) for s in watched}
+    try:
+        yield
+    finally:
+        exiting = True
+        for s, handler in previous.items():
+            signal.signal(s, handler)

@@ -1,0 +1,65 @@
+"""The dashboard's Zenoh side: telemetry in (a ring of one, polled), operator requests and e-stops out.
+
+No callback subscribers: the render loop polls `latest_payload()`, so there is no extra Python thread and nothing
+that could keep the interpreter alive at exit. The e-stop publisher uses REAL_TIME priority and BLOCK congestion
+control: a dropped e-stop is worse than a view that freezes for a moment while the link drains.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import zenoh
+from zenoh.handlers import RingChannel
+
+from firmware_bridge.config import LinkSettings
+from firmware_bridge.wire import EStopSource, encode_estop
+from firmware_bridge.zenoh_session import key
+from groundstation.telemetry import encode_operator
+
+
+@dataclass(frozen=True)
+class Sent:
+    """What one key press put on the wire."""
+
+    key: str
+    seq: int
+    matched: bool  # a subscriber was known for the key when it was sent (False: probably nobody heard it)
+
+
+class DashboardLink:
+    """Subscriber and publishers of one dashboard on an open session (the caller owns and closes the session)."""
+
+    def __init__(self, session: zenoh.Session, link: LinkSettings, blimp_id: str) -> None:
+        self.telemetry_key = key(link, blimp_id, "telemetry")
+        self.operator_key = key(link, blimp_id, "operator")
+        self.estop_key = key(link, blimp_id, "estop")
+        # The pid tells two dashboards (or a restarted one, whose seq starts again at 1) apart at the receiver.
+        self.source = f"dashboard:{os.getpid()}"
+        self._telemetry = session.declare_subscriber(self.telemetry_key, RingChannel(1))
+        self._operator = session.declare_publisher(
+            self.operator_key, priority=zenoh.Priority.INTERACTIVE_HIGH, express=True,
+            congestion_control=zenoh.CongestionControl.BLOCK)
+        self._estop = session.declare_publisher(
+            self.estop_key, priority=zenoh.Priority.REAL_TIME, express=True,
+            congestion_control=zenoh.CongestionControl.BLOCK)
+        self._operator_seq = 0
+        self._estop_seq = 0
+
+    def latest_payload(self) -> bytes | None:
+        """The newest telemetry payload since the last call, or None (older ones were overwritten in the ring)."""
+        sample = self._telemetry.try_recv()
+        return None if sample is None else sample.payload.to_bytes()
+
+    def request(self, action: str) -> Sent:
+        """Publish an operator request (arm, disarm, reset, land) with the next sequence number."""
+        self._operator_seq += 1
+        self._operator.put(encode_operator(action, self._operator_seq, self.source))
+        return Sent(self.operator_key, self._operator_seq, self._operator.matching_status.matching)
+
+    def estop(self) -> Sent:
+        """Publish an e-stop (the ground station latches an abort; the bridge cuts the fans on its own)."""
+        self._estop_seq += 1
+        self._estop.put(encode_estop(source=EStopSource.DASHBOARD, reason=0, seq=self._estop_seq))
+        return Sent(self.estop_key, self._estop_seq, self._estop.matching_status.matching)
