@@ -142,6 +142,11 @@ class TrajectorySettings:
 class LoopSettings:
     rate_hz: float = option(100.0, "Control rate (the paper flew 20 Hz).", ge=20, le=500, unit="Hz")
     timer: Literal["timerfd", "asyncio"] = option("timerfd", "Release timer: Linux timerfd (ns, counts expirations) or asyncio call_at (ms).")
+    realtime_priority: int | None = option(
+        None, "SCHED_FIFO priority (1-99) of the ground-station process, set before its threads start (they inherit it); "
+        "null keeps the normal scheduler. Needs root or CAP_SYS_NICE. On a busy machine it is what keeps the tail "
+        "lateness sub-millisecond (docs/timing.md).", ge=1, le=99,
+    )
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,28 @@ def period_ns_for(rate_hz: float) -> int:
     return round(1e9 / rate_hz)
 
 
+def use_realtime_scheduling(priority: int | None) -> bool:
+    """Put this thread under SCHED_FIFO `priority` (`LoopSettings.realtime_priority`); None leaves it alone.
+
+    Call it first in the process, before the Zenoh session or any other thread starts, so that they inherit it
+    (as `firmware-bridge --realtime` does). Without permission (root or CAP_SYS_NICE) it logs a warning and the
+    process keeps the normal scheduler. Returns whether the thread now runs under SCHED_FIFO at that priority.
+    The kernel's real-time throttling (sched_rt_runtime_us) still leaves other tasks 5 % of each second.
+    """
+    if priority is None:
+        return False
+    if not hasattr(os, "sched_setscheduler"):
+        log.warning("SCHED_FIFO is not available on this platform: keeping the normal scheduler")
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:  # PermissionError without CAP_SYS_NICE, EINVAL for a bad priority
+        log.warning("cannot switch to SCHED_FIFO priority %d (%s): keeping the normal scheduler", priority, exc)
+        return False
+    log.info("control loop runs under SCHED_FIFO priority %d", priority)
+    return True
+
+
 # ============================================================================ release timers
 class ReleaseTimer(Protocol):
     """Calls `on_release(wake_ns, expirations)` on the event loop each time one or more releases have passed."""

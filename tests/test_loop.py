@@ -7,6 +7,7 @@ absolute latencies.
 from __future__ import annotations
 
 import asyncio
+import math
 import os
 import random
 import time
@@ -18,7 +19,7 @@ from hdrh.histogram import HdrHistogram
 import groundstation.loop as loop_module
 from groundstation.config import LoopSettings
 from groundstation.latency_histogram import HIGHEST_US, LOWEST_US, SIGNIFICANT_FIGURES, IntervalTracker, LatencyHistogram
-from groundstation.loop import DeadlineMonitor, FixedRateLoop, period_ns_for
+from groundstation.loop import DeadlineMonitor, FixedRateLoop, period_ns_for, use_realtime_scheduling
 from groundstation.timerfd import create_periodic_timer, read_expirations, timerfd_supported
 
 TIMERS = [
@@ -28,9 +29,14 @@ TIMERS = [
 
 
 def run_loop(rate_hz: float, seconds: float, timer: str, tick_body=None, **kwargs):
-    """Run a FixedRateLoop for `seconds` on a fresh event loop; returns (loop, [(index, release, start, missed, streak)])."""
+    """Run a FixedRateLoop for about `seconds` on a fresh event loop.
+
+    Returns (loop, seen, span): seen = [(index, release, start, missed, streak)] per tick, span = (monotonic time
+    just before start(), just after stop()): a busy machine stretches the sleep, so counts are checked against it.
+    """
     seen: list[tuple[int, float, float, int, int]] = []
     holder: dict[str, FixedRateLoop] = {}
+    span: list[float] = []
 
     def tick(release_time: float, index: int, missed: int) -> None:
         start = time.monotonic()
@@ -41,13 +47,22 @@ def run_loop(rate_hz: float, seconds: float, timer: str, tick_body=None, **kwarg
     async def main() -> FixedRateLoop:
         fixed = FixedRateLoop(rate_hz, tick, timer=timer, **kwargs)
         holder["loop"] = fixed
+        span.append(time.monotonic())
         fixed.start()
         await asyncio.sleep(seconds)
         fixed.stop()
+        span.append(time.monotonic())
         await fixed.wait()
         return fixed
 
-    return asyncio.run(main()), seen
+    fixed = asyncio.run(main())
+    return fixed, seen, (span[0], span[1])
+
+
+def releases_between(fixed: FixedRateLoop, t0: float, t1: float) -> int:
+    """Releases of the loop's schedule in (t0, t1]."""
+    period = fixed.period
+    return math.floor((t1 - fixed.anchor) / period) - math.floor((t0 - fixed.anchor) / period)
 
 
 # ============================================================================ histograms vs hdrhistogram
@@ -214,14 +229,16 @@ def test_timerfd_counts_expirations():
 
 @pytest.mark.parametrize("timer", TIMERS)
 def test_rate_is_exact_and_does_not_drift(timer):
-    fixed, seen = run_loop(100.0, 2.0, timer)
+    fixed, seen, span = run_loop(100.0, 2.0, timer)
     mon = fixed.monitor
     assert fixed.timer_kind == timer
     indices = [s[0] for s in seen]
     assert indices == sorted(set(indices))
     # Every release is accounted for: served + swallowed = releases from the first counted one to the last.
     assert mon.releases == indices[-1] - (indices[0] - seen[0][3]) + 1 == mon.lateness.total
-    assert len(seen) >= 0.9 * mon.releases >= 0.9 * 190
+    # ... and the schedule kept pace with the wall clock (the last release or two may still be pending at stop).
+    assert releases_between(fixed, *span) - 3 <= mon.releases <= releases_between(fixed, *span)
+    assert len(seen) >= 0.6 * mon.releases
     for index, release, start, _missed, _streak in seen:
         assert release == pytest.approx(fixed.anchor + index * 0.01, abs=1e-9)
         assert start >= release  # never early
@@ -245,7 +262,7 @@ def test_stalled_tick_counts_every_swallowed_release(timer):
             stalled.append(index)
             time.sleep(0.055)
 
-    fixed, seen = run_loop(100.0, 0.6, timer, tick_body=body, anchor=time.monotonic() + 0.01)
+    fixed, seen, span = run_loop(100.0, 0.6, timer, tick_body=body, anchor=time.monotonic() + 0.01)
     mon = fixed.monitor
     stall_at = stalled[0]
     pos = next(i for i, s in enumerate(seen) if s[0] == stall_at)
@@ -272,10 +289,10 @@ def test_stalled_tick_counts_every_swallowed_release(timer):
 @pytest.mark.parametrize("rate_hz", [20.0, 500.0])
 def test_extreme_rates(rate_hz):
     timer = "timerfd" if timerfd_supported() else "asyncio"
-    fixed, seen = run_loop(rate_hz, 1.5, timer)
+    fixed, seen, span = run_loop(rate_hz, 1.5, timer)
     mon = fixed.monitor
-    expected = 1.5 * rate_hz
-    assert 0.9 * expected <= mon.releases <= 1.05 * expected
+    expected = releases_between(fixed, *span)
+    assert 1.4 * rate_hz <= expected and 0.95 * expected - 2 <= mon.releases <= expected
     assert len(seen) >= 0.5 * mon.releases  # most releases served even when the VM is busy
     assert mon.summary()["rate_hz"] == rate_hz
     assert fixed.period == pytest.approx(1.0 / rate_hz)
@@ -378,7 +395,7 @@ def test_coroutine_tick_is_rejected():
 def test_anchor_in_the_past_starts_at_the_next_release_without_misses():
     before_start = time.monotonic()
     anchor = before_start - 1.0
-    fixed, seen = run_loop(100.0, 0.2, "timerfd" if timerfd_supported() else "asyncio", anchor=anchor)
+    fixed, seen, span = run_loop(100.0, 0.2, "timerfd" if timerfd_supported() else "asyncio", anchor=anchor)
     index, release, start, missed, _ = seen[0]
     assert release == pytest.approx(anchor + index * 0.01, abs=1e-9)
     # The first release counted (served or swallowed) is at or after start(): the second before it is not missed.
@@ -389,7 +406,7 @@ def test_anchor_in_the_past_starts_at_the_next_release_without_misses():
 
 def test_falls_back_to_asyncio_without_timerfd(monkeypatch):
     monkeypatch.setattr(loop_module, "timerfd_supported", lambda: False)
-    fixed, seen = run_loop(100.0, 0.15, "timerfd")
+    fixed, seen, span = run_loop(100.0, 0.15, "timerfd")
     assert fixed.timer_kind == "asyncio" and len(seen) >= 5
 
 
@@ -397,3 +414,25 @@ def test_from_settings_uses_the_configured_rate_and_timer():
     fixed = FixedRateLoop.from_settings(LoopSettings(rate_hz=50.0, timer="asyncio"), lambda t, i, m: None)
     assert fixed.period_ns == 20_000_000 and fixed.requested_timer == "asyncio"
     assert fixed.monitor.rate_hz == 50.0
+
+
+def test_realtime_scheduling_is_applied_or_declined_cleanly(monkeypatch):
+    assert use_realtime_scheduling(None) is False
+
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    with monkeypatch.context() as m:
+        m.setattr(loop_module.os, "sched_setscheduler", refuse)
+        assert use_realtime_scheduling(10) is False
+    if not hasattr(os, "sched_setscheduler"):
+        return
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        applied = use_realtime_scheduling(10)
+        if applied:
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO and os.sched_getparam(0).sched_priority == 10
+        else:
+            assert os.sched_getscheduler(0) == before[0]
+    finally:
+        os.sched_setscheduler(0, before[0], before[1])

@@ -66,6 +66,12 @@ def make_work(target_us: float):
 
 
 # ----------------------------------------------------------------------------- UDP stream
+def _normal_scheduling() -> None:
+    """In the sender child: back to SCHED_OTHER, so only the loop under test runs real-time."""
+    if os.sched_getscheduler(0) != os.SCHED_OTHER:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def udp_sender(port: int, rate_hz: float, seconds: float) -> None:
     """Child process: datagrams of FRAME_BYTES to 127.0.0.1:port at rate_hz on an absolute schedule."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -125,7 +131,8 @@ async def run_once(rate_hz: float, timer: str, seconds: float, work, work_us: fl
     if udp_hz > 0:
         transport, _ = await loop.create_datagram_endpoint(lambda: receiver, local_addr=("127.0.0.1", 0))
         port = transport.get_extra_info("sockname")[1]
-        sender = subprocess.Popen([sys.executable, __file__, "--send", str(port), str(udp_hz), str(seconds + 2)])
+        sender = subprocess.Popen([sys.executable, __file__, "--send", str(port), str(udp_hz), str(seconds + 2)],
+                                  preexec_fn=_normal_scheduling)
         await asyncio.sleep(0.5)  # let the stream start before measuring
 
     monitor = DeadlineMonitor(rate_hz)
@@ -212,7 +219,7 @@ def row(r: RunResult) -> str:
 
 
 HEADER = ("timer     rate   udp  work releases  lat50  lat90  lat99 lat99.9  latmax  miss  swal strk "
-          " cmp50  cmp99  cmpmax  age99  cpu%   nivcsw  gc")
+          " cmp50  cmp99  cmpmax  age99  cpu%   nivcsw  gc  load1")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -222,6 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timer", action="append", choices=["timerfd", "asyncio"], help="release timer (repeatable; default timerfd)")
     parser.add_argument("--work-us", type=float, default=150.0, help="synthetic numpy work per tick (default 150 us)")
     parser.add_argument("--udp-hz", type=float, action="append", help="concurrent datagram stream rate (repeatable; 0 = none; default 0)")
+    parser.add_argument("--fifo", type=int, metavar="PRIO", help="run under SCHED_FIFO at this priority (needs root or CAP_SYS_NICE)")
     parser.add_argument("--json", metavar="FILE", help="also write every run's numbers as JSON")
     parser.add_argument("--send", nargs=3, metavar=("PORT", "HZ", "SECONDS"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -230,9 +238,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     rates, timers, udp_rates = args.rate or [100.0, 500.0], args.timer or ["timerfd"], args.udp_hz or [0.0]
+    if args.fifo is not None:
+        # Before the sender child is spawned, which then does not inherit it (it resets to SCHED_OTHER below).
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
     work, reps = make_work(args.work_us)
     print(f"# {machine()}")
-    print(f"# synthetic work: {reps} x (12x12 matvec + normalise) ~ {args.work_us:g} us; {args.seconds:g} s per run")
+    print(f"# synthetic work: {reps} x (12x12 matvec + normalise) ~ {args.work_us:g} us; {args.seconds:g} s per run; "
+          f"scheduling {'SCHED_FIFO %d' % args.fifo if args.fifo is not None else 'SCHED_OTHER'}; "
+          f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     overhead = monitor_overhead_us()
     print("# monitor cost: " + ", ".join(f"{k} {v:.2f}" for k, v in overhead.items()))
     print(HEADER)
@@ -240,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     for timer, rate, udp in itertools.product(timers, rates, udp_rates):
         result = asyncio.run(run_once(rate, timer, args.seconds, work, args.work_us, udp))
         results.append(result)
-        print(row(result), flush=True)
+        print(row(result) + f"  {os.getloadavg()[0]:.2f}", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"machine": machine(), "monitor_cost_us": overhead,
