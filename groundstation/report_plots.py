@@ -115,7 +115,7 @@ def _attitude_figure(Figure: Any, report: FlightReport) -> Any | None:
     fig = Figure(figsize=(12, 6.8), layout="constrained")
     fig.suptitle(_title(report))
     axes = fig.subplots(2, 1, sharex=True)
-    enforced = "CBF limit" if c.enforced else "CBF limit (not enforced by this controller)"
+    unenforced = "" if c.enforced else f" (not enforced by {report.log.controller or 'this controller'})"
     for ax, angle, limit, name, row, peak in (
         (axes[0], s.roll, c.phi_limit_deg, "roll phi", "cbf_phi", _peak(report, "peak_roll_deg")),
         (axes[1], s.pitch, c.theta_limit_deg, "pitch theta", "cbf_theta", _peak(report, "peak_pitch_deg")),
@@ -123,7 +123,7 @@ def _attitude_figure(Figure: Any, report: FlightReport) -> Any | None:
         degrees = np.degrees(angle)
         ax.plot(s.t, degrees, color="tab:blue", lw=0.9, label="estimate")
         if limit is not None:
-            ax.axhline(limit, color="tab:red", ls="--", lw=1.2, label=f"{enforced} +-{limit:g} deg")
+            ax.axhline(limit, color="tab:red", ls="--", lw=1.2, label=f"CBF limit +-{limit:g} deg{unenforced}")
             ax.axhline(-limit, color="tab:red", ls="--", lw=1.2)
             largest = float(np.nanmax(np.abs(degrees))) if np.isfinite(degrees).any() else 0.0
             bound = max(limit * 1.25, largest * 1.1)
@@ -146,15 +146,23 @@ def _attitude_figure(Figure: Any, report: FlightReport) -> Any | None:
 
 def _shade_cbf(ax: Any, s: Any, row: str) -> None:
     """Shade where this axis' barrier row was active; without row data, where the filter was engaged at all."""
-    transform = ax.get_xaxis_transform()
     if s.cbf_rows:
         active = s.cbf_rows.get(row)
         if active is not None and active.any():
-            ax.fill_between(s.t, 0, 1, where=active, transform=transform, color="tab:orange", alpha=0.3, lw=0,
-                            step="mid", label=f"{row} active")
+            _shade(ax, s.t, active, color="tab:orange", alpha=0.35, label=f"{row} active")
     elif s.cbf_engaged.any():
-        ax.fill_between(s.t, 0, 1, where=s.cbf_engaged, transform=transform, color="tab:orange", alpha=0.25, lw=0,
-                        step="mid", label="CBF filter engaged (active rows not logged)")
+        _shade(ax, s.t, s.cbf_engaged, color="tab:orange", alpha=0.25, label="CBF filter engaged (active rows not logged)")
+
+
+def _shade(ax: Any, t: np.ndarray, mask: np.ndarray, **style: Any) -> None:
+    """One full-height span per run of ticks where `mask` holds, each tick widened to its own period, so that
+    a single active tick still shows."""
+    if not len(t) or not mask.any():
+        return
+    half = 0.5 * float(np.median(np.diff(t))) if len(t) > 1 else 0.005
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], mask.astype(np.int8), [0]))))
+    spans = [(t[a] - half, t[b - 1] - t[a] + 2 * half) for a, b in zip(edges[::2], edges[1::2])]
+    ax.broken_barh(spans, (0, 1), transform=ax.get_xaxis_transform(), lw=0, **style)
 
 
 def _peak(report: FlightReport, key: str) -> float | None:
@@ -165,8 +173,7 @@ def _peak(report: FlightReport, key: str) -> float | None:
 def _shade_not_flying(ax: Any, t: np.ndarray, flying: np.ndarray) -> None:
     """Grey where the supervisor was not in "flying" (armed before take-off, landing, aborted)."""
     if len(t) and not flying.all():
-        ax.fill_between(t, 0, 1, where=~flying, transform=ax.get_xaxis_transform(), color="0.5", alpha=0.15, lw=0,
-                        step="mid", label="not flying")
+        _shade(ax, t, ~flying, color="0.5", alpha=0.15, label="not flying")
 
 
 def _mark_events(ax: Any, report: FlightReport) -> None:
@@ -174,8 +181,8 @@ def _mark_events(ax: Any, report: FlightReport) -> None:
         if not math.isfinite(event.t_s):
             continue
         ax.axvline(event.t_s, color="0.3", ls=":", lw=1)
-        ax.text(event.t_s, 0.98, f" {event.state or event.kind}", transform=ax.get_xaxis_transform(), fontsize=7,
-                va="top", ha="left", color="0.3", rotation=90)
+        ax.text(event.t_s, 0.03, f" {event.state or event.kind}", transform=ax.get_xaxis_transform(), fontsize=7,
+                va="bottom", ha="right", color="0.3", rotation=90)
 
 
 def _latency_figure(Figure: Any, report: FlightReport) -> Any | None:
@@ -186,8 +193,8 @@ def _latency_figure(Figure: Any, report: FlightReport) -> Any | None:
         return None
     cols = min(3, len(stages))
     rows = math.ceil(len(stages) / cols)
-    fig = Figure(figsize=(5 * cols, 3.3 * rows + 0.6), layout="constrained")
-    fig.suptitle(f"latency per stage, ms: {_title(report)}")
+    fig = Figure(figsize=(max(5 * cols, 8), 3.3 * rows + 0.8), layout="constrained")
+    fig.suptitle(f"latency per stage [ms]\n{_title(report)}")
     axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
     for ax, stage in zip(axes, stages):
         values = report.series.latency_ms[stage.name]
@@ -198,7 +205,8 @@ def _latency_figure(Figure: Any, report: FlightReport) -> Any | None:
         else:  # one value: a bar of width 1 % of it (or 1 us) would be invisible as a histogram; say it instead
             width = max(abs(low) * 0.01, 1e-3)
             ax.bar([low], [len(values)], width=width, color="tab:blue", alpha=0.8)
-            ax.text(0.5, 0.5, f"all {len(values)} samples {low:.3f} ms", transform=ax.transAxes, ha="center")
+            ax.text(0.5, 0.5, f"all {len(values)} samples {low:.3f} ms", transform=ax.transAxes, ha="center",
+                    bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
         ax.set_yscale("log")
         for value, style, name in ((st.p50_ms, "-", "p50"), (st.p99_ms, "--", "p99"), (st.p999_ms, "-.", "p99.9"),
                                    (st.max_ms, ":", "max")):

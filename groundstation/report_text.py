@@ -64,7 +64,7 @@ def _tracking(r: FlightReport) -> list[str]:
             lines.append(f"  {label:<30} {m.samples:>6} {m.mean_position_error_m:>10.4f} {m.rms_position_error_m:>10.4f} "
                          f"{m.mean_yaw_error_deg:>10.3f} {m.peak_roll_deg:>10.3f} {m.peak_pitch_deg:>10.3f}")
     if t.excluded_rows:
-        lines.append(f"  {t.excluded_rows} rows left out: missing or non-finite state or reference")
+        lines.append(f"  rows left out (missing or non-finite state or reference): {t.excluded_rows}")
     e = t.estimator
     if e is not None:
         lines.append(f"  estimate - truth, RMS over {e.samples} ticks: velocity {e.velocity_rms_mps:.4f} m/s, "
@@ -116,6 +116,8 @@ def _safety(r: FlightReport) -> list[str]:
     return lines
 
 
+# The monitor's own names (DeadlineMonitor.histograms()), said as what they measure.
+_MONITOR_LABELS = {"lateness": "release lateness (CO-corr.)", "compute": "tick start -> end", "sample_age": "sample age"}
 _STATS_HEADER = f"{'count':>7} {'p50':>9} {'p90':>9} {'p99':>9} {'p99.9':>9} {'max':>9}"
 
 
@@ -154,9 +156,10 @@ def _deadlines(r: FlightReport) -> list[str]:
         return ["Deadlines: no ticks"]
     rate = f", {d.rate_hz:g} Hz" if d.rate_hz is not None else ""
     lines = [f"Deadlines ({d.source}{rate})",
-             f"  {d.ticks} ticks, {d.releases} releases: {d.deadline_misses} misses ({d.missed_releases} releases "
-             f"swallowed, {d.overruns} overruns), longest streak {d.longest_streak}"]
-    if d.monitor:
+             f"  {d.ticks} ticks, {d.releases} releases: {d.deadline_misses} misses (swallowed releases "
+             f"{d.missed_releases}, overruns {d.overruns}), longest streak {d.longest_streak}"]
+    recorded = {name: stats for name, stats in d.monitor.items() if stats.count}
+    if recorded:
         lines.append(f"  {'monitor histograms [ms]':<28} {_STATS_HEADER}")
-        lines.extend(_stats_row(name, stats) for name, stats in d.monitor.items())
+        lines.extend(_stats_row(_MONITOR_LABELS.get(name, name), stats) for name, stats in recorded.items())
     return lines
