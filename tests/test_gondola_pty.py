@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import serial
@@ -61,8 +62,13 @@ def test_replug_breaks_the_old_line_and_keeps_the_path(tmp_path):
             port.write(PacketEncoder().zero_packet)
             assert wait(lambda: g.board.counters.good == 1)
             g.replug_motor()
+            # the old master goes away once the serving thread leaves select() (at most a few ms; longer on a
+            # loaded machine): from then on the old line fails
             with pytest.raises(serial.SerialException):
-                port.write(PacketEncoder().zero_packet)
+                deadline = time.monotonic() + 3.0
+                while time.monotonic() < deadline:
+                    port.write(PacketEncoder().zero_packet)
+                    time.sleep(0.01)
         finally:
             port.close()
         again = serial.Serial(g.motor_path, 921600, timeout=0)
@@ -92,6 +98,8 @@ def test_cli_prints_the_device_paths():
                        capture_output=True, text=True, timeout=30)
     assert p.returncode == 0, p.stderr
     lines = p.stdout.splitlines()
-    assert lines[0].startswith("motor board: /dev/pts/") and lines[1].startswith("BNO055:      /dev/pts/")
+    motor, imu = lines[0].split(": ", 1)[1].strip(), lines[1].split(": ", 1)[1].strip()
+    assert lines[0].startswith("motor board: ") and motor.endswith("/motor") and imu.endswith("/imu")
+    assert not Path(motor).exists()  # the symlinks went away with the gondola
     assert "firmware-bridge --motor-port" in lines[2]
     assert any("wrench fx=" in line for line in lines[3:])

@@ -17,8 +17,11 @@ state the physics step stored). Time is `clock()` (default time.monotonic) minus
 the wrench through the paper's input map L, which adds the lever-arm roll and pitch torques; see
 `MotorBoard.generalized_force`.
 
-`link_dir` makes stable paths (`<link_dir>/motor`, `<link_dir>/imu`, symlinks to the current ptys):
-`replug_motor()` / `replug_imu()` then stand for a cable pulled and put back (new pty, same path).
+`motor_path` and `imu_path` are symlinks `<link_dir>/motor` and `<link_dir>/imu` to the current ptys (by default
+`link_dir` is a fresh temporary directory, removed by `close()`; `link_dir=None` hands out the raw /dev/pts paths).
+Two reasons: `replug_motor()` / `replug_imu()` stand for a cable pulled and put back (new pty, same path); and a
+bridge whose gondola went away keeps reopening its port, which with a raw /dev/pts/N path would capture the next,
+unrelated pty that gets the same number (another test's gondola) -- a symlink that is gone cannot be reopened.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import os
 import select
 import signal
 import sys
+import tempfile
 import threading
 import time
 import tty
@@ -66,7 +70,7 @@ class Gondola:
         truth: TruthSource | None = None,
         *,
         realism: str | None = "config",
-        link_dir: str | os.PathLike | None = None,
+        link_dir: str | os.PathLike | None = "auto",
         imu_reset_time_s: float = 0.65,
         imu_overrun_probability: float = 0.0,
         seed: int | None = None,
@@ -101,7 +105,9 @@ class Gondola:
             rate_hz=r.imu_rate_hz, seed=config.emulator.seed if seed is None else seed,
             reset_time_s=imu_reset_time_s, overrun_probability=imu_overrun_probability, silent_windows=silent,
         )
-        self.link_dir = Path(link_dir) if link_dir is not None else None
+        self._own_link_dir = link_dir == "auto"
+        self.link_dir = Path(tempfile.mkdtemp(prefix="gondola-")) if self._own_link_dir else (
+            Path(link_dir) if link_dir is not None else None)
         self._motor: _Pty | None = None
         self._imu: _Pty | None = None
         self._thread: threading.Thread | None = None
@@ -156,6 +162,11 @@ class Gondola:
                     (self.link_dir / name).unlink()
                 except OSError:
                     pass
+            if self._own_link_dir:
+                try:
+                    self.link_dir.rmdir()
+                except OSError:
+                    pass
 
     def __enter__(self) -> "Gondola":
         return self.start()
@@ -184,6 +195,17 @@ class Gondola:
             return str(self.link_dir / "motor")
         assert self._motor is not None, "start() the gondola first"
         return self._motor.path
+
+    @property
+    def motor_pty(self) -> str:
+        """The raw /dev/pts path of the motor line now (changes on replug)."""
+        assert self._motor is not None, "start() the gondola first"
+        return self._motor.path
+
+    @property
+    def imu_pty(self) -> str:
+        assert self._imu is not None, "start() the gondola first"
+        return self._imu.path
 
     @property
     def imu_path(self) -> str:
@@ -319,7 +341,7 @@ def run_cli(args: argparse.Namespace, config) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     interval = getattr(args, "print_interval", 0.5) or 0.5
     gondola = Gondola(config, truth=_motion(getattr(args, "motion", "rest")),
-                      link_dir=getattr(args, "link_dir", None))
+                      link_dir=getattr(args, "link_dir", None) or "auto")
     with gondola:
         print(f"motor board: {gondola.motor_path}")
         print(f"BNO055:      {gondola.imu_path}")
@@ -340,7 +362,7 @@ def run_cli(args: argparse.Namespace, config) -> int:
                 if line[13:] != last:
                     print(line, flush=True)
                     last = line[13:]
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, BrokenPipeError):  # Ctrl-C, or whoever read our output went away
             pass
     print("gondola stopped", file=sys.stderr)
     return 0
