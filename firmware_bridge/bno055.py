@@ -220,6 +220,9 @@ class Bno055:
                 last = exc
             except RETRIABLE as exc:
                 last = exc
+                # A response that comes after the timeout must not be taken for the next request's: give it a
+                # moment to arrive, then the next attempt starts by flushing the input.
+                time.sleep(min(0.01, self.response_timeout_s))
         assert last is not None
         raise last
 

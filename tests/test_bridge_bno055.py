@@ -202,3 +202,11 @@ def test_frames_inverse_of_emulator():
         q_ws = quat_multiply(quat_multiply([0, 1, 0, 0], q_nb), frames.q_bs)
         q = np.array(frames.quat_to_ned(q_ws))
         assert abs(abs(np.dot(q, q_nb)) - 1) < 1e-12
+
+
+def test_requests_right_after_a_reset_fall_on_a_silent_chip():
+    chip = Bno055Emulator(None, MOUNT, reset_time_s=0.1)
+    out = chip.feed(bytes([0xAA, 0x00, reg.SYS_TRIGGER, 1, 0x20, 0xAA, 0x01, 0x00, 1]), 0.0)
+    assert out == bytes([0xEE, 0x01])  # the reset is acknowledged, the read behind it is not answered
+    assert chip.counters.silent_bytes == 4
+    assert chip.feed(bytes([0xAA, 0x01, 0x00, 1]), 0.2) == bytes([0xBB, 1, 0xA0])

@@ -185,10 +185,14 @@ class Bno055Emulator:
         if self._rx and now - self._rx_time > self.char_timeout_s:
             self._rx.clear()
             out += self._status(reg.RECEIVE_CHARACTER_TIMEOUT)
-        for b in data:
+        for i, b in enumerate(data):
             self._rx.append(b)
             self._rx_time = now
             out += self._parse(now)
+            if self.silent(now):  # a reset in this batch: the rest of it falls on a chip that is booting
+                self.counters.silent_bytes += len(data) - i - 1
+                self._rx.clear()
+                break
         return bytes(out)
 
     def _status(self, code: int) -> bytes:
