@@ -12,6 +12,7 @@ metrics come from `groundstation.metrics.tracking_metrics`; the latency stages a
 
 from __future__ import annotations
 
+import json
 import math
 from collections import Counter
 from collections.abc import Mapping
@@ -191,8 +192,6 @@ class _RawLog:
 
 def _read(path: Path) -> _RawLog:
     """One pass over the file: every channel counted, the report's channels decoded."""
-    import json
-
     reader = FlightLogReader(path)
     records: dict[str, list[tuple[float, dict[str, Any]]]] = {name: [] for name in _DECODED}
     counts: dict[str, int] = {}
@@ -202,10 +201,10 @@ def _read(path: Path) -> _RawLog:
         if metadata is None:
             if topic != METADATA_CHANNEL:
                 raise FlightLogError(f"{path}: not a flight log: the first record is on {topic!r}, not {METADATA_CHANNEL!r}")
-            metadata = _decode(path, topic, message, json)[1]
+            metadata = _decode(path, topic, message)[1]
         counts[topic] = counts.get(topic, 0) + 1
         if topic in records:
-            t, data = _decode(path, topic, message, json)
+            t, data = _decode(path, topic, message)
             records[topic].append((t, data))
             if topic != END_CHANNEL and isinstance(t, (int, float)) and math.isfinite(t):
                 first_t = t if first_t is None else min(first_t, t)
@@ -215,7 +214,7 @@ def _read(path: Path) -> _RawLog:
     return _RawLog(metadata, records, counts, reader.finalised, reader.problem, first_t, last_t)
 
 
-def _decode(path: Path, topic: str, message: Any, json: Any) -> tuple[float, dict[str, Any]]:
+def _decode(path: Path, topic: str, message: Any) -> tuple[float, dict[str, Any]]:
     try:
         body = json.loads(message.data)
         data = body["data"]
@@ -255,18 +254,22 @@ def build_report(path: str | Path, *, bridge_clock_offset_s: float | None = None
 
     tracking = _tracking(state, ref, t_flight, flying, truth)
     cbf = _cbf_activity(ticks, state, flying, meta)
-    safety = _safety(ticks, tick_t, safety_states, raw, t0)
+    safety = _safety(tick_t, safety_states, raw, t0)
     times = _tick_times(ticks)
     bridge: BridgeTimes | None = bridge_times([d for _, d in raw.records["bridge_timing"]],
                                               [d for _, d in raw.records["bridge_status"]])
     latency, samples = stage_latencies(times, bridge, offset, simulated)
     deadline_records = raw.records["deadline"]
+    deadlines: DeadlineReport | None = None
     if deadline_records:
         from groundstation.latency_histogram import LatencyHistogram
 
-        deadlines: DeadlineReport | None = deadlines_from_record(deadline_records[-1][1], LatencyHistogram.decode)
-    else:
-        deadlines = deadlines_from_ticks(times, rate_hz, simulated) if ticks else None
+        try:
+            deadlines = deadlines_from_record(deadline_records[-1][1], LatencyHistogram.decode)
+        except (TypeError, ValueError, AttributeError):  # a malformed record: count from the ticks instead
+            deadlines = None
+    if deadlines is None and ticks:
+        deadlines = deadlines_from_ticks(times, rate_hz, simulated)
 
     end = raw.records[END_CHANNEL][-1][1] if raw.records[END_CHANNEL] else {}
     log = LogSummary(
@@ -381,19 +384,18 @@ def _cbf_activity(ticks: list[dict[str, Any]], state: np.ndarray, flying: np.nda
     )
 
 
-def _safety(ticks: list[dict[str, Any]], tick_t: np.ndarray, safety_states: list[str | None], raw: _RawLog,
-            t0: float) -> SafetyReport:
+def _safety(tick_t: np.ndarray, safety_states: list[str | None], raw: _RawLog, t0: float) -> SafetyReport:
     events = []
     for t, data in raw.records["event"]:
         state = _text(data.get("state"))
         kind = _text(data.get("kind")) or ("transition" if state else "event")
         events.append(SafetyEventEntry(t - t0, state, kind, str(data.get("reason", ""))))
-    final = next((s for s in reversed(safety_states) if s is not None), None)
-    last_tick_t = float(tick_t[-1]) if len(tick_t) else -math.inf
-    for t, data in raw.records["event"]:
-        # A transition logged after the last tick (an abort at the end) is the final state.
-        if t > last_tick_t and _text(data.get("state")):
-            final = _text(data.get("state"))
+    # The final state is the newest one known, from a tick or a transition event (an event wins a tie: an abort
+    # logged at the time of the last tick happened during it).
+    known = [(float(t), 0, state) for t, state in zip(tick_t, safety_states) if state is not None and math.isfinite(t)]
+    known += [(e_t, 1, _text(data.get("state"))) for e_t, data in raw.records["event"]
+              if _text(data.get("state")) and math.isfinite(e_t)]
+    final = max(known)[2] if known else None
     by_state = Counter(s for s in safety_states if s is not None)
     return SafetyReport(events, final, dict(by_state), _bridge_summary([d for _, d in raw.records["bridge_status"]]))
 
@@ -414,10 +416,12 @@ def _bridge_summary(status: list[dict[str, Any]]) -> BridgeSummary | None:
         before, after = first.get(key) or [], last.get(key) or []
         out = {}
         for i, name in enumerate(names):
-            if i < len(after):
+            try:
                 delta = int(after[i]) - int(before[i] if i < len(before) else 0)
-                if delta:
-                    out[name] = delta
+            except (IndexError, TypeError, ValueError):  # a shorter or malformed counter list: nothing to add
+                continue
+            if delta:
+                out[name] = delta
         return out
 
     return BridgeSummary(len(status), state_name, grew("trips", list(TRIP_CAUSES)),

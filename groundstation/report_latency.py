@@ -205,21 +205,19 @@ def stage_latencies(ticks: TickTimes, bridge: BridgeTimes | None, clock_offset_s
 
 def _exposure_of_command(ticks: TickTimes, t_sent: np.ndarray) -> np.ndarray:
     """The mocap exposure behind each command: the tick whose publish time is nearest its send time (half a period)."""
-    published = ticks.t_publish
-    order = np.flatnonzero(np.isfinite(published))
     out = np.full(len(t_sent), math.nan)
-    if not len(order):
+    order = np.flatnonzero(np.isfinite(ticks.t_publish))
+    if not len(order) or not len(t_sent):
         return out
-    order = order[np.argsort(published[order], kind="stable")]
-    times = published[order]
+    order = order[np.argsort(ticks.t_publish[order], kind="stable")]
+    published = ticks.t_publish[order]
     period = float(np.nanmedian(ticks.dt)) if np.isfinite(ticks.dt).any() else 0.01
-    for i, t in enumerate(t_sent):
-        if not math.isfinite(t):
-            continue
-        j = int(np.searchsorted(times, t))
-        best = min((c for c in (j - 1, j) if 0 <= c < len(times)), key=lambda c: abs(times[c] - t))
-        if abs(times[best] - t) <= 0.5 * period:
-            out[i] = ticks.mocap_exposure[order[best]]
+    sent = np.where(np.isfinite(t_sent), t_sent, -np.inf)
+    after = np.clip(np.searchsorted(published, sent), 0, len(published) - 1)
+    before = np.clip(after - 1, 0, len(published) - 1)
+    nearest = np.where(np.abs(published[before] - sent) <= np.abs(published[after] - sent), before, after)
+    close = np.abs(published[nearest] - sent) <= 0.5 * period
+    out[close] = ticks.mocap_exposure[order[nearest[close]]]
     return out
 
 

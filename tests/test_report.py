@@ -336,6 +336,25 @@ def test_a_file_that_is_not_a_log_is_refused_clearly(tmp_path, capsys):
     assert "not a flight log" in capsys.readouterr().err
 
 
+def test_ticks_with_missing_keys_and_an_abort_after_the_last_tick(tmp_path):
+    path = tmp_path / "sparse.mcap"
+    meta = flight_metadata({}, controller="lqr", trajectory="line", rate_hz=50.0)
+    with FlightLog(path, meta) as log:
+        for k in range(5):
+            log.write("tick", 1.0 + 0.02 * k, {"k": k, "safety": "flying", "state": [math.nan] * 12})
+        log.write("event", 1.5, {"state": "aborted", "reason": "e-stop key"})
+        log.write("deadline", 1.6, {"summary": "not a summary"})  # malformed: misses come from the ticks
+    r = build_report(path)
+    assert r.safety.final_state == "aborted" and r.safety.events[0].reason == "e-stop key"
+    assert r.tracking.all_rows is None and r.tracking.flying is None and r.cbf.ticks == 0
+    assert all(s.stats is None for s in r.latency)
+    assert r.deadlines.source == "recomputed from the ticks" and r.deadlines.ticks == 5
+    assert r.log.same_clock is False and r.log.same_clock_inferred  # no source, no same_clock: not assumed
+    json.dumps(r.as_dict(), allow_nan=False)
+    assert "no rows" in format_report(r)
+    assert write_plots(r, tmp_path / "figures") == []  # nothing to draw
+
+
 def test_a_truncated_log_reports_what_it_has(tmp_path):
     path = tmp_path / "whole.mcap"
     ticks = synthetic_ticks()
