@@ -200,7 +200,11 @@ def _latency_figure(Figure: Any, report: FlightReport) -> Any | None:
         values = report.series.latency_ms[stage.name]
         st = stage.stats
         low, high = float(values.min()), float(values.max())
-        if high > low:
+        if low > 0 and high > 50 * max(st.p50_ms, 1e-9):
+            # A tail 50x beyond the median (a stall) would squeeze the body into one bin: log-spaced bins.
+            ax.hist(values, bins=np.geomspace(low, high, 61), color="tab:blue", alpha=0.8)
+            ax.set_xscale("log")
+        elif high > low:
             ax.hist(values, bins=np.linspace(low, high, 61), color="tab:blue", alpha=0.8)
         else:  # one value: a bar of width 1 % of it (or 1 us) would be invisible as a histogram; say it instead
             width = max(abs(low) * 0.01, 1e-3)
@@ -213,7 +217,7 @@ def _latency_figure(Figure: Any, report: FlightReport) -> Any | None:
             ax.axvline(value, color="tab:red", ls=style, lw=1, label=f"{name} {value:.3f}")
         ax.set_title(f"{stage.label} ({st.count} samples)" + (f"\n{stage.note}" if stage.note else ""), fontsize=10)
         ax.set_xlabel("ms")
-        ax.set_ylabel("ticks")
+        ax.set_ylabel("samples")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper right")
     for ax in axes[len(stages):]:
