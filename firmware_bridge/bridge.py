@@ -50,11 +50,13 @@ from firmware_bridge.wire import (
     STATUS_FLAG_SATURATED,
     BridgeState,
     BridgeStatus,
+    CommandTiming,
     ImuPacket,
     RejectReason,
     WireError,
     decode_command,
     encode_imu,
+    encode_cmd_timing,
     encode_status,
 )
 from firmware_bridge.zenoh_session import blimp_keys, open_session
@@ -165,6 +167,8 @@ class Bridge:
         self._subscribers: list = []
         self._imu_pub = None
         self._status_pub = None
+        self._timing_pub = None
+        self._last_timing: CommandTiming | None = None
         self._closed = False
 
     # ================================================================== life cycle
@@ -177,6 +181,7 @@ class Bridge:
         s = self._session
         self._imu_pub = s.declare_publisher(self.keys.imu, priority=zenoh.Priority.DATA_HIGH, express=True)
         self._status_pub = s.declare_publisher(self.keys.status, express=True)
+        self._timing_pub = s.declare_publisher(self.keys.timing, express=True) if self.settings.publish_timing else None
         # Keep every declared entity referenced: a dropped liveliness subscriber is undeclared.
         self._subscribers = [
             s.liveliness().declare_subscriber(self.keys.alive_groundstation, self._on_groundstation, history=True),
@@ -327,7 +332,10 @@ class Bridge:
     def _on_command(self, sample: zenoh.Sample) -> None:
         t_rx = time.monotonic_ns()
         try:
-            self.handle_command(sample.payload.to_bytes(), t_rx)
+            if self.handle_command(sample.payload.to_bytes(), t_rx) is None and self._timing_pub is not None:
+                timing = self._last_timing  # published after the packet is out, outside the lock
+                if timing is not None:
+                    self._timing_pub.put(encode_cmd_timing(timing))
         except Exception:
             log.exception("command handling failed")
 
@@ -388,10 +396,13 @@ class Bridge:
             self.last_cmd_sender_ns = cmd.sender_time_ns
             self.saturation_scale = mix.scale
             self.counters.accepted += 1
+            self._last_timing = None
             if self._write_locked(packet):
-                lat = time.monotonic_ns() - t_rx
+                t_written = time.monotonic_ns()
+                lat = t_written - t_rx
                 self.latencies_ns.append(lat)
                 self.last_cmd_latency_us = min(lat // 1000, NEVER_US - 1)
+                self._last_timing = CommandTiming(cmd.seq, cmd.sender_time_ns, t_rx, t_written)
             return None
 
     def _on_groundstation(self, sample: zenoh.Sample) -> None:

@@ -146,6 +146,7 @@ class BridgeSettings:
     max_force_n: float = option(0.5, "Sanity limit: a command with |fx|, |fy| or |fz| above this is rejected.", gt=0, unit="N")
     max_torque_nm: float = option(0.01, "Sanity limit: a command with |tau_z| above this is rejected.", gt=0, unit="N m")
     status_rate_hz: float = option(5.0, "Rate of blimp/<id>/bridge/status.", gt=0, le=100, unit="Hz")
+    publish_timing: bool = option(True, "Publish blimp/<id>/bridge/timing (received and written times) for every applied command.")
     reopen_interval_s: float = option(0.5, "Wait between attempts to reopen a failed serial port.", gt=0, unit="s")
     imu_retry_s: float = option(1.0, "Wait before re-initialising a BNO055 that stopped answering.", gt=0, unit="s")
     imu_reset_gpio: int | None = option(18, "GPIO line wired to the BNO055 reset pin; null when it is not wired.", ge=0, le=40)

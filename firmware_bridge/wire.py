@@ -12,6 +12,7 @@ so the ground station measures a round trip on its own clock).
 | IMU sample | blimp/<id>/imu | 64 | `encode_imu` | `decode_imu` -> `ImuPacket` |
 | bridge status | blimp/<id>/bridge/status | 128 | `encode_status` | `decode_status` -> `BridgeStatus` |
 | e-stop | blimp/<id>/estop | 16 | `encode_estop` | `decode_estop` -> `EStop` |
+| command timing | blimp/<id>/bridge/timing | 32 | `encode_cmd_timing` | `decode_cmd_timing` -> `CommandTiming` |
 
 The byte-by-byte layouts are in docs/wire-formats.md (kept equal to the struct formats below by a test).
 No numpy: this module runs on the Pi and is imported by the ground station.
@@ -432,3 +433,35 @@ def decode_estop(data: bytes | bytearray | memoryview) -> EStop:
     except ValueError:
         src = EStopSource.UNKNOWN
     return EStop(source=src, reason=reason, seq=seq, sender_time_ns=t)
+
+
+# --------------------------------------------------------------------------------------------- command timing
+# version u8, reserved u8 u16, seq u32, sender_time_ns u64 (the command's own), received_ns u64, written_ns u64
+# (both on the bridge's clock): one per applied command, so the ground station can measure each stage.
+CMD_TIMING = struct.Struct("<BBHIQQQ")
+assert CMD_TIMING.size == 32
+
+
+@dataclass(frozen=True, slots=True)
+class CommandTiming:
+    """When the bridge received an applied command and wrote its motor packet (bridge clock, ns)."""
+
+    seq: int
+    sender_time_ns: int
+    received_ns: int
+    written_ns: int
+
+
+def encode_cmd_timing(t: CommandTiming) -> bytes:
+    """32 bytes for blimp/<id>/bridge/timing."""
+    return CMD_TIMING.pack(VERSION, 0, 0, _u32(t.seq, "seq"), _u64(t.sender_time_ns, "sender_time_ns"),
+                           _u64(t.received_ns, "received_ns"), _u64(t.written_ns, "written_ns"))
+
+
+def decode_cmd_timing(data: bytes | bytearray | memoryview) -> CommandTiming:
+    raw = bytes(data)
+    _check_size(raw, CMD_TIMING, "command timing")
+    _v, r0, r1, seq, sent, rx, wr = CMD_TIMING.unpack(raw)
+    if r0 or r1:
+        raise WireValueError("command timing: reserved fields not zero")
+    return CommandTiming(seq, sent, rx, wr)

@@ -95,12 +95,13 @@ def key(link: LinkSettings, blimp_id: str, *parts: str) -> str:
 class BlimpKeys:
     """Every key of one blimp, built with `key`: the names both ends of the link use."""
 
-    __slots__ = ("cmd", "imu", "status", "estop", "alive_bridge", "alive_groundstation", "telemetry")
+    __slots__ = ("cmd", "imu", "status", "timing", "estop", "alive_bridge", "alive_groundstation", "telemetry")
 
     def __init__(self, link: LinkSettings, blimp_id: str) -> None:
         self.cmd = key(link, blimp_id, "cmd")  # ground station -> bridge: firmware_bridge.wire command
         self.imu = key(link, blimp_id, "imu")  # bridge -> ground station: wire IMU packet
         self.status = key(link, blimp_id, "bridge", "status")  # bridge -> anyone: wire bridge status
+        self.timing = key(link, blimp_id, "bridge", "timing")  # bridge -> anyone: wire command timing, per command
         self.estop = key(link, blimp_id, "estop")  # anyone -> bridge (and ground station): wire e-stop
         self.alive_bridge = key(link, blimp_id, "alive", "bridge")  # liveliness token of the bridge
         self.alive_groundstation = key(link, blimp_id, "alive", "groundstation")  # liveliness token of the ground station

@@ -32,16 +32,33 @@ def _redirect_output(path: str | None) -> None:
     sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
 
 
-def _emulator_entry(config, control, zenoh_connect, output: str | None) -> None:
+def _emulator_entry(config, control, zenoh_connect, output: str | None, packets: str | None) -> None:
     _redirect_output(output)
     from groundstation.emulator.lab import lab_process_main
 
-    lab_process_main(config, control, zenoh_connect)
+    lab_process_main(config, control, zenoh_connect, packets)
+
+
+def _exit_with_parent() -> None:
+    """SIGTERM ourselves when the parent dies (SIGKILL gives us no other notice); the child shuts down cleanly."""
+    import threading
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.1)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def _bridge_entry(argv: list[str], output: str | None) -> None:
     _redirect_output(output)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group; fly stops the bridge itself
+    # In the emulated lab the bridge belongs to this flight: orphaned (fly was killed), it still zeroes the fans on
+    # its own (the ground station's liveliness token is gone) and then exits instead of running on forever.
+    _exit_with_parent()
     from firmware_bridge.main import main
 
     raise SystemExit(main(argv))
@@ -73,7 +90,8 @@ class Children:
         """Start the lab emulator; returns its ready info (pty paths, NatNet ports)."""
         parent_end, child_end = SPAWN.Pipe(duplex=True)
         self.emulator = SPAWN.Process(target=_emulator_entry, name="lab-emulator", daemon=False,
-                                      args=(config, child_end, zenoh_connect, self._output("emulator")))
+                                      args=(config, child_end, zenoh_connect, self._output("emulator"),
+                                            str(self.output_dir / f"{self.label}.motor.csv")))
         self.emulator.start()
         child_end.close()
         self.emulator_control = parent_end

@@ -147,6 +147,10 @@ class LoopSettings:
         "null keeps the normal scheduler. Needs root or CAP_SYS_NICE. On a busy machine it is what keeps the tail "
         "lateness sub-millisecond (docs/timing.md).", ge=1, le=99,
     )
+    sync: Literal["free", "mocap"] = option(
+        "free", "free: releases on the loop's own schedule; mocap: phase-locked to the camera (releases `sync_margin_s` "
+        "after each expected frame arrival; needs a loop rate that is a multiple or a divisor of the mocap rate).")
+    sync_margin_s: float = option(0.0005, "Phase-locked loop: release this long after a frame is expected to arrive.", ge=0, le=0.01, unit="s")
 
 
 @dataclass(frozen=True)

@@ -113,8 +113,10 @@ class Flight:
         self._last: dict = {}
         self._cbf_counts: dict[str, int] = {}
         self._end_reason = ""
-        self._tail = 0
         self.internal_errors = 0
+        self._recent_mocap: deque[tuple[float, float]] = deque(maxlen=120)  # (t_exposure, t_arrival)
+        self._sync_state = "free" if config.loop.sync == "free" else "waiting"
+        self._fresh_sample = False
 
     # ============================================================================================ inputs
     def _on_mocap(self, sample: MocapSample) -> None:
@@ -126,6 +128,9 @@ class Flight:
             self._untracked_since = sample.t_arrival
         self.estimator.add_mocap(MocapMeasurement(sample.t_exposure, sample.position, sample.quaternion, sample.tracking_valid))
         self._last_mocap = sample
+        self._fresh_sample = True
+        if sample.clock_synced:
+            self._recent_mocap.append((sample.t_exposure, sample.t_arrival))
         self.log.write("mocap", sample.t_arrival, {
             "frame_number": sample.frame_number, "t_exposure": sample.t_exposure, "t_arrival": sample.t_arrival,
             "t_transmit": sample.t_transmit, "position": list(sample.position), "quaternion": list(sample.quaternion),
@@ -164,6 +169,9 @@ class Flight:
             self._operator(now, action)
         for t_truth, state in inputs.truth:
             self.log.write("truth", t_truth, {"state": state})
+        for timing in inputs.timing:
+            self.log.write("bridge_timing", now, {"seq": timing.seq, "t_sent": timing.sender_time_ns * 1e-9,
+                                                  "t_received": timing.received_ns * 1e-9, "t_written": timing.written_ns * 1e-9})
         return inputs
 
     def _operator(self, now: float, action: str) -> None:
@@ -224,7 +232,10 @@ class Flight:
         sup = self.supervisor
         health = self._health(t_start)
         sup.check(health)
-        if sup.state == S.DISARMED and self.config.safety.auto_arm and not self.flown and sup.arm(t_start, health):
+        if self._sync_state == "waiting":
+            self._try_phase_lock(t_start)
+        if (sup.state == S.DISARMED and self.config.safety.auto_arm and not self.flown and self._sync_state != "waiting"
+                and sup.arm(t_start, health)):
             self._armed(t_start)
         if sup.state == S.ARMED and t_start >= self.t_trajectory:
             sup.start_flying(t_start)
@@ -261,7 +272,9 @@ class Flight:
         last = self._last_mocap
         if last is not None:
             self.monitor.report_sample_age(t_publish - last.t_exposure)
-            self.monitor.report_stage("arrival_to_publish", t_publish - last.t_arrival)
+            if self._fresh_sample:  # the first command computed from this datagram
+                self.monitor.report_stage("arrival_to_publish", t_publish - last.t_arrival)
+        self._fresh_sample = False
         self.monitor.report_stage("controller", t_control - t_estimate)
         self._log_supervisor_events()
         x = est.x
@@ -290,6 +303,42 @@ class Flight:
             asyncio.get_running_loop().call_soon(self._write_status_line)
         self._check_end(t_start)
 
+    def _try_phase_lock(self, now: float) -> None:
+        """loop.sync = mocap: once the camera's rhythm is known, restart the loop phase-locked to it.
+
+        Releases are placed `sync_margin_s` after each expected frame arrival (exposure + median latency), so a
+        command follows its frame by the margin plus the tick instead of by up to a whole frame period. The
+        camera and the loop must be commensurate (one rate a multiple of the other); otherwise the loop stays
+        free-running and an event says why.
+        """
+        recent = self._recent_mocap
+        if len(recent) < 60:
+            return
+        exposures = np.array([e for e, _ in recent])
+        frame_period = float(np.median(np.diff(exposures)))
+        period = 1.0 / self.plan.rate_hz
+        ratio = frame_period / period
+        n = round(ratio) if ratio >= 1 else 1.0 / round(1.0 / ratio)
+        if n == 0 or abs(ratio - n) > 0.01 * max(ratio, 1.0):
+            self._sync_state = "impossible"
+            self._event(now, "sync", f"loop.sync = mocap impossible: the loop ({self.plan.rate_hz:g} Hz) and the camera "
+                                     f"({1 / frame_period:.1f} Hz) are not commensurate; the loop stays free-running")
+            return
+        # The 90th percentile of the latency, not the median: a frame that arrives after its release waits a whole
+        # period, so the release should clear most of the network and scheduling jitter.
+        latency = float(np.percentile([a - e for e, a in recent], 90))
+        base = exposures[-1] + latency + self.config.loop.sync_margin_s
+        anchor = base + math.ceil((now + period - base) / period) * period
+        old = self.loop_timer
+        self.loop_timer = FixedRateLoop(self.plan.rate_hz, self._tick_safely, timer=self.config.loop.timer,
+                                        monitor=self.monitor, anchor=anchor)
+        old.stop()
+        self.loop_timer.start()
+        self._sync_state = "locked"
+        self._event(now, "sync", f"loop phase-locked to the camera: releases {self.config.loop.sync_margin_s * 1e3:.1f} ms "
+                                 f"after each expected frame arrival (frame period {frame_period * 1e3:.3f} ms, "
+                                 f"latency {latency * 1e3:.2f} ms)")
+
     def _check_end(self, now: float) -> None:
         sup = self.supervisor
         if self.plan.stay or self.done.is_set():
@@ -297,8 +346,8 @@ class Flight:
         if sup.state == S.ABORTED or (sup.state == S.DISARMED and self.flown):
             self._end_reason = sup.reason
             self.done.set()
-        elif sup.state == S.DISARMED and not self.flown and self.loop_timer.anchor is not None:
-            waited = now - self.loop_timer.anchor
+        elif sup.state == S.DISARMED and not self.flown:
+            waited = now - self._t_run_start
             if waited > self.config.safety.arm_timeout_s:
                 self._end_reason = f"gave up: {sup.reason} after {waited:.0f} s"
                 self._event(now, "arm_timeout", self._end_reason)
@@ -418,15 +467,12 @@ class Flight:
                     signal.SIGUSR1: self.estop_signal}
         for sig, fn in handlers.items():
             loop.add_signal_handler(sig, fn)
-        self._estimate = self.estimator.estimate(time.monotonic())
+        self._t_run_start = time.monotonic()
+        self._estimate = self.estimator.estimate(self._t_run_start)
         try:
             await self.natnet.start()
             self.loop_timer.start()
-            done = asyncio.ensure_future(self.done.wait())
-            stopped = asyncio.ensure_future(self.loop_timer.wait())
-            await asyncio.wait({done, stopped}, return_when=asyncio.FIRST_COMPLETED)
-            for f in (done, stopped):
-                f.cancel()
+            await self.done.wait()  # the tick never raises (see _tick_safely); the loop may be swapped by a phase lock
         finally:
             self.loop_timer.stop()
             for sig in handlers:

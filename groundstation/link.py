@@ -83,6 +83,7 @@ class LinkInputs:
     estops: list[str] = field(default_factory=list)           # sources of e-stop messages
     operator: list[str] = field(default_factory=list)         # arm / disarm / reset / land
     truth: list[tuple[float, list[float]]] = field(default_factory=list)
+    timing: list[wire.CommandTiming] = field(default_factory=list)    # per applied command, bridge clock
 
 
 def encode_truth(t: float, state) -> bytes:
@@ -133,6 +134,7 @@ class GroundLink:
                                                   congestion_control=zenoh.CongestionControl.DROP)
             self._imu = s.declare_subscriber(self.key("imu"), RingChannel(64))
             self._status = s.declare_subscriber(self.key("bridge", "status"), RingChannel(4))
+            self._timing = s.declare_subscriber(self.key("bridge", "timing"), RingChannel(64))
             self._estop = s.declare_subscriber(self.key("estop"), RingChannel(16))
             self._operator = s.declare_subscriber(self.key("operator"), RingChannel(16))
             self._truth = s.declare_subscriber(self.key(*TRUTH_KEY.split("/")), RingChannel(256))
@@ -204,6 +206,11 @@ class GroundLink:
                 out.operator.append(decode_operator(sample.payload.to_bytes())["action"])
             except TelemetryError:
                 c.operator_bad += 1
+        while (sample := self._timing.try_recv()) is not None:
+            try:
+                out.timing.append(wire.decode_cmd_timing(sample.payload.to_bytes()))
+            except wire.WireError:
+                c.status_bad += 1
         while (sample := self._truth.try_recv()) is not None:
             try:
                 out.truth.append(decode_truth(sample.payload.to_bytes()))

@@ -121,7 +121,8 @@ def test_estop_round_trip():
 def test_docs_match_the_struct_layouts(repo_root):
     """docs/wire-formats.md states the same sizes as the code."""
     text = (repo_root / "docs" / "wire-formats.md").read_text()
-    for name, st in (("command", wire.COMMAND), ("IMU", wire.IMU), ("status", wire.STATUS), ("e-stop", wire.ESTOP)):
+    for name, st in (("command", wire.COMMAND), ("IMU", wire.IMU), ("status", wire.STATUS), ("e-stop", wire.ESTOP),
+                     ("command timing", wire.CMD_TIMING)):
         assert f"{st.size} bytes" in text, name
         assert f"`{st.format}`" in text, name
 
@@ -129,3 +130,13 @@ def test_docs_match_the_struct_layouts(repo_root):
 def test_new_epoch_is_random_and_non_zero():
     epochs = {wire.new_epoch() for _ in range(50)}
     assert len(epochs) > 45 and 0 not in epochs and all(0 < e < 2**32 for e in epochs)
+
+
+def test_command_timing_round_trips_and_rejects_bad_payloads():
+    t = wire.CommandTiming(seq=7, sender_time_ns=123, received_ns=456, written_ns=789)
+    data = wire.encode_cmd_timing(t)
+    assert len(data) == 32 and wire.decode_cmd_timing(data) == t
+    with pytest.raises(wire.WireSizeError):
+        wire.decode_cmd_timing(data[:-1])
+    with pytest.raises(wire.WireValueError):
+        wire.decode_cmd_timing(data[:1] + b"\x01" + data[2:])

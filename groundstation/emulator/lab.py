@@ -64,7 +64,8 @@ class LabEmulator:
     """Plant + Motive + gondola. `await run()` until `stop()`; `ready` holds the device paths and ports."""
 
     def __init__(self, config: SystemConfig, *, zenoh_connect: list[str] | None = None,
-                 command_port: int | None = None, data_port: int | None = None) -> None:
+                 command_port: int | None = None, data_port: int | None = None, on_packet=None) -> None:
+        """`on_packet(t, packet)`: every good motor packet the emulated board accepts (gondola clock)."""
         self.config = config
         em = config.emulator
         lab = em.realism == "lab"
@@ -73,7 +74,8 @@ class LabEmulator:
         self.dt = 1.0 / em.physics_rate_hz
         self._truth_now = ImuTruth(tuple(self.plant.quaternion()), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         gondola_faults = dataclasses.replace(em, faults=())  # scheduled here, relative to the flight
-        self.gondola = Gondola(dataclasses.replace(config, emulator=gondola_faults), truth=lambda _t: self._truth_now)
+        self.gondola = Gondola(dataclasses.replace(config, emulator=gondola_faults), truth=lambda _t: self._truth_now,
+                               on_packet=on_packet)
         overrides: dict[str, Any] = {"faults": ()}
         if command_port is not None:
             overrides["command_port"] = command_port
@@ -180,26 +182,26 @@ class LabEmulator:
 
 
 # ============================================================================================== child process
-def lab_process_main(config: SystemConfig, control, zenoh_connect: list[str] | None) -> None:
+def lab_process_main(config: SystemConfig, control, zenoh_connect: list[str] | None, packets_path: str | None = None) -> None:
     """Entry point of the emulator child (multiprocessing spawn): serves until told to stop or orphaned.
 
     `control` is a duplex Connection: we send {"ready": info} once, then accept {"flight_start": t0} and
     {"stop": True}. EOF on it (the parent died) stops us after a short linger, so the bridge's own failsafe can
-    still be observed on the emulated motor board.
+    still be observed on the emulated motor board. Every motor packet the board accepted is written to
+    `packets_path` (CSV: monotonic time, fans off 0/1, six throttles) when we exit.
     """
     logging.basicConfig(level=logging.WARNING, format="emulator: %(message)s")
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the whole group: the parent decides
 
     async def main() -> None:
-        emulator = LabEmulator(config, zenoh_connect=zenoh_connect)
-        loop = asyncio.get_running_loop()
-        loop.add_signal_handler(signal.SIGTERM, emulator.stop)
-        packets: list[tuple[float, bool]] = []  # (time, fans off) of every motor packet, for the parent's tests
+        packets: list[tuple] = []  # (time, fans off, throttles) of every motor packet: what the fans were told
 
         def on_packet(t: float, packet) -> None:
-            packets.append((time.monotonic(), not any(packet.throttles)))
+            packets.append((time.monotonic(), not any(packet.throttles), packet.throttles))
 
-        emulator.gondola._on_packet = on_packet
+        emulator = LabEmulator(config, zenoh_connect=zenoh_connect, on_packet=on_packet)
+        loop = asyncio.get_running_loop()
+        loop.add_signal_handler(signal.SIGTERM, emulator.stop)
 
         def readable() -> None:
             try:
@@ -209,14 +211,19 @@ def lab_process_main(config: SystemConfig, control, zenoh_connect: list[str] | N
                         emulator.schedule_faults(float(msg["flight_start"]))
                     if msg.get("stop"):
                         emulator.stop()
-                    if msg.get("packets"):
-                        control.send({"packets": list(packets)})
             except (EOFError, OSError):
                 loop.remove_reader(control.fileno())
                 loop.call_later(float(os.environ.get("GS_EMULATOR_LINGER_S", "2.0")), emulator.stop)
 
         loop.add_reader(control.fileno(), readable)
-        await emulator.run(on_ready=lambda info: control.send({"ready": info}))
+        try:
+            await emulator.run(on_ready=lambda info: control.send({"ready": info}))
+        finally:
+            if packets_path:
+                with open(packets_path, "w") as f:
+                    f.write("t,fans_off,t1,t2,t3,t4,t5,t6\n")
+                    for t, off, th in packets:
+                        f.write(f"{t:.6f},{int(off)},{','.join(map(str, th))}\n")
         try:
             control.send({"stopped": emulator.stats()})
         except (OSError, EOFError):

@@ -1,0 +1,51 @@
+"""`groundstation fly --emulator` end to end: real processes, NatNet over UDP, Zenoh, a real bridge on ptys.
+
+Each trajectory is flown time-scaled (so the suite stays short); its tracking error must stay within a bound
+derived from the lock-step simulation of the same flight (same realism, rate and speed), with no deadline misses
+at 100 Hz and a log that reads back.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flight_harness import fly
+from groundstation.config import load_config, parse_assignment
+from groundstation.report import build_report
+from groundstation.sim import simulate
+
+pytestmark = pytest.mark.e2e
+
+FLIGHTS = [
+    ("line", 4.0, {"trajectories": {"line": {"settle_s": 2.0}}}),
+    ("helix", 2.0, {"trajectories": {"helix": {"settle_s": 2.0}}}),
+    ("sawtooth", 8.0, {"trajectories": {"sawtooth": {"settle_s": 0.0}}}),
+]
+
+
+def flying_errors(run) -> np.ndarray:
+    ticks = [r.data for r in run.records("tick") if r.data["safety"] == "flying"]
+    assert ticks, "no tick while flying"
+    return np.array([np.linalg.norm(t["error"][:3]) for t in ticks])
+
+
+@pytest.mark.parametrize("trajectory, speed, overlay", FLIGHTS)
+def test_fly_each_trajectory_against_the_emulator(tmp_path, trajectory, speed, overlay):
+    run = fly(tmp_path, "--trajectory", trajectory, "--speed", str(speed), "--rate", "100", overlay=overlay)
+    assert run.returncode == 0, run.stdout[-3000:]
+    assert "landed" in run.stdout
+    states = [e["state"] for e in run.events() if e.get("kind") == "transition"]
+    assert states[:3] == ["armed", "flying", "landing"] and states[-1] == "disarmed"
+    errors = flying_errors(run)
+    from firmware_bridge.typed_config import build
+    from groundstation.config import SystemConfig
+
+    config = build(SystemConfig, overlay)
+    sim = simulate(config, controller="fbl-cbf", trajectory=trajectory, speed=speed, rate_hz=100, realism="lab").metrics()
+    bound = 1.5 * sim["mean_position_error_m"] + 0.02
+    assert errors.mean() < bound, (errors.mean(), sim["mean_position_error_m"])
+    deadline = run.records("deadline")[0].data["summary"]
+    assert deadline["deadline_misses"] == 0, deadline
+    report = build_report(run.log)  # the log reads back into a report
+    assert report is not None

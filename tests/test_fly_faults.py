@@ -1,0 +1,162 @@
+"""Fault injection against `groundstation fly --emulator`: each fault ends in the safe outcome, with its reason logged."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from flight_harness import fly, start_flight
+
+pytestmark = pytest.mark.e2e
+
+SHORT_LINE = ["--trajectory", "line", "--speed", "4", "--rate", "100"]
+BASE = {"trajectories": {"line": {"settle_s": 2.0}}}
+
+
+def with_faults(*faults, **sections):
+    overlay = {"trajectories": {"line": {"settle_s": 2.0}}, "emulator": {"faults": list(faults)}}
+    overlay.update(sections)
+    return overlay
+
+
+def abort_reason(run) -> str:
+    aborts = [e for e in run.events() if e.get("kind") == "transition" and e["state"] == "aborted"]
+    assert aborts, f"no abort; events: {run.events()}"
+    return aborts[0]["reason"]
+
+
+def flying_time(run) -> float:
+    return next(e["t"] for e in run.events() if e.get("kind") == "transition" and e["state"] == "flying")
+
+
+def test_tracking_lost_for_half_a_second_is_ridden_through(tmp_path):
+    run = fly(tmp_path, *SHORT_LINE, overlay=with_faults({"kind": "tracking_lost", "start_s": 3.0, "duration_s": 0.5}))
+    assert run.returncode == 0, run.stdout[-3000:]
+    assert not [e for e in run.events() if e.get("state") == "aborted"]
+    ticks = [r.data for r in run.records("tick") if r.data["safety"] == "flying"]
+    coasting = [t for t in ticks if t["coasting"]]
+    assert 30 <= len(coasting) <= 70  # ~0.5 s at 100 Hz: the estimator carried the state through
+    mocap = run.records("mocap")
+    assert sum(1 for r in mocap if not r.data["tracking_valid"]) > 40
+
+
+def test_tracking_lost_for_three_seconds_aborts(tmp_path):
+    run = fly(tmp_path, *SHORT_LINE, overlay=with_faults({"kind": "tracking_lost", "start_s": 3.0, "duration_s": 3.0}))
+    assert run.returncode == 3
+    assert "tracking lost" in abort_reason(run)
+    assert run.motor_packets()[-1][1]  # the fans were told zero
+
+
+def test_frozen_mocap_stream_aborts(tmp_path):
+    run = fly(tmp_path, *SHORT_LINE, overlay=with_faults({"kind": "freeze", "start_s": 3.0, "duration_s": 3.0}))
+    assert run.returncode == 3
+    assert "mocap stale" in abort_reason(run)
+
+
+def test_silent_imu_falls_back_to_mocap_rates_then_aborts(tmp_path):
+    run = fly(tmp_path, *SHORT_LINE, overlay=with_faults({"kind": "imu_silent", "start_s": 3.0, "duration_s": 3.0}))
+    assert run.returncode == 3
+    assert "IMU stale" in abort_reason(run)
+    ticks = [r.data for r in run.records("tick")]
+    assert any(t["rates_source"] == "mocap" and t["safety"] == "flying" for t in ticks)  # it said so before giving up
+
+
+def test_garbage_on_the_natnet_port_is_counted_and_flown_through(tmp_path):
+    run = fly(tmp_path, *SHORT_LINE, overlay=with_faults({"kind": "garbage", "start_s": 2.0, "duration_s": 4.0}))
+    assert run.returncode == 0, run.stdout[-3000:]
+    stats = run.records("deadline")[0].data["natnet"]
+    assert stats["malformed"] > 50
+
+
+def test_estop_message_mid_flight_cuts_the_fans_and_latches(tmp_path):
+    import zenoh  # noqa: F401
+
+    from firmware_bridge.wire import EStopSource, encode_estop
+    from firmware_bridge.zenoh_session import open_session
+
+    run = start_flight(tmp_path, *SHORT_LINE, overlay=BASE)
+    try:
+        run.wait_state("flying")
+        time.sleep(1.0)
+        with open_session(connect=run.info["endpoints"]) as s:
+            pub = s.declare_publisher("blimp/01/estop")
+            time.sleep(0.3)
+            t_sent = time.monotonic()
+            pub.put(encode_estop(EStopSource.OPERATOR, 7))
+            time.sleep(0.3)
+        run.finish()
+    finally:
+        run.kill_leftovers()
+    assert run.returncode == 3
+    assert "e-stop" in abort_reason(run)
+    fans_off = [t for t, off in run.motor_packets() if off and t > t_sent]
+    assert fans_off and fans_off[0] - t_sent < 0.3
+
+
+def test_bridge_killed_is_noticed_within_1_5_s(tmp_path):
+    run = start_flight(tmp_path, *SHORT_LINE, overlay=BASE)
+    try:
+        run.wait_state("flying")
+        time.sleep(1.0)
+        t_kill = time.monotonic()
+        os.kill(run.info["children"]["bridge"], signal.SIGKILL)
+        run.finish()
+    finally:
+        run.kill_leftovers()
+    assert run.returncode == 3
+    reason = abort_reason(run)
+    assert "bridge lost" in reason
+    t_abort = next(e["t"] for e in run.events() if e.get("state") == "aborted")
+    assert t_abort - t_kill < 1.5
+
+
+def test_ground_station_killed_fans_zero_within_300_ms(tmp_path):
+    run = start_flight(tmp_path, *SHORT_LINE, overlay=BASE)
+    try:
+        run.wait_state("flying")
+        time.sleep(1.5)
+        t_kill = time.monotonic()
+        os.kill(run.proc.pid, signal.SIGKILL)
+        run.finish()
+        emulator = run.info["children"]["emulator"]
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:  # the emulator lingers, records the bridge's failsafe, then exits
+            try:
+                os.kill(emulator, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+    finally:
+        run.kill_leftovers()
+    packets = run.motor_packets()
+    before = [off for t, off in packets if t_kill - 0.5 < t < t_kill]
+    assert before and not all(before)  # the fans were running when the ground station died
+    fans_off = [t for t, off in packets if off and t > t_kill]
+    assert fans_off, "the bridge never zeroed the fans"
+    assert fans_off[0] - t_kill < 0.3
+    assert all(off for t, off in packets if t > fans_off[0])  # and they stayed at zero
+
+
+def test_ctrl_c_lands_safely(tmp_path):
+    run = start_flight(tmp_path, *SHORT_LINE, overlay=BASE)
+    try:
+        run.wait_state("flying")
+        time.sleep(1.0)
+        t_int = time.monotonic()
+        run.proc.send_signal(signal.SIGINT)
+        run.finish()
+    finally:
+        run.kill_leftovers()
+    assert run.returncode == 3
+    assert "Ctrl-C" in abort_reason(run)
+    fans_off = [t for t, off in run.motor_packets() if off and t > t_int]
+    assert fans_off and fans_off[0] - t_int < 0.3
+    for name, pid in run.info["children"].items():  # every child was stopped
+        if pid:
+            with pytest.raises(ProcessLookupError):
+                os.kill(pid, 0)
+    assert run.records("log_end")  # the log was closed properly
