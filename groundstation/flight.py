@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import math
+import os
 import signal
 import time
 from collections import deque
@@ -267,7 +268,7 @@ class Flight:
         self._cbf_counts[status] = self._cbf_counts.get(status, 0) + 1
         t_control = time.monotonic()
         armed = sup.fans_may_run
-        self.link.send_command(u, armed, t_control)
+        seq = self.link.send_command(u, armed, t_control)
         t_publish = time.monotonic()
         last = self._last_mocap
         if last is not None:
@@ -279,7 +280,7 @@ class Flight:
         self._log_supervisor_events()
         x = est.x
         self.log.write("tick", t_start, {
-            "k": k, "t_release": release, "t_start": t_start, "t_estimate": t_estimate, "t_control": t_control,
+            "k": k, "seq": seq, "t_release": release, "t_start": t_start, "t_estimate": t_estimate, "t_control": t_control,
             "t_publish": t_publish, "lateness_s": t_start - release, "missed": missed,
             "t_flight": t_flight if math.isfinite(t_flight) else None,
             "state": x.tolist(), "u": [float(v) for v in u], "u_nominal": [float(v) for v in u_nom],
@@ -468,6 +469,7 @@ class Flight:
         for sig, fn in handlers.items():
             loop.add_signal_handler(sig, fn)
         self._t_run_start = time.monotonic()
+        cpu_start = os.times()
         self._estimate = self.estimator.estimate(self._t_run_start)
         try:
             await self.natnet.start()
@@ -486,10 +488,14 @@ class Flight:
             await self.natnet.stop()
             self._log_supervisor_events()
             summary = self.monitor.summary()
+            cpu = os.times()
+            wall = time.monotonic() - self._t_run_start
+            process_cpu = {"user_s": cpu.user - cpu_start.user, "system_s": cpu.system - cpu_start.system, "wall_s": wall,
+                           "share_of_one_core": (cpu.user - cpu_start.user + cpu.system - cpu_start.system) / wall}
             self.log.write("deadline", time.monotonic(), {"summary": summary, "histograms": self.monitor.histoblobs(),
                                                           "natnet": _natnet_stats(self.natnet), "link": dataclasses.asdict(self.link.counters),
                                                           "estimator": dict(self.estimator.counts),
-                                                          "internal_errors": self.internal_errors})
+                                                          "internal_errors": self.internal_errors, "cpu": process_cpu})
         return FlightOutcome(self.supervisor.state, self._end_reason or self.supervisor.reason, str(self.log.path),
                              list(self.supervisor.events), summary, self.flown)
 

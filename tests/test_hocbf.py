@@ -159,3 +159,20 @@ def test_controller_kinds_share_one_interface():
         out = make_controller(kind, CONFIG, 20).step(0.0, x, ref)
         assert out.u.shape == (4,) and np.all(np.isfinite(out.u))
         assert out.u[0] > 0  # all push towards the reference ahead
+
+
+@pytest.mark.parametrize("rate", [20, 50, 100, 200, 500])
+def test_lqr_gain_exists_and_stabilises_at_every_rate(rate):
+    """The discrete LQR on the model's hover linearisation: a solution at every loop rate, a stable closed loop."""
+    import scipy.linalg
+
+    from groundstation.control.lqr import linearize, lqr_gain
+
+    gain = lqr_gain(MODEL, CONFIG.controller.lqr, rate)
+    a, b = linearize(MODEL)
+    n = 12
+    block = np.zeros((16, 16))
+    block[:n, :n], block[:n, n:] = a, b
+    ed = scipy.linalg.expm(block / rate)
+    closed = ed[:n, :n] - ed[:n, n:] @ gain
+    assert np.max(np.abs(np.linalg.eigvals(closed))) < 1.0

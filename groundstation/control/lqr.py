@@ -48,7 +48,10 @@ def lqr_gain(model: BlimpModel, settings: LqrSettings, rate_hz: float) -> np.nda
     """K (4 x 12) such that u = -K e minimises the paper's quadratic cost."""
     a, b = linearize(model)
     q = np.diag(settings.q_diag)
-    r = np.diag(settings.r_diag)
+    # The paper's R spans 2.5e3 (fz) to 1e8 (tau_z): solved as is, the Riccati equation is ill-conditioned (scipy
+    # fails to reorder the pencil at some rates). Inputs are scaled to u' = sqrt(R) u, so R' = I; the gain is mapped back.
+    scale = np.diag(1.0 / np.sqrt(np.asarray(settings.r_diag, dtype=float)))
+    b = b @ scale
     if settings.discrete:
         dt = 1.0 / rate_hz
         n, m = a.shape[0], b.shape[1]
@@ -57,10 +60,10 @@ def lqr_gain(model: BlimpModel, settings: LqrSettings, rate_hz: float) -> np.nda
         block[:n, n:] = b
         ed = scipy.linalg.expm(block * dt)
         ad, bd = ed[:n, :n], ed[:n, n:]
-        p = scipy.linalg.solve_discrete_are(ad, bd, q, r)
-        return np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
-    p = scipy.linalg.solve_continuous_are(a, b, q, r)
-    return np.linalg.solve(r, b.T @ p)
+        p = scipy.linalg.solve_discrete_are(ad, bd, q, np.eye(m))
+        return scale @ np.linalg.solve(np.eye(m) + bd.T @ p @ bd, bd.T @ p @ ad)
+    p = scipy.linalg.solve_continuous_are(a, b, q, np.eye(b.shape[1]))
+    return scale @ (b.T @ p)
 
 
 class LqrController:

@@ -28,6 +28,7 @@ import asyncio
 import logging
 import math
 import socket
+import struct
 import time
 from collections.abc import Callable
 
@@ -64,6 +65,9 @@ RELEARN_S = 0.2  # least time between two re-reads of the server info forced by 
 MALFORMED_STREAK = 5
 ECHO_BURST_S = 0.02  # echo period until the clock sync has converged
 IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)  # Linux; absent from Python's socket module
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux: the kernel stamps each datagram on arrival
+_TIMESPEC = struct.Struct("@qq")
+_ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size)
 
 
 class NatNetClient:
@@ -251,6 +255,12 @@ class NatNetClient:
             s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.settings.receive_buffer_bytes)
         except OSError:
             pass  # keep the kernel default
+        try:
+            # Arrival = when the kernel received the datagram, not when the loop got round to reading it: a
+            # datagram that waited behind a control tick is then stamped honestly (and latencies include the wait).
+            s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        except OSError:
+            pass
 
     def _add_reader(self, s: socket.socket) -> None:
         assert self._loop is not None
@@ -322,15 +332,21 @@ class NatNetClient:
     def _drain(self, sock: socket.socket) -> None:
         stats = self.stats
         frames: list[tuple[int, bytes, float]] = []
+        # Kernel stamps are CLOCK_REALTIME: map them onto the monotonic clock with the offset read now.
+        realtime_to_monotonic = time.monotonic() - time.time()
         for _ in range(MAX_DRAIN):
             try:
-                data = sock.recv(65536)
+                data, ancdata, _flags, _addr = sock.recvmsg(65536, _ANC_SIZE)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as exc:  # e.g. ECONNREFUSED from an ICMP error: nothing to read
                 stats.last_error = f"recv: {exc}"
                 break
             t = time.monotonic()
+            for level, kind, value in ancdata:
+                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(value) >= _TIMESPEC.size:
+                    sec, nsec = _TIMESPEC.unpack_from(value)
+                    t = min(t, sec + nsec * 1e-9 + realtime_to_monotonic)
             stats.received += 1
             if len(data) >= 8 and data[0] == 7 and data[1] == 0:  # NAT_FRAMEOFDATA: only peek for now
                 stats.frames += 1

@@ -1,0 +1,124 @@
+#!/usr/bin/env python3
+"""Benchmark: the real-time loop of `groundstation fly --emulator`, measured end to end over a long flight.
+
+Flies the helix (its settle phase stretched to fill the duration) against the lab emulator and reads the log:
+- release lateness (tick start - ideal release) and deadline misses, from the deadline monitor;
+- NatNet datagram arrival (kernel receive stamp) -> command published, for the first command from each datagram;
+- camera mid-exposure -> motor packet written by the bridge (ticks joined to the bridge's per-command timing);
+- the ground-station process's CPU share (user + system over the flight, all its threads).
+Targets (the fly issue): lateness p99 <= 0.5 ms with zero misses, arrival -> published p99 <= 1.5 ms,
+exposure -> written p99 <= 10 ms, the ground station under 25 % of one core.
+
+    python tools/bench_loop.py --minutes 10 --rate 100 --sync mocap --mocap-rate 100
+    python tools/bench_loop.py --minutes 2 --rate 500 --sync mocap --mocap-rate 100
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from groundstation.flightlog import read_flight_log
+
+
+def percentiles(values_s) -> dict:
+    v = np.asarray(values_s, dtype=float) * 1e3
+    if v.size == 0:
+        return {"n": 0}
+    return {"n": int(v.size), "p50_ms": float(np.percentile(v, 50)), "p99_ms": float(np.percentile(v, 99)),
+            "p99.9_ms": float(np.percentile(v, 99.9)), "max_ms": float(v.max())}
+
+
+def analyse(log: Path) -> dict:
+    ticks, timing, deadline = [], {}, None
+    for r in read_flight_log(log, ["tick", "bridge_timing", "deadline", "event"]):
+        if r.channel == "tick":
+            ticks.append(r.data)
+        elif r.channel == "bridge_timing":
+            timing[r.data["seq"]] = r.data
+        elif r.channel == "deadline":
+            deadline = r.data
+    flying = [t for t in ticks if t["safety"] in ("armed", "flying", "landing")]
+    e2e, fresh = [], []
+    last_arrival = None
+    for t in flying:
+        bt = timing.get(t.get("seq"))
+        if bt is not None and t.get("mocap_exposure") is not None:
+            e2e.append(bt["t_written"] - t["mocap_exposure"])
+        arrival = t.get("mocap_arrival")
+        if arrival is not None and arrival != last_arrival:  # the first command computed from this datagram
+            fresh.append(t["t_publish"] - arrival)
+        last_arrival = arrival
+    s = deadline["summary"] if deadline else {}
+    lateness = s.get("lateness_us", {})
+    return {
+        "ticks": len(ticks), "ticks_flying": len(flying),
+        "deadline_misses": s.get("deadline_misses"), "longest_streak": s.get("longest_streak"),
+        "lateness_us": lateness, "compute_us": s.get("compute_us"),
+        "arrival_to_publish": percentiles(fresh),
+        "exposure_to_written": percentiles(e2e),
+        "publish_to_received": percentiles([timing[t["seq"]]["t_received"] - t["t_publish"] for t in flying if t.get("seq") in timing]),
+        "received_to_written": percentiles([b["t_written"] - b["t_received"] for b in timing.values()]),
+        "cpu": (deadline or {}).get("cpu"),
+        "natnet": (deadline or {}).get("natnet"),
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--rate", type=float, default=100.0)
+    ap.add_argument("--sync", choices=["free", "mocap"], default="mocap")
+    ap.add_argument("--mocap-rate", type=float, default=100.0, help="the emulated Motive's frame rate")
+    ap.add_argument("--realtime", type=int, default=None, help="SCHED_FIFO priority for the ground station (needs root)")
+    ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--keep", metavar="DIR", help="keep the flight's files here")
+    args = ap.parse_args()
+    directory = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench-loop-"))
+    directory.mkdir(parents=True, exist_ok=True)
+    log = directory / "bench.mcap"
+    settle = max(args.minutes * 60 - 40.0, 1.0)
+    cmd = [sys.executable, "-m", "groundstation", "fly", "--emulator", "--dashboard", "off", "--no-report",
+           "--trajectory", "helix", "--rate", str(args.rate), "--log", str(log),
+           "--set", f"trajectories.helix.settle_s={settle}", "--set", f"loop.sync={args.sync}",
+           "--set", f"realism.mocap_rate_hz={args.mocap_rate}", "--set", "safety.arm_timeout_s=60"]
+    if args.realtime is not None:
+        cmd += ["--set", f"loop.realtime_priority={args.realtime}"]
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    result = {
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the end, Python {platform.python_version()}",
+        "command": " ".join(cmd[2:]), "exit": proc.returncode, "wall_s": time.monotonic() - t0,
+        "rate_hz": args.rate, "sync": args.sync, "mocap_rate_hz": args.mocap_rate,
+        **analyse(log),
+    }
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+    lat = result["lateness_us"] or {}
+    print(f"{result['machine']}\n{args.rate:g} Hz loop, sync {args.sync}, Motive at {args.mocap_rate:g} Hz, "
+          f"{result['ticks']} ticks, exit {proc.returncode}")
+    print(f"release lateness  p50 {lat.get('p50', 0) / 1e3:.3f} ms  p99 {lat.get('p99', 0) / 1e3:.3f} ms  "
+          f"p99.9 {lat.get('p99.9', 0) / 1e3:.3f} ms  max {lat.get('max', 0) / 1e3:.3f} ms   misses {result['deadline_misses']}")
+    for key in ("arrival_to_publish", "publish_to_received", "received_to_written", "exposure_to_written"):
+        p = result[key]
+        if p.get("n"):
+            print(f"{key:<20} p50 {p['p50_ms']:.3f} ms  p99 {p['p99_ms']:.3f} ms  p99.9 {p['p99.9_ms']:.3f} ms  max {p['max_ms']:.3f} ms  (n={p['n']})")
+    cpu = result.get("cpu") or {}
+    if cpu:
+        print(f"ground-station CPU: {100 * cpu['share_of_one_core']:.1f} % of one core over {cpu['wall_s']:.0f} s")
+    if proc.returncode not in (0,):
+        print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
