@@ -244,6 +244,8 @@ def build_report(path: str | Path, *, bridge_clock_offset_s: float | None = None
     rate_hz = _number(meta.get("rate_hz"))
 
     state = _vectors(ticks, "state", 12)
+    # Before the estimator has a pose, fly logs a placeholder state with valid = false: it is no estimate.
+    state[[d.get("valid") is False for d in ticks]] = math.nan
     ref = _vectors(ticks, "ref", 4)
     t_flight = _scalars(ticks, "t_flight")
     t0 = _trajectory_start(tick_t, t_flight, raw)

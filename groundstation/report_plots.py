@@ -76,6 +76,10 @@ def _path_figure(Figure: Any, report: FlightReport) -> Any | None:
     both = np.vstack([ref_pts, pos_pts])
     spans = [max(float(np.ptp(c)), 0.05) for c in enu(both)]
     ax3.set_box_aspect(spans)
+    from matplotlib.ticker import MaxNLocator
+
+    for axis in (ax3.xaxis, ax3.yaxis, ax3.zaxis):  # a narrow box side gets as many ticks as a wide one otherwise
+        axis.set_major_locator(MaxNLocator(5))
     ax3.legend(loc="upper left", fontsize=8)
     ax3.set_title("3-D path")
 
@@ -177,10 +181,18 @@ def _shade_not_flying(ax: Any, t: np.ndarray, flying: np.ndarray) -> None:
 
 
 def _mark_events(ax: Any, report: FlightReport) -> None:
+    """A dotted line per safety event; its label only where it does not run into the previous label."""
+    times = [e.t_s for e in report.safety.events if math.isfinite(e.t_s)]
+    span = (max(times) - min(times)) if times else 0.0
+    span = max(span, float(np.nanmax(report.series.t) - np.nanmin(report.series.t)) if len(report.series.t) else 0.0)
+    last_label = -math.inf
     for event in report.safety.events:
         if not math.isfinite(event.t_s):
             continue
         ax.axvline(event.t_s, color="0.3", ls=":", lw=1)
+        if event.t_s - last_label < 0.02 * span:
+            continue
+        last_label = event.t_s
         ax.text(event.t_s, 0.03, f" {event.state or event.kind}", transform=ax.get_xaxis_transform(), fontsize=7,
                 va="bottom", ha="right", color="0.3", rotation=90)
 

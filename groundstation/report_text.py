@@ -144,9 +144,10 @@ def _latency(r: FlightReport) -> list[str]:
     lines.extend(footnotes)
     if empty:
         lines.append("  no data: " + ", ".join(stage.label for stage in empty))
-    bridge_sources = {stage.source for stage in r.latency if stage.stats is not None and stage.source.startswith("bridge")}
-    if "bridge_status" in bridge_sources:
-        lines.append("  bridge stages from the bridge_status echoes (one sample per reported command)")
+    echoed = next((stage for stage in r.latency if stage.source == "bridge_status" and stage.stats is not None), None)
+    if echoed is not None:
+        lines.append(f"  bridge stages from bridge_status echoes: {echoed.stats.count} commands of {r.log.ticks} ticks, "
+                     "one per status message (a subsample at the status rate)")
     return lines
 
 

@@ -342,13 +342,17 @@ def test_ticks_with_missing_keys_and_an_abort_after_the_last_tick(tmp_path):
     with FlightLog(path, meta) as log:
         for k in range(5):
             log.write("tick", 1.0 + 0.02 * k, {"k": k, "safety": "flying", "state": [math.nan] * 12})
+        for k in range(5, 8):  # a placeholder state before the estimator has a pose: not an estimate
+            log.write("tick", 1.0 + 0.02 * k, {"k": k, "safety": "flying", "state": [0.0] * 12, "valid": False,
+                                               "t_flight": 0.02 * k, "ref": [0.0, 0.0, -1.0, 0.0]})
         log.write("event", 1.5, {"state": "aborted", "reason": "e-stop key"})
         log.write("deadline", 1.6, {"summary": "not a summary"})  # malformed: misses come from the ticks
     r = build_report(path)
     assert r.safety.final_state == "aborted" and r.safety.events[0].reason == "e-stop key"
     assert r.tracking.all_rows is None and r.tracking.flying is None and r.cbf.ticks == 0
+    assert r.tracking.excluded_rows == 3
     assert all(s.stats is None for s in r.latency)
-    assert r.deadlines.source == "recomputed from the ticks" and r.deadlines.ticks == 5
+    assert r.deadlines.source == "recomputed from the ticks" and r.deadlines.ticks == 8
     assert r.log.same_clock is False and r.log.same_clock_inferred  # no source, no same_clock: not assumed
     json.dumps(r.as_dict(), allow_nan=False)
     assert "no rows" in format_report(r)
