@@ -118,6 +118,14 @@ def _safety(r: FlightReport) -> list[str]:
 
 # The monitor's own names (DeadlineMonitor.histograms()), said as what they measure.
 _MONITOR_LABELS = {"lateness": "release lateness (CO-corr.)", "compute": "tick start -> end", "sample_age": "sample age"}
+
+
+def _monitor_label(name: str) -> str:
+    if name in _MONITOR_LABELS:
+        return _MONITOR_LABELS[name]
+    return "stage " + name.removeprefix("stage.").replace("_", " ") if name.startswith("stage.") else name
+
+
 _STATS_HEADER = f"{'count':>7} {'p50':>9} {'p90':>9} {'p99':>9} {'p99.9':>9} {'max':>9}"
 
 
@@ -162,5 +170,5 @@ def _deadlines(r: FlightReport) -> list[str]:
     recorded = {name: stats for name, stats in d.monitor.items() if stats.count}
     if recorded:
         lines.append(f"  {'monitor histograms [ms]':<28} {_STATS_HEADER}")
-        lines.extend(_stats_row(_MONITOR_LABELS.get(name, name), stats) for name, stats in recorded.items())
+        lines.extend(_stats_row(_monitor_label(name), stats) for name, stats in recorded.items())
     return lines
