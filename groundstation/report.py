@@ -432,10 +432,10 @@ def _bridge_summary(status: list[dict[str, Any]]) -> BridgeSummary | None:
 
 def _tick_times(ticks: list[dict[str, Any]]) -> TickTimes:
     keys = ("t_release", "t_start", "t_publish", "t_estimate", "t_control", "mocap_exposure", "mocap_arrival",
-            "lateness_s", "compute_s", "dt", "k", "missed")
+            "lateness_s", "compute_s", "dt", "k", "missed", "seq")
     c = {key: _scalars(ticks, key) for key in keys}
     return TickTimes(c["t_release"], c["t_start"], c["t_publish"], c["t_estimate"], c["t_control"], c["mocap_exposure"],
-                     c["mocap_arrival"], c["lateness_s"], c["compute_s"], c["dt"], c["k"], c["missed"])
+                     c["mocap_arrival"], c["lateness_s"], c["compute_s"], c["dt"], c["k"], c["missed"], c["seq"])
 
 
 # ============================================================================ small helpers

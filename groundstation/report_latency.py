@@ -123,6 +123,7 @@ class TickTimes:
     dt: np.ndarray
     k: np.ndarray
     missed: np.ndarray
+    seq: np.ndarray  # the command's seq, when the ticks carry it (joins the bridge's records exactly)
 
 
 @dataclass(frozen=True)
@@ -131,6 +132,7 @@ class BridgeTimes:
     received -> serial written interval (one clock, so always comparable)."""
 
     source: str  # "bridge_timing" or "bridge_status"
+    seq: np.ndarray
     t_sent: np.ndarray
     t_received: np.ndarray
     serial_s: np.ndarray
@@ -139,8 +141,9 @@ class BridgeTimes:
 def bridge_times(timing: list[Mapping[str, Any]], status: list[Mapping[str, Any]]) -> BridgeTimes | None:
     """The bridge's per-command times from bridge_timing records, else from bridge_status echoes; None if neither."""
     if timing:
-        sent, received, written = (np.array([_num(r.get(key)) for r in timing]) for key in ("t_sent", "t_received", "t_written"))
-        return BridgeTimes("bridge_timing", sent, received, written - received)
+        seq, sent, received, written = (np.array([_num(r.get(key)) for r in timing])
+                                        for key in ("seq", "t_sent", "t_received", "t_written"))
+        return BridgeTimes("bridge_timing", seq, sent, received, written - received)
     rows = []
     seen: set[Any] = set()
     for s in status:
@@ -151,11 +154,11 @@ def bridge_times(timing: list[Mapping[str, Any]], status: list[Mapping[str, Any]
         seen.add(seq)
         sent_ns, pub_ns = _num(s.get("last_cmd_sender_time_ns")), _num(s.get("t_pub_ns"))
         received = (pub_ns - age_us * 1e3) / 1e9 if age_us < NEVER_US else math.nan
-        rows.append((sent_ns / 1e9 if sent_ns > 0 else math.nan, received, latency_us / 1e6))
+        rows.append((_num(seq), sent_ns / 1e9 if sent_ns > 0 else math.nan, received, latency_us / 1e6))
     if not rows:
         return None
-    sent, received, serial = (np.array(column, dtype=float) for column in zip(*rows))
-    return BridgeTimes("bridge_status", sent, received, serial)
+    seq_column, sent, received, serial = (np.array(column, dtype=float) for column in zip(*rows))
+    return BridgeTimes("bridge_status", seq_column, sent, received, serial)
 
 
 def stage_latencies(ticks: TickTimes, bridge: BridgeTimes | None, clock_offset_s: float | None,
@@ -191,7 +194,7 @@ def stage_latencies(ticks: TickTimes, bridge: BridgeTimes | None, clock_offset_s
         if clock_offset_s is not None:
             received = bridge.t_received - clock_offset_s  # on the ground station's clock
             rx = (received - bridge.t_sent) * ms
-            end_to_end = (received + bridge.serial_s - _exposure_of_command(ticks, bridge.t_sent)) * ms
+            end_to_end = (received + bridge.serial_s - _exposure_of_command(ticks, bridge)) * ms
     cross_note = CROSS_CLOCK_NOTE if bridge is not None and clock_offset_s is None else None
     add("publish_to_bridge", "published -> bridge rx", bridge_source, rx, cross_note)
     add("bridge_to_serial", "bridge rx -> serial written", bridge_source, wr)
@@ -203,16 +206,24 @@ def stage_latencies(ticks: TickTimes, bridge: BridgeTimes | None, clock_offset_s
     return stages, samples
 
 
-def _exposure_of_command(ticks: TickTimes, t_sent: np.ndarray) -> np.ndarray:
-    """The mocap exposure behind each command: the tick whose publish time is nearest its send time (half a period)."""
-    out = np.full(len(t_sent), math.nan)
+def _exposure_of_command(ticks: TickTimes, bridge: BridgeTimes) -> np.ndarray:
+    """The mocap exposure behind each command the bridge reports.
+
+    By the command seq when the ticks carry it and it is unique (one epoch); otherwise the tick whose publish time
+    is nearest the command's send time, within half a period (the send time is stamped just before the publish).
+    """
+    out = np.full(len(bridge.t_sent), math.nan)
+    tick_seq = ticks.seq[np.isfinite(ticks.seq)]
+    if len(tick_seq) and len(np.unique(tick_seq)) == len(tick_seq):
+        by_seq = {int(q): e for q, e in zip(ticks.seq, ticks.mocap_exposure) if math.isfinite(q)}
+        return np.array([by_seq.get(int(q), math.nan) if math.isfinite(q) else math.nan for q in bridge.seq])
     order = np.flatnonzero(np.isfinite(ticks.t_publish))
-    if not len(order) or not len(t_sent):
+    if not len(order) or not len(out):
         return out
     order = order[np.argsort(ticks.t_publish[order], kind="stable")]
     published = ticks.t_publish[order]
     period = float(np.nanmedian(ticks.dt)) if np.isfinite(ticks.dt).any() else 0.01
-    sent = np.where(np.isfinite(t_sent), t_sent, -np.inf)
+    sent = np.where(np.isfinite(bridge.t_sent), bridge.t_sent, -np.inf)
     after = np.clip(np.searchsorted(published, sent), 0, len(published) - 1)
     before = np.clip(after - 1, 0, len(published) - 1)
     nearest = np.where(np.abs(published[before] - sent) <= np.abs(published[after] - sent), before, after)

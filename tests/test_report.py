@@ -10,6 +10,7 @@ publish after the next release: 3 deadline misses, longest streak 2.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -25,6 +26,7 @@ from groundstation.flightlog import FlightLog, FlightLogError, flight_metadata
 from groundstation.loop import DeadlineMonitor
 from groundstation.metrics import paper_csv_metrics
 from groundstation.report import FlightReport, ReportError, build_report, format_report, write_plots
+from groundstation.report_latency import BridgeTimes, TickTimes, stage_latencies
 
 N, RATE, DT, T0 = 1000, 100.0, 0.01, 1000.0
 FLYING = range(100, 900)
@@ -261,6 +263,27 @@ def test_without_same_clock_the_cross_clock_stages_wait_for_an_offset(tmp_path):
     rx = stage(shifted, "publish_to_bridge").stats
     assert rx.count == 50 and (rx.p50_ms, rx.max_ms) == pytest.approx((1.5, 1.5), abs=1e-3)
     assert stage(shifted, "exposure_to_serial").stats.count == 50
+
+
+def test_commands_join_their_tick_by_seq_before_time():
+    n = 4
+    nan = np.full(n, math.nan)
+    published = 100.0 + DT * np.arange(n)
+    exposure = published - np.array([0.010, 0.020, 0.030, 0.040])
+    ticks = TickTimes(t_release=nan, t_start=nan, t_publish=published, t_estimate=nan, t_control=nan,
+                      mocap_exposure=exposure, mocap_arrival=nan, lateness=nan, compute=nan, dt=np.full(n, DT),
+                      k=np.arange(n, dtype=float), missed=nan, seq=np.arange(n) + 7.0)
+    # Command 8 (tick 1) reported with a send time at tick 2's publish time: its seq decides.
+    bridge = BridgeTimes("bridge_timing", seq=np.array([8.0]), t_sent=np.array([published[2]]),
+                         t_received=np.array([published[2] + 0.001]), serial_s=np.array([0.0005]))
+
+    def end_to_end(t: TickTimes) -> float:
+        stages, _ = stage_latencies(t, bridge, 0.0, simulated=False)
+        return next(s for s in stages if s.name == "exposure_to_serial").stats.max_ms
+
+    written = published[2] + 0.0015
+    assert end_to_end(ticks) == pytest.approx((written - exposure[1]) * 1e3)
+    assert end_to_end(dataclasses.replace(ticks, seq=nan)) == pytest.approx((written - exposure[2]) * 1e3)
 
 
 # ------------------------------------------------------------------------------------------------ deadlines
