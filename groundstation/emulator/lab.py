@@ -38,6 +38,15 @@ log = logging.getLogger(__name__)
 HISTORY_S = 0.25  # how far back the pose sources can look (Motive samples ~5 ms after exposure)
 
 
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nobody is bound to now."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 class PlantHistory:
     """The plant's recent poses, for sources that sample it after the fact (Motive's exposure time)."""
 
@@ -199,7 +208,10 @@ def lab_process_main(config: SystemConfig, control, zenoh_connect: list[str] | N
         def on_packet(t: float, packet) -> None:
             packets.append((time.monotonic(), not any(packet.throttles), packet.throttles))
 
-        emulator = LabEmulator(config, zenoh_connect=zenoh_connect, on_packet=on_packet)
+        # Ports of our own (command: the kernel's pick; data: a free one): a second flight, or `emulate mocap`
+        # on Motive's default ports, must never cross-talk with this one.
+        emulator = LabEmulator(config, zenoh_connect=zenoh_connect, on_packet=on_packet, command_port=0,
+                               data_port=free_udp_port())
         loop = asyncio.get_running_loop()
         loop.add_signal_handler(signal.SIGTERM, emulator.stop)
 
