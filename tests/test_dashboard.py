@@ -14,6 +14,7 @@ import os
 import queue
 import random
 import re
+import shlex
 import shutil
 import signal
 import socket
@@ -389,7 +390,7 @@ def test_dashboard_in_a_real_terminal(tmp_path):
 
         pane.send_keys("q")
         assert pane.exit_status(15) == 0
-        assert terminal_is_cooked(pane.stty_after_exit())
+        assert pane.terminal_restored() and terminal_is_cooked(pane.stty_after_exit())
         # quitting the view leaves the flight (here: the stand-in) running and publishing
         published = standin.received("published")[-1]["seq"]
         standin.wait_event(lambda e: e["event"] == "published" and e["seq"] > published + 10, 5)
@@ -425,9 +426,39 @@ def test_dashboard_started_before_the_ground_station_then_sigterm(tmp_path):
         dashboard = pane.command_pid()
         os.kill(dashboard, signal.SIGTERM)
         assert pane.exit_status(15) == 128 + signal.SIGTERM
-        assert terminal_is_cooked(pane.stty_after_exit())
+        assert pane.terminal_restored() and terminal_is_cooked(pane.stty_after_exit())
         assert standin.proc.poll() is None
     finally:
         pane.kill()
         if standin is not None:
             standin.stop()
+
+
+@pytest.mark.e2e
+@needs_tmux
+def test_spawned_dashboard_quits_without_ending_its_parent(tmp_path):
+    """`spawn_dashboard` as fly will call it: keys reach the child, `q` ends it, the parent flies on."""
+    standin = StandIn()
+    report = tmp_path / "launcher.txt"
+    launcher = Path(__file__).resolve().parent / "dashboard_spawn_launcher.py"
+    command = shlex.join([sys.executable, str(launcher), str(report), standin.locators[0], *FAST])
+    pane = TmuxPane(command, tmp_path)
+    try:
+        pane.start()
+        pane.wait_for(r"tracking  \|e\| [\d.]+ m", 20)
+        pane.send_keys(" ")
+        pane.wait_for("E-STOP sent \\(seq 1\\) on blimp/01/estop", 10)
+        standin.wait_event(lambda e: e["event"] == "estop" and e["source"] == 2, 10)
+        pane.send_keys("q")
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline and "still-flying 3" not in (report.read_text() if report.exists() else ""):
+            time.sleep(0.1)
+        lines = report.read_text().splitlines()
+        assert lines[0] == "dashboard-exit 0" and "still-flying 3" in lines
+        assert pane.exit_status(0.5) is None  # the "flight" is still running after the view quit
+        os.kill(pane.command_pid(), signal.SIGTERM)
+        assert pane.exit_status(15) == 0 and report.read_text().splitlines()[-1] == "launcher-exit"
+        assert pane.terminal_restored() and terminal_is_cooked(pane.stty_after_exit())
+    finally:
+        pane.kill()
+        standin.stop()

@@ -7,7 +7,7 @@
         assert pane.exit_status(timeout_s=10) == 0
 
 The command is any shell command line; `TmuxPane` wraps it so that, after it ends, its exit status and the
-terminal settings it left behind (`stty -a`) are written to files the test reads. Each pane has its own tmux
+terminal settings before and after it (`stty -g`, `stty -a`) are written to files the test reads. Each pane has its own tmux
 server (`tmux -L <unique socket>`), no status bar (so the pane really is width x height), and is killed on exit.
 Nothing here knows about the dashboard except `dashboard_command`: point the same pane at `groundstation fly`
 (which opens the dashboard itself) against the emulator by passing that command line instead.
@@ -48,6 +48,8 @@ class TmuxPane:
         self.workdir = Path(workdir)
         self.status_file = self.workdir / f"{self.socket}.status"
         self.stty_file = self.workdir / f"{self.socket}.stty"
+        self.stty_before_file = self.workdir / f"{self.socket}.stty-before"
+        self.stty_after_file = self.workdir / f"{self.socket}.stty-after"
         self.env = env or {}
         self.last_screen = ""
 
@@ -63,8 +65,11 @@ class TmuxPane:
         """Start the private server with the command in its only pane."""
         conf = self.workdir / f"{self.socket}.conf"
         conf.write_text("set -g status off\nset -g remain-on-exit on\nset -g history-limit 0\n")
-        wrapped = (f"{self.command}; echo $? > {shlex.quote(str(self.status_file))}; "
-                   f"stty -a > {shlex.quote(str(self.stty_file))} 2>&1; exec sleep 3600")
+        # `stty sane` first: the pane starts from known settings, whatever touched the pty before (on a shared
+        # machine a stale serial-port reopen loop can grab a recycled /dev/pts number and make it raw).
+        before, after = (shlex.quote(str(f)) for f in (self.stty_before_file, self.stty_after_file))
+        wrapped = (f"stty sane; stty -g > {before}; {self.command}; echo $? > {shlex.quote(str(self.status_file))}; "
+                   f"stty -g > {after}; stty -a > {shlex.quote(str(self.stty_file))} 2>&1; exec sleep 3600")
         env_args = [a for k, v in self.env.items() for a in ("-e", f"{k}={v}")]
         self._tmux("-f", str(conf), "new-session", "-d", "-s", "main", "-x", str(self.width), "-y", str(self.height),
                    "-c", str(REPO), *env_args, "sh", "-c", wrapped)
@@ -129,6 +134,11 @@ class TmuxPane:
                 return self.stty_file.read_text()
             time.sleep(0.05)
         raise AssertionError("no stty output after the command ended")
+
+    def terminal_restored(self, timeout_s: float = 5.0) -> bool:
+        """True when the command left the terminal settings exactly as they were when it started."""
+        self.stty_after_exit(timeout_s)
+        return self.stty_before_file.read_text() == self.stty_after_file.read_text()
 
     def _tmux(self, *args: str) -> subprocess.CompletedProcess:
         return subprocess.run(["tmux", "-L", self.socket, *args], capture_output=True, text=True, timeout=10,

@@ -2,6 +2,7 @@
 
 Entry points for other commands:
 - `run_dashboard(config, connect_endpoints, blimp_id) -> int` (groundstation.dashboard.app): the interactive view;
+- `spawn_dashboard(config, connect_endpoints, blimp_id) -> multiprocessing Process`: the same in a spawned process;
 - `status_line(telemetry) -> str` (groundstation.dashboard.status): the plain one-line status, pure and rich-free.
 
 Both are loaded on first use, so importing this package for `status_line` does not import rich or Zenoh.
@@ -11,14 +12,14 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["run_dashboard", "status_line"]
+__all__ = ["run_dashboard", "spawn_dashboard", "status_line"]
 
 
 def __getattr__(name: str) -> Any:
-    if name == "run_dashboard":
-        from groundstation.dashboard.app import run_dashboard
+    if name in ("run_dashboard", "spawn_dashboard"):
+        from groundstation.dashboard import app
 
-        return run_dashboard
+        return getattr(app, name)
     if name == "status_line":
         from groundstation.dashboard.status import status_line
 

@@ -11,6 +11,8 @@ closed on every exit path: `q`, Ctrl-C, SIGTERM, SIGHUP, or an exception.
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
+import multiprocessing.process
 import signal
 import sys
 import threading
@@ -58,6 +60,28 @@ def run_dashboard(config, connect_endpoints: Sequence[str], blimp_id: str, *, pl
             return _run_live(link, state, config.dashboard.refresh_hz)
         finally:
             session.close()
+
+
+def spawn_dashboard(config, connect_endpoints: Sequence[str], blimp_id: str) -> multiprocessing.process.BaseProcess:
+    """Start `run_dashboard` in a fresh interpreter (spawn: the caller may have a Zenoh session open) and return it.
+
+    The child shares the caller's terminal (its keys are read from fd 0 or /dev/tty); the caller must not print
+    to that terminal while it runs. It is a daemon process: when the caller exits, multiprocessing sends it
+    SIGTERM and it restores the terminal. Its exit code is 0 after `q`.
+    """
+    context = multiprocessing.get_context("spawn")
+    process = context.Process(target=_dashboard_process, args=(config, [str(e) for e in connect_endpoints], blimp_id),
+                              name=f"dashboard-{blimp_id}", daemon=True)
+    process.start()
+    return process
+
+
+def _dashboard_process(config, connect_endpoints: list[str], blimp_id: str) -> None:
+    try:
+        code = run_dashboard(config, connect_endpoints, blimp_id)
+    except KeyboardInterrupt:  # Ctrl-C reaches the whole foreground group; no traceback over the caller's screen
+        code = 130
+    sys.exit(code)
 
 
 def poll_telemetry(link: DashboardLink, state: DashboardState, now: float) -> bool:

@@ -1,6 +1,7 @@
 """Single keys from the terminal without Enter: cbreak mode via termios, polled with select, always restored.
 
-cbreak (not raw) keeps ISIG, so Ctrl-C and Ctrl-Z behave as in any program. The file descriptor is never made
+cbreak (no echo, no line editing; not raw) keeps ISIG, so Ctrl-C and Ctrl-Z behave as in any program, and output
+post-processing is switched on for the view. The file descriptor is never made
 O_NONBLOCK: that flag lives on the open file description, which a parent process (`groundstation fly`) shares,
 so `select` with a timeout decides when a read cannot block instead.
 """
@@ -47,7 +48,8 @@ def parse_keys(data: bytes) -> list[str]:
 class Keyboard:
     """The controlling terminal in cbreak mode, or nothing when there is none (then `wait` only sleeps).
 
-    Use as a context manager: the terminal's previous settings come back on exit, whatever the exit is.
+    Use as a context manager: the terminal's previous settings (exactly as found) come back on exit, whatever the
+    exit is.
     """
 
     def __init__(self) -> None:
@@ -66,7 +68,13 @@ class Keyboard:
             return self
         try:
             self._saved = termios.tcgetattr(fd)
-            tty.setcbreak(fd, termios.TCSANOW)
+            mode = termios.tcgetattr(fd)
+            mode[tty.LFLAG] &= ~(termios.ECHO | termios.ICANON)
+            mode[tty.CC][termios.VMIN], mode[tty.CC][termios.VTIME] = 1, 0
+            # The view writes "\n" and needs the terminal to return the carriage too: a terminal left raw by
+            # another program (OPOST off) would draw every frame as a staircase.
+            mode[tty.OFLAG] |= termios.OPOST | termios.ONLCR
+            termios.tcsetattr(fd, termios.TCSANOW, mode)
         except (termios.error, OSError):
             self._saved = None
             if own:
