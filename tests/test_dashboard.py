@@ -146,8 +146,9 @@ def test_view_survives_arbitrary_damage_to_the_telemetry():
 
 
 def test_waiting_screen_says_what_it_waits_for_and_how_long():
-    state = DashboardState(KEY, started=100.0, stale_after_s=1.0, endpoints=("tcp/127.0.0.1:7448",))
+    state = DashboardState(KEY, started=100.0, stale_after_s=1.0, endpoints=("tcp/127.0.0.1:7448",), name="GT-MAB")
     screen = "\n".join(render(state, now=103.3))
+    assert "GT-MAB dashboard" in screen
     assert "waiting for telemetry from blimp/01/telemetry..." in screen
     assert "waited 3.3 s" in screen and "tcp/127.0.0.1:7448" in screen
     assert "waited 45 s" in "\n".join(render(state, now=145.0))
@@ -162,7 +163,7 @@ def test_stale_telemetry_is_marked_with_its_age():
     assert _plain_line(state, 25.0).startswith("[telemetry stale 5.0 s] blimp 01 FLYING")
 
 
-@pytest.mark.parametrize(("width", "height"), [(60, 24), (80, 16), (79, 12), (30, 10), (100, 40)])
+@pytest.mark.parametrize(("width", "height"), [(60, 24), (60, 20), (80, 16), (79, 12), (30, 10), (100, 40)])
 def test_smaller_and_larger_terminals_degrade_without_overflow(width, height):
     state = state_with([flying_telemetry()])
     state.note("E-STOP sent (seq 1) on blimp/01/estop", "alarm", 12.0)
@@ -171,6 +172,7 @@ def test_smaller_and_larger_terminals_degrade_without_overflow(width, height):
     assert max(cell_len(line) for line in lines) <= width
     screen = "\n".join(lines)
     assert "FLYING" in screen  # the safety state is always there
+    assert not re.search(r"\(\d+ x \d+\)", screen)  # no region left to rich's placeholder
     assert "E-STOP sent" in screen  # and so is the confirmation of the last key
     if width >= 60 and height >= 24:
         assert "attitude / CBF" in screen and "tracking" in screen

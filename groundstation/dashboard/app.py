@@ -54,7 +54,8 @@ def run_dashboard(config, connect_endpoints: Sequence[str], blimp_id: str, *, pl
         session = open_session(connect=endpoints, link=config.link)
         try:
             link = DashboardLink(session, config.link, blimp_id)
-            state = DashboardState(link.telemetry_key, time.monotonic(), config.dashboard.stale_after_s, tuple(endpoints))
+            state = DashboardState(link.telemetry_key, time.monotonic(), config.dashboard.stale_after_s, tuple(endpoints),
+                                   name=config.blimp.name)
             if plain:
                 return _run_plain(link, state, sys.stdout)
             return _run_live(link, state, config.dashboard.refresh_hz)

@@ -31,8 +31,10 @@ class Notice:
 class DashboardState:
     """The latest telemetry and counters about the feed, plus the operator's recent actions."""
 
-    def __init__(self, telemetry_key: str, started: float, stale_after_s: float, endpoints: tuple[str, ...] = ()) -> None:
+    def __init__(self, telemetry_key: str, started: float, stale_after_s: float, endpoints: tuple[str, ...] = (),
+                 name: str = "blimp") -> None:
         self.telemetry_key = telemetry_key
+        self.name = name  # the blimp's human-readable name (config blimp.name), for titles
         self.endpoints = tuple(endpoints)
         self.started = started
         self.stale_after_s = stale_after_s

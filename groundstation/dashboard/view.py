@@ -85,7 +85,7 @@ def build_view(state: DashboardState, now: float, width: int, height: int) -> Re
         regions.append(Layout(events_panel(telemetry, body - 2), size=body))
         body = 0
     if body > 0:
-        regions.append(Layout(Text(""), size=body))
+        regions.append(Layout(Text(" "), size=body))  # not empty text: Layout would draw its placeholder box
     regions.append(Layout(footer, size=FOOTER_HEIGHT))
     layout.split_column(*regions)
     return layout
@@ -100,7 +100,7 @@ def _waiting_view(state: DashboardState, now: float, footer: RenderableType) -> 
         lines.append(f"  (connecting to {', '.join(state.endpoints)})", style="dim")
     if state.bad:
         lines.append(f"\n{state.bad} undecodable payloads on that key: {state.last_bad_error}", style="yellow")
-    return Group(Panel(lines, title="GT-MAB dashboard", border_style="blue"), footer)
+    return Group(Panel(lines, title=f"{state.name} dashboard", border_style="blue"), footer)
 
 
 def _tiny_view(state: DashboardState, t: dict[str, Any], now: float, height: int, footer: RenderableType) -> RenderableType:
@@ -119,7 +119,7 @@ def _tiny_view(state: DashboardState, t: dict[str, Any], now: float, height: int
 def _header(state: DashboardState, t: dict[str, Any], now: float) -> RenderableType:
     safety_state = text(t, "safety", "state") or "unknown"
     left = Text()
-    left.append(f"blimp {text(t, 'blimp') or '?'} ", style="bold")
+    left.append(f"{state.name} {text(t, 'blimp') or '?'} ", style="bold")
     left.append(f" {safety_state.upper()} ", style=STATE_STYLES.get(safety_state, "bold"))
     armed = flag(t, "safety", "armed")
     if armed is not None:
