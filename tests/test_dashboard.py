@@ -464,3 +464,35 @@ def test_spawned_dashboard_quits_without_ending_its_parent(tmp_path):
     finally:
         pane.kill()
         standin.stop()
+
+
+@pytest.mark.e2e
+def test_without_a_terminal_it_prints_a_status_line_a_second(tmp_path):
+    standin = StandIn()
+    argv = [sys.executable, "-m", "groundstation", "dashboard", "--connect", standin.locators[0]]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
+    try:
+        lines: list[str] = []
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and sum("FLYING" in x or "DISARMED" in x for x in lines) < 3:
+            lines.append(proc.stdout.readline())
+        status = [x for x in lines if x.startswith("blimp 01 DISARMED")]
+        assert len(status) >= 3, lines
+        elapsed = [float(re.search(r"track ([\d.]+)/", x).group(1)) for x in status]
+        assert all(0.5 < b - a < 2.0 for a, b in zip(elapsed, elapsed[1:]))  # about one line a second
+        assert "\x1b" not in "".join(lines)  # plain text, no terminal control sequences
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 128 + signal.SIGTERM
+        assert "Traceback" not in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        standin.stop()
+
+
+def test_a_malformed_endpoint_is_a_clean_error():
+    argv = [sys.executable, "-m", "groundstation", "dashboard", "--connect", "nonsense", "--plain"]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=30)
+    assert done.returncode == 2
+    assert "groundstation dashboard: Zenoh:" in done.stderr and "Traceback" not in done.stderr

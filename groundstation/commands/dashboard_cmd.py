@@ -21,10 +21,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+
+    import zenoh
+
     from groundstation.cli import config_from_args
     from groundstation.dashboard.app import run_dashboard
 
     config = config_from_args(args)
     endpoints = args.connect or list(config.link.groundstation.listen)
     blimp_id = args.blimp or config.blimp.id
-    return run_dashboard(config, endpoints, blimp_id, plain=True if args.plain else None)
+    try:
+        return run_dashboard(config, endpoints, blimp_id, plain=True if args.plain else None)
+    except zenoh.ZError as exc:  # e.g. a malformed --connect endpoint: say so without a traceback
+        print(f"groundstation dashboard: Zenoh: {exc}", file=sys.stderr)
+        return 2
