@@ -65,8 +65,9 @@ class TmuxPane:
         """Start the private server with the command in its only pane."""
         conf = self.workdir / f"{self.socket}.conf"
         conf.write_text("set -g status off\nset -g remain-on-exit on\nset -g history-limit 0\n")
-        # `stty sane` first: the pane starts from known settings, whatever touched the pty before (on a shared
-        # machine a stale serial-port reopen loop can grab a recycled /dev/pts number and make it raw).
+        # `stty sane` first: the pane starts from known settings whatever touched the pty before. On the shared
+        # VM, fresh panes were seen turning raw a few hundred ms after they started, with nothing of ours
+        # involved (cause not found; other suites open and configure ptys concurrently).
         before, after = (shlex.quote(str(f)) for f in (self.stty_before_file, self.stty_after_file))
         wrapped = (f"stty sane; stty -g > {before}; {self.command}; echo $? > {shlex.quote(str(self.status_file))}; "
                    f"stty -g > {after}; stty -a > {shlex.quote(str(self.stty_file))} 2>&1; exec sleep 3600")
