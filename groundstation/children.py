@@ -64,12 +64,6 @@ def _bridge_entry(argv: list[str], output: str | None) -> None:
     raise SystemExit(main(argv))
 
 
-def _dashboard_entry(config, connect: list[str], blimp_id: str) -> None:
-    from groundstation.dashboard import run_dashboard
-
-    raise SystemExit(run_dashboard(config, connect, blimp_id))
-
-
 @dataclass
 class Children:
     """The running children of one flight."""
@@ -118,9 +112,9 @@ class Children:
 
     def start_dashboard(self, config, connect: list[str], blimp_id: str) -> None:
         """The live dashboard on this terminal (its own process: rendering never touches the control loop)."""
-        self.dashboard = SPAWN.Process(target=_dashboard_entry, name="dashboard", daemon=False,
-                                       args=(config, connect, blimp_id))
-        self.dashboard.start()
+        from groundstation.dashboard import spawn_dashboard
+
+        self.dashboard = spawn_dashboard(config, connect, blimp_id)
 
     # ------------------------------------------------------------------------------------------- talk
     def flight_started(self, t0: float) -> None:
