@@ -49,3 +49,24 @@ def test_fly_each_trajectory_against_the_emulator(tmp_path, trajectory, speed, o
     assert deadline["deadline_misses"] == 0, deadline
     report = build_report(run.log)  # the log reads back into a report
     assert report is not None
+    if trajectory == "line":  # replay: the estimator and controller on the logged inputs reproduce the flight
+        from groundstation.replay import replay
+
+        again = replay(run.log)
+        assert again.controlled > 500
+        assert again.state_error_max < 1e-9 and again.command_error_max < 1e-9
+        other = replay(run.log, controller="lqr")
+        assert other.command_error_max > 1e-3  # a different controller commands differently on the same inputs
+
+
+def test_replay_refuses_a_log_without_inputs(tmp_path):
+    import subprocess
+    import sys
+
+    from groundstation.replay import replay
+
+    log = tmp_path / "sim.mcap"
+    subprocess.run([sys.executable, "-m", "groundstation", "sim", "--trajectory", "line", "--rate", "20", "--duration", "2",
+                    "--log", str(log)], check=True, capture_output=True)
+    with pytest.raises(ValueError, match="no mocap records"):
+        replay(log)

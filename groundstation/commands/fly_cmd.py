@@ -87,7 +87,7 @@ async def _fly(args, config, rate: float) -> int:
                                                        "endpoints": endpoints, "log": str(log_path)}))
         meta = flight_metadata(config, controller=controller, trajectory=args.trajectory, rate_hz=rate,
                                source="emulator" if args.emulator else "lab", same_clock=bool(args.emulator),
-                               speed=args.speed, endpoints=endpoints)
+                               speed=args.speed, gamma=args.gamma, endpoints=endpoints)
         flight_log = FlightLog.open(config.log, meta, path=log_path)
         writer = None if interactive else _status_writer()
         flight = Flight(config, plan, link, natnet, flight_log, on_flight_start=children.flight_started, status_writer=writer)

@@ -1,0 +1,98 @@
+"""Re-run the estimator and the controller on a flight log, in the order the flight saw its inputs.
+
+The flight log keeps records in the order they were written, across channels, so a replay feeds the estimator
+exactly what the flight fed it: every mocap sample as it was accepted, every IMU packet as the tick drained it,
+and asks for an estimate at each tick's own start time. The controller then runs on the replayed state with the
+logged reference, on the ticks where the flight ran it (armed, flying, landing), in order, so OSQP's warm start
+follows the same path. With the flight's own configuration the replay reproduces the logged states and commands
+(up to float rounding); with overrides (`--set controller.cbf.gamma_phi=3`, `--controller lqr`) it answers "what
+would this controller have commanded on the same inputs".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from firmware_bridge.typed_config import build, merge
+from groundstation.config import SystemConfig
+from groundstation.control import ControllerError, make_controller
+from groundstation.estimator import ImuMeasurement, MocapMeasurement, StateEstimator
+from groundstation.flightlog import read_flight_log, read_metadata
+from groundstation.trajectory import Reference, cbf_gamma_override
+
+ACTIVE = ("armed", "flying", "landing")
+
+
+@dataclass
+class ReplayResult:
+    ticks: int = 0
+    controlled: int = 0
+    state_error_max: float = 0.0          # max |x_replay - x_logged| over every tick with a valid estimate
+    command_error_max: float = 0.0        # max |u_nominal_replay - u_nominal_logged| over controlled ticks
+    command_error_p99: float = 0.0
+    controller_errors: int = 0
+    controller: str = ""
+    t: list[float] = field(default_factory=list)
+    u_replay: list[list[float]] = field(default_factory=list)
+    u_logged: list[list[float]] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {"ticks": self.ticks, "controlled_ticks": self.controlled, "controller": self.controller,
+                "state_error_max": self.state_error_max, "command_error_max": self.command_error_max,
+                "command_error_p99": self.command_error_p99, "controller_errors": self.controller_errors}
+
+
+def replay(path, overrides: dict | None = None, controller: str | None = None) -> ReplayResult:
+    """Replay `path` with its own configuration (plus `overrides`), optionally with another controller kind."""
+    meta = read_metadata(path)
+    raw = meta.get("config")
+    if raw is None:
+        raise ValueError(f"{path}: the log's metadata holds no configuration to replay with")
+    config = build(SystemConfig, merge(raw, overrides or {}))
+    kind = controller or meta.get("controller") or config.controller.kind
+    rate = float(meta.get("rate_hz") or config.loop.rate_hz)
+    gamma = meta.get("gamma")
+    trajectory = meta.get("trajectory")
+    if gamma is None and trajectory in ("line", "helix", "sawtooth"):
+        gamma = cbf_gamma_override(trajectory, config.trajectories)  # as the flight chose it
+    ctrl = make_controller(kind, config, rate, gamma=gamma)
+    est = StateEstimator(config.estimator)
+    out = ReplayResult(controller=kind)
+    errors = []
+    saw_inputs = False
+    for rec in read_flight_log(path, ["mocap", "imu", "tick"]):
+        d = rec.data
+        if rec.channel == "mocap":
+            saw_inputs = True
+            est.add_mocap(MocapMeasurement(d["t_exposure"], tuple(d["position"]), tuple(d["quaternion"]), d["tracking_valid"]))
+        elif rec.channel == "imu":
+            est.add_imu(ImuMeasurement(d["t_read"], tuple(d["gyro"])))
+        else:
+            out.ticks += 1
+            e = est.estimate(d["t_start"])
+            if e.valid and d.get("valid", True):
+                out.state_error_max = max(out.state_error_max, float(np.max(np.abs(e.x - np.asarray(d["state"])))))
+            if d["safety"] not in ACTIVE or d.get("ref") is None:
+                continue
+            ref = Reference(np.asarray(d["ref"]), np.asarray(d["ref_dot"]), np.asarray(d["ref_ddot"]))
+            t_flight = d.get("t_flight")
+            try:
+                result = ctrl.step(t_flight if t_flight is not None else math.nan, e.x, ref)
+            except ControllerError:
+                out.controller_errors += 1
+                continue
+            out.controlled += 1
+            logged = np.asarray(d["u_nominal"])
+            errors.append(float(np.max(np.abs(result.u_nominal - logged))))
+            out.t.append(d["t_start"])
+            out.u_replay.append(result.u.tolist())
+            out.u_logged.append(list(d["u"]))
+    if not saw_inputs:
+        raise ValueError(f"{path}: no mocap records (a simulator log?): nothing to replay the estimator on")
+    if errors:
+        out.command_error_max = max(errors)
+        out.command_error_p99 = float(np.percentile(errors, 99))
+    return out
