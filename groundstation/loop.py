@@ -6,19 +6,20 @@ Release k of a loop is at exactly `anchor + k * period` (integer nanoseconds of 
 Release timers (`LoopSettings.timer`):
 
 * "timerfd" (Linux): a periodic absolute kernel timer whose file descriptor is watched with `loop.add_reader`.
-  The loop wakes when the kernel timer fires (tens of microseconds late on a VM), and the fd's expiration
-  count says how many releases passed, so releases swallowed by a stall are counted exactly.
+  The loop wakes when the kernel timer fires (50-150 us late on the shared VM, mostly the vCPU's wake-up from
+  idle), and the fd's expiration count says how many releases passed, so releases swallowed by a stall are
+  counted exactly.
 * "asyncio": `loop.call_at` on the same absolute schedule. Portable, but the epoll selector rounds its timeout up
   to whole milliseconds, so ticks run ~1-2 ms late (never early: an early wake-up re-arms).
-  "timerfd" falls back to it, with a warning, where timerfd is unavailable.
+  "timerfd" falls back to it, with a warning, where timerfd is unavailable or cannot be created.
 
 An overrun is never followed by a burst of catch-up ticks: the next tick serves the latest release that has
 passed, and the releases in between are reported as missed (to the tick and to the monitor).
 
 `DeadlineMonitor` records, per tick, release lateness (tick start - ideal release), compute time (wall clock),
 the age of the mocap sample used and any named latency stage the tick reports, in HdrHistograms with
-coordinated-omission correction. Its per-tick cost is a few microseconds; `snapshot()` is sized for 20 Hz telemetry
-and `summary()` / `histoblobs()` for the end-of-flight report and the flight log.
+coordinated-omission correction. Its per-tick cost is ~1 us, plus ~0.4 us per reported value; `snapshot()`
+(60-130 us) is sized for 20 Hz telemetry and `summary()` / `histoblobs()` for the end-of-flight report and the log.
 """
 
 from __future__ import annotations
@@ -68,8 +69,11 @@ def use_realtime_scheduling(priority: int | None) -> bool:
     if not hasattr(os, "sched_setscheduler"):
         log.warning("SCHED_FIFO is not available on this platform: keeping the normal scheduler")
         return False
+    # SCHED_RESET_ON_FORK: processes this one starts (spawned children) begin under the normal scheduler again;
+    # threads it starts later still inherit SCHED_FIFO.
+    policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        os.sched_setscheduler(0, policy, os.sched_param(priority))
     except OSError as exc:  # PermissionError without CAP_SYS_NICE, EINVAL for a bad priority
         log.warning("cannot switch to SCHED_FIFO priority %d (%s): keeping the normal scheduler", priority, exc)
         return False
@@ -194,8 +198,6 @@ class DeadlineMonitor:
     All histograms are integer microseconds (`LatencyHistogram`).
     """
 
-    BUILTIN = ("lateness", "compute", "sample_age")
-
     def __init__(self, rate_hz: float) -> None:
         self.rate_hz = float(rate_hz)
         self.period_ns = period_ns_for(rate_hz)
@@ -225,7 +227,7 @@ class DeadlineMonitor:
 
     @property
     def releases(self) -> int:
-        """Releases that have passed since the first one served (served + swallowed)."""
+        """Releases accounted for since start: served plus swallowed (= the lateness histogram's count)."""
         return self.ticks + self.missed_releases
 
     # ------------------------------------------------------------------ called by the loop
@@ -239,7 +241,8 @@ class DeadlineMonitor:
             self.streak += missed
             if self.streak > self.longest_streak:
                 self.longest_streak = self.streak
-            # Release k - j would have started now too, j periods later than this one.
+            # Swallowed release k - j could have started now at the earliest: j periods later than release k.
+            # (0.3 us each: even a 10 s stall at 500 Hz costs 1.5 ms once, after the stall.)
             period_ns = self.period_ns
             for j in range(1, missed + 1):
                 record((lateness_ns + j * period_ns) // 1000)
@@ -417,12 +420,21 @@ class FixedRateLoop:
         # First release at or after now: ceil((now - anchor) / period) periods after the anchor.
         first_index = -((self._anchor_ns - now) // self.period_ns) if now > self._anchor_ns else 0
         self._index = first_index - 1
-        self._done = loop.create_future()
+        first_ns = self._anchor_ns + first_index * self.period_ns
         timer = make_release_timer(self.requested_timer, loop)
+        try:
+            timer.start(first_ns, self.period_ns, self._on_release)
+        except OSError as exc:
+            if timer.kind != "timerfd":
+                raise
+            # timerfd exists but cannot be created here (fd limit, seccomp): same schedule, millisecond precision.
+            log.warning("timerfd failed (%s): using asyncio call_at (millisecond precision)", exc)
+            timer = AsyncioReleaseTimer(loop)
+            timer.start(first_ns, self.period_ns, self._on_release)
         self._timer = timer
         self.timer_kind = timer.kind
+        self._done = loop.create_future()
         self._state = "running"
-        timer.start(self._anchor_ns + first_index * self.period_ns, self.period_ns, self._on_release)
 
     def stop(self) -> None:
         """Disarm (idempotent; safe before start, from inside the tick and after a failure)."""

@@ -410,6 +410,18 @@ def test_falls_back_to_asyncio_without_timerfd(monkeypatch):
     assert fixed.timer_kind == "asyncio" and len(seen) >= 5
 
 
+def test_falls_back_to_asyncio_when_timerfd_cannot_be_created(monkeypatch):
+    if not timerfd_supported():
+        pytest.skip("needs Linux timerfd")
+
+    def no_more_fds(first_ns: int, period_ns: int) -> int:
+        raise OSError(24, "Too many open files")
+
+    monkeypatch.setattr(loop_module, "create_periodic_timer", no_more_fds)
+    fixed, seen, span = run_loop(100.0, 0.15, "timerfd")
+    assert fixed.timer_kind == "asyncio" and len(seen) >= 5
+
+
 def test_from_settings_uses_the_configured_rate_and_timer():
     fixed = FixedRateLoop.from_settings(LoopSettings(rate_hz=50.0, timer="asyncio"), lambda t, i, m: None)
     assert fixed.period_ns == 20_000_000 and fixed.requested_timer == "asyncio"
@@ -431,7 +443,9 @@ def test_realtime_scheduling_is_applied_or_declined_cleanly(monkeypatch):
     try:
         applied = use_realtime_scheduling(10)
         if applied:
-            assert os.sched_getscheduler(0) == os.SCHED_FIFO and os.sched_getparam(0).sched_priority == 10
+            # The policy may carry SCHED_RESET_ON_FORK (children start under the normal scheduler).
+            policy = os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+            assert policy == os.SCHED_FIFO and os.sched_getparam(0).sched_priority == 10
         else:
             assert os.sched_getscheduler(0) == before[0]
     finally:

@@ -54,14 +54,18 @@ def make_work(target_us: float):
 
     if target_us <= 0:
         return lambda: None, 0
-    run(200)  # warm up
-    samples = []
-    for _ in range(5):
-        t0 = time.perf_counter_ns()
-        run(200)
-        samples.append((time.perf_counter_ns() - t0) / 200)
-    per_rep_ns = sorted(samples)[2]
-    reps = max(1, round(target_us * 1000 / per_rep_ns))
+    # Calibrate the way ticks run: one burst after a few milliseconds of idle (cold caches, clocked-down vCPU).
+    # Back-to-back repetitions are about twice as fast and would under-shoot the target.
+    reps = 50
+    for _ in range(2):  # the second round corrects for the burst length's own effect
+        samples = []
+        for _ in range(15):
+            time.sleep(0.004)
+            t0 = time.perf_counter_ns()
+            run(reps)
+            samples.append((time.perf_counter_ns() - t0) / reps)
+        per_rep_ns = sorted(samples)[len(samples) // 2]
+        reps = max(1, round(target_us * 1000 / per_rep_ns))
     return (lambda: run(reps)), reps
 
 
