@@ -24,15 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from groundstation.config import EstimatorSettings
-from groundstation.rotations import (
-    quat_conjugate,
-    quat_from_rotation_vector,
-    quat_multiply,
-    quat_to_euler,
-    quat_to_matrix,
-    quat_to_rotation_vector,
-    unwrap,
-)
+from groundstation.rotations import qconj, qeuler, qexp, qlog, qmul, qnormalize, qrotate_inverse, unwrap
 
 BIAS_WINDOW_S = 0.5
 IMU_HISTORY_S = 1.0
@@ -104,13 +96,13 @@ class StateEstimator:
         q = settings.acceleration_noise**2
         self.axes = [_AxisFilter(q, r) for _ in range(3)]
         self.t_pos: float | None = None          # time of the filter state
-        self.q_mocap: np.ndarray | None = None    # newest valid mocap attitude
+        self.q_mocap: tuple | None = None          # newest valid mocap attitude (w, x, y, z)
         self.t_mocap = -math.inf
-        self.prev_mocap: tuple[float, np.ndarray] | None = None
+        self.prev_mocap: tuple[float, tuple] | None = None
         self.imu: deque[ImuMeasurement] = deque()
-        self.bias = np.zeros(3)
-        self.bias_window: tuple[float, np.ndarray] | None = None
-        self.mocap_rates = np.zeros(3)
+        self.bias = (0.0, 0.0, 0.0)
+        self.bias_window: tuple[float, tuple] | None = None
+        self.mocap_rates = (0.0, 0.0, 0.0)
         self.yaw = 0.0
         self.outliers_in_row = 0
         self.last_sample_valid = False
@@ -126,8 +118,7 @@ class StateEstimator:
         if self.t_pos is not None and m.t <= self.t_mocap:
             self.counts["out_of_order"] += 1
             return False
-        q = np.asarray(m.quaternion, dtype=float)
-        q /= np.linalg.norm(q)
+        q = qnormalize(m.quaternion)
         if self.t_pos is None:
             self._reinitialise(m, q)
             return True
@@ -177,23 +168,25 @@ class StateEstimator:
         use_imu = imu_age < self.s.imu_timeout_s
         q = self.q_mocap
         if use_imu:
-            q = quat_multiply(q, self._gyro_rotation(self.t_mocap, t))
-            rates = np.asarray(self.imu[-1].gyro) - self.bias
+            q = qmul(q, self._gyro_rotation(self.t_mocap, t))
+            g, b = self.imu[-1].gyro, self.bias
+            rates = (g[0] - b[0], g[1] - b[1], g[2] - b[2])
         else:
             rates = self.mocap_rates
-            q = quat_multiply(q, quat_from_rotation_vector(rates * max(t - self.t_mocap, 0.0)))
-        euler = quat_to_euler(q)
-        r = quat_to_matrix(q)
-        x[0:3] = r.T @ np.asarray(vel)
+            h = max(t - self.t_mocap, 0.0)
+            q = qmul(q, qexp(rates[0] * h, rates[1] * h, rates[2] * h))
+        phi, theta, psi = qeuler(q)
+        x[0:3] = qrotate_inverse(q, vel)
         x[3:6] = rates
         x[6:9] = pos
-        x[9:11] = euler[:2]
-        x[11] = unwrap(self.yaw, float(euler[2]))
+        x[9] = phi
+        x[10] = theta
+        x[11] = unwrap(self.yaw, psi)
         coasting = not self.last_sample_valid
         return Estimate(x, True, "imu" if use_imu else "mocap", t - self.t_mocap, imu_age, coasting)
 
     # ---------------------------------------------------------------------------------------- internals
-    def _reinitialise(self, m: MocapMeasurement, q: np.ndarray) -> None:
+    def _reinitialise(self, m: MocapMeasurement, q: tuple) -> None:
         for ax, z in zip(self.axes, m.position):
             ax.reset(z)
         self.t_pos = m.t
@@ -201,28 +194,29 @@ class StateEstimator:
         self.prev_mocap = None
         self.bias_window = None
         self._update_attitude(m.t, q)
-        self.yaw = float(quat_to_euler(q)[2])
+        self.yaw = qeuler(q)[2]
         self.counts["mocap"] += 1
         self.last_sample_valid = True
 
-    def _update_attitude(self, t: float, q: np.ndarray) -> None:
+    def _update_attitude(self, t: float, q: tuple) -> None:
         if self.prev_mocap is not None:
             t0, q0 = self.prev_mocap
             dt = t - t0
             if 0 < dt < 0.1:
                 # Fallback body rates: rotation between consecutive frames, low-pass filtered.
-                measured = quat_to_rotation_vector(quat_multiply(quat_conjugate(q0), q)) / dt
+                rx, ry, rz = qlog(qmul(qconj(q0), q))
                 alpha = 1.0 - math.exp(-2 * math.pi * self.s.rate_filter_hz * dt)
-                self.mocap_rates = self.mocap_rates + alpha * (measured - self.mocap_rates)
+                mx, my, mz = self.mocap_rates
+                self.mocap_rates = (mx + alpha * (rx / dt - mx), my + alpha * (ry / dt - my), mz + alpha * (rz / dt - mz))
             else:
-                self.mocap_rates = np.zeros(3)
+                self.mocap_rates = (0.0, 0.0, 0.0)
         self._update_bias(t, q)
         self.prev_mocap = (t, q)
         self.q_mocap = q
         self.t_mocap = t
-        self.yaw = unwrap(self.yaw, float(quat_to_euler(q)[2]))
+        self.yaw = unwrap(self.yaw, qeuler(q)[2])
 
-    def _update_bias(self, t: float, q: np.ndarray) -> None:
+    def _update_bias(self, t: float, q: tuple) -> None:
         """Compare the gyro's integrated rotation with mocap's over ~0.5 s windows; low-pass the difference."""
         if self.s.gyro_bias_gain <= 0 or not self.imu:
             self.bias_window = None
@@ -237,30 +231,31 @@ class StateEstimator:
         self.bias_window = (t, q)
         if self.imu[0].t > t0 or self.imu[-1].t < t - 0.05:
             return  # the gyro does not cover the window
-        mocap_rot = quat_to_rotation_vector(quat_multiply(quat_conjugate(q0), q))
-        gyro_rot = quat_to_rotation_vector(self._gyro_rotation(t0, t, corrected=False))
-        measured_bias = (gyro_rot - mocap_rot) / span
+        mocap_rot = qlog(qmul(qconj(q0), q))
+        gyro_rot = qlog(self._gyro_rotation(t0, t, corrected=False))
         k = min(1.0, self.s.gyro_bias_gain * span)
-        self.bias = self.bias + k * (measured_bias - self.bias)
+        self.bias = tuple(b + k * ((g - m) / span - b) for b, g, m in zip(self.bias, gyro_rot, mocap_rot))
 
-    def _gyro_rotation(self, t0: float, t1: float, corrected: bool = True) -> np.ndarray:
+    def _gyro_rotation(self, t0: float, t1: float, corrected: bool = True) -> tuple:
         """Rotation (body frame, as a quaternion) from integrating the gyro from t0 to t1 (zero-order hold)."""
-        q = np.array([1.0, 0.0, 0.0, 0.0])
-        if t1 <= t0 or not self.imu:
-            return q
-        bias = self.bias if corrected else np.zeros(3)
+        q = (1.0, 0.0, 0.0, 0.0)
         samples = self.imu
+        if t1 <= t0 or not samples:
+            return q
+        bx, by, bz = self.bias if corrected else (0.0, 0.0, 0.0)
         # Index of the last sample at or before t0 (rates hold until the next sample).
         start = 0
         for i in range(len(samples) - 1, -1, -1):
             if samples[i].t <= t0:
                 start = i
                 break
-        for i in range(start, len(samples)):
+        n = len(samples)
+        for i in range(start, n):
             seg_start = max(samples[i].t, t0)
-            seg_end = min(samples[i + 1].t, t1) if i + 1 < len(samples) else t1
-            if seg_end <= seg_start:
+            seg_end = min(samples[i + 1].t, t1) if i + 1 < n else t1
+            h = seg_end - seg_start
+            if h <= 0:
                 continue
-            w = np.asarray(samples[i].gyro) - bias
-            q = quat_multiply(q, quat_from_rotation_vector(w * (seg_end - seg_start)))
+            gx, gy, gz = samples[i].gyro
+            q = qmul(q, qexp((gx - bx) * h, (gy - by) * h, (gz - bz) * h))
         return q

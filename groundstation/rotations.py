@@ -157,3 +157,67 @@ def _normalized(q: Sequence[float]) -> tuple[float, float, float, float]:
     if not n > 0.0 or not math.isfinite(n):
         raise ValueError(f"not a usable quaternion: {tuple(q)}")
     return w / n, x / n, y / n, z / n
+
+
+# ------------------------------------------------------------------------------------------------ plain floats
+# The same operations on tuples of floats, for the estimator's per-sample and per-tick paths (numpy's per-call
+# overhead dominates on 3- and 4-vectors). Tests hold them equal to the numpy versions above.
+def qmul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
+    """Hamilton product a * b."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def qconj(q: Sequence[float]) -> tuple[float, float, float, float]:
+    w, x, y, z = q
+    return (w, -x, -y, -z)
+
+
+def qexp(vx: float, vy: float, vz: float) -> tuple[float, float, float, float]:
+    """Rotation vector -> unit quaternion."""
+    angle = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if angle < 1e-12:
+        n = math.sqrt(1.0 + 0.25 * angle * angle)
+        return (1.0 / n, 0.5 * vx / n, 0.5 * vy / n, 0.5 * vz / n)
+    s = math.sin(0.5 * angle) / angle
+    return (math.cos(0.5 * angle), vx * s, vy * s, vz * s)
+
+
+def qlog(q: Sequence[float]) -> tuple[float, float, float]:
+    """Unit quaternion -> rotation vector (the shorter way round)."""
+    w, x, y, z = q
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    n = math.sqrt(x * x + y * y + z * z)
+    if n < 1e-12:
+        return (2.0 * x, 2.0 * y, 2.0 * z)
+    k = 2.0 * math.atan2(n, w) / n
+    return (x * k, y * k, z * k)
+
+
+def qeuler(q: Sequence[float]) -> tuple[float, float, float]:
+    """Unit quaternion -> ZYX Euler (phi, theta, psi)."""
+    w, x, y, z = q
+    s = 2.0 * (w * y - x * z)
+    s = -1.0 if s < -1.0 else (1.0 if s > 1.0 else s)
+    return (math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)), math.asin(s),
+            math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def qrotate_inverse(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
+    """R(q)^T v: a world vector in the body frame."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    return ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y + w * z) * vy + 2 * (x * z - w * y) * vz,
+            2 * (x * y - w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z + w * x) * vz,
+            2 * (x * z + w * y) * vx + 2 * (y * z - w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
+
+
+def qnormalize(q: Sequence[float]) -> tuple[float, float, float, float]:
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not n > 0.0 or not math.isfinite(n):
+        raise ValueError(f"not a usable quaternion: {tuple(q)}")
+    return (w / n, x / n, y / n, z / n)

@@ -63,3 +63,18 @@ def test_unwrap_is_continuous_across_pi():
 def test_bad_quaternion_is_rejected():
     with pytest.raises(ValueError):
         rot.quat_to_euler([0, 0, 0, 0])
+
+
+def test_float_versions_equal_the_numpy_versions():
+    rng = np.random.default_rng(6)
+    for _ in range(500):
+        a = rot.euler_to_quat(*random_euler(rng))
+        b = rot.euler_to_quat(*random_euler(rng))
+        v = rng.uniform(-2, 2, 3)
+        assert np.allclose(rot.qmul(a, b), rot.quat_multiply(a, b), atol=1e-14)
+        assert np.allclose(rot.qexp(*v), rot.quat_from_rotation_vector(v), atol=1e-14)
+        assert np.allclose(rot.qlog(a), rot.quat_to_rotation_vector(a), atol=1e-12)
+        assert np.allclose(rot.qeuler(a), rot.quat_to_euler(a), atol=1e-12)
+        assert np.allclose(rot.qrotate_inverse(a, v), rot.quat_to_matrix(a).T @ v, atol=1e-14)
+        assert np.allclose(rot.qconj(a), rot.quat_conjugate(a))
+    assert np.allclose(rot.qexp(1e-14, 0, 0), rot.quat_from_rotation_vector([1e-14, 0, 0]))

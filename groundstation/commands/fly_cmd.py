@@ -54,6 +54,10 @@ async def _fly(args, config, rate: float) -> int:
     from groundstation.flight import Flight, FlightPlan
     from groundstation.flightlog import FlightLog, flight_metadata, new_log_path
     from groundstation.link import GroundLink
+    from groundstation.loop import use_realtime_scheduling
+
+    # Before the Zenoh session starts its threads (they inherit it); children reset to the normal scheduler.
+    realtime = use_realtime_scheduling(config.loop.realtime_priority)
 
     controller = args.controller or config.controller.kind
     log_path = Path(args.log) if args.log else new_log_path(config.log.directory, f"{args.trajectory}-{controller}")
@@ -87,7 +91,7 @@ async def _fly(args, config, rate: float) -> int:
                                                        "endpoints": endpoints, "log": str(log_path)}))
         meta = flight_metadata(config, controller=controller, trajectory=args.trajectory, rate_hz=rate,
                                source="emulator" if args.emulator else "lab", same_clock=bool(args.emulator),
-                               speed=args.speed, gamma=args.gamma, endpoints=endpoints)
+                               speed=args.speed, gamma=args.gamma, endpoints=endpoints, realtime=realtime)
         flight_log = FlightLog.open(config.log, meta, path=log_path)
         writer = None if interactive else _status_writer()
         flight = Flight(config, plan, link, natnet, flight_log, on_flight_start=children.flight_started, status_writer=writer)

@@ -36,6 +36,7 @@ from groundstation.rotations import euler_to_quat
 
 log = logging.getLogger(__name__)
 HISTORY_S = 0.25  # how far back the pose sources can look (Motive samples ~5 ms after exposure)
+WAKE_STEPS = 2  # physics steps per wake-up of the emulator's loop
 
 
 def free_udp_port() -> int:
@@ -48,25 +49,29 @@ def free_udp_port() -> int:
 
 
 class PlantHistory:
-    """The plant's recent poses, for sources that sample it after the fact (Motive's exposure time)."""
+    """The plant's recent states, for sources that sample it after the fact (Motive's exposure time).
+
+    Stores the raw state lists (the plant makes a new one each step) and converts only what is asked for:
+    Motive asks ~120 times a second, the plant steps 1000 times.
+    """
 
     def __init__(self) -> None:
         self.t: deque[float] = deque()
-        self.poses: deque[tuple] = deque()
+        self.states: deque[list[float]] = deque()
 
     def add(self, t: float, x: list[float]) -> None:
         self.t.append(t)
-        self.poses.append((tuple(x[6:9]), tuple(euler_to_quat(x[9], x[10], x[11]))))
-        while self.t and self.t[0] < t - HISTORY_S:
+        self.states.append(x)
+        while self.t[0] < t - HISTORY_S:
             self.t.popleft()
-            self.poses.popleft()
+            self.states.popleft()
 
     def pose_at(self, t: float) -> MocapPose | None:
         if not self.t:
             return None
         i = bisect.bisect_right(self.t, t) - 1  # the last step at or before t (1 ms steps: no need to interpolate)
-        position, quaternion = self.poses[max(i, 0)]
-        return MocapPose(position, quaternion)
+        x = self.states[max(i, 0)]
+        return MocapPose(tuple(x[6:9]), tuple(euler_to_quat(x[9], x[10], x[11])))
 
 
 class LabEmulator:
@@ -81,9 +86,8 @@ class LabEmulator:
         self.plant = Plant(config.vehicle, config.realism if lab else None, em.start_ned, math.radians(em.start_yaw_deg))
         self.history = PlantHistory()
         self.dt = 1.0 / em.physics_rate_hz
-        self._truth_now = ImuTruth(tuple(self.plant.quaternion()), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         gondola_faults = dataclasses.replace(em, faults=())  # scheduled here, relative to the flight
-        self.gondola = Gondola(dataclasses.replace(config, emulator=gondola_faults), truth=lambda _t: self._truth_now,
+        self.gondola = Gondola(dataclasses.replace(config, emulator=gondola_faults), truth=self._imu_truth,
                                on_packet=on_packet)
         overrides: dict[str, Any] = {"faults": ()}
         if command_port is not None:
@@ -154,7 +158,11 @@ class LabEmulator:
         self._truth_pub = self._session.declare_publisher(key(self.config.link, self.config.blimp.id, *TRUTH_KEY.split("/")))
 
     async def _physics(self) -> None:
-        """Advance the plant to 'now' in fixed steps; wake every step (the asyncio timer granularity is ~1 ms)."""
+        """Advance the plant to 'now' in fixed steps, waking every WAKE_STEPS steps (a wake-up costs more than a step).
+
+        The fans' lag and the plant are still integrated at every step; what the wake period changes is only how
+        late (at most ~2 ms) a new motor packet starts acting, like a board's own control loop would.
+        """
         from groundstation.link import encode_truth
 
         dt = self.dt
@@ -176,14 +184,16 @@ class LabEmulator:
                 self.steps += 1
                 x = self.plant.x
                 self.history.add(t, x)
-                self._truth_now = ImuTruth(tuple(self.plant.quaternion()), tuple(x[3:6]), tuple(self.plant.linear_acceleration_body()))
                 if t >= next_truth and self._truth_pub is not None:
                     self._truth_pub.put(encode_truth(t, x))
                     next_truth += truth_period
-            try:
-                await asyncio.wait_for(self._stop.wait(), timeout=max(0.0, t + dt - time.monotonic()))
-            except asyncio.TimeoutError:
-                pass
+            await asyncio.sleep(max(0.0, t + WAKE_STEPS * dt - time.monotonic()))
+
+    def _imu_truth(self, _t: float) -> ImuTruth:
+        """What the BNO055 senses now (called from the gondola's thread at the IMU rate: computed on demand)."""
+        x = self.plant.x  # the plant replaces this list each step, never mutates it
+        return ImuTruth(tuple(euler_to_quat(x[9], x[10], x[11])), (x[3], x[4], x[5]),
+                        tuple(self.plant.linear_acceleration_body()))
 
     def stats(self) -> dict[str, Any]:
         return {"steps": self.steps, "max_step_lag_s": self.max_step_lag_s, "motive": dataclasses.asdict(self.motive.stats),
