@@ -11,6 +11,7 @@ Serial and IMU failures never end the process: they are retried and reported in 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import os
@@ -123,6 +124,10 @@ def main(argv: list[str] | None = None) -> int:
             from firmware_bridge.zenoh_session import own_locators
 
             print("LOCATORS " + json.dumps(own_locators(bridge.session)), flush=True)
+        # Everything built so far lives until exit: keep the collector from rescanning it in full collections,
+        # which stall the command path for tens of ms (measured on the ground station; groundstation/gc_pauses.py).
+        gc.collect()
+        gc.freeze()
         print("READY", flush=True)
         while not stop.wait(0.2):
             pass

@@ -32,6 +32,7 @@ from groundstation.config import ControllerKind, SystemConfig, TrajectoryKind
 from groundstation.control import ControllerError, make_controller
 from groundstation.estimator import ImuMeasurement, MocapMeasurement, StateEstimator
 from groundstation.flightlog import FlightLog
+from groundstation.gc_pauses import GcPauseRecorder, freeze_startup_objects
 from groundstation.link import GroundLink, LinkInputs
 from groundstation.loop import DeadlineMonitor, FixedRateLoop
 from groundstation.natnet.client import NatNetClient
@@ -94,6 +95,7 @@ class Flight:
         gamma = plan.gamma if plan.gamma is not None else cbf_gamma_override(plan.trajectory, config.trajectories)
         self.controller = make_controller(plan.controller, config, plan.rate_hz, gamma=gamma)
         self.monitor = DeadlineMonitor(plan.rate_hz)
+        self.gc_pauses = GcPauseRecorder()
         self.loop_timer = FixedRateLoop(plan.rate_hz, self._tick_safely, timer=config.loop.timer, monitor=self.monitor)
         self.natnet = NatNetClient(natnet_settings, on_sample=self._on_mocap)
         self.trajectory: Trajectory | None = None
@@ -277,6 +279,7 @@ class Flight:
                 self.monitor.report_stage("arrival_to_publish", t_publish - last.t_arrival)
         self._fresh_sample = False
         self.monitor.report_stage("controller", t_control - t_estimate)
+        self.gc_pauses.drain(self._report_gc_pause)
         self._log_supervisor_events()
         x = est.x
         self.log.write("tick", t_start, {
@@ -303,6 +306,9 @@ class Flight:
         if self.status_writer is not None and k % self._status_every == 0:
             asyncio.get_running_loop().call_soon(self._write_status_line)
         self._check_end(t_start)
+
+    def _report_gc_pause(self, seconds: float) -> None:
+        self.monitor.report_stage("gc_pause", seconds)
 
     def _try_phase_lock(self, now: float) -> None:
         """loop.sync = mocap: once the camera's rhythm is known, restart the loop phase-locked to it.
@@ -473,10 +479,14 @@ class Flight:
         self._estimate = self.estimator.estimate(self._t_run_start)
         try:
             await self.natnet.start()
+            # Everything built so far lives for the whole flight: stop the collector rescanning it (gc_pauses.py).
+            freeze_startup_objects()
+            self.gc_pauses.install()
             self.loop_timer.start()
             await self.done.wait()  # the tick never raises (see _tick_safely); the loop may be swapped by a phase lock
         finally:
             self.loop_timer.stop()
+            self.gc_pauses.uninstall()
             for sig in handlers:
                 loop.remove_signal_handler(sig)
             for _ in range(DISARMED_TAIL_TICKS):  # say "disarmed" explicitly: the bridge zeroes at once
@@ -495,7 +505,8 @@ class Flight:
             self.log.write("deadline", time.monotonic(), {"summary": summary, "histograms": self.monitor.histoblobs(),
                                                           "natnet": _natnet_stats(self.natnet), "link": dataclasses.asdict(self.link.counters),
                                                           "estimator": dict(self.estimator.counts),
-                                                          "internal_errors": self.internal_errors, "cpu": process_cpu})
+                                                          "internal_errors": self.internal_errors, "cpu": process_cpu,
+                                                          "gc": self.gc_pauses.summary()})
         return FlightOutcome(self.supervisor.state, self._end_reason or self.supervisor.reason, str(self.log.path),
                              list(self.supervisor.events), summary, self.flown)
 

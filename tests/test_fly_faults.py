@@ -160,3 +160,15 @@ def test_ctrl_c_lands_safely(tmp_path):
             with pytest.raises(ProcessLookupError):
                 os.kill(pid, 0)
     assert run.records("log_end")  # the log was closed properly
+
+
+def test_an_existing_log_is_refused_before_anything_starts(tmp_path):
+    """A flight log is never overwritten: the flight is refused with one line, and no child is started."""
+    existing = tmp_path / "flight.mcap"
+    existing.write_bytes(b"an earlier flight")
+    run = fly(tmp_path, *SHORT_LINE, timeout_s=30.0)
+    assert run.returncode == 2
+    assert "already exists" in run.stdout and "Traceback" not in run.stdout
+    assert existing.read_bytes() == b"an earlier flight"
+    assert not (tmp_path / "flight.run.json").exists()  # written only once the children run
+    assert not (tmp_path / "flight.motor.csv").exists()

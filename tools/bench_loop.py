@@ -73,6 +73,18 @@ def analyse(log: Path) -> dict:
     }
 
 
+def cpu_jiffies() -> dict:
+    """Machine-wide CPU time from /proc/stat (seconds): steal is time the hypervisor ran someone else."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+    except OSError:
+        return {}
+    names = ["user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal"]
+    hz = os.sysconf("SC_CLK_TCK")
+    return {name: int(v) / hz for name, v in zip(names, fields[1:9])}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=10.0)
@@ -94,11 +106,15 @@ def main() -> int:
     if args.realtime is not None:
         cmd += ["--set", f"loop.realtime_priority={args.realtime}"]
     t0 = time.monotonic()
+    before = cpu_jiffies()
     proc = subprocess.run(cmd, capture_output=True, text=True)
+    after = cpu_jiffies()
+    machine_cpu = {k: after[k] - before[k] for k in after} if before and after else {}
     result = {
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the end, Python {platform.python_version()}",
         "command": " ".join(cmd[2:]), "exit": proc.returncode, "wall_s": time.monotonic() - t0,
         "rate_hz": args.rate, "sync": args.sync, "mocap_rate_hz": args.mocap_rate,
+        "machine_cpu_s": machine_cpu, "realtime_priority": args.realtime,
         **analyse(log),
     }
     if args.json:
@@ -115,6 +131,10 @@ def main() -> int:
     cpu = result.get("cpu") or {}
     if cpu:
         print(f"ground-station CPU: {100 * cpu['share_of_one_core']:.1f} % of one core over {cpu['wall_s']:.0f} s")
+    if machine_cpu:
+        busy = sum(v for k, v in machine_cpu.items() if k not in ("idle", "iowait", "steal"))
+        print(f"machine: busy {busy:.1f} s, idle {machine_cpu['idle']:.1f} s, steal {machine_cpu['steal']:.2f} s "
+              f"over {result['wall_s']:.0f} s wall on {os.cpu_count()} CPUs")
     if proc.returncode not in (0,):
         print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
     return 0

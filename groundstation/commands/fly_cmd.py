@@ -43,7 +43,13 @@ def run(args: argparse.Namespace) -> int:
     if not 20 <= rate <= 500:
         print("groundstation fly: --rate must be within 20..500 Hz", file=sys.stderr)
         return 2
-    return asyncio.run(_fly(args, config, rate))
+    from groundstation.flightlog import FlightLogError
+
+    try:
+        return asyncio.run(_fly(args, config, rate))
+    except FlightLogError as exc:  # e.g. the --log file exists or its directory is not writable
+        print(f"groundstation fly: {exc}", file=sys.stderr)
+        return 2
 
 
 async def _fly(args, config, rate: float) -> int:
@@ -52,7 +58,7 @@ async def _fly(args, config, rate: float) -> int:
     from firmware_bridge.typed_config import to_plain
     from groundstation.children import Children
     from groundstation.flight import Flight, FlightPlan
-    from groundstation.flightlog import FlightLog, flight_metadata, new_log_path
+    from groundstation.flightlog import FlightLog, FlightLogError, flight_metadata, new_log_path
     from groundstation.link import GroundLink
     from groundstation.loop import use_realtime_scheduling
 
@@ -61,6 +67,8 @@ async def _fly(args, config, rate: float) -> int:
 
     controller = args.controller or config.controller.kind
     log_path = Path(args.log) if args.log else new_log_path(config.log.directory, f"{args.trajectory}-{controller}")
+    if log_path.exists():  # before any child starts: a flight log is never overwritten
+        raise FlightLogError(f"{log_path}: already exists (a flight log is never overwritten)")
     log_path.parent.mkdir(parents=True, exist_ok=True)
     label = log_path.stem
     children = Children(log_path.parent, label)

@@ -32,6 +32,7 @@ from groundstation.emulator.bno055 import ImuTruth
 from groundstation.emulator.gondola import Gondola
 from groundstation.emulator.motive import MocapPose, MotiveEmulator
 from groundstation.emulator.plant import Plant
+from groundstation.gc_pauses import freeze_startup_objects
 from groundstation.rotations import euler_to_quat
 
 log = logging.getLogger(__name__)
@@ -125,6 +126,7 @@ class LabEmulator:
             await self.motive.start()
             try:
                 self._open_zenoh()
+                freeze_startup_objects()  # full collections would stall the physics clock (gc_pauses.py)
                 self.t_start = time.monotonic()
                 self.ready = {"motor_port": self.gondola.motor_path, "imu_port": self.gondola.imu_path,
                               "command_port": self.motive.command_port, "data_port": self.motive.data_port,
