@@ -36,7 +36,8 @@ controller:
     gamma_theta: 10.0
     yaw: {enabled: false, limit_deg: 10.0, gamma: 10.0}
     actuator_limits: true
-    qp: {eps_abs: 1.0e-08, eps_rel: 1.0e-08, max_iter: 4000, polish: true, slack_weight: 1000.0, actuator_margin: 1.0}
+    qp: {eps_abs: 1.0e-08, eps_rel: 1.0e-08, max_iter: 4000, polish: true, slack_weight: 1000.0, actuator_margin: 1.0,
+         input_weights: [1.0, 1.0, 1.0, 100.0]}
   lqr:
     q_diag: [100, 100, 100, 0.01, 0.01, 0.04, 400, 400, 400, 32.83, 32.83, 32.83]
     r_diag: [81632.65, 81632.65, 2500, 100000000.0]

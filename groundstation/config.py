@@ -71,6 +71,12 @@ class QpSettings:
     polish: bool = option(True, "OSQP solution polishing: the exact answer on the active set OSQP found (the QP only runs when a row is active).")
     slack_weight: float = option(1e3, "Weight of the CBF slack (rows normalised: slack in N) in the relaxed QP solved when the hard QP is infeasible.", gt=0)
     actuator_margin: float = option(1.0, "Fraction of the fans' thrust envelope the QP may use.", gt=0, le=1.0)
+    input_weights: tuple[float, ...] = option(
+        [1.0, 1.0, 1.0, 100.0],
+        "W of the QP objective (mu - u)' W (mu - u) on (fx, fy, fz, tau_z). 100 m^-2 on the torque = 1/(0.1 m)^2 "
+        "prices a yaw torque like the force that makes it at a 10 cm arm; [1, 1, 1, 1] is the paper's unweighted QP, "
+        "which buys roll corrections with yaw torque (docs/controller.md).", gt=0, length=4,
+    )
 
 
 @dataclass(frozen=True)

@@ -64,12 +64,13 @@ def test_lie_derivatives_match_the_dynamics_for_roll_pitch_and_yaw(quartic):
             assert row.psi == pytest.approx(_psi_of(row.name, x, 0.0, ref, settings, quartic), rel=1e-12, abs=1e-15)
 
 
-def _exact(u_nom, lg, rhs, env_a, env_b):
-    """min ||mu - u||^2 s.t. lg mu >= rhs, env_a mu <= env_b, by Goldfarb-Idnani (quadprog); None if infeasible."""
+def _exact(u_nom, lg, rhs, env_a, env_b, weights):
+    """min (mu - u)' W (mu - u) s.t. lg mu >= rhs, env_a mu <= env_b, by Goldfarb-Idnani (quadprog); None if infeasible."""
     c = np.vstack([lg, -env_a]).T
     bnd = np.concatenate([rhs, -env_b])
     try:
-        return quadprog.solve_qp(2.0 * np.eye(4), 2.0 * u_nom, c, bnd)[0]
+        w = np.asarray(weights, float)
+        return quadprog.solve_qp(2.0 * np.diag(w), 2.0 * w * u_nom, c, bnd)[0]
     except ValueError:
         return None
 
@@ -95,7 +96,7 @@ def test_osqp_agrees_with_an_exact_solver_on_10000_random_instances():
         lg = np.array([r.lg for r in rows])
         rhs = np.array([r.rhs for r in rows])
         norms = np.linalg.norm(lg, axis=1)
-        exact = _exact(u_nom, lg / norms[:, None], rhs / norms, filt.envelope.A, filt.envelope.b)
+        exact = _exact(u_nom, lg / norms[:, None], rhs / norms, filt.envelope.A, filt.envelope.b, filt.weights)
         if report.status in ("inactive", "solved"):
             assert exact is not None, f"instance {i}: OSQP solved a problem the exact solver finds infeasible"
             err = float(np.max(np.abs(u - exact)))
@@ -176,3 +177,39 @@ def test_lqr_gain_exists_and_stabilises_at_every_rate(rate):
     ed = scipy.linalg.expm(block / rate)
     closed = ed[:n, :n] - ed[:n, n:] @ gain
     assert np.max(np.abs(np.linalg.eigvals(closed))) < 1.0
+
+
+def test_weighted_objective_keeps_roll_corrections_out_of_the_yaw_torque():
+    """With the paper's W = I roll corrections are bought with yaw torque; the default W prices torque per 10 cm."""
+    import dataclasses
+
+    cbf = CONFIG.controller.cbf
+    paper = dataclasses.replace(cbf, qp=dataclasses.replace(cbf.qp, input_weights=(1.0, 1.0, 1.0, 1.0)))
+    filters = {"paper": HocbfFilter(paper, ENVELOPE), "default": HocbfFilter(cbf, ENVELOPE)}
+    rng = np.random.default_rng(7)
+    limit = math.radians(5)
+    torque_change = {"paper": [], "default": []}
+    force_change = {"paper": [], "default": []}
+    ref = Reference(np.zeros(4), np.zeros(4), np.zeros(4))
+    while len(torque_change["paper"]) < 200:
+        x = np.zeros(12)
+        x[0:6] = rng.uniform(-0.1, 0.1, 6)
+        x[9] = rng.uniform(0.8, 1.0) * limit * rng.choice([-1, 1])  # rolled near the limit, and pitched: the
+        x[10] = rng.uniform(-limit, limit)  # Euler-rate map couples the yaw torque into roll (tan theta r)
+        u_nom = rng.normal(size=4) * np.array([0.03, 0.03, 0.02, 1e-3])
+        a, b, eta_dot = MODEL.output_dynamics(x)
+        out = {}
+        for name, filt in filters.items():
+            rows = filt.rows(x, a, b, eta_dot[3:6], ref)
+            u, report = filt.filter(u_nom, rows)
+            if report.status != "solved" or report.active != ("cbf_phi",):
+                break
+            assert all(r.lg @ u >= r.rhs - 1e-7 * (1 + abs(r.rhs)) for r in rows)  # both keep the barrier
+            out[name] = u
+        if len(out) < 2:
+            continue
+        for name, u in out.items():
+            torque_change[name].append(abs(u[3] - u_nom[3]))
+            force_change[name].append(np.linalg.norm(u[:3] - u_nom[:3]))
+    assert np.mean(torque_change["default"]) < 0.1 * np.mean(torque_change["paper"]), torque_change
+    assert np.mean(force_change["default"]) > np.mean(force_change["paper"])  # the correction moves to the forces

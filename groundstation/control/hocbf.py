@@ -9,8 +9,11 @@ h = g(y) gives
 and the HOCBF constraint L_f Psi + L_g Psi mu >= -gamma Psi. With the quadratic barrier g = (lim^2 - y^2)/2 (as
 flown) g' = -y, g'' = -1; with the paper's quartic alternative g = (lim^4 - y^4)/4, g' = -y^3, g'' = -3 y^2.
 
-The QP  min ||mu - u_fbl||^2  s.t. the HOCBF rows and the fans' thrust envelope  is set up once in OSQP and
-updated every tick (warm start, tight tolerances, status checked). What happens when it cannot be solved:
+The QP  min (mu - u_fbl)' W (mu - u_fbl)  s.t. the HOCBF rows and the fans' thrust envelope  is set up once in OSQP and
+updated every tick (warm start, tight tolerances, status checked). W = diag(`qp.input_weights`) prices the yaw
+torque against the forces: with the paper's W = I a roll or pitch correction is bought largely with yaw torque,
+since torques are numbers two orders of magnitude smaller than forces. OSQP solves it in the scaled input
+z = W^(1/2) mu, where the objective is a plain distance and the rows can be normalised. What happens when it cannot be solved:
 1. the nominal command already satisfies every row: it is the answer (exactly), status "inactive";
 2. OSQP solves it: status "solved";
 3. the hard QP is primal infeasible (the barrier asks for more than the fans can give, or L_g Psi = 0 with a
@@ -93,14 +96,22 @@ class HocbfFilter:
             self.envelope: Envelope | None = Envelope(a_env / norms[:, None], b_env / norms)
         else:
             self.envelope = None
+        self.weights = np.asarray(settings.qp.input_weights, dtype=float)
+        self._scale = 1.0 / np.sqrt(self.weights)  # mu = scale * z
+        self._qp_envelope: Envelope | None = None  # the envelope in z, rows normalised again
+        if self.envelope is not None:
+            a_z = self.envelope.A * self._scale
+            n_z = np.linalg.norm(a_z, axis=1)
+            self._qp_envelope = Envelope(a_z / n_z[:, None], self.envelope.b / n_z)
         self.counters = {"solved": 0, "inactive": 0, "infeasible_relaxed": 0, "solver_failed": 0}
         self._reach = self._envelope_reach()
         self._setup_solvers()
 
     # ------------------------------------------------------------------------------------------- setup
     def _envelope_reach(self) -> float:
-        """Radius of a ball around 0 containing the envelope (from its bounding box, by linear programs)."""
-        if self.envelope is None:
+        """Radius of a ball around 0 containing the QP's (scaled) envelope (from its bounding box, by LPs)."""
+        env = self._qp_envelope
+        if env is None:
             return math.inf
         from scipy.optimize import linprog
 
@@ -110,7 +121,7 @@ class HocbfFilter:
             for sign in (1.0, -1.0):
                 c = np.zeros(4)
                 c[j] = -sign
-                res = linprog(c, A_ub=self.envelope.A, b_ub=self.envelope.b, bounds=[(None, None)] * 4, method="highs")
+                res = linprog(c, A_ub=env.A, b_ub=env.b, bounds=[(None, None)] * 4, method="highs")
                 if res.status != 0:
                     return math.inf
                 extent = max(extent, abs(res.x[j]))
@@ -119,31 +130,32 @@ class HocbfFilter:
 
     def _setup_solvers(self) -> None:
         n_cbf = len(self.names)
-        n_env = 0 if self.envelope is None else len(self.envelope.b)
+        env = self._qp_envelope
+        n_env = 0 if env is None else len(env.b)
         qp = self.settings.qp
         common = dict(verbose=False, eps_abs=qp.eps_abs, eps_rel=qp.eps_rel, max_iter=qp.max_iter,
                       polishing=qp.polish, warm_starting=True, eps_prim_inf=1e-9, eps_dual_inf=1e-9,
                       scaling=0)  # rows are normalised already; OSQP's own equilibration only slowed convergence here
         # Hard QP: rows [cbf (dense pattern, updated each tick); envelope (constant)].
         a_cbf = np.ones((n_cbf, 4))  # placeholder values fix a dense sparsity pattern
-        rows = [a_cbf] + ([self.envelope.A] if self.envelope is not None else [])
+        rows = [a_cbf] + ([env.A] if env is not None else [])
         a_hard = sp.csc_matrix(np.vstack(rows))
         self._hard = osqp.OSQP()
         l_hard = np.concatenate([np.zeros(n_cbf), -_INF * np.ones(n_env)])
-        u_hard = np.concatenate([_INF * np.ones(n_cbf), self.envelope.b if n_env else np.zeros(0)])
+        u_hard = np.concatenate([_INF * np.ones(n_cbf), env.b if n_env else np.zeros(0)])
         self._hard.setup(P=sp.csc_matrix(2.0 * np.eye(4)), q=np.zeros(4), A=a_hard, l=l_hard, u=u_hard, **common)
         self._hard_cbf_idx = self._entry_indices(a_hard, n_cbf, 4)
         self._u_hard = u_hard
-        # Relaxed QP: variables (mu, s), s >= 0 one per cbf row; objective ||mu - u||^2 + w ||s||^2.
+        # Relaxed QP: variables (z, s), s >= 0 one per cbf row; objective ||z - z_nominal||^2 + w ||s||^2.
         w = qp.slack_weight
         p_soft = sp.csc_matrix(np.diag([2.0] * 4 + [2.0 * w] * n_cbf))
         a_cbf_soft = np.hstack([np.ones((n_cbf, 4)), np.eye(n_cbf)])
         a_slack = np.hstack([np.zeros((n_cbf, 4)), np.eye(n_cbf)])
-        blocks = [a_cbf_soft, a_slack] + ([np.hstack([self.envelope.A, np.zeros((n_env, n_cbf))])] if n_env else [])
+        blocks = [a_cbf_soft, a_slack] + ([np.hstack([env.A, np.zeros((n_env, n_cbf))])] if n_env else [])
         a_soft = sp.csc_matrix(np.vstack(blocks))
         self._soft = osqp.OSQP()
         l_soft = np.concatenate([np.zeros(n_cbf), np.zeros(n_cbf), -_INF * np.ones(n_env)])
-        u_soft = np.concatenate([_INF * np.ones(2 * n_cbf), self.envelope.b if n_env else np.zeros(0)])
+        u_soft = np.concatenate([_INF * np.ones(2 * n_cbf), env.b if n_env else np.zeros(0)])
         self._soft.setup(P=p_soft, q=np.zeros(4 + n_cbf), A=a_soft, l=l_soft, u=u_soft, **common)
         self._soft_cbf_idx = self._entry_indices(a_soft, n_cbf, 4)
 
@@ -191,7 +203,7 @@ class HocbfFilter:
 
     # ------------------------------------------------------------------------------------------- solve
     def filter(self, u_nominal: np.ndarray, rows: list[BarrierRow]) -> tuple[np.ndarray, CbfReport]:
-        """u* = argmin ||mu - u_nominal||^2 subject to the rows and the envelope (with the fallbacks above)."""
+        """u* = argmin (mu - u_nominal)' W (mu - u_nominal) subject to the rows and the envelope (with the fallbacks above)."""
         t0 = time.perf_counter()
         lg = np.array([r.lg for r in rows])
         rhs = np.array([r.rhs for r in rows])
@@ -203,12 +215,14 @@ class HocbfFilter:
             self.counters["inactive"] += 1
             return u_nominal.copy(), CbfReport("inactive", (), barrier, psi, solve_time_s=time.perf_counter() - t0)
 
-        # Normalise each row to unit length, so the QP is a Euclidean projection in input units (well conditioned
-        # for OSQP) and a slack is a distance in newtons. A row with L_g Psi ~ 0 cannot be steered by the input
+        # In z = W^(1/2) mu, normalise each row to unit length: the QP is then a Euclidean projection (well
+        # conditioned for OSQP) and a slack is a distance in (scaled) newtons. A row with L_g Psi ~ 0 cannot be steered by the input
         # (at a zero angle): it is left out, and if it is violated the hard QP counts as infeasible.
         # A row whose normalised margin lies beyond the envelope's reach cannot be met by any admissible input: the
         # hard QP is skipped, and the relaxed QP gets the row with its margin clipped to that reach (it then pushes as
         # hard as the fans allow in the barrier's direction, and stays well conditioned).
+        lg = lg * self._scale  # rows on z
+        z_nominal = u_nominal / self._scale
         norms = np.linalg.norm(lg, axis=1)
         steerable = norms > _MIN_ROW_NORM
         safe_norms = np.where(steerable, norms, 1.0)
@@ -220,28 +234,28 @@ class HocbfFilter:
         status = "unsolved"
         iterations = 0
         if not unsteerable_violated:  # else the hard QP is infeasible for sure
-            self._hard.update(q=-2.0 * u_nominal, l=np.concatenate([rhs_n, self._hard_lower_env()]), Ax=lg_n.ravel(),
+            self._hard.update(q=-2.0 * z_nominal, l=np.concatenate([rhs_n, self._hard_lower_env()]), Ax=lg_n.ravel(),
                               Ax_idx=self._hard_cbf_idx)
             res = self._hard.solve(raise_error=False)
             status, iterations = res.info.status, res.info.iter
             if status == "solved" or (status == "solved inaccurate" and self._acceptable(res.x, lg_n, rhs_n)):
-                u = np.asarray(res.x, dtype=float).copy()
-                if np.all(np.isfinite(u)):
+                z = np.asarray(res.x, dtype=float)
+                if np.all(np.isfinite(z)):
                     self.counters["solved"] += 1
-                    return u, CbfReport("solved", self._active(u, lg_n, rhs_n), barrier, psi, 0.0, iterations,
+                    return z * self._scale, CbfReport("solved", self._active(z, lg_n, rhs_n), barrier, psi, 0.0, iterations,
                                         time.perf_counter() - t0)
         if unsteerable_violated or "primal infeasible" in status:
             n = len(rows)
-            q = np.concatenate([-2.0 * u_nominal, np.zeros(n)])
+            q = np.concatenate([-2.0 * z_nominal, np.zeros(n)])
             l_soft = np.concatenate([np.where(steerable, rhs_n, -_INF), np.zeros(n), self._hard_lower_env()])
             self._soft.update(q=q, l=l_soft, Ax=lg_n.ravel(), Ax_idx=self._soft_cbf_idx)
             soft = self._soft.solve(raise_error=False)
             iterations += soft.info.iter
             if soft.info.status in ("solved", "solved inaccurate") and np.all(np.isfinite(soft.x)):
-                u = np.asarray(soft.x[:4], dtype=float).copy()
-                slack = float(np.max(np.maximum(rhs - lg @ u, 0.0)))
+                z = np.asarray(soft.x[:4], dtype=float)
+                slack = float(np.max(np.maximum(rhs - lg @ z, 0.0)))
                 self.counters["infeasible_relaxed"] += 1
-                return u, CbfReport("infeasible_relaxed", self._active(u, lg_n, rhs_n), barrier, psi, slack, iterations,
+                return z * self._scale, CbfReport("infeasible_relaxed", self._active(z, lg_n, rhs_n), barrier, psi, slack, iterations,
                                     time.perf_counter() - t0)
         self.counters["solver_failed"] += 1
         u = env.scale_into(u_nominal) if env is not None else u_nominal.copy()
@@ -252,14 +266,17 @@ class HocbfFilter:
     def _hard_lower_env(self) -> np.ndarray:
         return -_INF * np.ones(0 if self.envelope is None else len(self.envelope.b))
 
-    def _acceptable(self, u: np.ndarray, lg: np.ndarray, rhs: np.ndarray, tol: float = 1e-5) -> bool:
-        if u is None or not np.all(np.isfinite(u)):
+    def _acceptable(self, z: np.ndarray, lg: np.ndarray, rhs: np.ndarray, tol: float = 1e-5) -> bool:
+        """Rows and envelope hold for the scaled input z (rows on z, normalised)."""
+        if z is None or not np.all(np.isfinite(z)):
             return False
-        ok = bool(np.all(lg @ u >= rhs - tol * (1 + np.abs(rhs))))
-        return ok and (self.envelope is None or self.envelope.contains(u, tol))
+        ok = bool(np.all(lg @ z >= rhs - tol * (1 + np.abs(rhs))))
+        return ok and (self._qp_envelope is None or self._qp_envelope.contains(z, tol))
 
-    def _active(self, u: np.ndarray, lg: np.ndarray, rhs: np.ndarray, tol: float = 1e-6) -> tuple[str, ...]:
-        names = [n for n, row, r in zip(self.names, lg, rhs) if row @ u - r <= tol * (1 + abs(r))]
-        if self.envelope is not None and np.any(self.envelope.A @ u >= self.envelope.b - tol * (1 + np.abs(self.envelope.b))):
+    def _active(self, z: np.ndarray, lg: np.ndarray, rhs: np.ndarray, tol: float = 1e-6) -> tuple[str, ...]:
+        """Names of the rows (and "actuators" for the envelope) that hold with equality at the scaled input z."""
+        names = [n for n, row, r in zip(self.names, lg, rhs) if row @ z - r <= tol * (1 + abs(r))]
+        env = self._qp_envelope
+        if env is not None and np.any(env.A @ z >= env.b - tol * (1 + np.abs(env.b))):
             names.append("actuators")
         return tuple(names)
