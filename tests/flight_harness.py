@@ -82,13 +82,21 @@ class FlightRun:
                     pass
 
 
+# The shared CI VM pauses as a whole now and then: pauses of 40-140 ms were measured in emulator flights (hypervisor
+# steal; the emulator's NatNet stream stops for the same interval as the loop). The default abort streak (10 releases,
+# 100 ms at 100 Hz) would abort a test flight on one of them, so test flights abort at 30 (300 ms); the streak abort
+# itself is tested in test_safety.py, and the e2e tests still bound the misses.
+TEST_DEADLINE_STREAK = 30
+TEST_OPTIONS = ("--set", f"safety.missed_deadline_streak={TEST_DEADLINE_STREAK}")
+
+
 def start_flight(directory: Path, *args: str, overlay: dict | None = None, name: str = "flight") -> FlightRun:
     """Start `groundstation fly --emulator` with a config overlay (merged over the defaults)."""
     directory.mkdir(parents=True, exist_ok=True)
     log = directory / f"{name}.mcap"
     info = directory / f"{name}.run.json"
     cmd = [sys.executable, "-m", "groundstation", "fly", "--emulator", "--dashboard", "off", "--log", str(log),
-           "--run-info", str(info), *args]
+           "--run-info", str(info), *TEST_OPTIONS, *args]
     if overlay:
         path = directory / f"{name}.overlay.yaml"
         path.write_text(yaml.safe_dump(overlay))

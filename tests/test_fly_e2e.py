@@ -47,11 +47,12 @@ def test_fly_each_trajectory_against_the_emulator(tmp_path, trajectory, speed, o
     assert errors.mean() < bound, (errors.mean(), sim["mean_position_error_m"])
     record = run.records("deadline")[0].data
     deadline = record["summary"]
-    # A shared 2-core VM stalls now and then: we measured whole-machine pauses of 40-70 ms (hypervisor steal: the
-    # emulator's NatNet stream pauses with the loop), i.e. a streak of 4-7 missed releases at 100 Hz. Allow a few
-    # such episodes; a landed flight already bounds the streak (the supervisor aborts at
-    # safety.missed_deadline_streak), and a loop that is slow every tick still fails here.
+    # A shared 2-core VM stalls now and then: we measured whole-machine pauses of 40-140 ms (hypervisor steal: the
+    # emulator's NatNet stream and the bridge pause with the loop), i.e. 4-14 missed releases in a row at 100 Hz.
+    # Allow a few such episodes; a landed flight already bounds the streak (the supervisor aborts at
+    # safety.missed_deadline_streak, 30 in test flights), and a loop that is slow every tick still fails here.
     assert deadline["deadline_misses"] <= max(15, deadline["releases"] // 100), deadline
+    assert deadline["compute_us"]["p99"] < 0.5 * deadline["period_us"], deadline  # our own tick is far from the limit
     # Startup objects are frozen out of the collector (gc_pauses.py): no full collection stalls the loop.
     assert record["gc"]["frozen_objects"] > 10_000 and record["gc"]["longest_s"] < 0.05, record["gc"]
     report = build_report(run.log)  # the log reads back into a report

@@ -48,6 +48,7 @@ def analyse(log: Path) -> dict:
         elif r.channel == "deadline":
             deadline = r.data
     flying = [t for t in ticks if t["safety"] in ("armed", "flying", "landing")]
+    stalls = sorted((t["missed"] for t in ticks if t["missed"]), reverse=True)
     e2e, fresh = [], []
     last_arrival = None
     for t in flying:
@@ -63,6 +64,7 @@ def analyse(log: Path) -> dict:
     return {
         "ticks": len(ticks), "ticks_flying": len(flying),
         "deadline_misses": s.get("deadline_misses"), "longest_streak": s.get("longest_streak"),
+        "stalls": {"episodes": len(stalls), "largest_streaks": stalls[:10]},
         "lateness_us": lateness, "compute_us": s.get("compute_us"),
         "arrival_to_publish": percentiles(fresh),
         "exposure_to_written": percentiles(e2e),
@@ -92,6 +94,9 @@ def main() -> int:
     ap.add_argument("--sync", choices=["free", "mocap"], default="mocap")
     ap.add_argument("--mocap-rate", type=float, default=100.0, help="the emulated Motive's frame rate")
     ap.add_argument("--realtime", type=int, default=None, help="SCHED_FIFO priority for the ground station (needs root)")
+    ap.add_argument("--abort-streak", type=int, default=1000,
+                    help="safety.missed_deadline_streak for the run (default 1000: a benchmark measures stalls instead "
+                         "of aborting on the first one; flights use 10)")
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--keep", metavar="DIR", help="keep the flight's files here")
     args = ap.parse_args()
@@ -102,7 +107,8 @@ def main() -> int:
     cmd = [sys.executable, "-m", "groundstation", "fly", "--emulator", "--dashboard", "off", "--no-report",
            "--trajectory", "helix", "--rate", str(args.rate), "--log", str(log),
            "--set", f"trajectories.helix.settle_s={settle}", "--set", f"loop.sync={args.sync}",
-           "--set", f"realism.mocap_rate_hz={args.mocap_rate}", "--set", "safety.arm_timeout_s=60"]
+           "--set", f"realism.mocap_rate_hz={args.mocap_rate}", "--set", "safety.arm_timeout_s=60",
+           "--set", f"safety.missed_deadline_streak={args.abort_streak}"]
     if args.realtime is not None:
         cmd += ["--set", f"loop.realtime_priority={args.realtime}"]
     t0 = time.monotonic()
@@ -124,6 +130,9 @@ def main() -> int:
           f"{result['ticks']} ticks, exit {proc.returncode}")
     print(f"release lateness  p50 {lat.get('p50', 0) / 1e3:.3f} ms  p99 {lat.get('p99', 0) / 1e3:.3f} ms  "
           f"p99.9 {lat.get('p99.9', 0) / 1e3:.3f} ms  max {lat.get('max', 0) / 1e3:.3f} ms   misses {result['deadline_misses']}")
+    st = result["stalls"]
+    print(f"stalls (ticks after swallowed releases): {st['episodes']}, largest streaks {st['largest_streaks']}, "
+          f"longest {result['longest_streak']}")
     for key in ("arrival_to_publish", "publish_to_received", "received_to_written", "exposure_to_written"):
         p = result[key]
         if p.get("n"):
