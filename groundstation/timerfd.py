@@ -75,28 +75,40 @@ def create_periodic_timer(first_ns: int, period_ns: int) -> int:
     """
     if period_ns <= 0:
         raise ValueError(f"period_ns must be > 0, got {period_ns}")
-    if first_ns <= 0:
-        raise ValueError(f"first_ns must be > 0 (an all-zero it_value disarms the timer), got {first_ns}")
+    fd = create_timer()
+    try:
+        set_timer(fd, first_ns, period_ns)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def create_timer() -> int:
+    """A non-blocking, disarmed CLOCK_MONOTONIC timerfd (arm it with `set_timer`; close it with `os.close`)."""
     if hasattr(os, "timerfd_create"):
-        fd = os.timerfd_create(CLOCK_MONOTONIC, flags=TFD_NONBLOCK | TFD_CLOEXEC)
-        try:
-            os.timerfd_settime_ns(fd, flags=TFD_TIMER_ABSTIME, initial=first_ns, interval=period_ns)
-        except BaseException:
-            os.close(fd)
-            raise
-        return fd
-    libc = _load_libc()
-    fd = libc.timerfd_create(CLOCK_MONOTONIC, TFD_NONBLOCK | TFD_CLOEXEC)
+        return os.timerfd_create(CLOCK_MONOTONIC, flags=TFD_NONBLOCK | TFD_CLOEXEC)
+    fd = _load_libc().timerfd_create(CLOCK_MONOTONIC, TFD_NONBLOCK | TFD_CLOEXEC)
     if fd < 0:
         _raise_errno("timerfd_create")
+    return fd
+
+
+def set_timer(fd: int, first_ns: int, period_ns: int = 0) -> None:
+    """(Re)arm `fd` to expire at CLOCK_MONOTONIC `first_ns` (absolute), then every `period_ns` (0: once)."""
+    if first_ns <= 0:
+        raise ValueError(f"first_ns must be > 0 (an all-zero it_value disarms the timer), got {first_ns}")
+    if period_ns < 0:
+        raise ValueError(f"period_ns must be >= 0, got {period_ns}")
+    if hasattr(os, "timerfd_settime_ns"):
+        os.timerfd_settime_ns(fd, flags=TFD_TIMER_ABSTIME, initial=first_ns, interval=period_ns)
+        return
     spec = _Itimerspec(
         it_interval=_Timespec(period_ns // 1_000_000_000, period_ns % 1_000_000_000),
         it_value=_Timespec(first_ns // 1_000_000_000, first_ns % 1_000_000_000),
     )
-    if libc.timerfd_settime(fd, TFD_TIMER_ABSTIME, ctypes.byref(spec), None) != 0:
-        os.close(fd)
+    if _load_libc().timerfd_settime(fd, TFD_TIMER_ABSTIME, ctypes.byref(spec), None) != 0:
         _raise_errno("timerfd_settime")
-    return fd
 
 
 def read_expirations(fd: int) -> int:

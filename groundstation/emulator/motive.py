@@ -36,6 +36,7 @@ import bisect
 import csv
 import logging
 import math
+import os
 import random
 import socket
 import struct
@@ -62,6 +63,7 @@ from groundstation.natnet.messages import (
 )
 from groundstation.natnet.modeldef import MarkerSetDescription, ModelDefinitions, RigidBodyDescription, RigidBodyMarker
 from groundstation.natnet.wire import MessageId, NatNetError, Version, layout_for
+from groundstation.timerfd import create_timer, read_expirations, set_timer, timerfd_supported
 
 log = logging.getLogger(__name__)
 
@@ -249,6 +251,7 @@ class MotiveEmulator:
         self._data: socket.socket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._timer: asyncio.TimerHandle | None = None
+        self._frame_fd = -1  # one-shot timerfd re-armed for every frame (asyncio's call_later rounds to ms)
         self._t0 = 0.0
         self._next_k = 0
         self._next_send = 0.0
@@ -303,6 +306,9 @@ class MotiveEmulator:
             raise
         self._cmd, self._data = cmd, data
         self._loop.add_reader(cmd.fileno(), self._on_command)
+        if timerfd_supported():
+            self._frame_fd = create_timer()
+            self._loop.add_reader(self._frame_fd, self._on_frame_fd)
         self._t0 = time.monotonic() + 0.01
         self._next_k = 0
         self._schedule()
@@ -312,6 +318,11 @@ class MotiveEmulator:
         if self._timer is not None:
             self._timer.cancel()
             self._timer = None
+        if self._frame_fd >= 0:
+            fd, self._frame_fd = self._frame_fd, -1
+            if self._loop is not None and not self._loop.is_closed():
+                self._loop.remove_reader(fd)
+            os.close(fd)
         if self._cmd is not None:
             try:
                 if self._loop is not None and not self._loop.is_closed():
@@ -474,8 +485,15 @@ class MotiveEmulator:
             return
         t_exp = self._t0 + self._next_k * self._period
         self._next_send = t_exp + self._draw_latency()
+        if self._frame_fd >= 0:  # wakes within tens of microseconds of the drawn send time
+            set_timer(self._frame_fd, max(int(self._next_send * 1e9), time.monotonic_ns() + 1000))
+            return
         delay = self._next_send - TIMER_LEAD_S - time.monotonic()
         self._timer = self._loop.call_later(max(0.0, delay), self._on_timer)
+
+    def _on_frame_fd(self) -> None:
+        if read_expirations(self._frame_fd):
+            self._on_timer()
 
     def _on_timer(self) -> None:
         self._timer = None
