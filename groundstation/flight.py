@@ -119,6 +119,7 @@ class Flight:
         self.internal_errors = 0
         self._recent_mocap: deque[tuple[float, float]] = deque(maxlen=120)  # (t_exposure, t_arrival)
         self._sync_state = "free" if config.loop.sync == "free" else "waiting"
+        self._deferred_log: list[tuple[str, float, dict]] = []
         self._fresh_sample = False
 
     # ============================================================================================ inputs
@@ -141,25 +142,28 @@ class Flight:
         })
 
     def _take_link_inputs(self, now: float) -> LinkInputs:
+        """Everything the link brought since the last tick. Its log records wait in `_deferred_log` until the
+        command is out (`_write_deferred_log`): serialising them is not on the path from datagram to command."""
         inputs = self.link.poll(now)
+        log = self._deferred_log
         for imu in inputs.imu:
             p = imu.packet
             self.estimator.add_imu(ImuMeasurement(imu.t_read, p.gyro))
             self._imu_arrival = imu.t_arrival
             self._imu_rate.add(imu.t_arrival)
-            self.log.write("imu", imu.t_arrival, {"seq": imu.seq, "t_read": imu.t_read, "t_arrival": imu.t_arrival,
-                                                  "gyro": list(p.gyro), "quat": list(p.quat), "accel": list(p.accel)})
+            log.append(("imu", imu.t_arrival, {"seq": imu.seq, "t_read": imu.t_read, "t_arrival": imu.t_arrival,
+                                                  "gyro": list(p.gyro), "quat": list(p.quat), "accel": list(p.accel)}))
         if inputs.status is not None:
             self._bridge_status = inputs.status
             self._status_arrival = inputs.status_arrival
             st = inputs.status
-            self.log.write("bridge_status", now, {
+            log.append(("bridge_status", now, {
                 "state": st.state.name.lower(), "flags": st.flags, "received": st.received, "accepted": st.accepted,
                 "rejected": list(st.rejected), "trips": list(st.trips), "serial_errors": st.serial_errors,
                 "imu_errors": st.imu_errors, "last_cmd_seq": st.last_cmd_seq, "last_cmd_age_us": st.last_cmd_age_us,
                 "last_cmd_latency_us": st.last_cmd_latency_us, "last_cmd_sender_time_ns": st.last_cmd_sender_time_ns,
                 "t_pub_ns": st.t_pub_ns, "saturation_scale": st.saturation_scale, "estops": st.estops,
-            })
+            }))
         for alive in inputs.bridge_events:
             self._event(now, "bridge_alive" if alive else "bridge_lost",
                         "bridge liveliness token present" if alive else "bridge liveliness token disappeared")
@@ -171,11 +175,17 @@ class Flight:
         for action in inputs.operator:
             self._operator(now, action)
         for t_truth, state in inputs.truth:
-            self.log.write("truth", t_truth, {"state": state})
+            log.append(("truth", t_truth, {"state": state}))
         for timing in inputs.timing:
-            self.log.write("bridge_timing", now, {"seq": timing.seq, "t_sent": timing.sender_time_ns * 1e-9,
-                                                  "t_received": timing.received_ns * 1e-9, "t_written": timing.written_ns * 1e-9})
+            log.append(("bridge_timing", now, {"seq": timing.seq, "t_sent": timing.sender_time_ns * 1e-9,
+                                                  "t_received": timing.received_ns * 1e-9, "t_written": timing.written_ns * 1e-9}))
         return inputs
+
+    def _write_deferred_log(self) -> None:
+        log = self._deferred_log
+        for channel, t, data in log:
+            self.log.write(channel, t, data)
+        log.clear()
 
     def _operator(self, now: float, action: str) -> None:
         sup = self.supervisor
@@ -279,6 +289,7 @@ class Flight:
                 self.monitor.report_stage("arrival_to_publish", t_publish - last.t_arrival)
         self._fresh_sample = False
         self.monitor.report_stage("controller", t_control - t_estimate)
+        self._write_deferred_log()
         self.gc_pauses.drain(self._report_gc_pause)
         self._log_supervisor_events()
         x = est.x
@@ -331,9 +342,11 @@ class Flight:
             self._event(now, "sync", f"loop.sync = mocap impossible: the loop ({self.plan.rate_hz:g} Hz) and the camera "
                                      f"({1 / frame_period:.1f} Hz) are not commensurate; the loop stays free-running")
             return
-        # The 90th percentile of the latency, not the median: a frame that arrives after its release waits a whole
-        # period, so the release should clear most of the network and scheduling jitter.
-        latency = float(np.percentile([a - e for e, a in recent], 90))
+        # The 99th percentile of the latency, not the median: a frame that arrives after its release waits a whole
+        # period (10 ms more exposure -> motor packet at 100 Hz). Measured over 10-minute emulator flights: with the
+        # 90th percentile 1.3-2.2 % of the commands used the previous frame, which put the exposure -> written p99
+        # at 18 ms; the extra wait the 99th costs is a few tenths of a millisecond on every command.
+        latency = float(np.percentile([a - e for e, a in recent], 99))
         base = exposures[-1] + latency + self.config.loop.sync_margin_s
         anchor = base + math.ceil((now + period - base) / period) * period
         old = self.loop_timer
