@@ -239,6 +239,7 @@ class Flight:
 
     def _tick(self, release: float, k: int, missed: int) -> None:
         t_start = time.monotonic()
+        self.natnet.poll()  # a frame already in the socket is used now, not one period later
         self._take_link_inputs(t_start)
         est = self._estimate = self.estimator.estimate(t_start)
         t_estimate = time.monotonic()

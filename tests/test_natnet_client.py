@@ -210,6 +210,49 @@ def test_a_stalled_loop_decodes_only_the_newest_frame():
     assert st.missing == 0 and st.malformed == 0
 
 
+@pytest.mark.parametrize("transport", ["multicast", "unicast"])
+def test_poll_reads_a_waiting_frame_before_the_event_loop_does(transport):
+    """The tick calls poll() first: a frame already in the socket is used even though no reader callback ran."""
+    em = emulator(rate_hz=120.0, transport=transport)
+    ready = threading.Event()
+    stop = threading.Event()
+
+    def serve():
+        async def run():
+            await em.start()
+            ready.set()
+            while not stop.is_set():
+                await asyncio.sleep(0.01)
+            await em.stop()
+        asyncio.run(run())
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    assert ready.wait(5)
+
+    async def main():
+        client = client_for(em)
+        try:
+            await client.start()
+            await client.wait_for_sample(5.0)
+            seen = client.latest().frame_number
+            time.sleep(0.05)  # the loop is blocked: ~6 frames wait in the kernel, no reader callback runs
+            stale = client.latest().frame_number
+            client.poll()  # synchronous: no await in between
+            polled = client.latest().frame_number
+            return seen, stale, polled, em.history[-1].frame_number
+        finally:
+            await client.stop()
+
+    try:
+        seen, stale, polled, newest_sent = asyncio.run(main())
+    finally:
+        stop.set()
+        thread.join(5)
+    assert stale == seen  # nothing was read while the loop was blocked...
+    assert polled >= seen + 4 and polled >= newest_sent - 1  # ...and poll() read the newest waiting frame
+
+
 def test_requests_version_switch_and_unicast_bookkeeping():
     async def main():
         em = emulator(transport="unicast", natnet_version="4.2")

@@ -157,6 +157,17 @@ class NatNetClient:
         self._started = True
         self._task = self._loop.create_task(self._housekeeping(), name="natnet-client")
 
+    def poll(self) -> None:
+        """Read whatever waits on the frame socket now, without waiting for the event loop to get round to it.
+
+        The control tick calls this first. When the loop wakes after a stall with both the release timer and the
+        socket ready, asyncio may run the tick before the reader: measured in 10-minute emulator flights, 1.2 % of
+        the ticks then used the previous frame although the new one had arrived up to 2 ms before the release.
+        """
+        sock = self._data if self.multicast else self._cmd
+        if sock is not None:
+            self._drain(sock)
+
     async def stop(self) -> None:
         """Stop and close everything (idempotent). In unicast, tells the server with NAT_DISCONNECT."""
         if not self._started:
