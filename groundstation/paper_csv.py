@@ -180,7 +180,8 @@ def _vehicle_model(metadata: Mapping[str, Any], log_path: Path):
         vehicle = build(SystemConfig, raw).vehicle
     except ConfigError as exc:
         # A log from an older version may carry keys that no longer exist elsewhere; the vehicle is what we need.
-        warnings.warn(f"{log_path}: logged config does not validate as a whole ({exc}); using its vehicle section only")
+        warnings.warn(f"{log_path}: logged config does not validate as a whole ({exc}); using its vehicle section only",
+                      stacklevel=2)
         vehicle = build(VehicleSettings, raw.get("vehicle", {}), "vehicle")
     return BlimpModel(vehicle)
 

@@ -272,7 +272,6 @@ def test_imu_stream_and_an_imu_that_falls_silent(tmp_path):
         assert samples[0].reinitialised and not samples[-1].reinitialised
         # the chip stops answering for 1 s: errors counted, re-initialised, stream resumes
         r.gondola.set_imu_silent(1.0)
-        t_silent = time.monotonic()
         n_silent = len(samples)
         assert r.wait_for(lambda: r.bridge.snapshot().imu_errors >= 3, 3.0)
         assert not r.bridge.snapshot().imu_ok

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from flight_harness import fly
-from groundstation.config import load_config, parse_assignment
 from groundstation.report import build_report
 from groundstation.sim import simulate
 

@@ -6,7 +6,6 @@ import os
 import signal
 import time
 
-import numpy as np
 import pytest
 
 from flight_harness import fly, start_flight
@@ -155,7 +154,7 @@ def test_ctrl_c_lands_safely(tmp_path):
     assert "Ctrl-C" in abort_reason(run)
     fans_off = [t for t, off in run.motor_packets() if off and t > t_int]
     assert fans_off and fans_off[0] - t_int < 0.3
-    for name, pid in run.info["children"].items():  # every child was stopped
+    for pid in run.info["children"].values():  # every child was stopped
         if pid:
             with pytest.raises(ProcessLookupError):
                 os.kill(pid, 0)

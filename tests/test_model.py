@@ -149,7 +149,7 @@ def test_rk4_conserves_the_undamped_pendulum():
     x = np.zeros(12)
     x[9] = math.radians(5)
     amp = []
-    for k in range(int(20 / 0.01)):
+    for _ in range(int(20 / 0.01)):
         x = model.rk4_step(x, (0, 0, 0, 0), 0.01)
         amp.append(abs(x[9]))
     # Explicit Euler at this step grows the swing by tens of percent; RK4 keeps it to a fraction of a percent.

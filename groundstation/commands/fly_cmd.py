@@ -16,7 +16,6 @@ import dataclasses
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 from groundstation.cli import add_config_arguments, config_from_args
@@ -111,7 +110,7 @@ async def _fly(args, config, rate: float) -> int:
         if flight_log is not None:
             await asyncio.get_running_loop().run_in_executor(None, flight_log.close)
         link.close()
-        codes = children.stop_all()
+        children.stop_all()
     if outcome is None:
         return 1
     print(f"flight ended: {outcome.final_state} ({outcome.reason})", flush=True)

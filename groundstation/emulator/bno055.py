@@ -242,7 +242,7 @@ class Bno055Emulator:
         if address + len(data) - 1 > self._last_address():
             return self._status(reg.REGMAP_INVALID_ADDRESS)
         page = self.page
-        for i, value in enumerate(data):
+        for i in range(len(data)):
             a = address + i
             if page == 1:
                 if a != reg.PAGE_ID and self.mode != reg.MODE_CONFIG:
