@@ -5,6 +5,7 @@ restarts and clean shutdown. Every test picks its own ports (command port 0, a f
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import math
 import os
@@ -165,24 +166,32 @@ def test_scripted_faults_are_seen_and_counted():
     assert [s for s in samples if s.t_exposure - t0 > 1.8]  # the stream goes on through the garbage
 
 
-def test_a_stalled_loop_decodes_only_the_newest_frame():
-    """The emulator runs in its own thread; the client's loop is blocked for 150 ms (a stuck tick)."""
-    em = emulator(rate_hz=360.0)
+@contextlib.contextmanager
+def emulator_in_thread(em: MotiveEmulator):
+    """Serve `em` from its own event loop in a thread, so the test's loop can be blocked while frames keep coming."""
     ready = threading.Event()
     stop = threading.Event()
 
-    def serve():
-        async def run():
-            await em.start()
-            ready.set()
-            while not stop.is_set():
-                await asyncio.sleep(0.01)
-            await em.stop()
-        asyncio.run(run())
+    async def run():
+        await em.start()
+        ready.set()
+        while not stop.is_set():
+            await asyncio.sleep(0.01)
+        await em.stop()
 
-    thread = threading.Thread(target=serve, daemon=True)
+    thread = threading.Thread(target=lambda: asyncio.run(run()), daemon=True)
     thread.start()
     assert ready.wait(5)
+    try:
+        yield em
+    finally:
+        stop.set()
+        thread.join(5)
+
+
+def test_a_stalled_loop_decodes_only_the_newest_frame():
+    """The emulator runs in its own thread; the client's loop is blocked for 150 ms (a stuck tick)."""
+    em = emulator(rate_hz=360.0)
 
     async def main():
         client = client_for(em)
@@ -199,11 +208,8 @@ def test_a_stalled_loop_decodes_only_the_newest_frame():
         finally:
             await client.stop()
 
-    try:
+    with emulator_in_thread(em):
         client, before, newest_sent, latest = asyncio.run(main())
-    finally:
-        stop.set()
-        thread.join(5)
     st = client.stats
     assert st.superseded - before >= 20 and st.max_batch >= 20
     assert latest.frame_number >= newest_sent - 2
@@ -214,21 +220,6 @@ def test_a_stalled_loop_decodes_only_the_newest_frame():
 def test_poll_reads_a_waiting_frame_before_the_event_loop_does(transport):
     """The tick calls poll() first: a frame already in the socket is used even though no reader callback ran."""
     em = emulator(rate_hz=120.0, transport=transport)
-    ready = threading.Event()
-    stop = threading.Event()
-
-    def serve():
-        async def run():
-            await em.start()
-            ready.set()
-            while not stop.is_set():
-                await asyncio.sleep(0.01)
-            await em.stop()
-        asyncio.run(run())
-
-    thread = threading.Thread(target=serve, daemon=True)
-    thread.start()
-    assert ready.wait(5)
 
     async def main():
         client = client_for(em)
@@ -244,11 +235,8 @@ def test_poll_reads_a_waiting_frame_before_the_event_loop_does(transport):
         finally:
             await client.stop()
 
-    try:
+    with emulator_in_thread(em):
         seen, stale, polled, newest_sent = asyncio.run(main())
-    finally:
-        stop.set()
-        thread.join(5)
     assert stale == seen  # nothing was read while the loop was blocked...
     assert polled >= seen + 4 and polled >= newest_sent - 1  # ...and poll() read the newest waiting frame
 
