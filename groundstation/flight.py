@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import functools
 import math
 import os
 import signal
@@ -96,6 +97,7 @@ class Flight:
         self.controller = make_controller(plan.controller, config, plan.rate_hz, gamma=gamma)
         self.monitor = DeadlineMonitor(plan.rate_hz)
         self.gc_pauses = GcPauseRecorder()
+        self._report_gc_pause = functools.partial(self.monitor.report_stage, "gc_pause")
         self.loop_timer = FixedRateLoop(plan.rate_hz, self._tick_safely, timer=config.loop.timer, monitor=self.monitor)
         self.natnet = NatNetClient(natnet_settings, on_sample=self._on_mocap)
         self.trajectory: Trajectory | None = None
@@ -152,7 +154,7 @@ class Flight:
             self._imu_arrival = imu.t_arrival
             self._imu_rate.add(imu.t_arrival)
             log.append(("imu", imu.t_arrival, {"seq": imu.seq, "t_read": imu.t_read, "t_arrival": imu.t_arrival,
-                                                  "gyro": list(p.gyro), "quat": list(p.quat), "accel": list(p.accel)}))
+                                               "gyro": list(p.gyro), "quat": list(p.quat), "accel": list(p.accel)}))
         if inputs.status is not None:
             self._bridge_status = inputs.status
             self._status_arrival = inputs.status_arrival
@@ -178,7 +180,8 @@ class Flight:
             log.append(("truth", t_truth, {"state": state}))
         for timing in inputs.timing:
             log.append(("bridge_timing", now, {"seq": timing.seq, "t_sent": timing.sender_time_ns * 1e-9,
-                                                  "t_received": timing.received_ns * 1e-9, "t_written": timing.written_ns * 1e-9}))
+                                               "t_received": timing.received_ns * 1e-9,
+                                               "t_written": timing.written_ns * 1e-9}))
         return inputs
 
     def _write_deferred_log(self) -> None:
@@ -318,9 +321,6 @@ class Flight:
         if self.status_writer is not None and k % self._status_every == 0:
             asyncio.get_running_loop().call_soon(self._write_status_line)
         self._check_end(t_start)
-
-    def _report_gc_pause(self, seconds: float) -> None:
-        self.monitor.report_stage("gc_pause", seconds)
 
     def _try_phase_lock(self, now: float) -> None:
         """loop.sync = mocap: once the camera's rhythm is known, restart the loop phase-locked to it.

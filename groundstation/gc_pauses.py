@@ -1,7 +1,7 @@
 """Garbage-collector pauses: keep them out of the control loop, and measure the ones that remain.
 
 Measured in an emulator flight (quiet 2-vCPU VM): with the interpreter's default settings a full (generation 2)
-collection of the ground station's ~50 000 long-lived objects (numpy, scipy, zenoh, rich, the config...) takes
+collection of the ground station's ~60,000 long-lived objects (numpy, scipy, zenoh, rich, the config...) takes
 15-18 ms, longer than a 10 ms period, so each one costs one or two deadlines; on a busy machine one stretched to
 ~130 ms and the supervisor aborted the flight on 12 missed deadlines. Those objects are created once, before the
 loop starts, and live for the whole flight, so scanning them again finds nothing to free.

@@ -46,10 +46,8 @@ def test_fly_each_trajectory_against_the_emulator(tmp_path, trajectory, speed, o
     assert errors.mean() < bound, (errors.mean(), sim["mean_position_error_m"])
     record = run.records("deadline")[0].data
     deadline = record["summary"]
-    # A shared 2-core VM stalls now and then: we measured whole-machine pauses of 40-140 ms (hypervisor steal: the
-    # emulator's NatNet stream and the bridge pause with the loop), i.e. 4-14 missed releases in a row at 100 Hz.
-    # Allow a few such episodes; a landed flight already bounds the streak (the supervisor aborts at
-    # safety.missed_deadline_streak, 30 in test flights), and a loop that is slow every tick still fails here.
+    # Whole-VM pauses of 40-140 ms (flight_harness.TEST_DEADLINE_STREAK says why) cost 4-14 releases each: allow a
+    # few such episodes. A landed flight already bounds the streak; a loop that is slow every tick still fails here.
     assert deadline["deadline_misses"] <= max(15, deadline["releases"] // 100), deadline
     assert deadline["compute_us"]["p99"] < 0.5 * deadline["period_us"], deadline  # our own tick is far from the limit
     # Startup objects are frozen out of the collector (gc_pauses.py): no full collection stalls the loop.

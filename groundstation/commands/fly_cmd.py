@@ -57,7 +57,7 @@ async def _fly(args, config, rate: float) -> int:
     from firmware_bridge.typed_config import to_plain
     from groundstation.children import Children
     from groundstation.flight import Flight, FlightPlan
-    from groundstation.flightlog import FlightLog, FlightLogError, flight_metadata, new_log_path
+    from groundstation.flightlog import FlightLog, flight_metadata, new_log_path
     from groundstation.link import GroundLink
     from groundstation.loop import use_realtime_scheduling
 
@@ -66,8 +66,6 @@ async def _fly(args, config, rate: float) -> int:
 
     controller = args.controller or config.controller.kind
     log_path = Path(args.log) if args.log else new_log_path(config.log.directory, f"{args.trajectory}-{controller}")
-    if log_path.exists():  # before any child starts: a flight log is never overwritten
-        raise FlightLogError(f"{log_path}: already exists (a flight log is never overwritten)")
     log_path.parent.mkdir(parents=True, exist_ok=True)
     label = log_path.stem
     children = Children(log_path.parent, label)
@@ -83,6 +81,12 @@ async def _fly(args, config, rate: float) -> int:
     outcome = None
     try:
         endpoints = link.locators()
+        # Opened before any child starts: FlightLog refuses an existing path (a log is never overwritten), and a
+        # flight whose children fail to start still leaves its log.
+        meta = flight_metadata(config, controller=controller, trajectory=args.trajectory, rate_hz=rate,
+                               source="emulator" if args.emulator else "lab", same_clock=bool(args.emulator),
+                               speed=args.speed, gamma=args.gamma, endpoints=endpoints, realtime=realtime)
+        flight_log = FlightLog.open(config.log, meta, path=log_path)
         if args.emulator:
             config_path = log_path.with_suffix(".config.yaml")
             config_path.write_text(yaml.safe_dump(to_plain(config), sort_keys=False))
@@ -96,10 +100,6 @@ async def _fly(args, config, rate: float) -> int:
         if args.run_info:
             Path(args.run_info).write_text(json.dumps({"pid": os.getpid(), "children": children.pids(),
                                                        "endpoints": endpoints, "log": str(log_path)}))
-        meta = flight_metadata(config, controller=controller, trajectory=args.trajectory, rate_hz=rate,
-                               source="emulator" if args.emulator else "lab", same_clock=bool(args.emulator),
-                               speed=args.speed, gamma=args.gamma, endpoints=endpoints, realtime=realtime)
-        flight_log = FlightLog.open(config.log, meta, path=log_path)
         writer = None if interactive else _status_writer()
         flight = Flight(config, plan, link, natnet, flight_log, on_flight_start=children.flight_started, status_writer=writer)
         if not interactive:

@@ -9,11 +9,12 @@ h = g(y) gives
 and the HOCBF constraint L_f Psi + L_g Psi mu >= -gamma Psi. With the quadratic barrier g = (lim^2 - y^2)/2 (as
 flown) g' = -y, g'' = -1; with the paper's quartic alternative g = (lim^4 - y^4)/4, g' = -y^3, g'' = -3 y^2.
 
-The QP  min (mu - u_fbl)' W (mu - u_fbl)  s.t. the HOCBF rows and the fans' thrust envelope  is set up once in OSQP and
-updated every tick (warm start, tight tolerances, status checked). W = diag(`qp.input_weights`) prices the yaw
-torque against the forces: with the paper's W = I a roll or pitch correction is bought largely with yaw torque,
-since torques are numbers two orders of magnitude smaller than forces. OSQP solves it in the scaled input
-z = W^(1/2) mu, where the objective is a plain distance and the rows can be normalised. What happens when it cannot be solved:
+The QP  min (mu - u_fbl)' W (mu - u_fbl)  s.t. the HOCBF rows and the fans' thrust envelope  is set up once in
+OSQP and updated every tick (warm start, tight tolerances, status checked). W = diag(`qp.input_weights`) prices the
+yaw torque against the forces: with the paper's W = I a roll or pitch correction is bought largely with yaw
+torque, since torques are numbers two orders of magnitude smaller than forces. OSQP solves it in the scaled input
+z = W^(1/2) mu, where the objective is a plain distance and the rows can be normalised. What happens when it
+cannot be solved:
 1. the nominal command already satisfies every row: it is the answer (exactly), status "inactive";
 2. OSQP solves it: status "solved";
 3. the hard QP is primal infeasible (the barrier asks for more than the fans can give, or L_g Psi = 0 with a
@@ -203,7 +204,7 @@ class HocbfFilter:
 
     # ------------------------------------------------------------------------------------------- solve
     def filter(self, u_nominal: np.ndarray, rows: list[BarrierRow]) -> tuple[np.ndarray, CbfReport]:
-        """u* = argmin (mu - u_nominal)' W (mu - u_nominal) subject to the rows and the envelope (with the fallbacks above)."""
+        """u* = argmin (mu - u_nominal)' W (mu - u_nominal) subject to the rows and the envelope (fallbacks above)."""
         t0 = time.perf_counter()
         lg = np.array([r.lg for r in rows])
         rhs = np.array([r.rhs for r in rows])
@@ -216,8 +217,9 @@ class HocbfFilter:
             return u_nominal.copy(), CbfReport("inactive", (), barrier, psi, solve_time_s=time.perf_counter() - t0)
 
         # In z = W^(1/2) mu, normalise each row to unit length: the QP is then a Euclidean projection (well
-        # conditioned for OSQP) and a slack is a distance in (scaled) newtons. A row with L_g Psi ~ 0 cannot be steered by the input
-        # (at a zero angle): it is left out, and if it is violated the hard QP counts as infeasible.
+        # conditioned for OSQP) and a slack is a distance in (scaled) newtons. A row with L_g Psi ~ 0 cannot be
+        # steered by the input (at a zero angle): it is left out, and if it is violated the hard QP counts as
+        # infeasible.
         # A row whose normalised margin lies beyond the envelope's reach cannot be met by any admissible input: the
         # hard QP is skipped, and the relaxed QP gets the row with its margin clipped to that reach (it then pushes as
         # hard as the fans allow in the barrier's direction, and stays well conditioned).
@@ -242,8 +244,8 @@ class HocbfFilter:
                 z = np.asarray(res.x, dtype=float)
                 if np.all(np.isfinite(z)):
                     self.counters["solved"] += 1
-                    return z * self._scale, CbfReport("solved", self._active(z, lg_n, rhs_n), barrier, psi, 0.0, iterations,
-                                        time.perf_counter() - t0)
+                    return z * self._scale, CbfReport("solved", self._active(z, lg_n, rhs_n), barrier, psi, 0.0,
+                                                      iterations, time.perf_counter() - t0)
         if unsteerable_violated or "primal infeasible" in status:
             n = len(rows)
             q = np.concatenate([-2.0 * z_nominal, np.zeros(n)])
@@ -255,8 +257,8 @@ class HocbfFilter:
                 z = np.asarray(soft.x[:4], dtype=float)
                 slack = float(np.max(np.maximum(rhs - lg @ z, 0.0)))
                 self.counters["infeasible_relaxed"] += 1
-                return z * self._scale, CbfReport("infeasible_relaxed", self._active(z, lg_n, rhs_n), barrier, psi, slack, iterations,
-                                    time.perf_counter() - t0)
+                return z * self._scale, CbfReport("infeasible_relaxed", self._active(z, lg_n, rhs_n), barrier, psi,
+                                                  slack, iterations, time.perf_counter() - t0)
         self.counters["solver_failed"] += 1
         u = env.scale_into(u_nominal) if env is not None else u_nominal.copy()
         if not np.all(np.isfinite(u)):
