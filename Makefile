@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean venv docs
+.PHONY: demo test test-fast lint bench clean venv docs
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,10 @@ test: $(STAMP)
 	$(BIN)/ruff check groundstation firmware_bridge tools tests
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
+
+# While working: the unit tests only (tests/unit, no process, socket or terminal), about a minute.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q tests/unit -m 'not e2e'
 
 lint: $(STAMP)
 	$(BIN)/ruff check groundstation firmware_bridge tools tests

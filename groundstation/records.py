@@ -10,7 +10,7 @@ never crashes on a record that decoded but is not exactly what it expected. A pa
 all (not JSON, wrong version) raises `RecordError`.
 
 The logged form of every record is the same as the dict literals flight logs of format version 1 held, so old
-logs read back unchanged (tests/test_records.py reads a log committed before this module existed).
+logs read back unchanged (tests/unit/test_records.py reads a log committed before this module existed).
 
 Enums are `StrEnum`: a member equals its string ("flying" == SafetyState.FLYING), so JSON and old logs need no
 translation.

@@ -7,11 +7,14 @@ closed hangs the interpreter (and pytest) at exit.
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
+# Fakes, harnesses and stand-in processes live in tests/support/; tests import them by module name.
+sys.path.insert(0, str(Path(__file__).resolve().parent / "support"))
 SHARED_FIXTURES = REPO.parent / "shared" / "fixtures"
 TEST_DATA = Path(__file__).resolve().parent / "data"
 

@@ -7,7 +7,7 @@ Conventions (the same everywhere: the ground station, the NatNet conversion, the
 - matrices are tuples of three rows.
 
 No numpy: this module runs on the Pi, and on the estimator's per-sample path, where numpy's per-call overhead
-dominates on 3- and 4-vectors. groundstation.rotations wraps it for numpy callers. tests/test_attitude.py holds
+dominates on 3- and 4-vectors. groundstation.rotations wraps it for numpy callers. tests/unit/test_attitude.py holds
 every function against scipy's Rotation.
 """
 

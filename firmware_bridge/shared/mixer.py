@@ -77,7 +77,7 @@ class WrenchEnvelope:
     fan's thrust limit in N, so b scales linearly with the fans' limits: `scaled(0.9)` keeps 10 % margin.
     Horizontal rows come from every pair and the triple of a fan's three terms (a single term is implied by two
     pair rows of other fans with the same limit, so those are left out); the last two rows bound fz via the
-    vertical pair. 18 rows; none is redundant (tests/test_mixer.py checks each with a linear program).
+    vertical pair. 18 rows; none is redundant (tests/unit/test_mixer.py checks each with a linear program).
     """
 
     rows: tuple[Wrench, ...]

@@ -7,7 +7,7 @@ the paper's equations (3), (4) and (1), written with CasADi's symbols instead of
     nu_dot  = M^-1 (L u - C(M, nu) nu - D nu - G(Theta)),   C(M, nu) nu = [w x a1 ; v x a1 + w x a2],  a = M nu
     G       = -[f_net down_b ; r_g x (f_z,g down_b)],        down_b = R_b^n(Theta)^T e_z
     p_dot   = R_b^n(Theta) v,   Theta_dot = T(phi, theta) w
-`tests/test_nmpc.py` holds `derivative_function(model)` equal to `BlimpModel.derivative` (and the RK4 step to
+`tests/unit/test_nmpc.py` holds `derivative_function(model)` equal to `BlimpModel.derivative` (and the RK4 step to
 `BlimpModel.rk4_step`) to 1e-9 on random states and inputs, so an edit to one that is not made in the other fails.
 
 Discretisation: classical RK4 with `substeps` steps per horizon interval and the input held (zero-order hold), as

@@ -11,7 +11,7 @@ import math
 from firmware_bridge.shared.attitude import quat_to_euler
 from groundstation.doctor.probes import NatNetEvidence
 from groundstation.doctor.result import CheckResult, fail, ok, skip, warn
-from groundstation.natnet.frames import UP_AXES, MotiveFrame
+from groundstation.natnet.axes import UP_AXES, MotiveFrame
 
 LATENCY_WARN_S = 0.020  # mid-exposure -> arrival: Motive's system latency plus the network (5-8 ms in a good lab)
 LATENCY_FAIL_S = 0.050

@@ -52,9 +52,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from firmware_bridge.shared.attitude import euler_to_quat, qmul, qnormalize, qrotate, yaw_quat
+from groundstation.natnet.axes import MotiveFrame
 from groundstation.natnet.codec import decode, encode, peek_header
 from groundstation.natnet.frame_data import FrameOfData, LabeledMarker, MarkerSetData, RigidBodyData
-from groundstation.natnet.frames import MotiveFrame
 from groundstation.natnet.messages import (
     Connect,
     Disconnect,

@@ -15,7 +15,7 @@ blimp's abort stops only that blimp unless `fleet.on_abort: fleet`; the flight e
 
 The flight is wired from the outside (groundstation/commands/fly_cmd.py): the mocap source, the link, the log and
 the status output are handed in (groundstation.flight.interfaces), so the same code flies the emulator, a real
-blimp and the fakes of tests/test_flight.py.
+blimp and the fakes of tests/unit/test_flight.py.
 """
 
 from __future__ import annotations

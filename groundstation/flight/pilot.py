@@ -12,7 +12,7 @@ The flight hands it every accepted mocap sample (`on_mocap`) and calls `tick()` 
     link's own records, which wait until the command is out.
 
 The pilot sees the world only through the interfaces in groundstation.flight.interfaces and a clock, so its tick
-is unit-tested with fakes (tests/test_pilot.py): arming, landing, every abort path and the command itself.
+is unit-tested with fakes (tests/unit/test_pilot.py): arming, landing, every abort path and the command itself.
 """
 
 from __future__ import annotations

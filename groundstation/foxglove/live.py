@@ -23,7 +23,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from firmware_bridge.shared.attitude import euler_to_quat
-from groundstation.logs.foxglove import BlimpScene, planned_path
+from groundstation.logs.foxglove_schemas import BlimpScene, planned_path
 from groundstation.records import RecordError, Telemetry
 
 POLL_S = 0.01

@@ -8,7 +8,7 @@ The control loop must never block on file I/O, so the log is split in two (docs/
   beyond the bound records are dropped and counted. It never raises into the caller.
 - A writer process, started with multiprocessing *spawn* (a forked copy of a process with an open Zenoh session
   hangs), turns records into MCAP messages (JSON with a JSON schema per channel, readable by Foxglove; beside them
-  Foxglove's well-known schemas built from the tick records, groundstation.logs.foxglove, for its 3-D panel) in
+  Foxglove's well-known schemas built from the tick records, groundstation.logs.foxglove_schemas, for its 3-D panel) in
   chunks that it closes and flushes to the file at least every `flush_interval_s`. It ignores SIGINT and ends
   when the pipe reaches EOF: after `close()`, or when the ground station died (SIGKILL closes the pipe too). On
   SIGTERM it takes what is in the pipe and ends. In every one of these cases it finalises the file (summary,
@@ -440,7 +440,7 @@ class _McapSink:
         self._dirty = False
         self._foxglove: Any = None
         try:
-            from groundstation.logs.foxglove import LogChannels
+            from groundstation.logs.foxglove_schemas import LogChannels
 
             self._foxglove = LogChannels(self._writer)
         except ImportError as exc:  # foxglove-sdk missing (a --no-deps install): the JSON channels alone
@@ -452,7 +452,7 @@ class _McapSink:
             return
         publish_time = publish_ns if isinstance(publish_ns, int) and 0 <= publish_ns < (1 << 64) else 0
         if isinstance(data, LogRecordBase):
-            if self._foxglove is not None:  # Foxglove's well-known schemas beside the JSON channel (logs/foxglove.py)
+            if self._foxglove is not None:  # Foxglove's well-known schemas beside the JSON channel (logs/foxglove_schemas.py)
                 self._foxglove.add(data, t, publish_time)
             data = data.to_log()
         channel_id = self._channel_ids.get(channel)

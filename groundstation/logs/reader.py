@@ -109,7 +109,7 @@ class FlightLogReader:
 
     def records(self, channels: Collection[str] | None = None) -> Iterator[LogRecord]:
         """The records, in file order, optionally only those on `channels`. Only JSON channels hold records: the
-        Foxglove channels beside them (protobuf, groundstation.logs.foxglove) are a view of the tick records."""
+        Foxglove channels beside them (protobuf, groundstation.logs.foxglove_schemas) are a view of the tick records."""
         for topic, message in self.messages(channels):
             if self.encodings.get(topic, "json") != "json":
                 continue

@@ -17,6 +17,7 @@ Modules: wire (primitives, NatNetError, Version), messages (control messages), f
 modeldef (data descriptions), codec (dispatch), clock, frames (NED), samples, client.
 """
 
+from groundstation.natnet.axes import MotiveFrame
 from groundstation.natnet.clock import ClockSync
 from groundstation.natnet.codec import MESSAGE_TYPES, decode, decode_frame, encode, peek_header
 from groundstation.natnet.frame_data import (
@@ -28,7 +29,6 @@ from groundstation.natnet.frame_data import (
     RigidBodyData,
     SkeletonData,
 )
-from groundstation.natnet.frames import MotiveFrame
 from groundstation.natnet.messages import (
     Connect,
     ConnectionOptions,

@@ -37,10 +37,10 @@ import time
 from collections.abc import Callable, Sequence
 
 from firmware_bridge.shared.attitude import quat_to_euler
+from groundstation.natnet.axes import MotiveFrame
 from groundstation.natnet.clock import ClockSync
 from groundstation.natnet.codec import decode, decode_frame, encode
 from groundstation.natnet.frame_data import FrameOfData
-from groundstation.natnet.frames import MotiveFrame
 from groundstation.natnet.messages import (
     Connect,
     ConnectionOptions,

@@ -1,7 +1,7 @@
 """NAT_FRAMEOFDATA (message 7) for NatNet 3.0 to 4.2: dataclasses, decoder and encoder (reference section 6).
 
 Values are kept exactly as on the wire, in Motive's frame: positions in metres, Y up, quaternions in wire
-order (qx, qy, qz, qw). `groundstation.natnet.frames` converts them to NED. Layout per version:
+order (qx, qy, qz, qw). `groundstation.natnet.axes` converts them to NED. Layout per version:
 
 * 3.0, 3.1, 4.0: sections are `int32 count` + items; the suffix has 3 uint64 HPC stamps.
 * 4.1, 4.2: every section count is followed by `int32 nBytes` (checked: the items must use exactly that

@@ -11,7 +11,7 @@ stores blobs any HdrHistogram implementation (Java, C, Rust, Python) decodes. Tw
   `get_value_at_percentile`'s Python scan over 17 000 buckets (~2 ms per percentile), so a telemetry snapshot at
   20 Hz costs nothing noticeable on the control loop's thread.
 
-Both produce exactly what hdrhistogram itself would (tests/test_loop.py checks the indices, the percentiles and
+Both produce exactly what hdrhistogram itself would (tests/unit/test_loop.py checks the indices, the percentiles and
 the round trip against the library).
 """
 

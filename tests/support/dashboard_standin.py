@@ -1,6 +1,6 @@
 """A stand-in ground station for the dashboard tests, run as its own process (pytest only imports `telemetry_at`).
 
-    python tests/dashboard_standin.py --listen tcp/127.0.0.1:0 --id 01 --rate 20 [--hold]
+    python tests/support/dashboard_standin.py --listen tcp/127.0.0.1:0 --id 01 --rate 20 [--hold]
 
 Listens (the dashboard connects, as it does to the real ground station), prints one JSON line per event on
 stdout and flushes it:
@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from zenoh.handlers import FifoChannel
 

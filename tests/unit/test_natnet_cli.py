@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-FIXTURES = Path(__file__).resolve().parent / "data" / "natnet"
+FIXTURES = Path(__file__).resolve().parents[1] / "data" / "natnet"
 
 
 def run(*args: str, timeout: float = 30) -> subprocess.CompletedProcess:

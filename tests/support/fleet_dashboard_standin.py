@@ -1,6 +1,6 @@
 """A stand-in fleet dashboard, run as its own process by the router tests (never imported by pytest).
 
-    python tests/fleet_dashboard_standin.py --connect '["tls/10.77.5.1:7447"]' --link routed.yaml --duration 10
+    python tests/support/fleet_dashboard_standin.py --connect '["tls/10.77.5.1:7447"]' --link routed.yaml --duration 10
 
 The fleet dashboard's own Zenoh side and model (`FleetLink` on a `dashboard` session: one subscriber on
 blimp/*/telemetry; `poll_fleet_telemetry` into a `FleetDashboardState`), without the terminal: prints
@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 import yaml
 

@@ -22,7 +22,7 @@ from groundstation.logs.flightlog import FlightLog, flight_metadata, new_log_pat
 from groundstation.logs.format import END_CHANNEL, FlightLogError
 from groundstation.logs.reader import FlightLogReader, inspect_flight_log, read_flight_log, read_metadata
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def tick(k: int) -> dict:

@@ -24,7 +24,7 @@ from protobuf_lite import Schema
 from firmware_bridge.shared.attitude import euler_to_quat, qrotate
 from groundstation.config import SystemConfig
 from groundstation.foxglove.live import LiveView
-from groundstation.logs.foxglove import BlimpScene, body_to_world, ned_to_world, planned_path
+from groundstation.logs.foxglove_schemas import BlimpScene, body_to_world, ned_to_world, planned_path
 from groundstation.records import (
     CbfStatus,
     CbfTelemetry,
@@ -39,7 +39,7 @@ from groundstation.records import (
     TickRecord,
 )
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 CONFIG = SystemConfig()
 DEG = math.pi / 180
 

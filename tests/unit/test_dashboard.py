@@ -1,7 +1,7 @@
 """The dashboard: formatting and layout on sample telemetry, keys, the feed's counters, and the real thing in tmux.
 
 The end-to-end tests run `groundstation dashboard` in a real 80x24 terminal (tmux) against a stand-in ground
-station (tests/dashboard_standin.py, its own interpreter), type keys with send-keys and read the screen with
+station (tests/support/dashboard_standin.py, its own interpreter), type keys with send-keys and read the screen with
 capture-pane; the stand-in reports every operator request and e-stop it receives on its stdout.
 """
 
@@ -40,7 +40,7 @@ from groundstation.dashboard.view import attitude_bar, build_view
 from groundstation.records import Telemetry, from_plain
 
 KEY = "blimp/01/telemetry"
-STANDIN = Path(__file__).resolve().parent / "dashboard_standin.py"
+STANDIN = Path(__file__).resolve().parents[1] / "support" / "dashboard_standin.py"
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -291,7 +291,7 @@ def test_keys_are_parsed_and_escape_sequences_skipped():
 
 # ---------------------------------------------------------------------------------------------- in tmux
 class StandIn:
-    """tests/dashboard_standin.py in its own interpreter; its JSON events are collected by a reader thread."""
+    """tests/support/dashboard_standin.py in its own interpreter; its JSON events are collected by a reader thread."""
 
     def __init__(self, listen: str = "tcp/127.0.0.1:0", hold: bool = False) -> None:
         argv = [sys.executable, str(STANDIN), "--listen", listen, "--rate", "20"] + (["--hold"] if hold else [])
@@ -458,7 +458,7 @@ def test_spawned_dashboard_quits_without_ending_its_parent(tmp_path):
     """`spawn_dashboard` as fly will call it: keys reach the child, `q` ends it, the parent flies on."""
     standin = StandIn()
     report = tmp_path / "launcher.txt"
-    launcher = Path(__file__).resolve().parent / "dashboard_spawn_launcher.py"
+    launcher = Path(__file__).resolve().parents[1] / "support" / "dashboard_spawn_launcher.py"
     command = shlex.join([sys.executable, str(launcher), str(report), standin.locators[0], *FAST])
     pane = TmuxPane(command, tmp_path)
     try:

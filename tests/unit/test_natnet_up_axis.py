@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from firmware_bridge.shared.attitude import quat_to_euler as euler_zyx
 from groundstation.config import MocapFrameSettings, SystemConfig
-from groundstation.natnet.frames import UP_INDEX, MotiveFrame, motive_rows
+from groundstation.natnet.axes import UP_INDEX, MotiveFrame, motive_rows
 from groundstation.rotations import euler_to_quat
 
 DEG = math.pi / 180

@@ -28,7 +28,7 @@ from firmware_bridge.shared.mixer import Mixer
 from firmware_bridge.shared.motor_packet import PacketEncoder
 
 pytestmark = pytest.mark.e2e
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 # The Pi venv's processes see nothing of this checkout: no PYTHONPATH (a test run may set one to pick the tree).
 PI_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
 ZERO = bytes(PacketEncoder().zero_packet)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ("groundstation", "firmware_bridge")
 
 # Lowest first. A module belongs to the first layer with a prefix that names it (or a package above it).

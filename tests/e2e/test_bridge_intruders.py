@@ -40,7 +40,7 @@ from groundstation.emulator.gondola import Gondola
 from groundstation.security.pki import _cert_pem, _key_pem, make_ca, make_leaf
 
 pytestmark = pytest.mark.e2e
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 ZERO = bytes(PacketEncoder().zero_packet)
 W = (0.02, 0.0, -0.05, 0.0)  # the intruder made fx = 0.020 N, fz = -0.050 N
 

@@ -52,7 +52,7 @@ from groundstation.natnet import (
 )
 from groundstation.natnet.wire import SUPPORTED_VERSIONS
 
-FIXTURES = Path(__file__).resolve().parent / "data" / "natnet"
+FIXTURES = Path(__file__).resolve().parents[1] / "data" / "natnet"
 V30, V31, V40, V41, V42 = SUPPORTED_VERSIONS
 
 # Reference section 6.2: a one-rigid-body 4.1 frame built from PacketClient 4.1's layout.

@@ -1,6 +1,6 @@
-"""Stands in for `groundstation fly` starting its dashboard (run in tmux by tests/test_dashboard.py).
+"""Stands in for `groundstation fly` starting its dashboard (run in tmux by tests/unit/test_dashboard.py).
 
-    python tests/dashboard_spawn_launcher.py REPORT_FILE ENDPOINT [--set KEY=VALUE ...]
+    python tests/support/dashboard_spawn_launcher.py REPORT_FILE ENDPOINT [--set KEY=VALUE ...]
 
 Opens a Zenoh session first (as fly does: spawning must be safe then), starts the dashboard with
 `spawn_dashboard`, waits for it to end, writes `dashboard-exit <code>` to REPORT_FILE and then goes on "flying"
@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from firmware_bridge.shared.session import open_session
 from firmware_bridge.shared.typed_config import merge

@@ -39,7 +39,7 @@ from groundstation.records import (
     to_plain,
 )
 
-V1 = Path(__file__).resolve().parent / "data" / "flightlogs-v1"
+V1 = Path(__file__).resolve().parents[1] / "data" / "flightlogs-v1"
 # sha256 of the paper CSV that commit 5e4b9fa exported from each fixture log.
 PAPER_CSV_SHA256 = {
     "flight-v1": "d326886d952086962ed38ea281e070d0f7a28ae6760db7ef840ffbefe153b2f1",

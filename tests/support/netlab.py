@@ -23,7 +23,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 PREFIX = "gtmab-"
 ROUTER_PORT = 7447
 
@@ -212,10 +212,10 @@ def bridge_argv(overlay: Path, blimp_id: str, connect: str, motor: str, imu: str
 
 
 def station_argv(overlay: Path, blimp_id: str, connect: str, wrench: Sequence[float], *extra: str) -> list[str]:
-    return [sys.executable, str(REPO / "tests" / "gs_standin.py"), "--connect", json.dumps([connect]), "--link",
+    return [sys.executable, str(REPO / "tests" / "support" / "gs_standin.py"), "--connect", json.dumps([connect]), "--link",
             str(overlay), "--id", blimp_id, "--wrench", *map(str, wrench), *extra]
 
 
 def fleet_dashboard_argv(overlay: Path, connect: str, duration: float) -> list[str]:
-    return [sys.executable, str(REPO / "tests" / "fleet_dashboard_standin.py"), "--connect", json.dumps([connect]),
+    return [sys.executable, str(REPO / "tests" / "support" / "fleet_dashboard_standin.py"), "--connect", json.dumps([connect]),
             "--link", str(overlay), "--duration", str(duration)]

@@ -10,8 +10,8 @@ import pytest
 
 from firmware_bridge.shared.attitude import quat_to_euler as euler_zyx
 from groundstation.config import MocapFrameSettings
+from groundstation.natnet.axes import MotiveFrame
 from groundstation.natnet.clock import ClockSync, EchoSample
-from groundstation.natnet.frames import MotiveFrame
 from groundstation.rotations import euler_to_quat, matrix_to_quat, quat_to_euler
 
 DEG = math.pi / 180

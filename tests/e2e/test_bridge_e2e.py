@@ -28,7 +28,7 @@ from groundstation.config import SystemConfig
 from groundstation.emulator.gondola import Gondola
 
 pytestmark = pytest.mark.e2e
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 ZERO = bytes(PacketEncoder().zero_packet)
 
 
@@ -90,7 +90,7 @@ class Lab:
     bridge_env: dict[str, str] | None = None  # None: this process's environment
 
     def bridge_command(self) -> list[str]:
-        """The bridge process (tests/test_pi_install.py runs the one installed in a Pi venv instead)."""
+        """The bridge process (tests/e2e/test_pi_install.py runs the one installed in a Pi venv instead)."""
         return [sys.executable, "-m", "firmware_bridge.main", "--config", str(self.pki.overlay), "--motor-port",
                 self.gondola.motor_path, "--imu-port", self.gondola.imu_path, "--listen", "tls/127.0.0.1:0", "--print-locators",
                 "--stats-on-exit", "--set", "bridge.imu_reset_gpio=null", "--log-level", "WARNING"]

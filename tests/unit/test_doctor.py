@@ -34,13 +34,13 @@ from groundstation.doctor.probes import NatNetEvidence, ZenohEvidence
 from groundstation.doctor.result import CheckResult, Level, to_json
 from groundstation.doctor.runner import run_checks
 from groundstation.doctor.system_checks import GovernorCheck, LoadCheck, RealtimeCheck
-from groundstation.natnet.frames import MotiveFrame
+from groundstation.natnet.axes import MotiveFrame
 from groundstation.natnet.messages import ServerInfo
 from groundstation.natnet.modeldef import ModelDefinitions, RigidBodyDescription
 from groundstation.natnet.samples import MocapSample
 from groundstation.rotations import euler_to_quat
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 CONFIG = SystemConfig()
 
 

@@ -1,6 +1,6 @@
 """The fleet dashboard without processes: 8 blimps fit 80x24 with the selected one's detail, the selection keys,
 e-stop all / selected through a fake link, peaks, stale and undecodable telemetry. (The fleet dashboard against a
-real fleet flight, in tmux, is in tests/test_fly_fleet.py.)"""
+real fleet flight, in tmux, is in tests/e2e/test_fly_fleet.py.)"""
 
 from __future__ import annotations
 

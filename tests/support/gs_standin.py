@@ -1,6 +1,6 @@
 """A stand-in ground station, run as its own process by the end-to-end tests (never imported by pytest).
 
-    python tests/gs_standin.py --connect '["tcp/127.0.0.1:40123"]' --wrench 0.01 0 -0.02 0 --rate 100
+    python tests/support/gs_standin.py --connect '["tcp/127.0.0.1:40123"]' --wrench 0.01 0 -0.02 0 --rate 100
 
 Declares the ground station's liveliness token, waits for the bridge's command subscriber, prints READY and then
 publishes armed commands at --rate until killed (or --duration). --hold-after S: stop sending after S seconds but
@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 import yaml
 

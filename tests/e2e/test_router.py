@@ -1,8 +1,8 @@
 """Across machines: `groundstation router` between stations, bridges and dashboards (`link.topology: router`).
 
 With real processes: the router (`groundstation router`), `firmware-bridge` processes on emulated gondolas (ptys,
-read back here), stand-in stations (tests/gs_standin.py) and a stand-in fleet dashboard (the fleet dashboard's own
-link and model, tests/fleet_dashboard_standin.py), every link mutual TLS with a test lab PKI and every command signed.
+read back here), stand-in stations (tests/support/gs_standin.py) and a stand-in fleet dashboard (the fleet dashboard's own
+link and model, tests/support/fleet_dashboard_standin.py), every link mutual TLS with a test lab PKI and every command signed.
 
 - on 127.0.0.1: commands flow through the router and the IMU comes back; a dashboard's certificate cannot command
   (the router drops it, although the bridge's ACL would take a command from the router); no certificate, or another
@@ -61,7 +61,7 @@ from groundstation.records import Telemetry
 from groundstation.security.pki import _cert_pem, _key_pem, make_ca, make_leaf
 
 pytestmark = pytest.mark.e2e
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 ZERO = bytes(PacketEncoder().zero_packet)
 
 
