@@ -32,7 +32,7 @@ lint: $(STAMP)
 	$(BIN)/mypy
 
 bench: $(STAMP)
-	$(BIN)/python tools/bench_controller.py
+	$(BIN)/python -m tools.bench_controller
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -29,7 +29,7 @@ import threading
 import time
 
 from firmware_bridge.shared.scheduling import SchedulingError, apply_scheduling
-from firmware_bridge.shared.typed_config import ConfigError, merge
+from firmware_bridge.shared.typed_config import ConfigError, merge, parse_assignment
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,23 +59,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _parse_assignment(text: str) -> dict:
-    import yaml
-
-    if "=" not in text:
-        raise ConfigError(text, "expected KEY=VALUE (for example bridge.command_timeout_s=0.2)")
-    key, value = text.split("=", 1)
-    parts = [p for p in key.strip().split(".") if p]
-    if not parts:
-        raise ConfigError(text, "expected a dotted key before '='")
-    out: dict = {}
-    node = out
-    for part in parts[:-1]:
-        node = node.setdefault(part, {})
-    node[parts[-1]] = yaml.safe_load(value)
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
@@ -85,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         overrides: dict = {}
         for text in args.overrides:
-            overrides = merge(overrides, _parse_assignment(text))
+            overrides = merge(overrides, parse_assignment(text, example="bridge.command_timeout_s=0.2"))
         if args.id:
             overrides = merge(overrides, {"blimp": {"id": args.id}})
         config = load_bridge_config(args.config, overrides)

@@ -13,8 +13,8 @@ Reported:
 - the bridge process's CPU share (user + system time from /proc/<pid>/stat over the window / wall time, in % of one
   core), idle (IMU at 100 Hz, re-send at 50 Hz, no commands) and with commands at --rate.
 
-    python tools/bench_bridge.py [--seconds 20] [--rate 100] [--no-imu] [--json out.json]
-    python tools/bench_bridge.py --links tcp,tls --rounds 3      # the secured link's cost, paired and interleaved
+    python -m tools.bench_bridge [--seconds 20] [--rate 100] [--no-imu] [--json out.json]
+    python -m tools.bench_bridge --links tcp,tls --rounds 3      # the secured link's cost, paired and interleaved
 
 `--links`: tls (the default: mutual TLS with a throw-away lab PKI, every command signed, as in a flight) and/or tcp
 (`link.security: insecure`); with both, each round runs a bridge on each in turn, so both see the same machine.
@@ -25,53 +25,23 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 
+from firmware_bridge.shared.keys import blimp_keys
+from firmware_bridge.shared.mixer import Mixer
+from firmware_bridge.shared.motor_packet import PacketEncoder
+from firmware_bridge.shared.security import GROUNDSTATION, read_command_secret
+from firmware_bridge.shared.session import open_session, wait_matching
+from firmware_bridge.shared.settings import LinkSettings
+from firmware_bridge.shared.typed_config import build, with_updates
+from firmware_bridge.shared.wire import CommandAuth, decode_status, encode_command, new_epoch
+from tools.benchlib import cpu_seconds, machine, quantiles
+
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-
-from firmware_bridge.shared.keys import blimp_keys  # noqa: E402
-from firmware_bridge.shared.mixer import Mixer  # noqa: E402
-from firmware_bridge.shared.motor_packet import PacketEncoder  # noqa: E402
-from firmware_bridge.shared.security import GROUNDSTATION, read_command_secret  # noqa: E402
-from firmware_bridge.shared.session import open_session, wait_matching  # noqa: E402
-from firmware_bridge.shared.settings import LinkSettings  # noqa: E402
-from firmware_bridge.shared.typed_config import build, with_updates  # noqa: E402
-from firmware_bridge.shared.wire import CommandAuth, decode_status, encode_command, new_epoch  # noqa: E402
-
-
-def quantiles(values: list[float]) -> dict:
-    v = sorted(values)
-    if not v:
-        return {"n": 0}
-
-    def q(p: float) -> float:
-        return v[min(len(v) - 1, max(0, round(p * len(v)) - 1))]
-
-    return {"n": len(v), "p50": q(0.50), "p90": q(0.90), "p99": q(0.99), "p99.9": q(0.999), "max": v[-1]}
-
-
-def cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    ticks = os.sysconf("SC_CLK_TCK")
-    return (int(fields[11]) + int(fields[12])) / ticks  # utime, stime
-
-
-def machine() -> str:
-    model = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.machine()}, {os.cpu_count()} CPUs ({model}), Linux {platform.release()}, Python {platform.python_version()}"
 
 
 def main() -> int:

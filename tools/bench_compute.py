@@ -7,38 +7,22 @@ clock of `controller.step` (time.perf_counter), as the simulator records it; the
 one call (Python + Gurobi for the CBF, Python + CasADi/IPOPT for the NMPC). Also: construction time (the NLP and
 its derivatives are generated once, before a flight) and how many ticks were not solved within the budget.
 
-    python tools/bench_compute.py [--duration S] [--json]
+    python -m tools.bench_compute [--duration S] [--json]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import time
-
-import numpy as np
 
 from groundstation.analysis.sim import LockstepSimulator, SimOptions
 from groundstation.config import SystemConfig
 from groundstation.control import make_controller
+from tools.benchlib import machine, quantiles
 
 PAPER_MS = {"lqr": 0.3, "fbl": 1.0, "fbl-cbf": 9.87, "nmpc": 63.9}  # mean per call, section V (20 Hz, hardware loop)
 CONTROLLERS = ("lqr", "fbl", "fbl-cbf", "nmpc", "nmpc-rti")
-
-
-def machine() -> str:
-    model = ""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return f"{model or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
 
 
 def measure(config: SystemConfig, controller: str, rate: float, duration: float | None) -> dict:
@@ -51,8 +35,8 @@ def measure(config: SystemConfig, controller: str, rate: float, duration: float 
     m = res.metrics()
     ladder = m.get("solver_status") or {}
     return {"controller": controller, "rate_hz": rate, "ticks": len(ms), "build_s": build_s,
-            "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()),
-            "mean_ms": float(ms.mean()), "not_solved_on_time": int(sum(v for k, v in ladder.items() if k != "solved")),
+            **quantiles(ms, suffix="_ms", levels=(50, 99)), "mean_ms": float(ms.mean()),
+            "not_solved_on_time": int(sum(v for k, v in ladder.items() if k != "solved")),
             "budget_ms": 1e3 * m["solver_budget_s"] if "solver_budget_s" in m else None,
             "mean_position_error_m": m["mean_position_error_m"]}
 

@@ -13,7 +13,7 @@ so OSQP's warm start behaves as in flight. Reported separately: every tick, and 
 with `set_neighbours` before every step (inside the timing), so every tick computes K separation rows and the QP
 carries them.
 
-    python tools/bench_controller.py [--repeat N] [--controller KIND] [--neighbours K] [--json]
+    python -m tools.bench_controller [--repeat N] [--controller KIND] [--neighbours K] [--json]
 """
 
 from __future__ import annotations
@@ -21,8 +21,6 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import os
-import platform
 import time
 
 import numpy as np
@@ -31,6 +29,7 @@ from groundstation.analysis.sim import LockstepSimulator, SimOptions
 from groundstation.config import SystemConfig
 from groundstation.control import make_controller
 from groundstation.trajectory import cbf_gamma_override
+from tools.benchlib import machine, quantiles
 
 PAPER_MEDIAN_MS = 9.0  # Python + Gurobi, CPU time of one call (gt-mab.md section 5)
 NEIGHBOUR_RING_M = 1.0  # --neighbours: where the other blimps are (d = 0.8 m)
@@ -77,12 +76,6 @@ def time_ticks(config, flights, repeat, kind="fbl-cbf", neighbours=0):
     return np.array(all_ns) / 1e3, np.array(qp_ns) / 1e3, statuses
 
 
-def percentiles(us):
-    if not len(us):
-        return {"p50_us": float("nan"), "p99_us": float("nan"), "max_us": float("nan"), "n": 0}
-    return {"p50_us": float(np.percentile(us, 50)), "p99_us": float(np.percentile(us, 99)), "max_us": float(us.max()), "n": len(us)}
-
-
 def sim_speed(config):
     out = {}
     for realism in ("ideal", "lab"):
@@ -112,15 +105,15 @@ def main() -> None:
     gc.freeze()
     all_us, qp_us, statuses = time_ticks(config, flights, args.repeat, args.controller, args.neighbours)
     result = {
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}",
+        "machine": machine(),
         "controller": args.controller,
         "neighbours": args.neighbours,
         "flights": [f[0] for f in flights],
-        "tick_all": percentiles(all_us),
-        "tick_qp_ran": percentiles(qp_us),
+        "tick_all": quantiles(all_us, suffix="_us", levels=(50, 99)),
+        "tick_qp_ran": quantiles(qp_us, suffix="_us", levels=(50, 99)),
         "statuses": statuses,
         "paper_median_ms": PAPER_MEDIAN_MS,
-        "speedup_vs_paper_median": PAPER_MEDIAN_MS * 1e3 / float(np.percentile(all_us, 50)),
+        "speedup_vs_paper_median": PAPER_MEDIAN_MS * 1e3 / float(np.median(all_us)),
         "sim_60s_100hz_1khz": {} if args.no_sim_speed else sim_speed(config),
     }
     if args.json:
@@ -129,6 +122,9 @@ def main() -> None:
     print(f"machine: {result['machine']}")
     for key, label in (("tick_all", "every tick"), ("tick_qp_ran", "ticks where the QP ran")):
         p = result[key]
+        if not p["n"]:
+            print(f"{args.controller} tick, {label:<24} none")
+            continue
         print(f"{args.controller} tick, {label:<24} p50 {p['p50_us']:7.1f} us  p99 {p['p99_us']:7.1f} us  "
               f"max {p['max_us']:8.1f} us  (n={p['n']})")
     print(f"statuses: {statuses}")

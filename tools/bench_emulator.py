@@ -24,7 +24,7 @@ Reported per N (median over --repeat runs):
   someone else), and the ratio to N = 1.
 `--plant` also times BatchPlant.step against N Plant.step (min of repeats, in-process).
 
-    python tools/bench_emulator.py [--blimps 1 2 4 8 16] [--seconds 10] [--repeat 2] [--load serial|bridges|idle]
+    python -m tools.bench_emulator [--blimps 1 2 4 8 16] [--seconds 10] [--repeat 2] [--load serial|bridges|idle]
                                    [--plant] [--json out.json]
 """
 
@@ -34,40 +34,24 @@ import argparse
 import json
 import os
 import statistics
-import sys
 import tempfile
 import threading
 import time
 import timeit
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
+import yaml
 
-import yaml  # noqa: E402
-from bench_bridge import machine  # noqa: E402  (tools/ is on sys.path: the scripts run from it)
+from firmware_bridge.shared.keys import blimp_keys
+from firmware_bridge.shared.session import open_session, own_locators
+from firmware_bridge.shared.typed_config import to_plain
+from firmware_bridge.shared.wire import encode_command, new_epoch
+from groundstation.config import SystemConfig, load_config
+from groundstation.fleet import fleet_members
+from groundstation.flight.children import Children
+from tools.benchlib import TICKS_PER_S, cpu_seconds, cpu_split, machine, steal_seconds
 
-from firmware_bridge.shared.keys import blimp_keys  # noqa: E402
-from firmware_bridge.shared.session import open_session, own_locators  # noqa: E402
-from firmware_bridge.shared.typed_config import to_plain  # noqa: E402
-from firmware_bridge.shared.wire import encode_command, new_epoch  # noqa: E402
-from groundstation.config import SystemConfig, load_config  # noqa: E402
-from groundstation.fleet import fleet_members  # noqa: E402
-from groundstation.flight.children import Children  # noqa: E402
-
-TICKS = os.sysconf("SC_CLK_TCK")
 INSECURE = load_config(overrides={"link": {"security": "insecure"}}).link  # the emulator measured, not TLS
-
-
-def cpu_seconds(pid: int) -> float:
-    user, system = cpu_split(pid)
-    return user + system
-
-
-def cpu_split(pid: int) -> tuple[float, float]:
-    """(user, system) CPU seconds of every thread of the process."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return int(fields[11]) / TICKS, int(fields[12]) / TICKS
 
 
 def context_switches(pid: int) -> int:
@@ -94,14 +78,8 @@ def thread_cpu(pid: int, named: dict[str, int]) -> dict[str, float]:
         except OSError:
             continue
         key = roles.get(int(task.name), "zenoh and other")
-        out[key] = out.get(key, 0.0) + (int(fields[11]) + int(fields[12])) / TICKS
+        out[key] = out.get(key, 0.0) + (int(fields[11]) + int(fields[12])) / TICKS_PER_S
     return out
-
-
-def steal_seconds() -> float:
-    with open("/proc/stat") as f:
-        fields = f.readline().split()
-    return int(fields[8]) / TICKS
 
 
 class Station:

@@ -14,7 +14,7 @@ Reported per run (the station's own figures come from each blimp's flight log, i
   ratio to one blimp;
 - the machine's steal time over the run (a shared VM: time the hypervisor gave to someone else).
 
-    python tools/bench_fleet.py [--blimps 1 2 4 8 16] [--rate 100] [--repeat 1] [--json out.json]
+    python -m tools.bench_fleet [--blimps 1 2 4 8 16] [--rate 100] [--repeat 1] [--json out.json]
 """
 
 from __future__ import annotations
@@ -28,27 +28,18 @@ import tempfile
 import time
 from pathlib import Path
 
+from groundstation.logs.reader import read_flight_log
+from tools.benchlib import cpu_seconds, machine, steal_seconds
+
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
-
-from bench_bridge import machine  # noqa: E402  (tools/ is on sys.path: the scripts run from it)
-
-from groundstation.logs.reader import read_flight_log  # noqa: E402
-
-TICKS = os.sysconf("SC_CLK_TCK")
 
 
-def cpu_seconds(pid: int) -> float | None:
-    """User + system CPU seconds of a live process (every thread), None once it is gone."""
+def cpu_of(pids: dict[str, int]) -> dict[str, float] | None:
+    """CPU seconds of each named process, None once one of them is gone."""
     try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return {name: cpu_seconds(pid) for name, pid in pids.items()}
     except OSError:
         return None
-    return (int(fields[11]) + int(fields[12])) / TICKS
-
-
-def steal_ticks() -> int:
-    return int(Path("/proc/stat").read_text().split("\n", 1)[0].split()[8])
 
 
 def fly_once(n: int, rate: float, directory: Path) -> dict:
@@ -67,7 +58,7 @@ def fly_once(n: int, rate: float, directory: Path) -> dict:
     # sample with every child known to the last one before the station exits.
     samples: list[tuple[float, dict[str, float]]] = []
     pids: dict[str, int] = {}
-    steal0 = steal_ticks()
+    steal0 = steal_seconds()
     t_begin = time.monotonic()
     while proc.poll() is None:
         if not pids and info_path.exists():
@@ -77,9 +68,9 @@ def fly_once(n: int, rate: float, directory: Path) -> dict:
             except (ValueError, KeyError):
                 pids = {}
         if pids:
-            now = {name: cpu_seconds(pid) for name, pid in pids.items()}
-            if all(v is not None for v in now.values()):
-                samples.append((time.monotonic(), now))  # type: ignore[arg-type]
+            now = cpu_of(pids)
+            if now is not None:
+                samples.append((time.monotonic(), now))
         time.sleep(0.25)
     out = proc.stdout.read() if proc.stdout else ""
     for pid in pids.values():  # a child the station could not stop would load the next run
@@ -88,7 +79,7 @@ def fly_once(n: int, rate: float, directory: Path) -> dict:
                 os.kill(pid, 9)
             except (ProcessLookupError, PermissionError):
                 pass
-    steal = (steal_ticks() - steal0) / TICKS / (time.monotonic() - t_begin) / (os.cpu_count() or 1)
+    steal = (steal_seconds() - steal0) / (time.monotonic() - t_begin) / (os.cpu_count() or 1)
     summary = next((json.loads(line) for line in reversed(out.splitlines()) if line.startswith("{")), None)
     if summary is None or len(samples) < 4:
         raise RuntimeError(f"{n} blimps at {rate:g} Hz: the flight gave no summary:\n{out[-3000:]}")

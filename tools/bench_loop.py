@@ -13,11 +13,11 @@ Targets (issue 11, default configuration): arrival -> published p99 <= 1.0 ms, e
 p99 <= 9 ms, zero misses outside whole-VM stalls; with a busy loop on every core (--hogs): misses <= 1 % and
 exposure -> written p99 <= 15 ms.
 
-    python tools/bench_loop.py --minutes 10                                   # default: frame-triggered, 120 Hz camera
-    python tools/bench_loop.py --minutes 10 --mocap-rate 360 --divisor 3      # a 360 Hz camera, 120 Hz control
-    python tools/bench_loop.py --minutes 10 --hogs 2                          # a busy loop on each core
-    python tools/bench_loop.py --minutes 10 --trigger timer --sync free --mocap-rate 120   # the old default
-    python tools/bench_loop.py --minutes 2 --links tcp,tls --rounds 3     # the secured link's cost, interleaved
+    python -m tools.bench_loop --minutes 10                                   # default: frame-triggered, 120 Hz camera
+    python -m tools.bench_loop --minutes 10 --mocap-rate 360 --divisor 3      # a 360 Hz camera, 120 Hz control
+    python -m tools.bench_loop --minutes 10 --hogs 2                          # a busy loop on each core
+    python -m tools.bench_loop --minutes 10 --trigger timer --sync free --mocap-rate 120   # the old default
+    python -m tools.bench_loop --minutes 2 --links tcp,tls --rounds 3     # the secured link's cost, interleaved
 
 `--links`: tls (the default, as `fly --emulator` flies: mutual TLS with a throw-away PKI, signed commands) and/or
 tcp (`link.security: insecure`); with both, each round flies once on each in turn and a side-by-side table ends
@@ -30,53 +30,25 @@ import argparse
 import json
 import multiprocessing
 import os
-import platform
 import subprocess
 import sys
 import tempfile
-import threading
 import time
+from collections.abc import Iterable
 from pathlib import Path
-
-import numpy as np
 
 from groundstation.logs.reader import read_records
 from groundstation.records import ACTIVE_STATES, BridgeTimingRecord, DeadlineRecord, TickRecord
+from tools.benchlib import StealSampler, machine, machine_cpu_seconds, quantiles
 
 STALL_STEAL_S = 0.020  # steal growth within STALL_WINDOW_S of a miss that marks a whole-VM stall
 STALL_WINDOW_S = 0.5
 LATE_FRAME_S = 0.015  # exposure -> arrival beyond this: the emulator (the frame's sender) was stalled too
 
 
-def percentiles(values_s) -> dict:
-    v = np.asarray(values_s, dtype=float) * 1e3
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return {"n": 0}
-    return {"n": int(v.size), "p50_ms": float(np.percentile(v, 50)), "p99_ms": float(np.percentile(v, 99)),
-            "p99.9_ms": float(np.percentile(v, 99.9)), "max_ms": float(v.max())}
-
-
-class StealSampler(threading.Thread):
-    """Machine-wide steal time (/proc/stat) every 100 ms, with the monotonic time of each sample."""
-
-    def __init__(self) -> None:
-        super().__init__(daemon=True)
-        self.samples: list[tuple[float, float]] = []
-        self.stop = threading.Event()
-
-    def run(self) -> None:
-        while not self.stop.wait(0.1):
-            jiffies = cpu_jiffies()
-            if jiffies:
-                self.samples.append((time.monotonic(), jiffies["steal"]))
-
-    def steal_around(self, t: float) -> float:
-        before = [s for tt, s in self.samples if tt <= t - STALL_WINDOW_S]
-        after = [s for tt, s in self.samples if tt >= t + STALL_WINDOW_S]
-        if not before or not after:
-            return 0.0
-        return after[0] - before[-1]
+def ms_quantiles(values_s: Iterable[float]) -> dict[str, float | int]:
+    """Quantiles of durations in seconds, in milliseconds."""
+    return quantiles(values_s, scale=1e3, suffix="_ms", levels=(50, 99, 99.9))
 
 
 def analyse(log: Path, steal: StealSampler | None) -> dict:
@@ -105,7 +77,7 @@ def analyse(log: Path, steal: StealSampler | None) -> dict:
         misses_total += n
         frame_late = (t.mocap_arrival is not None and t.mocap_exposure is not None
                       and t.mocap_arrival - t.mocap_exposure > LATE_FRAME_S)
-        stolen = steal is not None and t.t_start is not None and steal.steal_around(t.t_start) >= STALL_STEAL_S
+        stolen = steal is not None and t.t_start is not None and steal.steal_around(t.t_start, STALL_WINDOW_S) >= STALL_STEAL_S
         if frame_late or stolen:
             misses_in_stalls += n
     for t in flying:
@@ -127,25 +99,13 @@ def analyse(log: Path, steal: StealSampler | None) -> dict:
         "longest_streak": s.get("longest_streak"), "watchdog_releases": s.get("watchdog_releases"),
         "dropped_frames": s.get("dropped_frames"), "coalesced_frames": s.get("missed_releases"),
         "lateness_us": s.get("lateness_us"), "compute_us": s.get("compute_us"),
-        "arrival_to_publish": percentiles(fresh),
-        "exposure_to_written": percentiles(e2e),
-        "publish_to_received": percentiles(published_to_received),
-        "received_to_written": percentiles([b.t_written - b.t_received for b in timing.values()]),
+        "arrival_to_publish": ms_quantiles(fresh),
+        "exposure_to_written": ms_quantiles(e2e),
+        "publish_to_received": ms_quantiles(published_to_received),
+        "received_to_written": ms_quantiles([b.t_written - b.t_received for b in timing.values()]),
         "cpu": deadline.cpu if deadline else None,
         "natnet": deadline.natnet if deadline else None,
     }
-
-
-def cpu_jiffies() -> dict:
-    """Machine-wide CPU time from /proc/stat (seconds): steal is time the hypervisor ran someone else."""
-    try:
-        with open("/proc/stat") as f:
-            fields = f.readline().split()
-    except OSError:
-        return {}
-    names = ["user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal"]
-    hz = os.sysconf("SC_CLK_TCK")
-    return {name: int(v) / hz for name, v in zip(names, fields[1:9])}
 
 
 def _hog() -> None:
@@ -224,18 +184,17 @@ def fly_once(args: argparse.Namespace, log: Path, kind: str) -> dict:
     steal = StealSampler()
     steal.start()
     t0 = time.monotonic()
-    before = cpu_jiffies()
+    before = machine_cpu_seconds()
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)  # the exit status goes in the result
     finally:
         for h in hogs:
             h.kill()
         steal.stop.set()
-    after = cpu_jiffies()
+    after = machine_cpu_seconds()
     machine_cpu = {k: after[k] - before[k] for k in after} if before and after else {}
     result = {
-        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the end, "
-                   f"Python {platform.python_version()}",
+        "machine": f"{machine()}, load average {os.getloadavg()[0]:.2f} at the end",
         "command": " ".join(cmd[2:]), "exit": proc.returncode, "wall_s": time.monotonic() - t0,
         "mocap_rate_hz": args.mocap_rate, "hogs": args.hogs, "realtime": args.realtime,
         "link": kind, "load_average_end": os.getloadavg()[0], "machine_cpu_s": machine_cpu,

@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
 """NatNet benchmarks: decode time of a frame, and whether the client keeps up with 360 Hz on a busy machine.
 
-    python tools/bench_natnet.py                 # both parts, 10 s stream test
-    python tools/bench_natnet.py --decode-only
-    python tools/bench_natnet.py --duration 30 --burners 2 --transport unicast --json
+    python -m tools.bench_natnet                 # both parts, 10 s stream test
+    python -m tools.bench_natnet --decode-only
+    python -m tools.bench_natnet --duration 30 --burners 2 --transport unicast --json
 
 Part 1 times `decode()` of a one-rigid-body frame (NatNet 3.0 and 4.1; target p50 <= 20 us), of the
 emulator's realistic frame (markers and marker sets), and the client's whole per-frame path (peek, decode,
@@ -20,31 +20,23 @@ import dataclasses
 import json
 import multiprocessing
 import os
-import platform
 import socket
 import subprocess
 import sys
 import time
 import timeit
 
+from groundstation.config import SystemConfig
+from groundstation.natnet import FrameOfData, RigidBodyData, Version, decode, encode
+from tools.benchlib import machine, quantiles
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-
-from groundstation.config import SystemConfig  # noqa: E402
-from groundstation.natnet import FrameOfData, RigidBodyData, Version, decode, encode  # noqa: E402
-
-
-def percentiles(values: list[float]) -> dict:
-    values = sorted(values)
-    n = len(values)
-    return {"p50": values[n // 2], "p90": values[int(n * 0.9)], "p99": values[min(n - 1, int(n * 0.99))],
-            "max": values[-1], "n": n}
 
 
 def time_calls(fn, repeat: int = 2000, number: int = 50) -> dict:
     """Per-call microseconds: `repeat` batches of `number` calls (batching hides timer overhead)."""
     times = timeit.repeat(fn, number=number, repeat=repeat)
-    return {k: (v / number * 1e6 if k != "n" else v) for k, v in percentiles(times).items()}
+    return quantiles(times, scale=1e6 / number, levels=(50, 90, 99))
 
 
 def realistic_frame(version: Version) -> bytes:
@@ -162,15 +154,11 @@ async def stream(args) -> dict:
         "counts": delta, "samples_per_s": delta["samples"] / elapsed,
         "frames_lost_pct": 100.0 * delta["missing"] / max(1, delta["missing"] + delta["frames"]),
         "max_batch": st.max_batch,
-        "latency_exposure_to_arrival_ms": {k: (v * 1e3 if k != "n" else v) for k, v in percentiles(latencies).items()},
-        "arrival_to_sample_ms": {k: (v * 1e3 if k != "n" else v) for k, v in percentiles(lags).items()},
-        "control_tick_late_ms": {k: (v * 1e3 if k != "n" else v) for k, v in percentiles(tick_late).items()},
+        "latency_exposure_to_arrival_ms": quantiles(latencies, scale=1e3, levels=(50, 90, 99)),
+        "arrival_to_sample_ms": quantiles(lags, scale=1e3, levels=(50, 90, 99)),
+        "control_tick_late_ms": quantiles(tick_late, scale=1e3, levels=(50, 90, 99)),
         "clock_rtt_min_ms": client.clock.rtt_min * 1e3,
     }
-
-
-def machine() -> str:
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def main() -> int:

@@ -14,7 +14,7 @@ callback's entry) minus the command's `sender_time_ns` (the same clock: one mach
 Also reported: put -> that timing message back here (the round trip, two crossings each way through the router for
 the routed path) and the router process's CPU share.
 
-    python tools/bench_router.py [--rounds 3] [--seconds 20] [--rate 100] [--json out.json]
+    python -m tools.bench_router [--rounds 3] [--seconds 20] [--rate 100] [--json out.json]
 """
 
 from __future__ import annotations
@@ -30,19 +30,15 @@ import threading
 import time
 from pathlib import Path
 
+from firmware_bridge.shared.keys import blimp_keys
+from firmware_bridge.shared.security import GROUNDSTATION, read_command_secret
+from firmware_bridge.shared.session import open_session, wait_matching
+from firmware_bridge.shared.settings import LinkSettings
+from firmware_bridge.shared.typed_config import build, with_updates
+from firmware_bridge.shared.wire import CommandAuth, decode_cmd_timing, decode_status, encode_command, new_epoch
+from tools.benchlib import cpu_seconds, machine, quantiles
+
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "tools"))
-
-from bench_bridge import cpu_seconds, machine, quantiles  # noqa: E402
-
-from firmware_bridge.shared.keys import blimp_keys  # noqa: E402
-from firmware_bridge.shared.security import GROUNDSTATION, read_command_secret  # noqa: E402
-from firmware_bridge.shared.session import open_session, wait_matching  # noqa: E402
-from firmware_bridge.shared.settings import LinkSettings  # noqa: E402
-from firmware_bridge.shared.typed_config import build, with_updates  # noqa: E402
-from firmware_bridge.shared.wire import CommandAuth, decode_cmd_timing, decode_status, encode_command, new_epoch  # noqa: E402
-
 PATHS = ("direct", "router")
 
 

@@ -4,8 +4,8 @@ Each run is a fresh asyncio loop with a `FixedRateLoop` whose tick does a fixed 
 to --work-us on this machine), optionally with a UDP datagram stream (a NatNet-sized frame at --udp-hz, sent by
 a child process) received by a reader callback on the same event loop, as the ground station receives Motive.
 
-    python tools/bench_scheduler.py --seconds 60 --rate 100 --rate 500 --udp-hz 0 --udp-hz 360
-    python tools/bench_scheduler.py --seconds 10 --timer asyncio --json runs.json
+    python -m tools.bench_scheduler --seconds 60 --rate 100 --rate 500 --udp-hz 0 --udp-hz 360
+    python -m tools.bench_scheduler --seconds 10 --timer asyncio --json runs.json
 
 Prints one row per run: lateness p50/p90/p99/p99.9/max (microseconds, every release counted, coordinated-omission
 corrected), deadline misses, compute time, and the process CPU share (user + system time / wall time; the sender
@@ -20,7 +20,6 @@ import gc
 import itertools
 import json
 import os
-import platform
 import resource
 import socket
 import struct
@@ -32,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from groundstation.realtime.loop import DeadlineMonitor, FixedRateLoop
+from tools.benchlib import machine
 
 FRAME_BYTES = 320  # a NatNet 4.1 frame with one rigid body and its markers is a few hundred bytes
 
@@ -204,16 +204,6 @@ def monitor_overhead_us(n: int = 200_000) -> dict[str, float]:
     t4 = time.perf_counter_ns()
     return {"begin_end_us": (t1 - t0) / n / 1000, "report_sample_age_us": (t2 - t1) / n / 1000,
             "report_stage_us": (t3 - t2) / n / 1000, "snapshot_us": (t4 - t3) / 200 / 1000}
-
-
-def machine() -> str:
-    model = "unknown CPU"
-    try:
-        with open("/proc/cpuinfo") as f:
-            model = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return f"{platform.system()} {platform.release()}, {os.cpu_count()} x {model}, Python {platform.python_version()}"
 
 
 def row(r: RunResult) -> str:

@@ -6,7 +6,7 @@ helix; a point *fits* when the per-tick compute p99 is within the budget (defaul
 nmpc, 0.5 x 10 ms = 5 ms for nmpc-rti) and at least 99 % of the ticks were solved on time. One simulation at a
 time (the compute time is the measurement); run it under `nice` on a shared machine.
 
-    python tools/nmpc_sweep.py [--kind nmpc|nmpc-rti|both] [--grid N:STEP,N:STEP,...] [--set KEY=VALUE ...] [--json]
+    python -m tools.nmpc_sweep [--kind nmpc|nmpc-rti|both] [--grid N:STEP,N:STEP,...] [--set KEY=VALUE ...] [--json]
 """
 
 from __future__ import annotations

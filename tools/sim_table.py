@@ -10,7 +10,7 @@ deadline ladder), so a loaded machine changes the closed loop. The last NMPC col
 not `solved` on time. Run on a quiet machine, one simulation at a time for the NMPC rows (`--workers 1`, the default
 for them), under `nice` if the machine is shared.
 
-    python tools/sim_table.py [--workers N] [--controllers nmpc,nmpc-rti] [--set KEY=VALUE ...] > table.md
+    python -m tools.sim_table [--workers N] [--controllers nmpc,nmpc-rti] [--set KEY=VALUE ...] > table.md
 """
 
 from __future__ import annotations

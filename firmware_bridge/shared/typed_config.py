@@ -10,6 +10,10 @@ declaration and fails with the full key path and what was expected, for example:
 
 Unknown keys are errors, never silently ignored (the python-control rule: a misspelled option must not
 fall back to a default without anyone noticing).
+
+Files and `--set` values are read by `load_yaml`, which takes only true/false as booleans (as YAML 1.2 does):
+YAML 1.1 also reads yes/no/on/off as booleans, which made `realtime: off` a refused `false`. A choice gets the
+word the user wrote; a boolean option still takes yes/no/on/off (see `_BOOL_WORDS`).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import dataclasses
 import difflib
 import enum
 import math
+import re
 import types
 import typing
 from collections.abc import Iterable, Mapping
@@ -31,6 +36,9 @@ if TYPE_CHECKING:
 
 T = TypeVar("T", bound="DataclassInstance")  # a section: a dataclass
 
+# What a boolean option accepts besides true/false: the YAML 1.1 words, which `load_yaml` leaves as strings.
+_BOOL_WORDS = {"yes": True, "on": True, "true": True, "no": False, "off": False, "false": False}
+
 
 class ConfigError(ValueError):
     """A configuration value is missing, unknown, of the wrong type or out of range.
@@ -42,6 +50,45 @@ class ConfigError(ValueError):
         self.path = path
         self.message = message
         super().__init__(f"{path}: {message}" if path else message)
+
+
+class _WordLoader(yaml.SafeLoader):
+    """SafeLoader whose booleans are true/false only (YAML 1.2): yes/no/on/off stay the words they are."""
+
+
+_WordLoader.yaml_implicit_resolvers = {
+    first: [(tag, regexp) for tag, regexp in resolvers if tag != "tag:yaml.org,2002:bool"]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+_WordLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF")
+)
+
+
+def load_yaml(text: str) -> Any:
+    """Parse YAML text as configuration: `yaml.safe_load`, except that only true/false are booleans."""
+    return yaml.load(text, Loader=_WordLoader)
+
+
+def parse_assignment(text: str, example: str = "controller.cbf.gamma_phi=3") -> dict[str, Any]:
+    """`controller.cbf.gamma_phi=3` -> {"controller": {"cbf": {"gamma_phi": 3}}} (the value read by `load_yaml`).
+
+    `example` is the assignment the error for a text without '=' shows (each program names one of its own keys)."""
+    if "=" not in text:
+        raise ConfigError(text, f"expected KEY=VALUE (for example {example})")
+    key, value = text.split("=", 1)
+    parts = [p for p in key.strip().split(".") if p]
+    if not parts:
+        raise ConfigError(text, "expected a dotted key before '='")
+    out: dict[str, Any] = {}
+    node = out
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    try:
+        node[parts[-1]] = load_yaml(value)
+    except yaml.YAMLError as exc:
+        raise ConfigError(key.strip(), f"the value is not valid YAML: {exc}") from None
+    return out
 
 
 def option(
@@ -99,6 +146,21 @@ def _describe_value(value: Any) -> str:
     return repr(value)
 
 
+def _as_written(value: Any, choices: Iterable[Any]) -> Any:
+    """A choice of words given as a number (`natnet_version: 4.1`): the word it is, if that is a choice.
+
+    YAML reads an unquoted 4.1 as a float; the choice is the text "4.1". Other values pass through unchanged."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        words = [c for c in choices if isinstance(c, str)]
+        for word in words:
+            try:
+                if float(word) == value:
+                    return word
+            except ValueError:
+                continue
+    return value
+
+
 def _bounds_text(meta: Mapping[str, Any]) -> str:
     parts = []
     for key, sym in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
@@ -154,18 +216,22 @@ def _convert(value: Any, tp: Any, path: str, meta: Mapping[str, Any]) -> Any:
         members = {m.value: m for m in tp}
         if isinstance(value, tp):
             return value
+        value = _as_written(value, members)
         if value not in members:
             choices = ", ".join(_describe_value(v) for v in members)
             raise ConfigError(path, f"expected one of {choices}, got {_describe_value(value)}")
         return members[value]
 
     if origin is Literal:
+        value = _as_written(value, args)
         if value not in args:
             choices = ", ".join(_describe_value(a) for a in args)
             raise ConfigError(path, f"expected one of {choices}, got {_describe_value(value)}")
         return value
 
     if tp is bool:
+        if isinstance(value, str) and value.lower() in _BOOL_WORDS:
+            return _BOOL_WORDS[value.lower()]
         if not isinstance(value, bool):
             raise ConfigError(path, f"expected true or false, got {_describe_value(value)}")
         return value
@@ -174,6 +240,9 @@ def _convert(value: Any, tp: Any, path: str, meta: Mapping[str, Any]) -> Any:
     if tp is float:
         return _check_number(value, path, meta, integer=False)
     if tp is str:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):  # YAML read a number (`id: 01` is 1): only quotes keep the text
+            raise ConfigError(path, f"expected a string, got {_describe_value(value)} (YAML reads this as a number: "
+                                    "write it in quotes)")
         if not isinstance(value, str):
             raise ConfigError(path, f"expected a string, got {_describe_value(value)}")
         if meta.get("min_length") and len(value) < meta["min_length"]:
@@ -300,7 +369,7 @@ def read_yaml_files(paths: Iterable[str | Path]) -> dict[str, Any]:
         except OSError as exc:
             raise ConfigError("", f"cannot read config file {path}: {exc.strerror}") from None
         try:
-            data = yaml.safe_load(text)
+            data = load_yaml(text)
         except yaml.YAMLError as exc:
             raise ConfigError("", f"{path}: not valid YAML: {exc}") from None
         if data is None:

@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from firmware_bridge.config import BridgeConfig, BridgeSettings, load_bridge_config
-from firmware_bridge.shared.typed_config import ConfigError, to_plain
+from firmware_bridge.shared.typed_config import ConfigError, merge, to_plain
 from groundstation.config import SystemConfig, describe_options, load_config, parse_assignment
 
 
@@ -61,6 +61,59 @@ def test_assignment_overrides():
     assert parse_assignment("controller.cbf.gamma_phi=3") == {"controller": {"cbf": {"gamma_phi": 3}}}
     with pytest.raises(ConfigError):
         parse_assignment("controller.cbf.gamma_phi")
+
+
+# ---------------------------------------------------------------- words YAML 1.1 would read as booleans
+@pytest.mark.parametrize("word", ["off", "auto", "require"])
+def test_a_choice_takes_the_word_written_in_a_file_and_in_set(tmp_path, word):
+    from_file = load_config([write(tmp_path, f"loop:\n  realtime: {word}\nemulator:\n  realtime: {word}\n")])
+    assert from_file.loop.realtime == word and from_file.emulator.realtime == word
+    from_set = load_config([], merge(parse_assignment(f"loop.realtime={word}"),
+                                     parse_assignment(f"bridge.realtime={word}")))
+    assert from_set.loop.realtime == word and from_set.bridge.realtime == word
+
+
+@pytest.mark.parametrize("word", ["off", "auto", "require"])
+def test_the_bridge_takes_the_word_written_in_its_file_and_in_set(tmp_path, word):
+    assert load_bridge_config([write(tmp_path, f"bridge:\n  realtime: {word}\n")]).bridge.realtime == word
+    assert load_bridge_config([], parse_assignment(f"bridge.realtime={word}")).bridge.realtime == word
+
+
+def test_the_bridge_command_line_reads_set_with_the_shared_parser(tmp_path, capsys):
+    from firmware_bridge.main import main
+
+    # Refused before any port is opened: the message holds the word as written, not a boolean.
+    assert main(["--config", str(write(tmp_path, "{}")), "--set", "bridge.realtime=offf", "--stop-fans"]) == 2
+    assert 'bridge.realtime: expected one of "auto", "require", "off", got "offf"' in capsys.readouterr().err
+    assert main(["--set", "bridge.realtime", "--stop-fans"]) == 2
+    assert "expected KEY=VALUE (for example bridge.command_timeout_s=0.2)" in capsys.readouterr().err
+
+
+def test_a_capitalised_choice_is_refused_with_the_word_it_was():
+    with pytest.raises(ConfigError, match=r'bridge\.realtime: expected one of "auto", "require", "off", got "Off"'):
+        load_bridge_config([], parse_assignment("bridge.realtime=Off"))
+
+
+@pytest.mark.parametrize("word, value", [("yes", True), ("on", True), ("True", True), ("no", False), ("off", False),
+                                         ("OFF", False), ("false", False)])
+def test_a_boolean_option_still_takes_the_yaml_1_1_words(tmp_path, word, value):
+    assert load_config([write(tmp_path, f"safety:\n  auto_arm: {word}\n")]).safety.auto_arm is value
+    assert load_config([], parse_assignment(f"safety.auto_arm={word}")).safety.auto_arm is value
+
+
+def test_a_word_choice_written_as_a_number_is_the_word_and_a_name_written_as_a_number_says_to_quote_it(tmp_path):
+    assert load_config([write(tmp_path, "emulator:\n  motive:\n    natnet_version: 4.1\n")]).emulator.motive.natnet_version == "4.1"
+    assert load_config([], parse_assignment("emulator.motive.natnet_version=3.0")).emulator.motive.natnet_version == "3.0"
+    with pytest.raises(ConfigError, match=r"emulator\.motive\.natnet_version: expected one of .* got 5\.0"):
+        load_config([], parse_assignment("emulator.motive.natnet_version=5.0"))
+    with pytest.raises(ConfigError, match=r"blimp\.id: expected a string, got 1 \(YAML reads this as a number: write it in quotes\)"):
+        load_config([write(tmp_path, "blimp:\n  id: 01\n")])
+    assert load_config([write(tmp_path, "blimp:\n  id: '01'\n")]).blimp.id == "01"
+
+
+def test_a_set_value_that_is_not_yaml_names_its_key():
+    with pytest.raises(ConfigError, match=r"controller\.cbf\.gamma_phi: the value is not valid YAML"):
+        parse_assignment("controller.cbf.gamma_phi=[1,")
 
 
 def test_bridge_reads_the_same_file_and_skips_ground_station_sections(repo_root, tmp_path):

@@ -1,0 +1,103 @@
+"""What every bench script needs: the machine it ran on, a process's CPU seconds, the hypervisor's steal time and
+quantiles of a sample.
+
+Numpy-free and project-free (standard library only): `tools.bench_bridge` runs on the Pi too, beside the bridge, where
+numpy is not installed. Linux only: CPU times come from /proc.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import threading
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+TICKS_PER_S = os.sysconf("SC_CLK_TCK")
+CPU_FIELDS = ("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal")
+
+
+def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The CPU's model name ("AMD EPYC 7B13"), or "unknown CPU" where /proc/cpuinfo does not say."""
+    try:
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"
+
+
+def machine() -> str:
+    """One line for a bench's output: architecture, CPU count and model, kernel, Python."""
+    return (f"{platform.machine()}, {os.cpu_count()} CPUs ({cpu_model()}), Linux {platform.release()}, "
+            f"Python {platform.python_version()}")
+
+
+def cpu_split(pid: int) -> tuple[float, float]:
+    """(user, system) CPU seconds of every thread of a live process; OSError once it is gone."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()  # the name may hold spaces and ')'
+    return int(fields[11]) / TICKS_PER_S, int(fields[12]) / TICKS_PER_S
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of every thread of a live process; OSError once it is gone."""
+    user, system = cpu_split(pid)
+    return user + system
+
+
+def machine_cpu_seconds() -> dict[str, float]:
+    """Machine-wide CPU time by kind from /proc/stat (seconds since boot); {} where it cannot be read."""
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+    except OSError:
+        return {}
+    return {name: int(value) / TICKS_PER_S for name, value in zip(CPU_FIELDS, fields[1:])}
+
+
+def steal_seconds() -> float:
+    """Machine-wide steal time (the hypervisor ran another guest on our CPUs), seconds since boot; 0 if unknown."""
+    return machine_cpu_seconds().get("steal", 0.0)
+
+
+class StealSampler(threading.Thread):
+    """Machine-wide steal time every `period_s`, with the monotonic time of each sample (a daemon thread)."""
+
+    def __init__(self, period_s: float = 0.1) -> None:
+        super().__init__(daemon=True)
+        self.period_s = period_s
+        self.samples: list[tuple[float, float]] = []
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.wait(self.period_s):
+            jiffies = machine_cpu_seconds()
+            if jiffies:
+                self.samples.append((time.monotonic(), jiffies["steal"]))
+
+    def steal_around(self, t: float, window_s: float) -> float:
+        """Steal seconds between the last sample `window_s` before `t` and the first `window_s` after it."""
+        before = [s for tt, s in self.samples if tt <= t - window_s]
+        after = [s for tt, s in self.samples if tt >= t + window_s]
+        if not before or not after:
+            return 0.0
+        return after[0] - before[-1]
+
+
+def quantiles(values: Iterable[float], *, scale: float = 1.0, suffix: str = "",
+              levels: tuple[float, ...] = (50, 90, 99, 99.9)) -> dict[str, float | int]:
+    """{"n", "p50<suffix>", ..., "max<suffix>"} of the finite values times `scale`, by nearest rank.
+
+    Nearest rank (the smallest value with at least p % of the sample at or below it) is always a measured value,
+    never an interpolation between two; with n < 100 the p99 is the maximum, as it should be read."""
+    v = sorted(x * scale for x in values if math.isfinite(x))
+    if not v:
+        return {"n": 0}
+    out: dict[str, float | int] = {"n": len(v)}
+    for p in levels:
+        rank = max(1, math.ceil(p / 100 * len(v)))
+        out[f"p{p:g}{suffix}"] = v[min(len(v), rank) - 1]
+    out[f"max{suffix}"] = v[-1]
+    return out
