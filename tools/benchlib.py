@@ -1,8 +1,8 @@
 """What every bench script needs: the machine it ran on, a process's CPU seconds, the hypervisor's steal time and
 quantiles of a sample.
 
-Numpy-free and project-free (standard library only): `tools.bench_bridge` runs on the Pi too, beside the bridge, where
-numpy is not installed. Linux only: CPU times come from /proc.
+Standard library only, besides the CPU model the flight logs record too (groundstation/logs/numerics.py). Linux only:
+CPU times come from /proc.
 """
 
 from __future__ import annotations
@@ -15,19 +15,10 @@ import time
 from collections.abc import Iterable
 from pathlib import Path
 
+from groundstation.logs.numerics import cpu_model
+
 TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 CPU_FIELDS = ("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal")
-
-
-def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
-    """The CPU's model name ("AMD EPYC 7B13"), or "unknown CPU" where /proc/cpuinfo does not say."""
-    try:
-        for line in cpuinfo.read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown CPU"
 
 
 def machine() -> str:

@@ -39,7 +39,16 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.log}: {result.ticks} ticks, {result.controlled} with the controller ({result.controller})")
     print(f"  state estimate vs logged: max difference {result.state_error_max:.3g}")
     print(f"  command vs logged (nominal): max {result.command_error_max:.3g}, p99 {result.command_error_p99:.3g}"
-          + ("  (the same configuration: expected ~0)" if same else "  (changed configuration)"))
+          + (f"  (the same configuration: {_expectation(result)})" if same else "  (changed configuration)"))
     if result.controller_errors:
         print(f"  controller errors: {result.controller_errors}")
     return 0
+
+
+def _expectation(result) -> str:
+    """What a replay with the flight's own configuration should show, and whether it does."""
+    verdict = "reproduced" if result.reproduces() else "NOT reproduced"
+    if result.same_numerics:
+        return f"this machine's numerics are the flight's, expected exactly 0: {verdict}"
+    where = "another machine's numerics" if result.same_numerics is False else "the log does not say whose numerics"
+    return f"{where}, expected within {result.tolerance:g}: {verdict}"

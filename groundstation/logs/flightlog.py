@@ -72,8 +72,10 @@ def flight_metadata(config: Any, *, controller: str, trajectory: str, rate_hz: f
 
     from firmware_bridge.shared.typed_config import to_plain
     from groundstation import __version__
+    from groundstation.logs.numerics import cpu_model, numerics_fingerprint
 
-    versions: dict[str, str | None] = {"groundstation": __version__, "python": sys.version.split()[0], "platform": platform.platform()}
+    versions: dict[str, str | None] = {"groundstation": __version__, "python": sys.version.split()[0], "platform": platform.platform(),
+                                       "cpu": cpu_model(), "numerics": numerics_fingerprint()}  # exact replay: same numerics
     for package in ("numpy", "mcap", "osqp", "eclipse-zenoh"):
         try:
             versions[package] = package_metadata.version(package)

@@ -1,8 +1,14 @@
 """The typed records: round trips, tolerant decoding, and logs written before the records module existed.
 
 tests/data/flightlogs-v1/ holds a short emulator flight and a lock-step simulation logged by the code of commit
-5e4b9fa (dict literals, before groundstation/records.py), with what that code's `report --json`, `log export
---format paper-csv` and `replay` said about them. Today's readers must say the same.
+5e4b9fa (dict literals, before groundstation/records.py), with what that code's `report --json` and `log export
+--format paper-csv` said about them (the CSVs are that export byte for byte: their sha256 is the one 5e4b9fa
+gave). Today's readers must say the same.
+
+Portable exactness: what is copied from the log (counts, strings, logged floats) must be equal; what is computed
+again here (the report's statistics, the CSV's *dot columns from the model, a replay's states and commands) may
+differ in the last bits on a CPU other than the one that made the fixture (other SIMD kernels), so those floats are
+compared within CROSS_MACHINE_TOLERANCE (1e-12, absolute and relative: rounding only, far below anything physical).
 """
 
 from __future__ import annotations
@@ -14,10 +20,12 @@ import math
 from pathlib import Path
 
 import pytest
+from float_tree import differences
 
 from groundstation.analysis.replay import replay
 from groundstation.analysis.report import build_report
-from groundstation.logs.paper_csv import export_paper_csv
+from groundstation.logs.numerics import CROSS_MACHINE_TOLERANCE, numerics_fingerprint
+from groundstation.logs.paper_csv import export_paper_csv, read_paper_csv
 from groundstation.logs.reader import read_flight_log, read_flight_metadata, read_records
 from groundstation.records import (
     LOG_RECORDS,
@@ -54,21 +62,69 @@ def test_a_log_written_before_the_records_module_reports_the_same(name):
     got = build_report(V1 / f"{name}.mcap").as_dict()
     got["log"].pop("path")
     assert got.pop("solver") is None  # a section added since (NMPC ladder): these flights had no NMPC
-    assert json.loads(json.dumps(got, sort_keys=True)) == expected
+    got = json.loads(json.dumps(got, sort_keys=True))
+    assert differences(got, expected, rel=CROSS_MACHINE_TOLERANCE, abs_=CROSS_MACHINE_TOLERANCE) == []
 
 
 @pytest.mark.parametrize("name", ["flight-v1", "sim-v1"])
 def test_a_log_written_before_the_records_module_exports_the_same_paper_csv(name, tmp_path):
+    reference = V1 / f"{name}.paper.csv"
+    assert hashlib.sha256(reference.read_bytes()).hexdigest() == PAPER_CSV_SHA256[name]  # the fixture is 5e4b9fa's
     out = tmp_path / f"{name}.csv"
     rows = export_paper_csv(V1 / f"{name}.mcap", out)
     assert rows > 50
-    assert hashlib.sha256(out.read_bytes()).hexdigest() == PAPER_CSV_SHA256[name]
+    got, expected = read_paper_csv(out), read_paper_csv(reference)
+    assert got.metadata == expected.metadata and set(got.columns) == set(expected.columns)
+    for column, values in expected.columns.items():  # bit-equal where nothing is computed, 1e-12 where the model is
+        assert differences(got.columns[column].tolist(), values.tolist(), rel=CROSS_MACHINE_TOLERANCE,
+                           abs_=CROSS_MACHINE_TOLERANCE, path=column) == []
 
 
-def test_a_log_written_before_the_records_module_replays_exactly():
+def test_a_log_written_before_the_records_module_replays_within_rounding_on_any_machine():
     result = replay(V1 / "flight-v1.mcap")
     assert result.ticks == 201 and result.controlled == 181 and result.controller_errors == 0
-    assert result.state_error_max == 0.0 and result.command_error_max == 0.0
+    # The v1 log predates the numerics fingerprint: whose arithmetic made it is unknown, so only the cross-machine
+    # bound can be claimed (measured: 2.8e-17 on an AMD EPYC guest, 0 on the machine that wrote it).
+    assert result.same_numerics is None and result.tolerance == CROSS_MACHINE_TOLERANCE
+    assert result.state_error_max <= CROSS_MACHINE_TOLERANCE and result.command_error_max <= CROSS_MACHINE_TOLERANCE
+    assert result.reproduces()
+
+
+def test_a_log_made_with_this_machines_numerics_replays_exactly(tmp_path):
+    """The fixture's inputs, its states and commands as this machine computes them, and this machine's fingerprint
+    in the metadata: a replay on the same numerics must reproduce every float bit for bit (tolerance 0)."""
+    first = replay(V1 / "flight-v1.mcap")
+    path = rewrite_with_this_machines_outputs(V1 / "flight-v1.mcap", tmp_path / "here.mcap")
+    again = replay(path)
+    assert again.same_numerics is True and again.tolerance == 0.0
+    assert again.controlled == first.controlled == 181
+    assert again.state_error_max == 0.0 and again.command_error_max == 0.0 and again.reproduces()
+
+
+def test_a_log_from_other_numerics_is_held_to_the_cross_machine_bound(tmp_path):
+    path = rewrite_with_this_machines_outputs(V1 / "flight-v1.mcap", tmp_path / "there.mcap", fingerprint="0" * 16)
+    result = replay(path)
+    assert result.same_numerics is False and result.tolerance == CROSS_MACHINE_TOLERANCE and result.reproduces()
+    assert result.as_dict()["same_numerics"] is False
+
+
+def rewrite_with_this_machines_outputs(source: Path, target: Path, fingerprint: str | None = None) -> Path:
+    """A copy of `source` whose ticks hold the states and nominal commands a replay computes here, and whose metadata
+    names `fingerprint` (default: this machine's) as the numerics it was made with."""
+    from groundstation.logs.flightlog import FlightLog
+
+    replayed = replay(source).replayed
+    meta = read_flight_metadata(source)
+    versions = {**meta.versions, "numerics": fingerprint or numerics_fingerprint()}
+    with FlightLog(target, dataclasses.replace(meta, versions=versions)) as log:
+        for record in read_flight_log(source):
+            if record.channel == "metadata":
+                continue
+            data = dict(record.data)
+            if record.channel == "tick" and data.get("t_start") in replayed:
+                data.update(replayed[data["t_start"]])
+            log.write(record.channel, record.t, data)
+    return target
 
 
 def test_every_channel_of_an_old_log_decodes_into_its_record_with_every_field_it_wrote():
