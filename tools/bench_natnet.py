@@ -78,7 +78,7 @@ def bench_client_path() -> dict:
     from groundstation.natnet.client import NatNetClient
     from groundstation.natnet.wire import I32
 
-    client = NatNetClient(SystemConfig().natnet, 1)
+    client = NatNetClient(SystemConfig().natnet, rigid_bodies=[1])
     client._on_server_info(ServerInfo(natnet_version=(4, 1, 0, 0)))
     v = client.version
     frames = [encode(FrameOfData(n, rigid_bodies=(RigidBodyData(1, (0.1, 1.2, -0.3), (0.0, 0.0, 0.0, 1.0), 2e-4, 1),),
@@ -127,7 +127,7 @@ async def stream(args) -> dict:
         latencies.append(s.t_arrival - s.t_exposure)
         lags.append(time.monotonic() - s.t_arrival)  # datagram in the socket -> sample delivered
 
-    client = NatNetClient(settings, on_sample=on_sample)
+    client = NatNetClient(settings, rigid_bodies=[settings.rigid_body], on_sample=on_sample)
     await client.start()
     await client.wait_for_sample(10.0, synced=True)
     latencies.clear()

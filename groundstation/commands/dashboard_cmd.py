@@ -32,14 +32,12 @@ def run(args: argparse.Namespace) -> int:
 
     from firmware_bridge.shared.security import SecurityError
     from groundstation.cli import config_from_args
-    from groundstation.dashboard.app import run_dashboard, run_fleet_dashboard
+    from groundstation.dashboard.app import run_dashboard
 
     config = config_from_args(args)
     endpoints = args.connect or list(config.link.dashboard.connect) or list(config.link.groundstation.listen)
-    blimp_id = args.blimp or config.blimp.id
+    blimp_id = None if args.fleet else args.blimp or config.blimp.id  # None: every blimp whose telemetry arrives
     try:
-        if args.fleet:
-            return run_fleet_dashboard(config, endpoints, plain=True if args.plain else None)
         return run_dashboard(config, endpoints, blimp_id, plain=True if args.plain else None)
     except zenoh.ZError as exc:  # e.g. a malformed --connect endpoint: say so without a traceback
         print(f"groundstation dashboard: Zenoh: {exc}", file=sys.stderr)

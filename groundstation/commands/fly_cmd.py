@@ -185,10 +185,8 @@ async def _fly(args, config, members, rate: float, pki_dir: Path | None = None) 
             children.start_bridges(config_path, endpoints)
         if interactive:
             from groundstation.dashboard import spawn_dashboard
-            from groundstation.dashboard.app import spawn_fleet_dashboard
 
-            children.adopt_dashboard(spawn_fleet_dashboard(config, endpoints) if fleet
-                                     else spawn_dashboard(config, endpoints, config.blimp.id))
+            children.adopt_dashboard(spawn_dashboard(config, endpoints, None if fleet else config.blimp.id))
         if args.foxglove is not None:
             from groundstation.foxglove.live import spawn_live_view
 
@@ -207,8 +205,7 @@ async def _fly(args, config, members, rate: float, pki_dir: Path | None = None) 
         status = None if interactive else _status_output()
         seats = [Seat(member_config(config, m), link, log, _trajectory_factory(config, plan, m, members))
                  for m, link, log in zip(members, links, logs)]
-        mocap = (NatNetClient(natnet, rigid_bodies=[m.rigid_body for m in members]) if fleet
-                 else NatNetClient(dataclasses.replace(natnet, rigid_body=members[0].rigid_body)))
+        mocap = NatNetClient(natnet, rigid_bodies=[m.rigid_body for m in members])
         flight = Flight(config, plan, mocap=mocap, seats=seats, status=status, on_flight_start=children.flight_started)
         if not interactive:
             where = " against the emulator" if args.emulator else ""

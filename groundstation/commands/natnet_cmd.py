@@ -192,7 +192,7 @@ async def _listen(settings, args) -> int:
 
     from groundstation.natnet.client import NatNetClient
 
-    client = NatNetClient(settings, args.rigid_body if args.rigid_body is not None else settings.rigid_body)
+    client = NatNetClient(settings, rigid_bodies=[args.rigid_body if args.rigid_body is not None else settings.rigid_body])
     try:
         await client.start()
     except OSError as exc:
@@ -239,7 +239,7 @@ def listen_summary(client) -> dict:
                   "skew_ppm": client.clock.skew * 1e6, "samples": client.clock.samples},
         "counts": {k: getattr(st, k) for k in ("received", "accepted", "malformed", "superseded", "duplicates",
                                                "out_of_order", "missing", "waiting_version")},
-        "selected": client.rigid_body_id, "tracking_valid": client.tracking_valid,
+        "selected": client.bodies[0].id, "tracking_valid": client.bodies[0].tracking_valid,
         "rigid_bodies": bodies, "last_error": st.last_error,
     })
 

@@ -1,7 +1,9 @@
-"""`groundstation dashboard`: a live rich view of one blimp, in its own process, fed by telemetry over Zenoh.
+"""`groundstation dashboard`: a live rich view of one blimp or of a fleet, in its own process, fed by telemetry over
+Zenoh.
 
 Entry points for other commands:
-- `run_dashboard(config, connect_endpoints, blimp_id) -> int` (groundstation.dashboard.app): the interactive view;
+- `run_dashboard(config, connect_endpoints, blimp_id) -> int` (groundstation.dashboard.app): the interactive view
+  of blimp `blimp_id`, or with None of every blimp whose telemetry arrives;
 - `spawn_dashboard(config, connect_endpoints, blimp_id) -> multiprocessing Process`: the same in a spawned process;
 - `status_line(telemetry) -> str` (groundstation.dashboard.status): the plain one-line status, pure and rich-free.
 

@@ -1,8 +1,9 @@
-"""What the fleet dashboard knows: one `DashboardState` per blimp seen, which one is selected, the peaks.
+"""What a dashboard knows: one `DashboardState` per blimp, which one is selected, the peaks, the notices.
 
-Blimps are discovered from their telemetry (any `<prefix>/<id>/telemetry`), so one dashboard sees every blimp of
-every station on the Zenoh network without being told their ids. Pure like DashboardState: every method takes
-`now` (the dashboard's monotonic seconds).
+Every dashboard holds one: a fleet dashboard discovers its blimps from their telemetry (any
+`<prefix>/<id>/telemetry`), so it sees every blimp of every station on the Zenoh network without being told their
+ids; a one-blimp dashboard is a fleet of that one blimp, known from the start (`FleetDashboardState.of_one`).
+Pure like DashboardState: every method takes `now` (the dashboard's monotonic seconds).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ class FleetDashboardState:
     stale_after_s: float
     endpoints: tuple[str, ...] = ()
     key_prefix: str = "blimp"
+    name: str = "blimp"  # the blimps' human-readable name (config blimp.name), for a one-blimp view's titles
     blimps: dict[str, DashboardState] = field(default_factory=dict)
     peaks: dict[str, Peaks] = field(default_factory=dict)
     selected: int = 0
@@ -49,8 +51,16 @@ class FleetDashboardState:
     _fleet_notices: DashboardState | None = None
 
     def __post_init__(self) -> None:
-        # The fleet-wide notices ("E-STOP ALL sent") live in a DashboardState of their own.
+        # The fleet-wide notices ("E-STOP ALL sent") live in a DashboardState of their own; a blimp's, in its own.
         self._fleet_notices = DashboardState(f"{self.key_prefix}/*/telemetry", self.started, self.stale_after_s)
+
+    @classmethod
+    def of_one(cls, blimp_id: str, started: float, stale_after_s: float, endpoints: tuple[str, ...] = (),
+               key_prefix: str = "blimp", name: str = "blimp") -> FleetDashboardState:
+        """The state of a one-blimp dashboard: a fleet of blimp `blimp_id`, selected and waiting from `started`."""
+        state = cls(started, stale_after_s, endpoints, key_prefix, name)
+        state.blimp(blimp_id, started)
+        return state
 
     # ------------------------------------------------------------------ feed
     def blimp(self, blimp_id: str, now: float) -> DashboardState:
@@ -59,7 +69,8 @@ class FleetDashboardState:
         if state is None:
             selected_id = self.selected_id
             state = self.blimps[blimp_id] = DashboardState(f"{self.key_prefix}/{blimp_id}/telemetry", now,
-                                                           self.stale_after_s, self.endpoints)
+                                                           self.stale_after_s, self.endpoints, self.name)
+            state.keyboard = self.keyboard
             self.peaks[blimp_id] = Peaks()
             self.blimps = dict(sorted(self.blimps.items()))
             if selected_id is not None:  # the selection stays on the blimp it was on
@@ -71,8 +82,19 @@ class FleetDashboardState:
         self.peaks[blimp_id].add(message)
 
     def on_bad(self, blimp_id: str, error: str, now: float) -> None:
+        """A payload on `blimp_id`'s telemetry key that is not telemetry: counted for the fleet, and for the blimp
+        if it is known (an unknown blimp is not discovered by garbage)."""
         self.bad += 1
         self.last_bad_error = f"{blimp_id}: {error}"
+        blimp = self.blimps.get(blimp_id)
+        if blimp is not None:
+            blimp.on_bad(error, now)
+
+    def set_keyboard(self, available: bool) -> None:
+        """Whether keys can be read (the views say so instead of listing them), for the fleet and every blimp."""
+        self.keyboard = available
+        for blimp in self.blimps.values():
+            blimp.keyboard = available
 
     # ------------------------------------------------------------------ selection
     @property
@@ -83,6 +105,12 @@ class FleetDashboardState:
     def selected_id(self) -> str | None:
         ids = self.ids
         return ids[min(self.selected, len(ids) - 1)] if ids else None
+
+    @property
+    def selected_blimp(self) -> DashboardState | None:
+        """The selected blimp's state (a one-blimp dashboard's: its blimp's), None before any blimp is known."""
+        selected_id = self.selected_id
+        return None if selected_id is None else self.blimps[selected_id]
 
     def select(self, step: int) -> None:
         """Move the selection by `step` (wrapping)."""
@@ -95,13 +123,20 @@ class FleetDashboardState:
             self.selected = index
 
     # ------------------------------------------------------------------ notices
-    def note(self, text: str, level: str, now: float) -> None:
+    def note(self, text: str, level: str, now: float, blimp_id: str | None = None) -> None:
+        """Show `text` for a while: about blimp `blimp_id` (in its own notices, which its detail view shows), or
+        about the fleet."""
         assert self._fleet_notices is not None
-        self._fleet_notices.note(text, level, now)
+        blimp = self.blimps.get(blimp_id) if blimp_id is not None else None
+        (blimp or self._fleet_notices).note(text, level, now)
 
     def notices(self, now: float) -> list[Notice]:
+        """Every notice still on screen, the fleet's and each blimp's, newest last."""
         assert self._fleet_notices is not None
-        return self._fleet_notices.notices(now)
+        shown = self._fleet_notices.notices(now)
+        for blimp in self.blimps.values():
+            shown.extend(blimp.notices(now))
+        return sorted(shown, key=lambda n: n.at)
 
     def waited_s(self, now: float) -> float:
         return max(0.0, now - self.started)

@@ -69,7 +69,8 @@ async def probe_natnet(settings: Any, budget_s: float = 3.0, *, want_rate: bool 
 
     ev = NatNetEvidence(settings)
     t0 = time.monotonic()
-    client = NatNetClient(settings)
+    client = NatNetClient(settings, rigid_bodies=[settings.rigid_body])
+    body = client.bodies[0]
     try:
         await client.start()
     except OSError as exc:
@@ -95,8 +96,8 @@ async def probe_natnet(settings: Any, budget_s: float = 3.0, *, want_rate: bool 
                 last_port_probe = now
                 ev.refused = await _port_refused(settings)
             sample = client.latest()
-            named = client.rigid_body_id is not None and (client.model_definitions is not None
-                                                          or not _needs_definitions(settings.rigid_body))
+            named = body.id is not None and (client.model_definitions is not None
+                                             or not _needs_definitions(settings.rigid_body))
             have_rate = not want_rate or (first_frame is not None and now - first_frame >= RATE_WINDOW_S)
             if (client.server_info is not None and named and sample is not None and sample.tracking_valid
                     and client.clock.converged and have_rate):
@@ -147,7 +148,8 @@ def _collect(ev: NatNetEvidence, client: Any, t0: float, first_frame: float | No
     now = time.monotonic()
     ev.server_info = client.server_info
     ev.model_definitions = client.model_definitions
-    ev.rigid_body_id, ev.rigid_body_name = client.rigid_body_id, client.rigid_body_name
+    body = client.bodies[0]
+    ev.rigid_body_id, ev.rigid_body_name = body.id, body.name
     ev.frames, ev.accepted, ev.malformed, ev.missing = st.frames, st.accepted, st.malformed, st.missing
     ev.rigid_body_absent = st.rigid_body_absent
     ev.last_error = st.last_error or None
@@ -162,8 +164,8 @@ def _collect(ev: NatNetEvidence, client: Any, t0: float, first_frame: float | No
     ev.clock_samples = client.clock.samples
     ev.sample = client.latest()
     frame = client.latest_frame
-    if frame is not None and client.rigid_body_id is not None:
-        rb = frame.rigid_body(client.rigid_body_id)
+    if frame is not None and body.id is not None:
+        rb = frame.rigid_body(body.id)
         if rb is not None:
             ev.raw_position, ev.raw_orientation, ev.raw_tracked = tuple(rb.position), tuple(rb.orientation), rb.tracking_valid
 

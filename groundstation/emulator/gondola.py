@@ -2,15 +2,20 @@
 
 A bridge opens the two device paths (`motor_path`, `imu_path`) as it would open /dev/ttyAMA1 and /dev/serial0
 on the Pi; the gondola reads the motor line into a `MotorBoard` and answers the BNO055 register protocol with a
-`Bno055Emulator`, in one serving thread (select() on both pty masters, 2 ms at most between polls).
+`Bno055Emulator`. A `Gondola` is the two chips and their ptys; a `GondolaHub` serves them: one thread, one
+select() over the ptys of one or N gondolas, one wake pipe, a pass every 2 ms at most. A gondola on its own is
+a hub of one (`Gondola.start()` makes it).
 
 For the lab emulator (someone embedding this in a physics loop)::
 
-    gondola = Gondola(config, truth=lambda t: ImuTruth(q_nb, omega_b, accel_b))   # t: seconds since start()
-    with gondola:                       # start(): ptys + thread; close() on exit
+    gondola = Gondola(config, truth=lambda t: ImuTruth(q_nb, omega_b, accel_b))   # t: seconds since it was made
+    with gondola:                       # start(): ptys + a hub of one to serve them; close() on exit
         print(gondola.motor_path, gondola.imu_path)
         ... every physics step:
         fx, fy, fz, tau_z = gondola.wrench()     # fans' lag advanced to now; at the gondola (apply through L)
+
+    with GondolaHub([Gondola(...), Gondola(...)]) as hub:   # N gondolas, one serving thread; close() closes them
+        hub.gondolas[1].motor_path
 
 `truth` is called from the serving thread at the IMU rate (keep it cheap and thread-safe: e.g. return the last
 state the physics step stored). Time is `clock()` (default time.monotonic) minus the start time. The plant applies
@@ -64,7 +69,8 @@ class _Pty:
 
 
 class Gondola:
-    """Motor board + BNO055 on pseudo-terminals. Thread-safe `wrench()`; `close()` always (or use `with`)."""
+    """Motor board + BNO055 on pseudo-terminals, served by a `GondolaHub`. Thread-safe `wrench()`; `close()` always
+    (or use `with`)."""
 
     def __init__(
         self,
@@ -116,9 +122,8 @@ class Gondola:
             Path(link_dir) if link_dir is not None else None)
         self._motor: _Pty | None = None
         self._imu: _Pty | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-        self._wake_r, self._wake_w = os.pipe()
+        self._own_hub: GondolaHub | None = None  # the hub of one that start() made, closed with the gondola
+        self._on_replug: Callable[[], None] | None = None  # the serving hub's wake-up: new ptys to wait on
         self.imu_dropped_bytes = 0
         self.serve_errors = 0
 
@@ -137,35 +142,30 @@ class Gondola:
             self._on_fans(*self.board.lag_state())
 
     # ------------------------------------------------------------------ life cycle
-    def start(self, serve: bool = True) -> Gondola:
-        """Open the ptys; with `serve`, start the serving thread (False: a `GondolaHub` serves this gondola)."""
+    def start(self) -> Gondola:
+        """Open the ptys and serve them from a hub of its own (`GondolaHub([self])`), closed by `close()`."""
+        self._own_hub = GondolaHub([self]).start()
+        return self
+
+    def open(self, on_replug: Callable[[], None] | None = None) -> None:
+        """Open the ptys and publish their links (the hub that serves this gondola calls it); `on_replug` is
+        called after a replug, from the replugging thread, to make the server wait on the new ptys."""
+        self._on_replug = on_replug
         self._motor = _Pty()
         self._imu = _Pty()
         self._publish_links()
-        if serve:
-            self._thread = threading.Thread(target=self._serve, name="gondola", daemon=True)
-            self._thread.start()
-        return self
 
     def close(self) -> None:
-        self._stop.set()
-        try:
-            os.write(self._wake_w, b"x")
-        except OSError:
-            pass
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+        """Close the ptys and remove the links (idempotent); a gondola that `start()`ed stops its hub first."""
+        hub, self._own_hub = self._own_hub, None
+        if hub is not None:
+            hub.close()  # stops the serving thread, then closes this gondola (back here, with no hub left)
+            return
         with self._lock:
             for p in (self._motor, self._imu):
                 if p is not None:
                     p.close()
             self._motor = self._imu = None
-        for fd in (self._wake_r, self._wake_w):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
         if self.link_dir is not None:
             for name in ("motor", "imu"):
                 try:
@@ -245,7 +245,8 @@ class Gondola:
             self._publish_links()
             if old is not None:
                 old.close()
-        os.write(self._wake_w, b"x")
+        if self._on_replug is not None:
+            self._on_replug()
 
     # ------------------------------------------------------------------ the wrench
     def _advance_to(self, t: float) -> None:
@@ -271,30 +272,17 @@ class Gondola:
         with self._lock:
             self.imu.set_silent(t, t + duration_s)
 
-    # ------------------------------------------------------------------ serving thread
-    def _serve(self) -> None:
-        while not self._stop.is_set():
-            try:
-                ready, _, _ = select.select(self.poll_fds(), [], [], POLL_S)
-            except (OSError, ValueError):  # a pty closed under us (replug): take the new ones
-                continue
-            self.service(ready, self.now())
-
+    # ------------------------------------------------------------------ served by the hub's thread
     def poll_fds(self) -> list[int]:
-        """The descriptors to wait on: the wake pipe (replug, close) and the two pty masters."""
+        """The descriptors to wait on: the two pty masters (none once closed)."""
         with self._lock:
-            return [self._wake_r] + [p.master for p in (self._motor, self._imu) if p is not None]
+            return [p.master for p in (self._motor, self._imu) if p is not None]
 
     def service(self, ready: Collection[int], now: float) -> None:
-        """One pass of the serving loop: read what is `ready` (descriptors from poll_fds), feed the motor board
-        and the BNO055, answer, and let the BNO055 refresh its registers (`now`: this gondola's clock)."""
+        """One pass for this gondola: read what is `ready` (descriptors from poll_fds), feed the motor board and
+        the BNO055, answer, and let the BNO055 refresh its registers (`now`: this gondola's clock)."""
         with self._lock:
             m, i = self._motor, self._imu
-        if self._wake_r in ready:
-            try:
-                os.read(self._wake_r, 64)
-            except OSError:
-                pass
         for p in (m, i):
             if p is None or p.master not in ready:
                 continue
@@ -341,11 +329,12 @@ class Gondola:
 
 
 class GondolaHub:
-    """Several gondolas served by one thread: one select() over all their ptys, one wake-up every POLL_S.
+    """One or N gondolas served by one thread: one select() over all their ptys, one wake-up every POLL_S.
 
     The lab emulator with N blimps uses it: N serving threads would wake N times as often and contend for the
     GIL with the physics; one thread costs the same wake-ups for any N and only the per-gondola work grows.
     `start()` opens every gondola's ptys; `close()` stops the thread, then closes the gondolas (or use `with`).
+    Its wake pipe ends the select() early: on close, and when a gondola was replugged (new ptys to wait on).
     """
 
     def __init__(self, gondolas: Sequence[Gondola]) -> None:
@@ -357,9 +346,9 @@ class GondolaHub:
     def start(self) -> GondolaHub:
         try:
             for g in self.gondolas:
-                g.start(serve=False)
+                g.open(on_replug=self._wake)
         except BaseException:
-            self._close_gondolas()
+            self.close()  # the gondolas opened so far, and the wake pipe
             raise
         self._thread = threading.Thread(target=self._serve, name="gondolas", daemon=True)
         self._thread.start()
@@ -370,12 +359,16 @@ class GondolaHub:
         """The serving thread's kernel thread id (for per-thread CPU accounting), None before start()."""
         return self._thread.native_id if self._thread is not None else None
 
-    def close(self) -> None:
-        self._stop.set()
+    def _wake(self) -> None:
         try:
             os.write(self._wake_w, b"x")
-        except OSError:
+        except OSError:  # closed (the hub is stopping), or full (a wake-up is already pending)
             pass
+
+    def close(self) -> None:
+        """Stop the serving thread, close every gondola and the wake pipe (idempotent)."""
+        self._stop.set()
+        self._wake()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
@@ -385,6 +378,7 @@ class GondolaHub:
                 os.close(fd)
             except OSError:
                 pass
+        self._wake_r = self._wake_w = -1
 
     def _close_gondolas(self) -> None:
         for g in self.gondolas:
@@ -411,16 +405,18 @@ class GondolaHub:
                 fds, owner = self._fds()
                 continue
             now = time.monotonic()
-            replugged = False
             serve = {owner[fd] for fd in ready if fd in owner}
             if now >= next_pass:  # the pass: only the chips that have something to do (a full service costs more)
                 next_pass = next_pass + POLL_S if now < next_pass + POLL_S else now + POLL_S
                 serve.update(g for g in gondolas if g.imu.due(g.now()))
             ready_set = set(ready)
             for g in serve:
-                replugged = replugged or g._wake_r in ready_set
                 g.service(ready_set, g.now())
-            if replugged:
+            if self._wake_r in ready_set:  # a replug (new ptys) or close()
+                try:
+                    os.read(self._wake_r, 64)
+                except OSError:
+                    pass
                 fds, owner = self._fds()
 
     def _fds(self) -> tuple[list[int], dict[int, Gondola]]:

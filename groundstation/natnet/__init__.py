@@ -2,8 +2,9 @@
 
 What the ground station uses:
 
-* `NatNetClient(settings: NatNetSettings, rigid_body=<settings.rigid_body>, *, on_sample=None, on_frame=None)`
-  with `await start()`, `await stop()`, `latest() -> MocapSample | None`, `tracking_valid`, `stats`
+* `NatNetClient(settings: NatNetSettings, *, rigid_bodies=[name or id, ...], on_sample=None, on_frame=None)`
+  with `await start()`, `await stop()`, `latest(body) -> MocapSample | None`, `bodies` (each followed body: its
+  resolved `id` and `name`, `tracking_valid`), `stats`
   (`NatNetStats`), `clock` (`ClockSync`: offset, skew, rtt_min, converged), `wait_for_sample()`,
   `request(command)`; see `groundstation.natnet.client`.
 * `MocapSample`: frame_number, rigid_body_id, t_exposure, t_arrival, t_transmit (local monotonic s),

@@ -3,15 +3,16 @@ echo clock sync, newest-frame-only decoding, NED samples.
 
 Usage (inside a running loop)::
 
-    client = NatNetClient(config.natnet, on_sample=log.write)   # rigid body from settings.rigid_body
+    client = NatNetClient(config.natnet, rigid_bodies=[config.natnet.rigid_body], on_sample=log.write)
     await client.start()           # binds and starts talking; does not wait for the server
-    sample = client.latest()       # O(1): the newest MocapSample of the selected body, or None
-    client.tracking_valid, client.stats, client.clock.converged
+    sample = client.latest(0)      # O(1): the newest MocapSample of the first body followed, or None
+    client.bodies[0].tracking_valid, client.bodies[0].id, client.stats, client.clock.converged
     await client.stop()            # idempotent; closes the sockets on every path
 
-A fleet follows several bodies of the same frame: `NatNetClient(settings, rigid_bodies=["blimp-01", 2, ...])`
-delivers one sample per tracked body per frame, in that order, each with `body` = its index in the list (what a
-fleet routes by: ids are only known once the model definitions arrive), then `on_frame_end` once.
+One blimp or a fleet, the same: `rigid_bodies` names every body to follow (a name, or an id: int or digits; an
+empty list follows none, and frames are still decoded: `latest_frame`). Each frame delivers one sample per
+tracked body, in that order, each with `body` = its index in the list (what a fleet routes by: ids are only known
+once the model definitions arrive), then `on_frame_end` once.
 
 Sockets: the command socket is bound to (local_address, 0) and talks to server:command_port. In multicast
 the data socket is bound to ('', data_port) with SO_REUSEADDR, IP_MULTICAST_ALL off (only our group) and
@@ -62,7 +63,6 @@ from groundstation.rotations import unwrap
 
 log = logging.getLogger(__name__)
 
-_FROM_SETTINGS = object()
 MAX_DRAIN = 512  # datagrams per readiness callback: bounded so the loop's other work (the control tick) runs
 RESTART_GAP = 1000  # a frame number this far back is a server restart, not reordering
 RESTART_STREAK = 10  # ... and so are this many older frames in a row
@@ -96,24 +96,16 @@ class TrackedBody:
 
 
 class NatNetClient:
-    """See the module docstring. `rigid_body`: a name or an id (int, or digits); None selects nothing
-    (frames are still decoded: `latest_frame`). `rigid_bodies`: several of them (a fleet), instead."""
+    """See the module docstring. `rigid_bodies`: the bodies to follow, each a name or an id (int, or digits)."""
 
-    def __init__(self, settings, rigid_body: str | int | None = _FROM_SETTINGS, *,  # type: ignore[assignment]
-                 rigid_bodies: Sequence[str | int] | None = None,
+    def __init__(self, settings, *, rigid_bodies: Sequence[str | int],
                  on_sample: Callable[[MocapSample], None] | None = None,
                  on_frame: Callable[[FrameOfData, float], None] | None = None) -> None:
+        if isinstance(rigid_bodies, (str, int)):  # a lone name would otherwise be followed letter by letter
+            raise TypeError(f"rigid_bodies is a list of names or ids, got {rigid_bodies!r}")
         self.settings = settings
         self.multicast = settings.transport == "multicast"
-        if rigid_bodies is not None:
-            if rigid_body is not _FROM_SETTINGS:
-                raise ValueError("give rigid_body or rigid_bodies, not both")
-            selectors: list[str | int] = list(rigid_bodies)
-        else:
-            selected = settings.rigid_body if rigid_body is _FROM_SETTINGS else rigid_body
-            selectors = [] if selected is None else [selected]
-        self.bodies = [TrackedBody(i, sel) for i, sel in enumerate(selectors)]
-        self.rigid_body = selectors[0] if selectors else None
+        self.bodies = [TrackedBody(i, selector) for i, selector in enumerate(rigid_bodies)]
         self.on_sample = on_sample
         self.on_frame = on_frame
         self.on_frame_end: Callable[[int, float, int], None] | None = None
@@ -152,17 +144,8 @@ class NatNetClient:
 
     # ------------------------------------------------------------------ public
     def latest(self, body: int = 0) -> MocapSample | None:
-        """The newest sample of the selected rigid body (O(1)); `body`: which of `rigid_bodies`."""
+        """The newest sample of body `body` (its index in `rigid_bodies`), O(1); None before one, or with no bodies."""
         return self.bodies[body].latest if self.bodies else None
-
-    @property
-    def rigid_body_id(self) -> int | None:
-        """The (first) selected body's id: given, or resolved from the model definitions; None until then."""
-        return self.bodies[0].id if self.bodies else None
-
-    @property
-    def rigid_body_name(self) -> str | None:
-        return self.bodies[0].name if self.bodies else None
 
     @property
     def latest_frame(self) -> FrameOfData | None:
@@ -172,11 +155,6 @@ class NatNetClient:
     @property
     def latest_frame_arrival(self) -> float:
         return self._latest_frame_arrival
-
-    @property
-    def tracking_valid(self) -> bool:
-        """True if the newest accepted frame had the (first) selected body, tracked."""
-        return bool(self.bodies) and self.bodies[0].tracking_valid
 
     async def start(self) -> None:
         """Open the sockets and start the connect / echo / keep-alive task; raises OSError if binding fails."""
@@ -252,15 +230,15 @@ class NatNetClient:
         await self.stop()
 
     async def wait_for_sample(self, timeout: float = 5.0, *, synced: bool = False,  # noqa: ASYNC109 -- public API
-                              predicate: Callable[[MocapSample], bool] | None = None) -> MocapSample:
-        """The first sample newer than the current one (clock-synced if `synced`, and satisfying
+                              predicate: Callable[[MocapSample], bool] | None = None, body: int = 0) -> MocapSample:
+        """The first sample of body `body` newer than its current one (clock-synced if `synced`, and satisfying
         `predicate`); TimeoutError after `timeout` s."""
         assert self._sample_event is not None, "start() the client first"
-        first = self.latest()
+        first = self.latest(body)
         after = first.frame_number if first is not None else None
         deadline = time.monotonic() + timeout
         while True:
-            s = self.latest()
+            s = self.latest(body)
             if (s is not None and s.frame_number != after and (not synced or s.clock_synced)
                     and (predicate is None or predicate(s))):
                 return s

@@ -38,12 +38,11 @@ def emulator(source=None, **overrides) -> MotiveEmulator:
     return MotiveEmulator.from_config(CONFIG, source or CirclePath(period_s=8.0), **overrides)
 
 
-def client_for(em: MotiveEmulator, rigid_body=dataclasses.MISSING, **changes) -> NatNetClient:
+def client_for(em: MotiveEmulator, rigid_body: str | int | None = None, **changes) -> NatNetClient:
+    """A client of `em` following `rigid_body` (default: the configured natnet.rigid_body)."""
     settings = dataclasses.replace(CONFIG.natnet, command_port=em.command_port, data_port=em.data_port,
                                    transport="multicast" if em.multicast else "unicast", **changes)
-    if rigid_body is dataclasses.MISSING:
-        return NatNetClient(settings)
-    return NatNetClient(settings, rigid_body)
+    return NatNetClient(settings, rigid_bodies=[settings.rigid_body if rigid_body is None else rigid_body])
 
 
 def angle_between(q1, q2) -> float:
@@ -160,7 +159,7 @@ def test_rigid_bodies_by_name_or_id_and_yaw_unwrapping():
         return wand, blimp_samples, by_name
 
     wand, blimp, by_name = asyncio.run(main())
-    assert by_name.rigid_body_id == 7 and by_name.rigid_body_name == "wand"
+    assert by_name.bodies[0].id == 7 and by_name.bodies[0].name == "wand"
     assert wand.rigid_body_id == 7 and wand.position == pytest.approx((1.0, 2.0, -0.5), abs=3e-3)
     assert math.degrees(wand.euler[2]) == pytest.approx(-45.0, abs=0.5)
     assert {s.rigid_body_id for s in blimp} == {1}
@@ -181,7 +180,7 @@ def test_scripted_faults_are_seen_and_counted():
         try:
             await client.start()
             samples = await collect(client, 0.0)
-            client.on_sample = lambda s: (samples.append(s), lost_seen.append(client.tracking_valid))
+            client.on_sample = lambda s: (samples.append(s), lost_seen.append(client.bodies[0].tracking_valid))
             while time.monotonic() - em.t0 < 2.3:  # noqa: ASYNC110 -- streams for a fixed time, not until an event
                 await asyncio.sleep(0.05)
         finally:
@@ -351,18 +350,18 @@ def test_start_failure_and_double_stop_close_every_socket():
     async def main():
         settings = dataclasses.replace(NatNetSettings(), command_port=free_port(), data_port=port)
         before = _open_fds()
-        client = NatNetClient(settings)
+        client = NatNetClient(settings, rigid_bodies=[settings.rigid_body])
         with pytest.raises(OSError):
             await client.start()
         assert _open_fds() == before
         await client.stop()
-        ok = NatNetClient(dataclasses.replace(settings, data_port=free_port()))
+        ok = NatNetClient(dataclasses.replace(settings, data_port=free_port()), rigid_bodies=[settings.rigid_body])
         await ok.start()
         await ok.start()  # idempotent
         assert _open_fds() > before
         await ok.stop()
         await ok.stop()
-        assert _open_fds() == before and ok.latest() is None and not ok.tracking_valid
+        assert _open_fds() == before and ok.latest() is None and not ok.bodies[0].tracking_valid
 
     try:
         asyncio.run(main())

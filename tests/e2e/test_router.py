@@ -55,7 +55,7 @@ from firmware_bridge.shared.wire import (
     new_epoch,
 )
 from groundstation.config import SystemConfig
-from groundstation.dashboard.fleet_link import FleetLink
+from groundstation.dashboard.link import DashboardLink
 from groundstation.emulator.gondola import Gondola
 from groundstation.records import Telemetry
 from groundstation.security.pki import _cert_pem, _key_pem, make_ca, make_leaf
@@ -262,12 +262,12 @@ def test_a_station_without_its_keys_does_not_start(lab, tmp_path):
 
 
 def test_the_fleet_dashboard_sees_every_blimp_through_the_router(lab):
-    """Two stations (blimps 01 and 02) publish telemetry; one fleet dashboard (FleetLink: one subscriber on
-    blimp/*/telemetry) sees both, and each station's own dashboard link too."""
+    """Two stations (blimps 01 and 02) publish telemetry; one fleet dashboard (a DashboardLink of no blimp: one
+    subscriber on blimp/*/telemetry) sees both, and each station's own dashboard link too."""
     stations = [open_session(connect=lab.locators, link=lab.link, role=GROUNDSTATION, blimps=[b]) for b in ("01", "02")]
     dash = open_session(connect=lab.locators, link=lab.link, role=DASHBOARD)
     try:
-        fleet = FleetLink(dash, lab.link)
+        fleet = DashboardLink(dash, lab.link)
         pubs = [s.declare_publisher(blimp_keys(lab.link, b).telemetry) for s, b in zip(stations, ("01", "02"))]
         assert all(wait_matching(p, 10.0) for p in pubs)
         seen: dict[str, int] = {}

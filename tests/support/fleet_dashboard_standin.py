@@ -2,8 +2,8 @@
 
     python tests/support/fleet_dashboard_standin.py --connect '["tls/10.77.5.1:7447"]' --link routed.yaml --duration 10
 
-The fleet dashboard's own Zenoh side and model (`FleetLink` on a `dashboard` session: one subscriber on
-blimp/*/telemetry; `poll_fleet_telemetry` into a `FleetDashboardState`), without the terminal: prints
+The fleet dashboard's own Zenoh side and model (`DashboardLink` of no blimp on a `dashboard` session: one
+subscriber on blimp/*/telemetry; `poll_telemetry` into a `FleetDashboardState`), without the terminal: prints
 `SEEN ["01", ...]` whenever a blimp is first seen, and at the end (--duration, or SIGTERM)
 `FLEET {"ids": [...], "messages": {...}, "bad": n}`. The session is closed on every path.
 """
@@ -25,9 +25,9 @@ from firmware_bridge.shared.security import DASHBOARD
 from firmware_bridge.shared.session import open_session
 from firmware_bridge.shared.settings import LinkSettings
 from firmware_bridge.shared.typed_config import build
-from groundstation.dashboard.app import poll_fleet_telemetry
-from groundstation.dashboard.fleet_link import FleetLink
+from groundstation.dashboard.app import poll_telemetry
 from groundstation.dashboard.fleet_model import FleetDashboardState
+from groundstation.dashboard.link import DashboardLink
 
 
 def main() -> int:
@@ -42,13 +42,13 @@ def main() -> int:
     endpoints = json.loads(args.connect)
     session = open_session(connect=endpoints, link=link, role=DASHBOARD)
     try:
-        fleet = FleetLink(session, link)
+        fleet = DashboardLink(session, link)
         state = FleetDashboardState(time.monotonic(), 1.0, tuple(endpoints), link.key_prefix)
         print("READY", flush=True)
         t0 = time.monotonic()
         while not stop["flag"] and time.monotonic() - t0 < args.duration:
             before = state.ids
-            poll_fleet_telemetry(fleet, state, time.monotonic())
+            poll_telemetry(fleet, state, time.monotonic())
             if state.ids != before:
                 print("SEEN " + json.dumps(state.ids), flush=True)
             time.sleep(0.02)

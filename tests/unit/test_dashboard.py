@@ -1,46 +1,34 @@
-"""The dashboard: formatting and layout on sample telemetry, keys, the feed's counters, and the real thing in tmux.
-
-The end-to-end tests run `groundstation dashboard` in a real 80x24 terminal (tmux) against a stand-in ground
-station (tests/support/dashboard_standin.py, its own interpreter), type keys with send-keys and read the screen with
-capture-pane; the stand-in reports every operator request and e-stop it receives on its stdout.
+"""The dashboard: formatting and layout on sample telemetry, keys, the feed's counters, the one-blimp dashboard as
+a fleet of one, and its link on real Zenoh sessions. (The real thing in tmux, and the command's processes:
+tests/e2e/test_dashboard_tmux.py.)
 """
 
 from __future__ import annotations
 
 import copy
 import io
-import itertools
 import json
-import os
-import queue
 import random
 import re
-import shlex
-import shutil
-import signal
-import socket
-import subprocess
-import sys
-import threading
 import time
-from pathlib import Path
 
 import pytest
 from dashboard_standin import Safety, telemetry_at
 from rich.cells import cell_len
 from rich.console import Console
-from tmux_harness import TmuxPane, dashboard_command, terminal_is_cooked
 
-from groundstation.dashboard.app import _plain_line, handle_action, poll_telemetry
-from groundstation.dashboard.keyboard import parse_keys
-from groundstation.dashboard.link import Sent
+from firmware_bridge.shared.wire import EStopSource, decode_estop
+from groundstation.config import SystemConfig
+from groundstation.dashboard.app import FLEET, ONE_BLIMP, _plain_line, dashboard_state, handle_action, plain_lines, poll_telemetry
+from groundstation.dashboard.fleet_model import FleetDashboardState
+from groundstation.dashboard.keyboard import FLEET_KEY_ACTIONS, KEY_ACTIONS, parse_keys
+from groundstation.dashboard.link import DashboardLink, Sent
 from groundstation.dashboard.model import DashboardState
 from groundstation.dashboard.status import status_line
 from groundstation.dashboard.view import attitude_bar, build_view
-from groundstation.records import Telemetry, from_plain
+from groundstation.records import OperatorAction, OperatorRequest, Telemetry, from_plain
 
 KEY = "blimp/01/telemetry"
-STANDIN = Path(__file__).resolve().parents[1] / "support" / "dashboard_standin.py"
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -224,15 +212,18 @@ def test_rate_comes_from_the_sender_even_when_the_view_skips_messages():
 
 
 class FakeLink:
-    telemetry_key, operator_key, estop_key = KEY, "blimp/01/operator", "blimp/01/estop"
+    """A one-blimp DashboardLink without Zenoh: one payload per poll (a ring of one), what was sent."""
 
     def __init__(self, payloads=(), matched=True, fail=False):
-        self.payloads = list(payloads)
+        self._payloads = list(payloads)
         self.sent: list[tuple[str, int]] = []
         self.matched, self.fail = matched, fail
 
-    def latest_payload(self):
-        return self.payloads.pop(0) if self.payloads else None
+    def payloads(self):
+        return [("01", self._payloads.pop(0))] if self._payloads else []
+
+    def know(self, blimp_id):
+        pass
 
     def _send(self, what, key):
         if self.fail:
@@ -240,31 +231,38 @@ class FakeLink:
         self.sent.append((what, len(self.sent) + 1))
         return Sent(key, len(self.sent), self.matched)
 
-    def request(self, action):
-        return self._send(action, self.operator_key)
+    def request(self, blimp_id, action):
+        return self._send(action, f"blimp/{blimp_id}/operator")
 
-    def estop(self):
-        return self._send("estop", self.estop_key)
+    def estop(self, blimp_id):
+        return self._send("estop", f"blimp/{blimp_id}/estop")
+
+
+def one_blimp(started: float = 0.0, stale_after_s: float = 1.0) -> FleetDashboardState:
+    """A one-blimp dashboard's state: the fleet of blimp 01."""
+    return FleetDashboardState.of_one("01", started, stale_after_s)
 
 
 def test_undecodable_telemetry_is_counted_and_shown_never_raised():
     bad = [b"\xff\xfe", b"[1, 2]", b'{"v": 2, "seq": 1}', b'{"v": 1}', b"[" * 100_000, b"null"]
     good = wire(flying_telemetry())
     link = FakeLink([*bad, good])
-    state = DashboardState(KEY, 0.0, 1.0)
-    while poll_telemetry(link, state, 1.0):
+    fleet = one_blimp()
+    state = fleet.blimps["01"]
+    while poll_telemetry(link, fleet, 1.0):
         pass
     assert state.bad == len(bad) and state.received == 1
     screen = "\n".join(render(state, now=1.0))
     assert f"bad telemetry {len(bad)}" in screen
-    waiting = DashboardState(KEY, 0.0, 1.0)
-    poll_telemetry(FakeLink([b"garbage"]), waiting, 1.0)
+    waiting_fleet = one_blimp()
+    waiting = waiting_fleet.blimps["01"]
+    poll_telemetry(FakeLink([b"garbage"]), waiting_fleet, 1.0)
     assert "1 undecodable payloads on that key" in "\n".join(render(waiting, now=1.0))
 
 
 def test_key_actions_publish_and_confirm():
     link = FakeLink()
-    state = DashboardState(KEY, 0.0, 1.0)
+    state = one_blimp()
     for action in ("arm", "estop", "reset", "disarm"):
         handle_action(link, state, action, 1.0)
     assert link.sent == [("arm", 1), ("estop", 2), ("reset", 3), ("disarm", 4)]
@@ -272,11 +270,11 @@ def test_key_actions_publish_and_confirm():
     assert texts[1] == "E-STOP sent (seq 2) on blimp/01/estop" and texts[-1].startswith("DISARM sent")
     assert state.notices(100.0) == []  # confirmations go away after a while
 
-    lonely = DashboardState(KEY, 0.0, 1.0)
+    lonely = one_blimp()
     handle_action(FakeLink(matched=False), lonely, "estop", 1.0)
     assert lonely.notices(1.0)[-1].text.endswith("no subscriber yet!")
     assert lonely.notices(1.0)[-1].level == "alarm"
-    broken = DashboardState(KEY, 0.0, 1.0)
+    broken = one_blimp()
     handle_action(FakeLink(fail=True), broken, "estop", 1.0)
     assert broken.notices(1.0)[-1].text == "ESTOP NOT SENT: session closed"
 
@@ -289,236 +287,95 @@ def test_keys_are_parsed_and_escape_sequences_skipped():
     assert parse_keys(b"\x1b[1;5Dd") == ["disarm"]
 
 
-# ---------------------------------------------------------------------------------------------- in tmux
-class StandIn:
-    """tests/support/dashboard_standin.py in its own interpreter; its JSON events are collected by a reader thread."""
-
-    def __init__(self, listen: str = "tcp/127.0.0.1:0", hold: bool = False) -> None:
-        argv = [sys.executable, str(STANDIN), "--listen", listen, "--rate", "20"] + (["--hold"] if hold else [])
-        self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
-        self.events: queue.Queue = queue.Queue()
-        self.seen: list[dict] = []
-        threading.Thread(target=self._read, daemon=True).start()
-        self.locators = self.wait_event(lambda e: e["event"] == "locators", 20)["locators"]
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            self.events.put(json.loads(line))
-
-    def wait_event(self, predicate, timeout_s: float = 15.0) -> dict:
-        for event in self.seen:
-            if predicate(event):
-                return event
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            try:
-                event = self.events.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            self.seen.append(event)
-            if predicate(event):
-                return event
-        raise AssertionError(f"stand-in: no such event within {timeout_s} s; seen {self.seen[-5:]}")
-
-    def received(self, kind: str) -> list[dict]:
-        while not self.events.empty():
-            self.seen.append(self.events.get())
-        return [e for e in self.seen if e["event"] == kind]
-
-    def send(self, word: str) -> None:
-        self.proc.stdin.write(word + "\n")
-        self.proc.stdin.flush()
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
 
 
-def t_flight(screen: str) -> float:
-    match = re.search(r"track\s+([\d.]+) / ", screen)
-    assert match, screen
-    return float(match.group(1))
+# ---------------------------------------------------------------------------------------------- one blimp, a fleet of one
+def screen_text(renderable, width: int = 80, height: int = 24) -> str:
+    console = Console(width=width, height=height, record=True, color_system=None, file=io.StringIO())
+    console.print(renderable)
+    return console.export_text()
 
 
-needs_tmux = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed")
-# The view's tests run on a plain link (the stand-in listens on tcp/); the secured dashboard flies in
-# test_fly_faults.py (its e-stop) and test_bridge_intruders.py (its certificate at the bridge).
-INSECURE = ["--set", "link.security=insecure"]
-FAST = ["--set", "dashboard.refresh_hz=10", *INSECURE]
+def test_a_one_blimp_dashboard_is_a_fleet_of_one_drawn_as_the_blimps_detail():
+    config = SystemConfig()
+    state = dashboard_state(config, ("tcp/127.0.0.1:7448",), "01", 100.0)
+    assert state.ids == ["01"] and state.selected_id == "01"  # known before its first message
+    blimp = state.blimps["01"]
+    waiting = screen_text(ONE_BLIMP.draw(state, 103.3, 80, 24))
+    assert waiting == screen_text(build_view(blimp, 103.3, 80, 24))
+    assert "GT-MAB dashboard" in waiting and "waiting for telemetry from blimp/01/telemetry..." in waiting
+    assert plain_lines(state, 103.3) == ["waiting for telemetry from blimp/01/telemetry... 3 s"]
+
+    state.on_telemetry("01", typed(flying_telemetry(t=104.0)), 104.0)
+    flying = screen_text(ONE_BLIMP.draw(state, 104.1, 80, 24))
+    assert " FLYING " in flying and "[space] E-STOP" in flying and "fleet:" not in flying
+    assert plain_lines(state, 104.1) == [_plain_line(blimp, 104.1)] and plain_lines(state, 104.1)[0].startswith("blimp 01")
+    state.set_keyboard(False)
+    assert "keys disabled" in screen_text(ONE_BLIMP.draw(state, 104.1, 80, 24))
+
+    link = FakeLink()
+    assert parse_keys(b" ", dict(ONE_BLIMP.keys)) == ["estop"]  # space stops this blimp, as it always did
+    handle_action(link, state, "estop", 105.0)
+    assert link.sent == [("estop", 1)] and state.notices(105.0)[-1].text == "E-STOP sent (seq 1) on blimp/01/estop"
+    assert ONE_BLIMP.keys == KEY_ACTIONS and FLEET.keys == FLEET_KEY_ACTIONS
 
 
-@pytest.mark.e2e
-@needs_tmux
-def test_dashboard_in_a_real_terminal(tmp_path):
-    standin = StandIn(hold=True)
-    pane = TmuxPane(dashboard_command(standin.locators, "01", FAST), tmp_path)
-    try:
-        pane.start()
-        # connected, but the ground station publishes nothing yet
-        first = float(pane.wait_for(r"waited ([\d.]+) s", 20).group(1))
-        assert "waiting for telemetry from blimp/01/telemetry..." in pane.last_screen
-        later = float(pane.wait_for(lambda s: (m := re.search(r"waited ([\d.]+) s", s)) and float(m.group(1)) > first + 0.5
-                                    and m, 10).group(1))
-        assert later > first
-
-        standin.send("go")
-        pane.wait_for(r"tracking  \|e\| [\d.]+ m", 15)
-        rate = int(pane.wait_for(r"telemetry (\d+) Hz", 10).group(1))
-        assert 10 <= rate <= 30
-        before = t_flight(pane.capture())
-        time.sleep(1.2)
-        after_screen = pane.capture()
-        assert t_flight(after_screen) > before + 0.5  # live numbers, not a frozen screen
-        assert " DISARMED " in after_screen
-
-        pane.send_keys("a")
-        pane.wait_for("ARM sent \\(seq 1\\) on blimp/01/operator", 10)
-        pane.wait_for(" FLYING ", 10)  # the stand-in reacted: armed, then flying after 1 s
-
-        pane.send_keys(" ")
-        pane.wait_for("E-STOP sent \\(seq 1\\) on blimp/01/estop", 10)
-        pane.wait_for("E-STOP LATCHED", 10)
-        assert " ABORTED " in pane.wait_for(lambda s: " ABORTED " in s and s, 10)
-
-        pane.send_keys("r")
-        pane.wait_for("RESET sent \\(seq 2\\)", 10)
-        pane.wait_for(lambda s: " DISARMED " in s and "E-STOP LATCHED" not in s, 10)
-        pane.send_keys("d")
-        pane.wait_for("DISARM sent \\(seq 3\\)", 10)
-
-        standin.wait_event(lambda e: e["event"] == "operator" and e["action"] == "disarm", 10)
-        operator = [(e["key"], e["action"], e["seq"]) for e in standin.received("operator")]
-        assert operator == [("blimp/01/operator", "arm", 1), ("blimp/01/operator", "reset", 2),
-                            ("blimp/01/operator", "disarm", 3)]
-        assert all(e["source"].startswith("dashboard") for e in standin.received("operator"))
-        estops = standin.received("estop")
-        assert [(e["key"], e["source"], e["seq"]) for e in estops] == [("blimp/01/estop", 2, 1)]  # 2 = DASHBOARD
-
-        standin.send("bad")
-        pane.wait_for("bad telemetry 1", 10)
-        standin.send("pause")
-        pane.wait_for(r"telemetry stale \([\d.]+ s\)", 10)
-        standin.send("go")
-        pane.wait_for(lambda s: "telemetry stale" not in s and re.search(r"telemetry \d+ Hz", s), 10)
-
-        pane.send_keys("q")
-        assert pane.exit_status(15) == 0
-        assert pane.terminal_restored() and terminal_is_cooked(pane.stty_after_exit())
-        # quitting the view leaves the flight (here: the stand-in) running and publishing
-        published = standin.received("published")[-1]["seq"]
-        standin.wait_event(lambda e: e["event"] == "published" and e["seq"] > published + 10, 5)
-        assert standin.proc.poll() is None
-    finally:
-        pane.kill()
-        standin.stop()
+def test_a_fleet_dashboard_discovers_its_blimps_and_prints_a_line_each():
+    state = dashboard_state(SystemConfig(), (), None, 0.0)
+    assert state.ids == [] and plain_lines(state, 2.0) == ["waiting for telemetry from blimp/*/telemetry... 2 s"]
+    handle_action(FakeLink(), state, "estop", 2.0)
+    assert state.notices(2.0)[-1].text == "estop: no blimp seen yet"
+    for blimp_id in ("02", "01"):
+        message = flying_telemetry(t=3.0)
+        message["blimp"] = blimp_id
+        state.on_telemetry(blimp_id, typed(message), 3.0)
+    lines = plain_lines(state, 3.1)
+    assert [line.split()[1] for line in lines] == ["01", "02"]
+    assert "fleet: 2 blimps" in screen_text(FLEET.draw(state, 3.1, 80, 24))
 
 
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def wait_for(predicate, timeout_s: float = 10.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError("timed out")
 
 
-@pytest.mark.e2e
-@needs_tmux
-def test_dashboard_started_before_the_ground_station_then_sigterm(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    pane = TmuxPane(dashboard_command([endpoint], "01", FAST), tmp_path)
-    standin = None
-    try:
-        pane.start()
-        pane.wait_for(r"waiting for telemetry from blimp/01/telemetry\.\.\.", 20)
-        pane.wait_for(lambda s: (m := re.search(r"waited ([\d.]+) s", s)) and float(m.group(1)) >= 1.0, 10)
-        assert endpoint in pane.last_screen
-        standin = StandIn(listen=endpoint)
-        assert standin.locators == [endpoint]
-        pane.wait_for(r"tracking  \|e\| [\d.]+ m", 20)  # the dashboard's connect retries found it
-        pane.send_keys(" ")  # the e-stop works before anything else was pressed
-        standin.wait_event(lambda e: e["event"] == "estop" and e["seq"] == 1, 10)
+def test_the_link_of_one_blimp_hears_only_it_and_the_fleets_every_blimp(zenoh_pair, insecure_link):
+    """Real Zenoh sessions: a station publishes telemetry of blimps 01 and 02; a one-blimp link gets 01's only
+    (the newest), a fleet link both; the one-blimp link's e-stop and request reach blimp 01's keys, numbered apart."""
+    station, dashboard = zenoh_pair
+    estops, requests = [], []
+    keep = [station.declare_subscriber("blimp/01/estop", lambda s: estops.append(s.payload.to_bytes())),
+            station.declare_subscriber("blimp/01/operator", lambda s: requests.append(s.payload.to_bytes()))]
+    one = DashboardLink(dashboard, insecure_link, "01")
+    fleet = DashboardLink(dashboard, insecure_link)
+    assert (one.telemetry_key, fleet.telemetry_key) == ("blimp/01/telemetry", "blimp/*/telemetry")
+    publishers = {b: station.declare_publisher(f"blimp/{b}/telemetry") for b in ("01", "02")}
+    wait_for(lambda: all(p.matching_status.matching for p in publishers.values()))
+    seen_one: list[tuple[str, bytes]] = []
+    seen_fleet: list[tuple[str, bytes]] = []
+    for seq in range(1, 4):
+        for blimp_id, publisher in publishers.items():
+            publisher.put(Telemetry(seq=seq, t=float(seq), blimp=blimp_id).to_wire())
+    wait_for(lambda: seen_fleet.extend(fleet.payloads()) or len(seen_fleet) >= 6)
+    seen_one.extend(one.payloads())
+    assert {b for b, _ in seen_fleet} == {"01", "02"} and len(seen_fleet) == 6
+    assert [b for b, _ in seen_one] == ["01"] and Telemetry.from_wire(seen_one[0][1]).seq == 3  # a ring of one
 
-        dashboard = pane.command_pid()
-        os.kill(dashboard, signal.SIGTERM)
-        assert pane.exit_status(15) == 128 + signal.SIGTERM
-        assert pane.terminal_restored() and terminal_is_cooked(pane.stty_after_exit())
-        assert standin.proc.poll() is None
-    finally:
-        pane.kill()
-        if standin is not None:
-            standin.stop()
+    def both_heard() -> bool:
+        estop, arm = one.estop("01"), one.request("01", "arm")  # one of each per try: their numbers stay level
+        return estop.matched and arm.matched
 
-
-@pytest.mark.e2e
-@needs_tmux
-def test_spawned_dashboard_quits_without_ending_its_parent(tmp_path):
-    """`spawn_dashboard` as fly will call it: keys reach the child, `q` ends it, the parent flies on."""
-    standin = StandIn()
-    report = tmp_path / "launcher.txt"
-    launcher = Path(__file__).resolve().parents[1] / "support" / "dashboard_spawn_launcher.py"
-    command = shlex.join([sys.executable, str(launcher), str(report), standin.locators[0], *FAST])
-    pane = TmuxPane(command, tmp_path)
-    try:
-        pane.start()
-        pane.wait_for(r"tracking  \|e\| [\d.]+ m", 20)
-        pane.send_keys(" ")
-        pane.wait_for("E-STOP sent \\(seq 1\\) on blimp/01/estop", 10)
-        standin.wait_event(lambda e: e["event"] == "estop" and e["source"] == 2, 10)
-        pane.send_keys("q")
-        deadline = time.monotonic() + 15
-        while time.monotonic() < deadline and "still-flying 3" not in (report.read_text() if report.exists() else ""):
-            time.sleep(0.1)
-        lines = report.read_text().splitlines()
-        assert lines[0] == "dashboard-exit 0" and "still-flying 3" in lines
-        assert pane.exit_status(0.5) is None  # the "flight" is still running after the view quit
-        os.kill(pane.command_pid(), signal.SIGTERM)
-        assert pane.exit_status(15) == 0 and report.read_text().splitlines()[-1] == "launcher-exit"
-        assert pane.terminal_restored() and terminal_is_cooked(pane.stty_after_exit())
-    finally:
-        pane.kill()
-        standin.stop()
-
-
-@pytest.mark.e2e
-def test_without_a_terminal_it_prints_a_status_line_a_second(tmp_path):
-    standin = StandIn()
-    argv = [sys.executable, "-m", "groundstation", "dashboard", "--connect", standin.locators[0], *INSECURE]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
-    try:
-        lines: list[str] = []
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and sum("FLYING" in x or "DISARMED" in x for x in lines) < 3:
-            lines.append(proc.stdout.readline())
-        status = [x for x in lines if x.startswith("blimp 01 DISARMED")]
-        assert len(status) >= 3, lines
-        elapsed = [float(re.search(r"track ([\d.]+)/", x).group(1)) for x in status]
-        assert all(0.5 < b - a < 2.0 for a, b in itertools.pairwise(elapsed))  # about one line a second
-        assert "\x1b" not in "".join(lines)  # plain text, no terminal control sequences
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=10) == 128 + signal.SIGTERM
-        assert "Traceback" not in proc.stderr.read()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        standin.stop()
-
-
-def test_a_malformed_endpoint_is_a_clean_error():
-    argv = [sys.executable, "-m", "groundstation", "dashboard", "--connect", "nonsense", "--plain", "--set", "link.security=insecure"]
-    done = subprocess.run(argv, capture_output=True, text=True, timeout=30)
-    assert done.returncode == 2
-    assert "groundstation dashboard: Zenoh:" in done.stderr and "Traceback" not in done.stderr
-
-
-def test_a_dashboard_without_the_labs_keys_is_a_clean_error():
-    """Secure by default: a plain endpoint, or a tls/ one without keys, stops before anything is drawn."""
-    for endpoint, says in (("tcp/127.0.0.1:7448", "set link.security: insecure explicitly"),
-                           ("tls/127.0.0.1:7448", "groundstation pki init")):
-        argv = [sys.executable, "-m", "groundstation", "dashboard", "--connect", endpoint, "--plain"]
-        done = subprocess.run(argv, capture_output=True, text=True, timeout=30)
-        assert done.returncode == 2, done.stderr
-        assert says in done.stderr and "Traceback" not in done.stderr
+    wait_for(both_heard)
+    first, second, arm = one.estop("01"), one.estop("01"), one.request("01", "arm")
+    assert first.key == "blimp/01/estop" and arm.key == "blimp/01/operator"
+    assert second.seq == first.seq + 1 and arm.seq == first.seq  # each kind numbered on its own
+    wait_for(lambda: estops and decode_estop(estops[-1]).seq == second.seq)
+    wait_for(lambda: requests and OperatorRequest.from_wire(requests[-1]).seq == arm.seq)
+    assert decode_estop(estops[-1]).source == EStopSource.DASHBOARD
+    assert OperatorRequest.from_wire(requests[-1]).action == OperatorAction.ARM
+    keep.clear()

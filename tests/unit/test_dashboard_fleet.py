@@ -10,7 +10,7 @@ import json
 from dashboard_standin import Safety, telemetry_at
 from rich.console import Console
 
-from groundstation.dashboard.app import handle_fleet_action, poll_fleet_telemetry
+from groundstation.dashboard.app import handle_action, poll_telemetry
 from groundstation.dashboard.fleet_model import FleetDashboardState
 from groundstation.dashboard.fleet_view import build_fleet_view
 from groundstation.dashboard.keyboard import FLEET_KEY_ACTIONS, parse_keys
@@ -70,7 +70,7 @@ def test_selection_keys_move_and_wrap():
     assert keys == ["down", "down", "down", "up", "select3", "up"]
     seen = []
     for action in keys:
-        handle_fleet_action(FakeFleetLink(), state, action, 1.0)
+        handle_action(FakeFleetLink(), state, action, 1.0)
         seen.append(state.selected_id)
     assert seen == ["02", "03", "01", "03", "03", "02"]
     assert parse_keys(b" x", FLEET_KEY_ACTIONS) == ["estop_all", "estop"]
@@ -106,19 +106,19 @@ def test_estop_all_reaches_every_blimp_seen_and_x_only_the_selected():
     state = FleetDashboardState(0.0, 1.0)
     payloads = [(f"{i:02d}", flying(f"{i:02d}").to_wire()) for i in (1, 2, 3)] + [("04", b"not telemetry")]
     link = FakeFleetLink(payloads=payloads)
-    assert poll_fleet_telemetry(link, state, 1.0)
+    assert poll_telemetry(link, state, 1.0)
     assert state.ids == ["01", "02", "03"] and state.bad == 1 and link.known == {"01", "02", "03", "04"}
-    handle_fleet_action(link, state, "estop_all", 1.0)
+    handle_action(link, state, "estop_all", 1.0)
     assert link.sent == [("estop", "01"), ("estop", "02"), ("estop", "03"), ("estop", "04")]
     assert state.notices(1.0)[-1].text == "E-STOP ALL sent to 4 blimps" and state.notices(1.0)[-1].level == "alarm"
     link.sent.clear()
     state.select_index(1)
-    handle_fleet_action(link, state, "estop", 1.0)
-    handle_fleet_action(link, state, "land", 1.0)
+    handle_action(link, state, "estop", 1.0)
+    handle_action(link, state, "land", 1.0)
     assert link.sent == [("estop", "02"), ("land", "02")]
     unheard = FakeFleetLink(matched=False)
     unheard.known = {"01"}
-    handle_fleet_action(unheard, state, "estop_all", 2.0)
+    handle_action(unheard, state, "estop_all", 2.0)
     assert "no subscriber on blimp/01/estop" in state.notices(2.0)[-1].text
 
 

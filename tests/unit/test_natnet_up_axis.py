@@ -1,30 +1,22 @@
 """Motive's "Up Axis" streaming setting (natnet.frame.up_axis): a Z-up stream of the same NED truth decodes to the
-same NED pose as the Y-up stream (the Y-up cases in test_natnet_frames.py are unchanged), and a real Z-up stream
-from the emulator decodes to its truth through the real client."""
+same NED pose as the Y-up stream (the Y-up cases in test_natnet_frames.py are unchanged). A real Z-up stream from
+the emulator through the real client: tests/e2e/test_natnet_z_up_stream.py."""
 
 from __future__ import annotations
 
-import asyncio
 import dataclasses
 import math
-import socket
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_bridge.shared.attitude import quat_to_euler as euler_zyx
-from groundstation.config import MocapFrameSettings, SystemConfig
+from groundstation.config import MocapFrameSettings
 from groundstation.natnet.axes import UP_INDEX, MotiveFrame, motive_rows
 from groundstation.rotations import euler_to_quat
 
 DEG = math.pi / 180
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def z_up_of(position_y, wire_y):
@@ -96,34 +88,3 @@ def test_up_axis_is_validated_by_the_config_with_the_key_in_the_error():
     assert load_config(overrides={"emulator": {"motive": {"up_axis": "z"}}}).emulator.motive.up_axis == "z"
     with pytest.raises(ValueError, match="up axis"):
         motive_rows(0.0, "x")
-
-
-@pytest.mark.e2e
-@pytest.mark.parametrize("stream, configured", [("z", "z"), ("y", "y")])
-def test_the_emulator_streams_z_up_and_the_client_decodes_its_truth(stream, configured):
-    from groundstation.emulator.motive import HoverPath, MotiveEmulator
-    from groundstation.natnet.client import NatNetClient
-
-    config = SystemConfig()
-    config = dataclasses.replace(config, natnet=dataclasses.replace(
-        config.natnet, frame=dataclasses.replace(config.natnet.frame, up_axis=configured, long_arm_heading_deg=20.0)))
-
-    async def main():
-        em = MotiveEmulator.from_config(config, HoverPath((0.4, -0.3, -1.1), yaw_deg=30.0), command_port=0,
-                                        data_port=free_port(), up_axis=stream, natnet_version="4.1")
-        await em.start()
-        client = NatNetClient(dataclasses.replace(config.natnet, command_port=em.command_port, data_port=em.data_port))
-        try:
-            await client.start()
-            sample = await client.wait_for_sample(5.0)
-            frame = client.latest_frame
-        finally:
-            await client.stop()
-            await em.stop()
-        return sample, frame
-
-    sample, frame = asyncio.run(main())
-    assert sample.position == pytest.approx((0.4, -0.3, -1.1), abs=0.01)
-    assert [math.degrees(a) for a in sample.euler] == pytest.approx([0.0, 0.0, 30.0], abs=0.5)
-    raw = frame.rigid_bodies[0].position
-    assert raw[UP_INDEX[stream]] == pytest.approx(1.1, abs=0.01)  # the height is on the streamed up axis
