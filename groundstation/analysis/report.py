@@ -13,7 +13,6 @@ metrics come from `groundstation.metrics.tracking_metrics`; the latency stages a
 
 from __future__ import annotations
 
-import json
 import math
 from collections import Counter
 from dataclasses import asdict, dataclass, field
@@ -33,7 +32,7 @@ from groundstation.analysis.report_latency import (
     stage_latencies,
 )
 from groundstation.logs.format import END_CHANNEL, METADATA_CHANNEL, FlightLogError
-from groundstation.logs.reader import FlightLogReader
+from groundstation.logs.reader import FlightLogReader, metadata_of, no_records
 from groundstation.metrics import TrackingMetrics, tracking_metrics, wrapped_difference
 from groundstation.records import (
     ENGAGED_STATUSES,
@@ -227,51 +226,40 @@ class _RawLog:
 
 
 def _read(path: Path) -> _RawLog:
-    """One pass over the file: every channel counted, the report's channels decoded into typed records."""
+    """One pass over the file (logs/reader.py): every channel counted, the report's channels decoded into typed
+    records. The metadata must come first (the reader's rule for a flight log)."""
     reader = FlightLogReader(path)
     raw = _RawLog(FlightMetadata(), [], [], [], [], [], None, None, {}, False, None, None, None)
-    seen_metadata = False
-    for topic, message in reader.messages():
-        if not seen_metadata:
-            if topic != METADATA_CHANNEL:
-                raise FlightLogError(f"{path}: not a flight log: the first record is on {topic!r}, not {METADATA_CHANNEL!r}")
-            raw.metadata = FlightMetadata.from_log(_decode(path, topic, message)[1])
-            seen_metadata = True
-        raw.counts[topic] = raw.counts.get(topic, 0) + 1
-        if topic not in _DECODED:
-            continue
-        t, data = _decode(path, topic, message)
-        record = decode_log_record(topic, data)
-        if isinstance(record, TickRecord):
-            raw.ticks.append((t, record))
-        elif isinstance(record, TruthRecord):
-            raw.truth.append((t, record))
-        elif isinstance(record, EventRecord):
-            raw.events.append((t, record))
-        elif isinstance(record, BridgeStatusRecord):
-            raw.bridge_status.append(record)
-        elif isinstance(record, BridgeTimingRecord):
-            raw.bridge_timing.append(record)
-        elif isinstance(record, DeadlineRecord):
-            raw.deadline = record
-        elif isinstance(record, LogEnd):
-            raw.end = record
-        if topic != END_CHANNEL and math.isfinite(t):
-            raw.first_t = t if raw.first_t is None else min(raw.first_t, t)
-            raw.last_t = t if raw.last_t is None else max(raw.last_t, t)
-    if not seen_metadata:
-        raise FlightLogError(f"{path}: holds no records (the log {reader.problem or 'is empty'})")
-    raw.finalised, raw.problem = reader.finalised, reader.problem
+    records = reader.records([METADATA_CHANNEL, *_DECODED])
+    first = next(records, None)
+    if first is None:
+        raise no_records(path, reader)
+    raw.metadata = FlightMetadata.from_log(metadata_of(path, first))
+    for record in records:
+        _keep(raw, record.channel, float(record.t), decode_log_record(record.channel, record.data))
+    raw.counts, raw.finalised, raw.problem = dict(reader.counts), reader.finalised, reader.problem
     return raw
 
 
-def _decode(path: Path, topic: str, message: Any) -> tuple[float, dict[str, Any]]:
-    try:
-        body = json.loads(message.data)
-        data = body["data"]
-        return float(body["t"]), data if isinstance(data, dict) else {}
-    except (ValueError, KeyError, TypeError) as exc:
-        raise FlightLogError(f"{path}: undecodable {topic!r} record at log time {message.log_time} ns: {exc}") from exc
+def _keep(raw: _RawLog, channel: str, t: float, record: Any) -> None:
+    """File one decoded record where the report looks for it; every record but the end spans the log's time."""
+    if isinstance(record, TickRecord):
+        raw.ticks.append((t, record))
+    elif isinstance(record, TruthRecord):
+        raw.truth.append((t, record))
+    elif isinstance(record, EventRecord):
+        raw.events.append((t, record))
+    elif isinstance(record, BridgeStatusRecord):
+        raw.bridge_status.append(record)
+    elif isinstance(record, BridgeTimingRecord):
+        raw.bridge_timing.append(record)
+    elif isinstance(record, DeadlineRecord):
+        raw.deadline = record
+    elif isinstance(record, LogEnd):
+        raw.end = record
+    if channel != END_CHANNEL and math.isfinite(t):
+        raw.first_t = t if raw.first_t is None else min(raw.first_t, t)
+        raw.last_t = t if raw.last_t is None else max(raw.last_t, t)
 
 
 # ============================================================================ building
@@ -310,27 +298,8 @@ def build_report(path: str | Path, *, bridge_clock_offset_s: float | None = None
     times = _tick_times(ticks)
     bridge: BridgeTimes | None = bridge_times(raw.bridge_timing, raw.bridge_status)
     latency, samples = stage_latencies(times, bridge, offset, simulated)
-    deadlines: DeadlineReport | None = None
-    if raw.deadline is not None and raw.deadline.summary is not None:
-        from groundstation.realtime.latency_histogram import LatencyHistogram
-
-        try:
-            deadlines = deadlines_from_record(raw.deadline, LatencyHistogram.decode)
-        except (TypeError, ValueError, AttributeError):  # a malformed record: count from the ticks instead
-            deadlines = None
-    if deadlines is None and ticks:
-        deadlines = deadlines_from_ticks(times, rate_hz, simulated)
-
-    end = raw.end
-    log = LogSummary(
-        path=str(path), source=source, controller=meta.controller, trajectory=meta.trajectory,
-        speed=_finite(meta.speed), rate_hz=rate_hz, same_clock=same_clock,
-        same_clock_inferred=meta.same_clock is None, bridge_clock_offset_s=offset,
-        finalised=raw.finalised, problem=raw.problem, end_reason=end.reason if end is not None else None,
-        records_dropped=int(((end.ground_station if end is not None else None) or {}).get("records_dropped") or 0),
-        channels=dict(raw.counts), duration_s=(raw.last_t - raw.first_t) if raw.first_t is not None and raw.last_t is not None else 0.0,
-        ticks=len(ticks),
-    )
+    deadlines = _deadlines(raw, times, rate_hz, simulated) if ticks or raw.deadline is not None else None
+    log = _log_summary(path, raw, same_clock, offset, len(ticks))
     series = FlightSeries(
         t=flight_time, position=state[:, 6:9], position_ref=ref[:, :3], roll=state[:, 9], pitch=state[:, 10],
         cbf_engaged=np.array([tick.cbf_status in ENGAGED_STATUSES for tick in ticks], dtype=bool),
@@ -338,6 +307,31 @@ def build_report(path: str | Path, *, bridge_clock_offset_s: float | None = None
         flying=flying, position_truth=None if truth is None else truth[0][:, 6:9], latency_ms=samples,
     )
     return FlightReport(log, tracking, cbf, safety, latency, deadlines, series, _solver_activity(ticks))
+
+
+def _deadlines(raw: _RawLog, times: TickTimes, rate_hz: float | None, simulated: bool) -> DeadlineReport | None:
+    """The deadline monitor's own summary where the log has a readable one, else counted from the ticks."""
+    if raw.deadline is not None and raw.deadline.summary is not None:
+        from groundstation.realtime.latency_histogram import LatencyHistogram
+
+        try:
+            return deadlines_from_record(raw.deadline, LatencyHistogram.decode)
+        except (TypeError, ValueError, AttributeError):  # a malformed record: count from the ticks instead
+            pass
+    return deadlines_from_ticks(times, rate_hz, simulated) if raw.ticks else None
+
+
+def _log_summary(path: Path, raw: _RawLog, same_clock: bool, offset: float | None, ticks: int) -> LogSummary:
+    meta, end = raw.metadata, raw.end
+    return LogSummary(
+        path=str(path), source=meta.source, controller=meta.controller, trajectory=meta.trajectory,
+        speed=_finite(meta.speed), rate_hz=_finite(meta.rate_hz), same_clock=same_clock,
+        same_clock_inferred=meta.same_clock is None, bridge_clock_offset_s=offset,
+        finalised=raw.finalised, problem=raw.problem, end_reason=end.reason if end is not None else None,
+        records_dropped=int(((end.ground_station if end is not None else None) or {}).get("records_dropped") or 0),
+        channels=dict(raw.counts), duration_s=(raw.last_t - raw.first_t) if raw.first_t is not None and raw.last_t is not None else 0.0,
+        ticks=ticks,
+    )
 
 
 def _solver_activity(ticks: list[TickRecord]) -> SolverActivity | None:

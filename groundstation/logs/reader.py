@@ -52,6 +52,7 @@ class FlightLogReader:
         self.finalised = False
         self.problem: str | None = None
         self.encodings: dict[str, str] = {}  # topic -> message encoding, as the channels are met
+        self.counts: dict[str, int] = {}  # topic -> messages read so far, on every channel (also those not asked for)
 
     @property
     def truncated(self) -> bool:
@@ -85,6 +86,7 @@ class FlightLogReader:
                         topic = topics.get(record.channel_id)
                         if topic is None:
                             raise FlightLogError(f"{self.path}: message on unknown channel id {record.channel_id}")
+                        self.counts[topic] = self.counts.get(topic, 0) + 1
                         if wanted is None or topic in wanted:
                             yield topic, record
                     elif isinstance(record, Channel):
@@ -129,10 +131,20 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
     """The flight's metadata: the first record of the log. Raises FlightLogError if the file has none."""
     reader = FlightLogReader(path)
     for record in reader.records():
-        if record.channel != METADATA_CHANNEL:
-            raise FlightLogError(f"{path}: not a flight log: the first record is on {record.channel!r}, not {METADATA_CHANNEL!r}")
-        return record.data
-    raise FlightLogError(f"{path}: holds no records (the log {reader.problem or 'is empty'})")
+        return metadata_of(path, record)
+    raise no_records(path, reader)
+
+
+def metadata_of(path: str | Path, first: LogRecord) -> dict[str, Any]:
+    """The data of a log's first record, which must be its metadata (else the file is no flight log)."""
+    if first.channel != METADATA_CHANNEL:
+        raise FlightLogError(f"{path}: not a flight log: the first record is on {first.channel!r}, not {METADATA_CHANNEL!r}")
+    return first.data
+
+
+def no_records(path: str | Path, reader: FlightLogReader) -> FlightLogError:
+    """The error for a log that ended before its first record."""
+    return FlightLogError(f"{path}: holds no records (the log {reader.problem or 'is empty'})")
 
 
 @dataclass(frozen=True)
