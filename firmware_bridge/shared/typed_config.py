@@ -195,90 +195,94 @@ def _check_number(value: Any, path: str, meta: Mapping[str, Any], integer: bool)
 
 
 def _convert(value: Any, tp: Any, path: str, meta: Mapping[str, Any]) -> Any:
+    """`value` as the declared type `tp`, checked against the field's constraints `meta`; ConfigError names `path`."""
     origin = get_origin(tp)
-    args = get_args(tp)
-
     if origin in (typing.Union, types.UnionType):
-        non_none = [a for a in args if a is not type(None)]
-        if value is None and len(non_none) < len(args):
-            return None
-        if len(non_none) == 1:
-            return _convert(value, non_none[0], path, meta)
-        errors = []
-        for alt in non_none:
-            try:
-                return _convert(value, alt, path, meta)
-            except ConfigError as exc:
-                errors.append(exc.message)
-        raise ConfigError(path, " or ".join(errors))
-
-    if isinstance(tp, type) and issubclass(tp, enum.Enum):
-        members = {m.value: m for m in tp}
-        if isinstance(value, tp):
-            return value
-        value = _as_written(value, members)
-        if value not in members:
-            choices = ", ".join(_describe_value(v) for v in members)
-            raise ConfigError(path, f"expected one of {choices}, got {_describe_value(value)}")
-        return members[value]
-
-    if origin is Literal:
-        value = _as_written(value, args)
-        if value not in args:
-            choices = ", ".join(_describe_value(a) for a in args)
-            raise ConfigError(path, f"expected one of {choices}, got {_describe_value(value)}")
-        return value
-
+        return _convert_union(value, get_args(tp), path, meta)
+    if (isinstance(tp, type) and issubclass(tp, enum.Enum)) or origin is Literal:
+        return _convert_choice(value, tp, path)
     if tp is bool:
         if isinstance(value, str) and value.lower() in _BOOL_WORDS:
             return _BOOL_WORDS[value.lower()]
         if not isinstance(value, bool):
             raise ConfigError(path, f"expected true or false, got {_describe_value(value)}")
         return value
-    if tp is int:
-        return _check_number(value, path, meta, integer=True)
-    if tp is float:
-        return _check_number(value, path, meta, integer=False)
+    if tp in (int, float):
+        return _check_number(value, path, meta, integer=tp is int)
     if tp is str:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):  # YAML read a number (`id: 01` is 1): only quotes keep the text
-            raise ConfigError(path, f"expected a string, got {_describe_value(value)} (YAML reads this as a number: "
-                                    "write it in quotes)")
-        if not isinstance(value, str):
-            raise ConfigError(path, f"expected a string, got {_describe_value(value)}")
-        if meta.get("min_length") and len(value) < meta["min_length"]:
-            raise ConfigError(path, f"expected a string of at least {meta['min_length']} characters, got {_describe_value(value)}")
-        return value
-
+        return _convert_str(value, path, meta)
     if origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(path, f"expected a list, got {_describe_value(value)}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            item_types = [args[0]] * len(value)
-            length = meta.get("length")
-            if length is not None and len(value) != length:
-                raise ConfigError(path, f"expected a list of {length} elements, got {_describe_value(value)}")
-            min_length = meta.get("min_length")
-            if min_length is not None and len(value) < min_length:
-                raise ConfigError(path, f"expected a list of at least {min_length} elements, got {_describe_value(value)}")
-        else:
-            item_types = list(args)
-            if len(value) != len(item_types):
-                raise ConfigError(path, f"expected a list of {len(item_types)} elements, got {_describe_value(value)}")
-        return tuple(_convert(v, t, f"{path}[{i}]", meta) for i, (v, t) in enumerate(zip(value, item_types)))
-
+        return _convert_tuple(value, get_args(tp), path, meta)
     if origin is dict:
-        key_t, val_t = args
+        key_t, val_t = get_args(tp)
         if not isinstance(value, Mapping):
             raise ConfigError(path, f"expected a mapping, got {_describe_value(value)}")
         return {
             _convert(k, key_t, f"{path}.{k}", {}): _convert(v, val_t, f"{path}.{k}", meta)
             for k, v in value.items()
         }
-
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):  # a type hint is a class, never an instance
         return build(tp, value, path)
-
     raise TypeError(f"{path}: unsupported configuration type {tp!r}")  # a bug in a section, not in a file
+
+
+def _convert_union(value: Any, args: tuple[Any, ...], path: str, meta: Mapping[str, Any]) -> Any:
+    non_none = [a for a in args if a is not type(None)]
+    if value is None and len(non_none) < len(args):
+        return None
+    if len(non_none) == 1:
+        return _convert(value, non_none[0], path, meta)
+    errors = []
+    for alt in non_none:
+        try:
+            return _convert(value, alt, path, meta)
+        except ConfigError as exc:
+            errors.append(exc.message)
+    raise ConfigError(path, " or ".join(errors))
+
+
+def _convert_choice(value: Any, tp: Any, path: str) -> Any:
+    """An Enum member or a Literal's value: the word as written (or the word a number stands for)."""
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        if isinstance(value, tp):
+            return value
+        members: dict[Any, Any] = {m.value: m for m in tp}
+    else:
+        members = {a: a for a in get_args(tp)}
+    value = _as_written(value, members)
+    if value not in members:
+        choices = ", ".join(_describe_value(v) for v in members)
+        raise ConfigError(path, f"expected one of {choices}, got {_describe_value(value)}")
+    return members[value]
+
+
+def _convert_str(value: Any, path: str, meta: Mapping[str, Any]) -> str:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):  # YAML read a number (`id: 01` is 1)
+        raise ConfigError(path, f"expected a string, got {_describe_value(value)} (YAML reads this as a number: "
+                                "write it in quotes)")
+    if not isinstance(value, str):
+        raise ConfigError(path, f"expected a string, got {_describe_value(value)}")
+    if meta.get("min_length") and len(value) < meta["min_length"]:
+        raise ConfigError(path, f"expected a string of at least {meta['min_length']} characters, got {_describe_value(value)}")
+    return value
+
+
+def _convert_tuple(value: Any, args: tuple[Any, ...], path: str, meta: Mapping[str, Any]) -> tuple[Any, ...]:
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(path, f"expected a list, got {_describe_value(value)}")
+    if len(args) == 2 and args[1] is Ellipsis:
+        item_types = [args[0]] * len(value)
+        length = meta.get("length")
+        if length is not None and len(value) != length:
+            raise ConfigError(path, f"expected a list of {length} elements, got {_describe_value(value)}")
+        min_length = meta.get("min_length")
+        if min_length is not None and len(value) < min_length:
+            raise ConfigError(path, f"expected a list of at least {min_length} elements, got {_describe_value(value)}")
+    else:
+        item_types = list(args)
+        if len(value) != len(item_types):
+            raise ConfigError(path, f"expected a list of {len(item_types)} elements, got {_describe_value(value)}")
+    return tuple(_convert(v, t, f"{path}[{i}]", meta) for i, (v, t) in enumerate(zip(value, item_types)))
 
 
 def build(cls: type[T], data: Any, path: str = "") -> T:
