@@ -1,6 +1,5 @@
-"""Flight log: round trip, flush cadence, never blocking the loop, and what survives each kind of crash.
-
-The crash tests run the ground station as a real process (`python -c`), whose FlightLog spawns the real writer.
+"""Flight log: round trip, flush cadence, never blocking the loop, the writer's signals, the reader on cut and damaged
+files. What survives a crash of the ground station's process: tests/e2e/test_flightlog_crashes.py.
 """
 
 from __future__ import annotations
@@ -9,14 +8,13 @@ import asyncio
 import math
 import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from log_waits import ticks_in, wait_for
 
 from groundstation.logs.flightlog import FlightLog, flight_metadata, new_log_path
 from groundstation.logs.format import END_CHANNEL, FlightLogError
@@ -34,29 +32,6 @@ def tick(k: int) -> dict:
         "error": s[8:12], "compute_s": 0.0012, "cbf_status": "optimal", "cbf_active": ["roll"],
         "safety": "armed", "controller": "fbl-cbf", "dt": 0.01,
     }
-
-
-def wait_for(predicate, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-
-
-def process_gone(pid: int) -> bool:
-    """True when pid has exited (a zombie waiting for a reaper counts as exited)."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (FileNotFoundError, ProcessLookupError):
-        return True
-    return state in ("Z", "X")
-
-
-def ticks_in(path: Path) -> list[int]:
-    return [r.data["k"] for r in read_flight_log(path, channels=("tick",))]
 
 
 # ------------------------------------------------------------------------------------------------ in process
@@ -324,82 +299,3 @@ def test_files_that_are_not_flight_logs_say_so(tmp_path, flightlog_fixtures):
         read_metadata(empty)
     with pytest.raises(FlightLogError, match="cannot open"):
         read_metadata(tmp_path / "missing.mcap")
-
-
-# ------------------------------------------------------------------------------------------------ crashes
-GROUND_STATION = """
-import sys, time
-from groundstation.logs.flightlog import FlightLog
-log = FlightLog(sys.argv[1], {"flight": "crash test"}, flush_interval_s=0.05)
-print("writer", log.writer_pid, flush=True)
-k = 0
-while k < int(sys.argv[2]):
-    log.write("tick", time.monotonic(), {"k": k, "state": [0.5] * 12, "u": [0.01] * 4})
-    if k % 25 == 0:
-        print("k", k, flush=True)
-    k += 1
-    time.sleep(0.002)
-"""
-
-
-def start_ground_station(path: Path, ticks: int = 10**9) -> tuple[subprocess.Popen, int]:
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-c", GROUND_STATION, str(path), str(ticks)], stdout=subprocess.PIPE, text=True,
-                            cwd=REPO, env=env)
-    first = proc.stdout.readline().split()
-    assert first[:1] == ["writer"], first
-    return proc, int(first[1])
-
-
-def read_progress(proc: subprocess.Popen, at_least: int) -> int:
-    while True:
-        words = proc.stdout.readline().split()
-        assert words, "the ground station ended early"
-        if words[0] == "k" and int(words[1]) >= at_least:
-            return int(words[1])
-
-
-@pytest.mark.e2e
-def test_sigkill_of_the_ground_station_still_finalises_the_log(tmp_path):
-    path = tmp_path / "f.mcap"
-    proc, writer_pid = start_ground_station(path)
-    try:
-        reached = read_progress(proc, 150)
-    finally:
-        proc.kill()
-        proc.wait()
-    wait_for(lambda: process_gone(writer_pid), 10.0, "the writer to finish after the ground station died")
-    info = inspect_flight_log(path)
-    assert info.finalised, info.problem
-    assert info.end["reason"] == "ground station vanished (pipe EOF without close)"
-    ks = ticks_in(path)
-    assert ks == list(range(len(ks))) and ks[-1] >= reached  # everything that entered the pipe
-
-
-@pytest.mark.e2e
-def test_sigkill_of_both_processes_reads_back_up_to_the_last_flush(tmp_path):
-    path = tmp_path / "f.mcap"
-    proc, writer_pid = start_ground_station(path)
-    try:
-        flushed = read_progress(proc, 150)
-        time.sleep(0.3)  # > flush interval (0.05 s): tick `flushed` is in the file by now
-        os.kill(writer_pid, signal.SIGKILL)
-    finally:
-        proc.kill()
-        proc.wait()
-    wait_for(lambda: process_gone(writer_pid), 5.0, "the writer to die")
-    reader = FlightLogReader(path)
-    ks = [r.data["k"] for r in reader.records(("tick",))]
-    assert not reader.finalised and reader.problem
-    assert ks == list(range(len(ks))) and ks[-1] >= flushed
-    assert read_metadata(path)["flight"] == "crash test"
-
-
-@pytest.mark.e2e
-def test_normal_exit_without_close_finalises_through_atexit(tmp_path):
-    path = tmp_path / "f.mcap"
-    proc, _ = start_ground_station(path, ticks=60)
-    assert proc.wait(timeout=30) == 0
-    info = inspect_flight_log(path)
-    assert info.finalised and info.end["reason"] == "closed"
-    assert ticks_in(path) == list(range(60))

@@ -1,4 +1,5 @@
-"""`groundstation natnet decode`, `groundstation natnet listen` and `groundstation emulate mocap`, run as a person would."""
+"""`groundstation natnet decode` and `groundstation emulate mocap`'s refusals, run as a person would (`natnet listen`
+against a running `emulate mocap`: tests/e2e/test_natnet_cli_live.py)."""
 
 from __future__ import annotations
 
@@ -53,33 +54,6 @@ def test_decode_text_and_errors(tmp_path):
     assert "bad.bin" in out.stderr and "at byte 2" in out.stderr  # the header declares more than the file holds
     forced = run("natnet", "decode", "--json", "--natnet", "4.1", str(FIXTURES / "mocapframe_packet_v3.bin"))
     assert forced.returncode == 1 and "NatNet 4.1" in json.loads(forced.stdout)["error"]
-
-
-@pytest.mark.e2e
-@pytest.mark.parametrize("transport", ["multicast", "unicast"])
-def test_emulate_mocap_and_listen(transport):
-    port, data_port = free_port(), free_port()
-    flags = ["--unicast"] if transport == "unicast" else []
-    server = subprocess.Popen([sys.executable, "-m", "groundstation", "emulate", "mocap", "--natnet", "4.2", "--rate", "240",
-                               "--command-port", str(port), "--data-port", str(data_port), "--path", "hover",
-                               "--duration", "6", *flags], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        banner = server.stdout.readline()
-        assert "NatNet 4.2" in banner and f"127.0.0.1:{port}" in banner and "240 Hz" in banner, banner
-        out = run("natnet", "listen", "--json", "--duration", "2.2", "--command-port", str(port), "--data-port",
-                  str(data_port), *flags)
-    finally:
-        server.terminate()
-        rest, err = server.communicate(timeout=10)
-    assert out.returncode == 0, out.stderr
-    last = json.loads(out.stdout.splitlines()[-1])
-    assert last["version"] == "4.2" and last["server"]["multicast"] == (transport == "multicast")
-    assert last["rate_hz"] == pytest.approx(240, rel=0.1)
-    assert last["clock"]["converged"] and last["tracking_valid"] and last["counts"]["malformed"] == 0
-    assert 3 < last["latency_ms"]["total"] < 30
-    (rb,) = last["rigid_bodies"]
-    assert rb["name"] == "blimp" and rb["position_ned"] == pytest.approx([0.0, 0.0, -1.0], abs=5e-3)
-    assert server.returncode == 0 and "sent" in rest, err
 
 
 def test_emulate_mocap_refuses_a_rate_above_360():

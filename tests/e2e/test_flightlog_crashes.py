@@ -1,0 +1,98 @@
+"""What survives each kind of crash of the ground station: the ground station runs as a real process (`python -c`),
+whose FlightLog spawns the real writer; it is killed, or it exits without closing the log.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from log_waits import process_gone, ticks_in, wait_for
+
+from groundstation.logs.reader import FlightLogReader, inspect_flight_log, read_metadata
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+# ------------------------------------------------------------------------------------------------ crashes
+GROUND_STATION = """
+import sys, time
+from groundstation.logs.flightlog import FlightLog
+log = FlightLog(sys.argv[1], {"flight": "crash test"}, flush_interval_s=0.05)
+print("writer", log.writer_pid, flush=True)
+k = 0
+while k < int(sys.argv[2]):
+    log.write("tick", time.monotonic(), {"k": k, "state": [0.5] * 12, "u": [0.01] * 4})
+    if k % 25 == 0:
+        print("k", k, flush=True)
+    k += 1
+    time.sleep(0.002)
+"""
+
+
+def start_ground_station(path: Path, ticks: int = 10**9) -> tuple[subprocess.Popen, int]:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([sys.executable, "-c", GROUND_STATION, str(path), str(ticks)], stdout=subprocess.PIPE, text=True,
+                            cwd=REPO, env=env)
+    first = proc.stdout.readline().split()
+    assert first[:1] == ["writer"], first
+    return proc, int(first[1])
+
+
+def read_progress(proc: subprocess.Popen, at_least: int) -> int:
+    while True:
+        words = proc.stdout.readline().split()
+        assert words, "the ground station ended early"
+        if words[0] == "k" and int(words[1]) >= at_least:
+            return int(words[1])
+
+
+@pytest.mark.e2e
+def test_sigkill_of_the_ground_station_still_finalises_the_log(tmp_path):
+    path = tmp_path / "f.mcap"
+    proc, writer_pid = start_ground_station(path)
+    try:
+        reached = read_progress(proc, 150)
+    finally:
+        proc.kill()
+        proc.wait()
+    wait_for(lambda: process_gone(writer_pid), 10.0, "the writer to finish after the ground station died")
+    info = inspect_flight_log(path)
+    assert info.finalised, info.problem
+    assert info.end["reason"] == "ground station vanished (pipe EOF without close)"
+    ks = ticks_in(path)
+    assert ks == list(range(len(ks))) and ks[-1] >= reached  # everything that entered the pipe
+
+
+@pytest.mark.e2e
+def test_sigkill_of_both_processes_reads_back_up_to_the_last_flush(tmp_path):
+    path = tmp_path / "f.mcap"
+    proc, writer_pid = start_ground_station(path)
+    try:
+        flushed = read_progress(proc, 150)
+        time.sleep(0.3)  # > flush interval (0.05 s): tick `flushed` is in the file by now
+        os.kill(writer_pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
+    wait_for(lambda: process_gone(writer_pid), 5.0, "the writer to die")
+    reader = FlightLogReader(path)
+    ks = [r.data["k"] for r in reader.records(("tick",))]
+    assert not reader.finalised and reader.problem
+    assert ks == list(range(len(ks))) and ks[-1] >= flushed
+    assert read_metadata(path)["flight"] == "crash test"
+
+
+@pytest.mark.e2e
+def test_normal_exit_without_close_finalises_through_atexit(tmp_path):
+    path = tmp_path / "f.mcap"
+    proc, _ = start_ground_station(path, ticks=60)
+    assert proc.wait(timeout=30) == 0
+    info = inspect_flight_log(path)
+    assert info.finalised and info.end["reason"] == "closed"
+    assert ticks_in(path) == list(range(60))
