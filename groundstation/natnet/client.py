@@ -467,6 +467,8 @@ class NatNetClient:
             body.id, body.name = found.id, found.name
 
     def _frames(self, batch: list[tuple[int, bytes, float]]) -> None:
+        """The frames of one read: the newest that decodes is used (if it is newer than the last one), the others
+        counted."""
         stats = self.stats
         version = self.version
         if version is None:
@@ -474,9 +476,34 @@ class NatNetClient:
             return
         if len(batch) > 1:
             batch.sort(key=lambda item: item[0], reverse=True)  # newest frame number first
-        frame = None
-        t_arrival = 0.0
-        rest: list[tuple[int, bytes, float]] = []
+        decoded = self._decode_newest(batch, version)
+        if decoded is None:
+            return
+        frame, t_arrival, rest = decoded
+        self._malformed_streak = 0
+        self._last_heard = t_arrival
+        n = frame.frame_number
+        coalesced = self._place(n, rest)
+        if coalesced is None:
+            return
+        stats.accepted += 1
+        if frame.params & 0x08:  # bitstream version changed: re-read the server info
+            self._relearn_version()
+        if frame.params & 0x02:  # the tracked-model list changed
+            self._next_modeldef = time.monotonic()
+        self._use(frame, t_arrival)
+        if self.on_frame_end is not None:
+            try:
+                self.on_frame_end(n, t_arrival, coalesced)
+            except Exception:
+                self.stats.callback_errors += 1
+                log.exception("on_frame_end callback failed")
+
+    def _decode_newest(self, batch: list[tuple[int, bytes, float]],
+                       version: Version) -> tuple[FrameOfData, float, list[tuple[int, bytes, float]]] | None:
+        """The newest frame of `batch` (newest first) that decodes, its arrival time and the older ones left
+        unread; None if none decodes (each malformed one counted, and a run of them re-reads the version)."""
+        stats = self.stats
         for i, (_, data, t) in enumerate(batch):
             try:
                 frame = decode_frame(data, version)
@@ -490,15 +517,15 @@ class NatNetClient:
                 if changed or self._malformed_streak >= MALFORMED_STREAK:
                     self._relearn_version()
                 continue
-            t_arrival = t
-            rest = batch[i + 1:]
             self._last_datagram = data
-            break
-        if frame is None:
-            return
-        self._malformed_streak = 0
-        self._last_heard = t_arrival
-        n = frame.frame_number
+            return frame, t, batch[i + 1:]
+        return None
+
+    def _place(self, n: int, rest: list[tuple[int, bytes, float]]) -> int | None:
+        """Frame number `n` against the last accepted one: None for a duplicate or an older frame (counted),
+        else it becomes the last one, the frames lost before it are counted, and the result is how many newer
+        frames than the last one the same read skipped (what on_frame_end reports)."""
+        stats = self.stats
         last = self._last_frame_number
         if last is not None and n <= last:
             if n < last:
@@ -509,28 +536,16 @@ class NatNetClient:
                 else:
                     stats.out_of_order += 1
                 self._classify_skipped(rest, last, n)
-                return
+                return None
             stats.restarts += 1  # far back, or back for a while: the server restarted its frame counter
             last = None
         self._backward_streak = 0
         superseded_before = stats.superseded
         seen_between = self._classify_skipped(rest, last, n)
-        coalesced = stats.superseded - superseded_before
         if last is not None:
             stats.missing += max(0, n - last - 1 - seen_between)
         self._last_frame_number = n
-        stats.accepted += 1
-        if frame.params & 0x08:  # bitstream version changed: re-read the server info
-            self._relearn_version()
-        if frame.params & 0x02:  # the tracked-model list changed
-            self._next_modeldef = time.monotonic()
-        self._use(frame, t_arrival)
-        if self.on_frame_end is not None:
-            try:
-                self.on_frame_end(n, t_arrival, coalesced)
-            except Exception:
-                self.stats.callback_errors += 1
-                log.exception("on_frame_end callback failed")
+        return stats.superseded - superseded_before
 
     def _relearn_version(self) -> None:
         """Ask for the server info now (its NatNet version may have changed), at most every RELEARN_S."""

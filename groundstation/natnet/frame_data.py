@@ -18,8 +18,9 @@ in CPython against ~0.5 us, and the client decodes every frame it uses. Treat th
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, TypeVar
 
 from groundstation.natnet.wire import (
     COUNT_SIZE,
@@ -42,6 +43,7 @@ _SUFFIX = struct.Struct("<IIdQQQ")  # timecode, subframe, fTimestamp, mid-exposu
 _PRECISION = struct.Struct("<II")
 _TAIL = struct.Struct("<Hi")  # frame params, eod
 _ID_COUNT = struct.Struct("<ii")
+_T = TypeVar("_T")
 
 
 @dataclass(slots=True)
@@ -191,19 +193,8 @@ def read_frame(r: Reader, version: Version | None) -> FrameOfData:
     r.version = layout.version
     sized = layout.sized
     frame_number = r.int32("frame number")
-
-    marker_sets: tuple[MarkerSetData, ...] = ()
-    n, end = r.section("marker sets", 5, sized)
-    if n:
-        outer = r.enter_section(end, "marker sets")
-        sets = []
-        for _ in range(n):
-            name = r.cstring("marker set name")
-            sets.append(MarkerSetData(name, tuple(_counted_fixed(r, "marker set marker count", VEC3))))
-        marker_sets = tuple(sets)
-        r.leave_section("marker sets", outer, end)
-    else:
-        _check_end(r, "marker sets", end)
+    marker_sets = _nested(r, "marker sets", 5, sized, lambda: MarkerSetData(
+        r.cstring("marker set name"), tuple(_counted_fixed(r, "marker set marker count", VEC3))))
 
     n, end = r.section("other markers", 12, sized)
     other_markers = tuple(_fixed(r, n, VEC3)) if n else ()
@@ -213,55 +204,16 @@ def read_frame(r: Reader, version: Version | None) -> FrameOfData:
     rigid_bodies = tuple([_rigid_body(v) for v in _fixed(r, n, RIGID_BODY)]) if n else ()
     _check_end(r, "rigid bodies", end)
 
-    skeletons: tuple[SkeletonData, ...] = ()
-    n, end = r.section("skeletons", 8, sized)
-    if n:
-        outer = r.enter_section(end, "skeletons")
-        skeletons = tuple(
-            SkeletonData(r.int32("skeleton id"),
-                         tuple(_rigid_body(v) for v in _counted_fixed(r, "skeleton bone count", RIGID_BODY)))
-            for _ in range(n)
-        )
-        r.leave_section("skeletons", outer, end)
-    else:
-        _check_end(r, "skeletons", end)
-
-    assets: tuple[AssetData, ...] = ()
-    if sized:
-        n, end = r.section("assets", 12, True)
-        if n:
-            outer = r.enter_section(end, "assets")
-            found = []
-            for _ in range(n):
-                ident = r.int32("asset id")
-                bodies = tuple(_rigid_body(v) for v in _counted_fixed(r, "asset rigid body count", RIGID_BODY))
-                markers = tuple(_marker(v) for v in _counted_fixed(r, "asset marker count", MARKER))
-                found.append(AssetData(ident, bodies, markers))
-            assets = tuple(found)
-            r.leave_section("assets", outer, end)
-        else:
-            _check_end(r, "assets", end)
+    skeletons = _nested(r, "skeletons", 8, sized, lambda: SkeletonData(
+        r.int32("skeleton id"), tuple(_rigid_body(v) for v in _counted_fixed(r, "skeleton bone count", RIGID_BODY))))
+    assets = _nested(r, "assets", 12, True, lambda: _asset(r)) if sized else ()  # NatNet 4.1 on
 
     n, end = r.section("labeled markers", MARKER.size, sized)
     labeled = tuple([_marker(v) for v in _fixed(r, n, MARKER)]) if n else ()
     _check_end(r, "labeled markers", end)
 
-    force_plates: tuple[AnalogData, ...] = ()
-    devices: tuple[AnalogData, ...] = ()
-    n, end = r.section("force plates", 8, sized)
-    if n:
-        outer = r.enter_section(end, "force plates")
-        force_plates = tuple(_analog(r, "force plate") for _ in range(n))
-        r.leave_section("force plates", outer, end)
-    else:
-        _check_end(r, "force plates", end)
-    n, end = r.section("devices", 8, sized)
-    if n:
-        outer = r.enter_section(end, "devices")
-        devices = tuple(_analog(r, "device") for _ in range(n))
-        r.leave_section("devices", outer, end)
-    else:
-        _check_end(r, "devices", end)
+    force_plates = _nested(r, "force plates", 8, sized, lambda: _analog(r, "force plate"))
+    devices = _nested(r, "devices", 8, sized, lambda: _analog(r, "device"))
 
     timecode, subframe, timestamp, mid, received, transmit = r.unpack(_SUFFIX, "frame suffix (timecode, timestamps)")
     prec_s = prec_f = 0
@@ -275,6 +227,26 @@ def read_frame(r: Reader, version: Version | None) -> FrameOfData:
     return FrameOfData(frame_number, marker_sets, other_markers, rigid_bodies, skeletons, assets, labeled,
                        force_plates, devices, timecode, subframe, timestamp, mid, received, transmit, prec_s, prec_f,
                        params)
+
+
+def _nested(r: Reader, what: str, item_min: int, sized: bool, read_one: Callable[[], _T]) -> tuple[_T, ...]:
+    """A section whose items hold counts of their own: its count, then that many items read by `read_one`, all
+    inside the section's declared byte count (NatNet 4.1 on)."""
+    n, end = r.section(what, item_min, sized)
+    if not n:
+        _check_end(r, what, end)
+        return ()
+    outer = r.enter_section(end, what)
+    items = tuple(read_one() for _ in range(n))
+    r.leave_section(what, outer, end)
+    return items
+
+
+def _asset(r: Reader) -> AssetData:
+    ident = r.int32("asset id")
+    bodies = tuple(_rigid_body(v) for v in _counted_fixed(r, "asset rigid body count", RIGID_BODY))
+    markers = tuple(_marker(v) for v in _counted_fixed(r, "asset marker count", MARKER))
+    return AssetData(ident, bodies, markers)
 
 
 def _section(parts: list[bytes], count: int, items: bytes, sized: bool) -> None:
