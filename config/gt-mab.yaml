@@ -104,6 +104,7 @@ link:
     command_secret: null
     verify_name: false
     close_link_on_expiration: true
+    allow_readable_keys: false
   key_prefix: blimp
   lease_ms: 1000
   retry_init_ms: 100
@@ -125,6 +126,8 @@ bridge:
   command_timeout_s: 0.25
   max_force_n: 0.5
   max_torque_nm: 0.01
+  max_command_delay_s: 0.1
+  max_command_rate_hz: 1000.0
   status_rate_hz: 5.0
   reopen_interval_s: 0.5
   imu_retry_s: 1.0

@@ -1,18 +1,21 @@
 """The bridge process on the Pi: Zenoh commands -> motor-board packets, BNO055 -> Zenoh, with its own failsafe.
 
 Threads (a Pi Zero 2 W has four cores; the work per thread is tens of microseconds):
-- Zenoh's callback threads: the command callback (decode, check, mix, encode and write the packet at once, under
-  the motor lock), the ground-station liveliness callback and the e-stop callback (both cut the fans at once);
+- Zenoh's callback threads: the command callback (the sample cap and the gate's stateless checks, then, under the
+  motor lock, the gate's judgement and the packet mixed, encoded and written at once), the ground-station
+  liveliness callback and the e-stop callback (both cut the fans at once);
 - `motor`: the steady re-send of the current packet (last valid command, or zeros), the command watchdog, reopening
   a failed motor port, and the status publisher;
 - `imu`: the BNO055 (initialise, 100 Hz burst reads, retries, re-initialisation) and blimp/<id>/imu;
 - the main thread waits for SIGINT/SIGTERM and then closes everything (`close()`, zeros first, the Zenoh session
   last, on every path).
 
+The command rules are the `CommandGate`'s (firmware_bridge/command_gate.py: decode, MAC, nonce, epoch, sequence,
+delay, limits, armed, e-stop, ground-station token; each refusal has its own counter in the status); this class
+keeps the ports, the threads and Zenoh. A flood is shed before the motor lock: samples over
+`max_command_rate_hz` are dropped unread, and size, version and MAC are checked outside the lock.
+
 Failsafe (what goes to the motor board):
-- a command is *valid* when it decodes, is newer than the newest seen in its epoch, is finite, is within the
-  sanity limits, is armed, no e-stop is latched, and (with `require_groundstation`) the ground station's
-  liveliness token is present. Anything else is counted by reason and not applied.
 - zeros are written: at the latest `command_timeout_s` after the last valid command (the watchdog is scheduled
   `WATCHDOG_GUARD_S` early to absorb scheduling jitter); at once when the ground station's token disappears; at
   once on a disarmed command; at once on an e-stop; at shutdown. Zeros are then re-sent at `resend_rate_hz` until
@@ -22,13 +25,12 @@ Failsafe (what goes to the motor board):
 
 Security (docs/security.md): on a secured link (`link.security: tls`) the session is mutual TLS with the ACL of
 `firmware_bridge.shared.session.bridge_acl` (only the ground station's certificate may put commands or declare its
-token), and every command must also carry a valid MAC under the blimp's command secret and this process's session
-nonce (published in the status); a new epoch is taken only from such a command, never one this session saw
-before, and not while another epoch is commanding. Each refusal has its own counter. The status also counts the
-session's links by the peer's role and flags a peer that is neither a ground station nor a dashboard (nor, with
-`link.topology: router`, the router: then the bridge is a Zenoh client whose one link is to the router, and the
-router's ACL is what decides per sender; the MAC and the nonce still authenticate every command end to end). On an
-insecure link none of this applies (any peer can command), which is flagged in every status.
+token), and the gate checks every command's MAC under the blimp's command secret and this process's session nonce
+(published in the status). The status also counts the session's links by the peer's role and flags a peer that is
+neither a ground station nor a dashboard (nor, with `link.topology: router`, the router: then the bridge is a Zenoh
+client whose one link is to the router, and the router's ACL is what decides per sender; the MAC and the nonce
+still authenticate every command end to end). On an insecure link none of this applies (any peer can command),
+which is flagged in every status.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import os
 import threading
 import time
 from collections.abc import Sequence
@@ -45,6 +48,7 @@ import serial
 import zenoh
 
 from firmware_bridge.bno055 import Bno055, Bno055Error, GpioReset
+from firmware_bridge.command_gate import CommandGate, GateLimits, SampleRateCap, Verdict
 from firmware_bridge.config import BridgeConfig
 from firmware_bridge.imu import ImuFrames
 from firmware_bridge.shared.keys import blimp_keys
@@ -65,12 +69,11 @@ from firmware_bridge.shared.wire import (
     STATUS_FLAG_UNEXPECTED_PEER,
     BridgeState,
     BridgeStatus,
+    Command,
     CommandAuth,
     CommandTiming,
     ImuPacket,
     RejectReason,
-    WireError,
-    decode_command,
     encode_cmd_timing,
     encode_imu,
     encode_status,
@@ -80,7 +83,17 @@ from firmware_bridge.shared.wire import (
 log = logging.getLogger("firmware_bridge")
 
 WATCHDOG_GUARD_S = 0.005
-MAX_EPOCHS_REMEMBERED = 65536  # a station start adds one; far more than a bridge session ever sees
+# What the log says, once and then at most every few seconds per reason, for the refusals worth an operator's look.
+_REFUSAL_LOG = {
+    RejectReason.MALFORMED: "malformed command ({size} bytes): wrong size, version, flags or reserved bytes",
+    RejectReason.BAD_MAC: "command refused: bad or missing MAC (not signed with blimp {blimp}'s command secret)",
+    RejectReason.BAD_NONCE: "command refused: its nonce is not this session's (a replay from before a restart?)",
+    RejectReason.EPOCH_REUSED: "command refused: epoch {epoch:08x} was seen earlier in this session (a replay?)",
+    RejectReason.EPOCH_BUSY: "command refused: epoch {epoch:08x} while epoch {current:08x} is commanding (a second station?)",
+    RejectReason.DELAYED: "command refused: epoch {epoch:08x} seq {seq} arrived over {delay} s later than the fastest of its "
+                          "epoch (held back on the way?)",
+    RejectReason.RATE_LIMITED: "command samples over bridge.max_command_rate_hz: dropped unread (a flood?)",
+}
 _TRIP_INDEX = {
     BridgeState.TIMEOUT: 0,
     BridgeState.GROUNDSTATION_LOST: 1,
@@ -118,7 +131,6 @@ class _Counters:
     imu_reinits: int = 0
     imu_samples: int = 0
     packets_written: int = 0
-    epoch_changes: int = 0
     estops: int = 0
 
 
@@ -163,15 +175,15 @@ class Bridge:
         self.trips = [0, 0, 0, 0]
         self.state = BridgeState.STARTING
         self.packet = self.zero_packet  # what the motor board gets now (and on every re-send)
-        self.estop_latched = False
         self.gs_alive = False
-        self.epoch: int | None = None
-        self.newest_seq: int | None = None
         self.secure = config.link.security == "tls"
-        self.auth: CommandAuth | None = None  # read in start(): on a secured link every command is verified with it
         self.session_nonce = new_session_nonce()
-        self.epochs_seen: set[int] = set()  # every epoch this session took (a secured link never takes one again)
-        self.epoch_active_ns: int | None = None  # the last authenticated, newer command of the current epoch
+        # On a secured link the blimp's secret is read in start(); until then a secret nobody knows refuses all.
+        placeholder = CommandAuth(os.urandom(32), config.blimp.id) if self.secure else None
+        self.gate = CommandGate(GateLimits(b.max_force_n, b.max_torque_nm, b.command_timeout_s, b.max_command_delay_s,
+                                           b.require_groundstation), auth=placeholder, session_nonce=self.session_nonce)
+        self.rate_cap = SampleRateCap(b.max_command_rate_hz, max(10, int(b.max_command_rate_hz / 10)))
+        self._intake_lock = threading.Lock()  # the cap and the counters; never held while anything else is taken
         self.links = (0, 0, 0, 0)  # by role: groundstation, dashboard, other, router
         self._link_names: tuple[str, ...] = ()
         self.last_valid_ns: int | None = None
@@ -205,7 +217,7 @@ class Bridge:
         blimp_id = self.config.blimp.id
         security = session_security(self.config.link, bridge_role(blimp_id), [*self.listen, *self.connect], [blimp_id])
         if self.secure:
-            self.auth = CommandAuth(read_command_secret(self.config.link, blimp_id), blimp_id)
+            self.gate.auth = CommandAuth(read_command_secret(self.config.link, blimp_id), blimp_id)
         if security is not None:
             cert = security.certificate
             (log.warning if cert.expires_soon else log.info)(
@@ -259,6 +271,15 @@ class Bridge:
     def session(self) -> zenoh.Session | None:
         return self._session
 
+    @property
+    def estop_latched(self) -> bool:
+        return self.gate.estop_latched
+
+    @property
+    def epoch(self) -> int | None:
+        """The command epoch this bridge session flies now (None: none taken yet)."""
+        return self.gate.epoch
+
     def wait(self, timeout: float | None = None) -> bool:
         """Block until `stop()` is called (True) or `timeout` passes (False)."""
         return self._stop.wait(timeout)
@@ -275,6 +296,7 @@ class Bridge:
         for t in self._threads:
             t.join(timeout=2.0)
         with self._lock:
+            self.gate.stop()
             self.state = BridgeState.STOPPING
             self.packet = self.zero_packet
             self._write_locked(self.zero_packet)
@@ -371,119 +393,80 @@ class Bridge:
             wake = min(wake, next_status)
             self._stop.wait(max(0.0, wake - time.monotonic()))
 
-    # ================================================================== Zenoh callbacks
+    # ================================================================== commands
     def _on_command(self, sample: zenoh.Sample) -> None:
         t_rx = time.monotonic_ns()
         try:
-            if self.handle_command(sample.payload.to_bytes(), t_rx) is None and self._timing_pub is not None:
-                timing = self._last_timing  # published after the packet is out, outside the lock
-                if timing is not None:
-                    self._timing_pub.put(encode_cmd_timing(timing))
+            _reason, timing = self._intake(sample.payload.to_bytes(), t_rx)
+            if timing is not None and self._timing_pub is not None:  # after the packet is out, outside the lock
+                self._timing_pub.put(encode_cmd_timing(timing))
         except Exception:
             log.exception("command handling failed")
 
-    def _reject_locked(self, reason: RejectReason) -> None:
-        self.rejected[reason] += 1
-
     def handle_command(self, raw: bytes, t_rx_ns: int | None = None) -> RejectReason | None:
         """Judge one command payload and, if valid, write its packet. Returns the reject reason (None: applied)."""
-        t_rx = time.monotonic_ns() if t_rx_ns is None else t_rx_ns
-        b = self.settings
-        with self._lock:
-            self.counters.received += 1
-            try:
-                cmd = decode_command(raw)
-            except WireError as exc:
-                self._warn("cmd-malformed", "malformed command: %s", exc)
-                self._reject_locked(RejectReason.MALFORMED)
-                return RejectReason.MALFORMED
-            if self.auth is not None:
-                reason = self._authenticate_locked(raw, cmd.nonce, cmd.epoch, t_rx)
-                if reason is not None:
-                    self._reject_locked(reason)
-                    return reason
-            elif cmd.epoch != self.epoch:  # an insecure link: any new epoch restarts the sequence
-                if self.epoch is not None:
-                    self.counters.epoch_changes += 1
-                    log.info("command epoch changed %s -> %s: sequence restarts", self.epoch, cmd.epoch)
-                self.epoch = cmd.epoch
-                self.newest_seq = None
-            if self.newest_seq is not None and cmd.seq <= self.newest_seq:
-                self._reject_locked(RejectReason.STALE)
-                return RejectReason.STALE
-            self.newest_seq = cmd.seq
-            self.epoch_active_ns = t_rx
-            if self.state == BridgeState.STOPPING:  # shutting down: the last packet must stay zeros
-                self._reject_locked(RejectReason.DISARMED)
-                return RejectReason.DISARMED
-            if not cmd.is_finite():
-                self._reject_locked(RejectReason.NOT_FINITE)
-                return RejectReason.NOT_FINITE
-            if (abs(cmd.fx) > b.max_force_n or abs(cmd.fy) > b.max_force_n or abs(cmd.fz) > b.max_force_n
-                    or abs(cmd.tau_z) > b.max_torque_nm):
-                self._reject_locked(RejectReason.OVER_LIMIT)
-                return RejectReason.OVER_LIMIT
-            if not cmd.armed:
-                if self.estop_latched:
-                    self.estop_latched = False
-                    log.info("e-stop released by a disarmed command")
-                self._reject_locked(RejectReason.DISARMED)
-                self._failsafe_locked(BridgeState.DISARMED)
-                return RejectReason.DISARMED
-            if self.estop_latched:
-                self._reject_locked(RejectReason.ESTOP)
-                return RejectReason.ESTOP
-            if b.require_groundstation and not self.gs_alive:
-                self._reject_locked(RejectReason.NO_GROUNDSTATION)
-                return RejectReason.NO_GROUNDSTATION
-            mix = self.mixer.mix(cmd.wrench)
-            packet = self.encoder.encode(mix.duties)
-            self.packet = packet
-            self.state = BridgeState.ACTIVE
-            self.last_valid_ns = t_rx
-            self.last_cmd_seq = cmd.seq
-            self.last_cmd_sender_ns = cmd.sender_time_ns
-            self.saturation_scale = mix.scale
-            self.counters.accepted += 1
-            self._last_timing = None
-            if self._write_locked(packet):
-                t_written = time.monotonic_ns()
-                lat = t_written - t_rx
-                self.latencies_ns.append(lat)
-                self.last_cmd_latency_us = min(lat // 1000, NEVER_US - 1)
-                self._last_timing = CommandTiming(cmd.seq, cmd.sender_time_ns, t_rx, t_written)
-            return None
+        return self._intake(raw, time.monotonic_ns() if t_rx_ns is None else t_rx_ns)[0]
 
-    def _authenticate_locked(self, raw: bytes, nonce: int, epoch: int, t_rx: int) -> RejectReason | None:
-        """A secured link's checks: the MAC, this session's nonce, and an epoch that may be taken (None: passed)."""
-        assert self.auth is not None
-        if not self.auth.verify(raw):
-            self._warn("cmd-mac", "command refused: bad or missing MAC (not signed with blimp %s's command secret)",
-                       self.config.blimp.id)
-            return RejectReason.BAD_MAC
-        if nonce != self.session_nonce:
-            self._warn("cmd-nonce", "command refused: nonce %016x is not this session's (a replay from before a restart?)",
-                       nonce)
-            return RejectReason.BAD_NONCE
-        if epoch == self.epoch:
+    def _intake(self, raw: bytes, t_rx: int) -> tuple[RejectReason | None, CommandTiming | None]:
+        """The cap and the gate's stateless checks outside the motor lock (a flood of junk never takes it), then
+        the gate's judgement and the packet under it."""
+        with self._intake_lock:
+            self.counters.received += 1
+            admitted = self.rate_cap.admit(t_rx)
+        if not admitted:
+            self._refused(Verdict(RejectReason.RATE_LIMITED))
+            return RejectReason.RATE_LIMITED, None
+        screened = self.gate.screen(raw)
+        if isinstance(screened, RejectReason):
+            self._refused(Verdict(screened), len(raw))
+            return screened, None
+        timing = None
+        with self._lock:
+            verdict = self.gate.judge(screened, t_rx, self.gs_alive)
+            if verdict.accepted:
+                timing = self._apply_locked(screened, t_rx)
+            elif verdict.cut_fans:
+                self._failsafe_locked(BridgeState.DISARMED)
+        if verdict.epoch_taken:
+            log.info("command epoch %08x taken: sequence restarts", screened.epoch)
+        if verdict.estop_released:
+            log.info("e-stop released by a disarmed command")
+        if not verdict.accepted:
+            self._refused(verdict)
+        return verdict.reason, timing
+
+    def _apply_locked(self, cmd: Command, t_rx: int) -> CommandTiming | None:
+        """An accepted command: mix, encode, write; its timing when the packet went out."""
+        mix = self.mixer.mix(cmd.wrench)
+        packet = self.encoder.encode(mix.duties)
+        self.packet = packet
+        self.state = BridgeState.ACTIVE
+        self.last_valid_ns = t_rx
+        self.last_cmd_seq = cmd.seq
+        self.last_cmd_sender_ns = cmd.sender_time_ns
+        self.saturation_scale = mix.scale
+        self.counters.accepted += 1
+        if not self._write_locked(packet):
             return None
-        if epoch in self.epochs_seen:
-            self._warn("cmd-epoch-reused", "command refused: epoch %08x was used earlier in this session (a replay?)", epoch)
-            return RejectReason.EPOCH_REUSED
-        if (self.epoch is not None and self.epoch_active_ns is not None
-                and t_rx - self.epoch_active_ns < self.settings.command_timeout_s * 1e9):
-            self._warn("cmd-epoch-busy", "command refused: epoch %08x while epoch %08x is commanding (a second station?)",
-                       epoch, self.epoch)
-            return RejectReason.EPOCH_BUSY
-        if len(self.epochs_seen) >= MAX_EPOCHS_REMEMBERED:
-            raise RuntimeError("too many command epochs in one bridge session")  # unreachable in practice: fail closed
-        if self.epoch is not None:
-            self.counters.epoch_changes += 1
-            log.info("command epoch changed %08x -> %08x: sequence restarts", self.epoch, epoch)
-        self.epochs_seen.add(epoch)
-        self.epoch = epoch
-        self.newest_seq = None
-        return None
+        t_written = time.monotonic_ns()
+        lat = t_written - t_rx
+        self.latencies_ns.append(lat)
+        self.last_cmd_latency_us = min(lat // 1000, NEVER_US - 1)
+        return CommandTiming(cmd.seq, cmd.sender_time_ns, t_rx, t_written)
+
+    def _refused(self, verdict: Verdict, size: int = 0) -> None:
+        """Count a refusal by reason, and say why in the log (rate-limited per reason)."""
+        reason = verdict.reason
+        assert reason is not None
+        with self._intake_lock:
+            self.rejected[reason] += 1
+        template = _REFUSAL_LOG.get(reason)
+        if template is None:
+            return
+        cmd = verdict.command
+        self._warn(f"cmd-{reason.name.lower()}", template.format(
+            size=size, blimp=self.config.blimp.id, epoch=cmd.epoch if cmd else 0, seq=cmd.seq if cmd else 0,
+            current=self.gate.epoch or 0, delay=self.settings.max_command_delay_s))
 
     def _on_groundstation(self, sample: zenoh.Sample) -> None:
         try:
@@ -505,7 +488,7 @@ class Bridge:
                 return
             with self._lock:
                 self.counters.estops += 1
-                self.estop_latched = True
+                self.gate.latch_estop()
                 self._failsafe_locked(BridgeState.ESTOP)
             log.warning("e-stop received: fans off, latched until a disarmed command")
         except Exception:
@@ -538,7 +521,7 @@ class Bridge:
                 accepted=c.accepted, rejected=tuple(self.rejected), trips=tuple(self.trips),  # type: ignore[arg-type]
                 serial_errors=c.serial_errors, serial_reopens=c.serial_reopens, imu_errors=c.imu_errors,
                 imu_reinits=c.imu_reinits, imu_samples=c.imu_samples, packets_written=c.packets_written,
-                epoch_changes=c.epoch_changes, estops=c.estops, last_cmd_seq=self.last_cmd_seq, last_cmd_age_us=age,
+                epoch_changes=self.gate.epoch_changes, estops=c.estops, last_cmd_seq=self.last_cmd_seq, last_cmd_age_us=age,
                 last_cmd_latency_us=self.last_cmd_latency_us, last_cmd_sender_time_ns=self.last_cmd_sender_ns,
                 saturation_scale=self.saturation_scale, uptime_ms=(now - self._t0_ns) // 1_000_000,
                 session_nonce=self.session_nonce, links=self.links,

@@ -41,6 +41,14 @@ class BridgeSettings:
     command_timeout_s: float = option(0.25, "Fans go to zero when no valid command arrived for this long.", gt=0, le=5, unit="s")
     max_force_n: float = option(0.5, "Sanity limit: a command with |fx|, |fy| or |fz| above this is rejected.", gt=0, unit="N")
     max_torque_nm: float = option(0.01, "Sanity limit: a command with |tau_z| above this is rejected.", gt=0, unit="N m")
+    max_command_delay_s: float = option(
+        0.1, "A command that arrives later than this after the fastest one of its epoch (by arrival minus sender time: "
+             "the station's clock need not agree with the bridge's) is refused as delayed.", gt=0, le=5, unit="s"
+    )
+    max_command_rate_hz: float = option(
+        1000.0, "Command samples read per second at most (bursts of a tenth of that, at least 10); the rest are dropped "
+                "unread and counted as rate limited. The station sends 100.", ge=10, le=100000, unit="Hz"
+    )
     status_rate_hz: float = option(5.0, "Rate of blimp/<id>/bridge/status.", gt=0, le=100, unit="Hz")
     publish_timing: bool = option(True, "Publish blimp/<id>/bridge/timing (received and written times) for every applied command.")
     reopen_interval_s: float = option(0.5, "Wait between attempts to reopen a failed serial port.", gt=0, unit="s")

@@ -11,7 +11,8 @@ is here runs on the Pi too, so it needs nothing but the standard library:
 - **checks at start**: the endpoints of a secured link are `tls/` or `quic/`; the files exist; the process's own
   certificate is valid now, chains to the lab CA, carries the role's name and both key usages, and matches its key
   (an in-memory TLS handshake of the certificate with itself, with `ssl`); the key and the secret are not readable
-  by others. Each failure is a `SecurityError` whose text names the file and what to do.
+  by others (unless `link.tls.allow_readable_keys`, named in the error). Each failure is a `SecurityError` whose
+  text names the file and what to do.
 """
 
 from __future__ import annotations
@@ -106,7 +107,10 @@ def _resolve(template: str | None, what: str, *, role: str = "", blimp_id: str =
     return Path(os.path.expanduser(template.replace("{role}", role).replace("{id}", blimp_id)))
 
 
-def _check_readable(path: Path, what: str, *, private: bool) -> None:
+ALLOW_READABLE_KEYS = "link.tls.allow_readable_keys"
+
+
+def _check_readable(path: Path, what: str, *, private: bool, allow_readable: bool = False) -> None:
     try:
         st = path.stat()
     except FileNotFoundError:
@@ -118,7 +122,12 @@ def _check_readable(path: Path, what: str, *, private: bool) -> None:
     if not os.access(path, os.R_OK):
         raise SecurityError(f"{what} {path}: not readable by this user")
     if private and st.st_mode & 0o077:
-        log.warning("%s %s is readable by other users (mode %o): chmod 600 it", what, path, stat.S_IMODE(st.st_mode))
+        mode = stat.S_IMODE(st.st_mode)
+        if not allow_readable:
+            raise SecurityError(f"{what} {path}: readable by other users (mode {mode:o}); chmod 600 it (or set "
+                                f"{ALLOW_READABLE_KEYS}: true to start anyway, on a throw-away bench)")
+        log.warning("%s %s is readable by other users (mode %o), allowed by %s: chmod 600 it", what, path, mode,
+                    ALLOW_READABLE_KEYS)
 
 
 def tls_files(link: LinkSettings, role: str) -> TlsFiles:
@@ -128,7 +137,7 @@ def tls_files(link: LinkSettings, role: str) -> TlsFiles:
                      _resolve(t.private_key, "private_key", role=role))
     _check_readable(files.ca, "lab CA certificate", private=False)
     _check_readable(files.certificate, f"{role} certificate", private=False)
-    _check_readable(files.private_key, f"{role} private key", private=True)
+    _check_readable(files.private_key, f"{role} private key", private=True, allow_readable=t.allow_readable_keys)
     return files
 
 
@@ -139,7 +148,8 @@ def command_secret_path(link: LinkSettings, blimp_id: str) -> Path:
 def read_command_secret(link: LinkSettings, blimp_id: str) -> bytes:
     """Blimp `blimp_id`'s command secret (`link.tls.command_secret`, {id} replaced): 32 bytes, written as hex."""
     path = command_secret_path(link, blimp_id)
-    _check_readable(path, f"command secret of blimp {blimp_id}", private=True)
+    _check_readable(path, f"command secret of blimp {blimp_id}", private=True,
+                    allow_readable=link.tls.allow_readable_keys)
     text = path.read_text().strip()
     try:
         secret = bytes.fromhex(text)

@@ -122,6 +122,10 @@ class TlsSettings:
         False, "Also check that the listener's certificate names the host connected to (subjectAltName); roles are checked either way."
     )
     close_link_on_expiration: bool = option(True, "Close a link when the peer's certificate expires during the session.")
+    allow_readable_keys: bool = option(
+        False, "Start even when a private key or a command secret is readable by other users (group or world); "
+               "by default that refuses to start. For a throw-away bench only."
+    )
 
     def validate(self) -> None:
         for name in ("ca", "certificate", "private_key", "command_secret"):

@@ -1,17 +1,18 @@
 """Zenoh payloads between the ground station and the bridge: versioned, little-endian, fixed size.
 
-Every payload starts with a version byte (the command and the status are at version 2, which added the command's
-authentication and the bridge's session nonce; the others are at 1); a decoder accepts exactly its own size and
-version and raises a `WireError` subclass for anything else. Times are `time.monotonic_ns()` of the process named
-in the field (the sender's clock for the command, the bridge's for IMU and status); the clocks of two machines are
-not compared, except through echoes (`BridgeStatus.last_cmd_sender_time_ns` is the command's own time sent back,
+Every payload starts with a version byte (the command is at version 2, which added its authentication and the
+bridge's session nonce; the status at 3, which added the delayed and rate-limited counters; the others are at 1);
+a decoder accepts exactly its own size and version and raises a `WireError` subclass for anything else. Times are
+`time.monotonic_ns()` of the process named in the field (the sender's clock for the command, the bridge's for IMU
+and status); the clocks of two machines are not compared, except through echoes
+(`BridgeStatus.last_cmd_sender_time_ns` is the command's own time sent back,
 so the ground station measures a round trip on its own clock).
 
 | payload | key | size | encode | decode |
 |---|---|---|---|---|
 | command | blimp/<id>/cmd | 64 | `encode_command` | `decode_command` -> `Command` |
 | IMU sample | blimp/<id>/imu | 64 | `encode_imu` | `decode_imu` -> `ImuPacket` |
-| bridge status | blimp/<id>/bridge/status | 160 | `encode_status` | `decode_status` -> `BridgeStatus` |
+| bridge status | blimp/<id>/bridge/status | 168 | `encode_status` | `decode_status` -> `BridgeStatus` |
 | e-stop | blimp/<id>/estop | 16 | `encode_estop` | `decode_estop` -> `EStop` |
 | command timing | blimp/<id>/bridge/timing | 32 | `encode_cmd_timing` | `decode_cmd_timing` -> `CommandTiming` |
 
@@ -35,7 +36,7 @@ from enum import IntEnum
 
 VERSION = 1  # IMU, e-stop, command timing
 COMMAND_VERSION = 2  # 2: + the bridge's session nonce and a MAC
-STATUS_VERSION = 2  # 2: + authentication reject reasons, session nonce, links by role, insecure flag
+STATUS_VERSION = 3  # 2: + authentication reject reasons, session nonce, links by role, insecure flag; 3: + delayed, rate limited
 
 
 class WireError(ValueError):
@@ -322,6 +323,9 @@ class RejectReason(IntEnum):
     BAD_NONCE = 8  # not this bridge session's nonce: a recording from before the bridge (re)started, or a station that lags
     EPOCH_REUSED = 9  # an epoch this bridge session saw before and left: a replay of an earlier station's stream
     EPOCH_BUSY = 10  # a new epoch while another one is commanding: a second station, refused until the first is silent
+    # status version 3, on either link:
+    DELAYED = 11  # older than its epoch's learnt clock offset plus bridge.max_command_delay_s: held back on the way
+    RATE_LIMITED = 12  # over bridge.max_command_rate_hz: dropped before it was read (a flood)
 
 
 N_REASONS = len(RejectReason)
@@ -336,13 +340,13 @@ STATUS_FLAG_UNEXPECTED_PEER = 0x40  # a link to a peer that is neither the groun
 NEVER_US = 0xFFFFFFFF
 
 # version u8, state u8, flags u8, reserved u8, seq u32, t_pub_ns u64,
-# received u32, accepted u32, rejected[11] u32, trips[4] u32 (timeout, gs lost, disarm, estop),
+# received u32, accepted u32, rejected[13] u32, trips[4] u32 (timeout, gs lost, disarm, estop),
 # serial_errors u32, serial_reopens u32, imu_errors u32, imu_reinits u32, imu_samples u32, packets_written u32,
 # epoch_changes u32, estops u32, last_cmd_seq u32, last_cmd_age_us u32, last_cmd_latency_us u32,
 # last_cmd_sender_time_ns u64, saturation_scale f32, uptime_ms u32,
 # session_nonce u64, links u8 x 4 (groundstation, dashboard, other, router), reserved u32
-STATUS = struct.Struct("<BBBBIQ" + "II" + "11I" + "4I" + "7I" + "4I" + "Q" + "f" + "I" + "Q" + "4B" + "I")
-assert STATUS.size == 160, STATUS.size
+STATUS = struct.Struct("<BBBBIQ" + "II" + "13I" + "4I" + "7I" + "4I" + "Q" + "f" + "I" + "Q" + "4B" + "I")
+assert STATUS.size == 168, STATUS.size
 
 TRIP_CAUSES = ("timeout", "groundstation_lost", "disarm", "estop")
 AUTH_REASONS = (RejectReason.BAD_MAC, RejectReason.BAD_NONCE, RejectReason.EPOCH_REUSED, RejectReason.EPOCH_BUSY)
@@ -435,7 +439,7 @@ def _sat8(v: int) -> int:
 
 
 def encode_status(s: BridgeStatus) -> bytes:
-    """160 bytes for blimp/<id>/bridge/status (counters saturate at 2^32-1, link counts at 255)."""
+    """168 bytes for blimp/<id>/bridge/status (counters saturate at 2^32-1, link counts at 255)."""
     if len(s.rejected) != N_REASONS or len(s.trips) != 4 or len(s.links) != len(LINK_ROLES):
         raise WireValueError(f"status: expected {N_REASONS} reject counters, 4 trip counters and {len(LINK_ROLES)} link counts")
     return STATUS.pack(

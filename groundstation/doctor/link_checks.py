@@ -168,8 +168,8 @@ class CertificatesCheck:
         days = info.seconds_left / 86400.0
         secrets = f", command secrets of {', '.join(self.blimps)}" if self.blimps else ""
         detail = f"{self.role} certificate valid {days:.0f} more days (until {info.not_after}){secrets}"
-        # The bridge and the station only log a loose private file (a lab share may not keep modes): the doctor is
-        # where an operator looks, so it names each one.
+        # A loose private file refuses to start (above) unless link.tls.allow_readable_keys allows it (a lab share
+        # may not keep modes); then the processes only log it, and the doctor, where an operator looks, names each.
         private = [files.private_key, *(command_secret_path(self.link, b) for b in self.blimps)]
         loose = [str(p) for p in private if p.stat().st_mode & 0o077]
         if loose:

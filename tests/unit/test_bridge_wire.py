@@ -33,7 +33,7 @@ from firmware_bridge.shared.wire import (
 def test_sizes():
     assert len(encode_command(1, 0, 0, 0, 0)) == 64
     assert len(encode_imu(ImuPacket(1, 2, 3, (0, 0, 0), (1, 0, 0, 0), (0, 0, 0)))) == 64
-    assert len(encode_status(BridgeStatus())) == 160
+    assert len(encode_status(BridgeStatus())) == 168
     assert len(encode_estop()) == 16
 
 
@@ -120,7 +120,7 @@ def test_imu_round_trip():
 
 def test_status_round_trip_and_saturation():
     s = BridgeStatus(seq=9, t_pub_ns=123, state=BridgeState.TIMEOUT, flags=wire.STATUS_FLAG_MOTOR_OPEN | wire.STATUS_FLAG_IMU_OK,
-                     received=100, accepted=90, rejected=(1, 2, 3, 4, 0, 0, 0, 5, 6, 7, 8), trips=(2, 1, 0, 0), serial_errors=3,
+                     received=100, accepted=90, rejected=(1, 2, 3, 4, 0, 0, 0, 5, 6, 7, 8, 9, 10), trips=(2, 1, 0, 0), serial_errors=3,
                      serial_reopens=1, imu_errors=4, imu_reinits=1, imu_samples=1000, packets_written=500, epoch_changes=1,
                      estops=0, last_cmd_seq=77, last_cmd_age_us=250_000, last_cmd_latency_us=150,
                      last_cmd_sender_time_ns=987654321, saturation_scale=0.75, uptime_ms=60000,
@@ -129,9 +129,11 @@ def test_status_round_trip_and_saturation():
     assert d == BridgeStatus(**{**{f: getattr(s, f) for f in s.__dataclass_fields__}, "links": (1, 2, 255, 1)})  # saturates
     assert s.rejected_by(RejectReason.STALE) == 4 and s.trips_total == 3 and s.failsafe
     assert s.rejected_by(RejectReason.BAD_MAC) == 5 and s.rejected_by(RejectReason.EPOCH_BUSY) == 8 and s.rejected_auth == 26
+    assert s.rejected_by(RejectReason.DELAYED) == 9 and s.rejected_by(RejectReason.RATE_LIMITED) == 10
     assert not s.insecure and not s.unexpected_peer
     raw = encode_status(s)
-    assert raw[0] == 2 and raw[144:152] == (0xFEDCBA9876543210).to_bytes(8, "little") and raw[152:156] == bytes([1, 2, 255, 1])
+    assert raw[0] == 3 and raw[152:160] == (0xFEDCBA9876543210).to_bytes(8, "little") and raw[160:164] == bytes([1, 2, 255, 1])
+    assert struct.unpack_from("<13I", raw, 24) == s.rejected
     flagged = BridgeStatus(flags=wire.STATUS_FLAG_INSECURE | wire.STATUS_FLAG_UNEXPECTED_PEER)
     assert decode_status(encode_status(flagged)).insecure and flagged.unexpected_peer
     assert s.motor_open and s.imu_ok and not s.groundstation_alive

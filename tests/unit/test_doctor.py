@@ -182,7 +182,11 @@ def test_certificates_check_the_lab_files_on_a_secured_link_and_skip_on_an_insec
     assert r.level == Level.FAIL and "command secret" in r.detail and "groundstation pki" in r.fix
     key = pki.path("groundstation", ".key")
     key.chmod(0o644)
-    r = CertificatesCheck(link).run()
+    r = CertificatesCheck(link).run()  # the station and the bridge refuse to start with it (docs/security.md)
+    assert r.level == Level.FAIL and str(key) in r.detail and "chmod 600" in r.detail, r.line()
+    assert "link.tls.allow_readable_keys" in r.detail
+    allowed = dataclasses.replace(link, tls=dataclasses.replace(link.tls, allow_readable_keys=True))
+    r = CertificatesCheck(allowed).run()  # allowed explicitly: it starts, the doctor still names the file
     assert r.level == Level.WARN and str(key) in r.detail and "chmod 600" in r.fix, r.line()
     key.chmod(0o600)
     missing = dataclasses.replace(link, tls=dataclasses.replace(link.tls, certificate=str(tmp_path / "none-{role}.pem")))

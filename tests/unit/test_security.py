@@ -4,6 +4,7 @@ ground station (the ACL is the first gate: what it drops never reaches the appli
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import json
 import time
@@ -99,14 +100,24 @@ def test_endpoints_and_missing_keys_are_refused_with_the_fix(tmp_path, lab_pki):
     assert sec is not None and sec.acl is not None and sec.certificate.common_name == "bridge-01"
 
 
-def test_readable_private_key_is_warned_about(tmp_path, caplog):
+def test_a_readable_private_key_or_secret_refuses_to_start_unless_the_setting_allows_it(tmp_path, caplog):
     pki = LabPki(tmp_path / "lab")
     pki.init(["01"])
-    pki.path("groundstation", ".key").chmod(0o644)
     link = build(LinkSettings, json.loads(json.dumps(pki.overlay_data()["link"])))
-    with caplog.at_level("WARNING"):
-        tls_files(link, "groundstation")
-    assert "readable by other users" in caplog.text
+    allowed = dataclasses.replace(link, tls=dataclasses.replace(link.tls, allow_readable_keys=True))
+    for path, check in ((pki.path("groundstation", ".key"), lambda lk: tls_files(lk, "groundstation")),
+                        (pki.secret_path("01"), lambda lk: read_command_secret(lk, "01"))):
+        check(link)  # 0600: fine
+        for mode in (0o644, 0o640, 0o604):
+            path.chmod(mode)
+            with pytest.raises(SecurityError, match=rf"{path.name}: readable by other users \(mode {mode:o}\).*"
+                                                    r"link\.tls\.allow_readable_keys: true"):
+                check(link)
+        caplog.clear()
+        with caplog.at_level("WARNING"):
+            check(allowed)  # the explicit setting starts, and still says so
+        assert "readable by other users" in caplog.text and "allowed by link.tls.allow_readable_keys" in caplog.text
+        path.chmod(0o600)
 
 
 def test_roles_and_link_config_placeholders():

@@ -1,0 +1,202 @@
+"""The bridge's command rules without ports, threads or Zenoh: `CommandGate` judged one sample at a time, with
+arrival times given in milliseconds of a made-up bridge clock. Every `RejectReason` has a scenario here; the
+bridge's own tests keep the timings, the replug, the IMU and the real process."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+from firmware_bridge.command_gate import CommandGate, GateLimits, SampleRateCap
+from firmware_bridge.shared.wire import CommandAuth, RejectReason, encode_command
+
+SECRET = bytes(range(32))
+AUTH = CommandAuth(SECRET, "01")
+NONCE = 0x1122334455667788
+W = (0.01, 0.0, -0.02, 0.0)
+MS = 1_000_000
+LIMITS = GateLimits(max_force_n=0.5, max_torque_nm=0.01, command_timeout_s=0.25, max_command_delay_s=0.1)
+E1, E2 = 0x0E1, 0x0E2
+
+
+def secured() -> CommandGate:
+    return CommandGate(LIMITS, auth=AUTH, session_nonce=NONCE)
+
+
+def cmd(seq: int, sent_ms: float, *, epoch: int = E1, wrench=W, armed: bool = True, nonce: int = NONCE,
+        auth: CommandAuth | None = AUTH, **kw) -> bytes:
+    return encode_command(seq, *wrench, armed=armed, sender_time_ns=int(sent_ms * MS), epoch=epoch, nonce=nonce,
+                          auth=auth, **kw)
+
+
+def at(gate: CommandGate, raw: bytes, rx_ms: float, gs: bool = True):
+    return gate.decide(raw, int(rx_ms * MS), gs)
+
+
+def flying(epoch: int = E1) -> CommandGate:
+    """A secured gate whose epoch flies: seq 1 sent at 0 ms arrived at 1000 ms (offset 1000 ms)."""
+    g = secured()
+    assert at(g, cmd(1, 0.0, epoch=epoch), 1000.0).accepted
+    return g
+
+
+# --------------------------------------------------------------------------------------------- one per reason
+def test_malformed_size_version_flags_and_reserved_bytes():
+    g = secured()
+    good = cmd(1, 0.0)
+    wrong_version = bytes([1]) + good[1:]
+    unknown_flag = good[:1] + bytes([0x81]) + good[2:]
+    reserved = good[:12] + struct.pack("<I", 1) + good[16:]
+    for raw in (b"", b"\x02\x01", good + b"\x00", wrong_version, unknown_flag, reserved):
+        assert at(g, raw, 1.0).reason is RejectReason.MALFORMED
+    assert g.epoch is None and at(g, good, 1.0).accepted
+
+
+def test_bad_mac_missing_foreign_or_tampered():
+    g = secured()
+    tampered = bytearray(cmd(1, 0.0))
+    tampered[32] ^= 0x40  # fz changed after signing
+    for raw in (cmd(1, 0.0, auth=None), cmd(1, 0.0, auth=CommandAuth(bytes(32), "01")),
+                cmd(1, 0.0, auth=CommandAuth(SECRET, "02")), bytes(tampered)):
+        assert at(g, raw, 1.0).reason is RejectReason.BAD_MAC
+    assert g.epoch is None  # nothing unauthenticated takes an epoch
+
+
+def test_bad_nonce_a_stream_for_another_bridge_session():
+    g = secured()
+    assert at(g, cmd(1, 0.0, nonce=NONCE ^ 1), 1.0).reason is RejectReason.BAD_NONCE
+    assert at(g, cmd(1, 0.0, nonce=0), 1.0).reason is RejectReason.BAD_NONCE
+    assert g.epoch is None
+
+
+def test_stale_not_newer_than_the_newest_of_its_epoch():
+    g = flying()
+    assert at(g, cmd(1, 5.0), 1005.0).reason is RejectReason.STALE
+    assert at(g, cmd(3, 20.0), 1020.0).accepted
+    assert at(g, cmd(2, 10.0), 1021.0).reason is RejectReason.STALE
+
+
+def test_delayed_past_the_learnt_offset_plus_the_allowed_delay():
+    g = flying()  # offset 1000 ms (the station's clock is 1 s behind the bridge's, plus transit)
+    assert at(g, cmd(2, 10.0), 1010.0 + 99.0).accepted  # 99 ms late: within 100 ms
+    v = at(g, cmd(3, 20.0), 1020.0 + 101.0)
+    assert v.reason is RejectReason.DELAYED and g.newest_seq == 2  # refused, and not remembered as the newest
+    assert at(g, cmd(4, 30.0), 1030.0 - 2.0).accepted  # arrived faster: the offset shrinks to 998 ms
+    assert at(g, cmd(5, 40.0), 1038.0 + 100.5).reason is RejectReason.DELAYED  # judged against the new offset
+    assert g.offset_ns == 998 * MS
+
+
+def test_epoch_busy_and_every_authenticated_epoch_is_burnt_when_first_seen():
+    """Issue 17 item 1: a stream refused as busy never flies later, even after the flying station falls silent."""
+    g = flying(E1)
+    assert at(g, cmd(1, 0.0, epoch=E2), 1100.0).reason is RejectReason.EPOCH_BUSY
+    assert at(g, cmd(2, 10.0, epoch=E2), 1110.0).reason is RejectReason.EPOCH_BUSY  # still busy while E1 flies
+    assert at(g, cmd(2, 150.0, epoch=E1), 1150.0).accepted
+    # E1 falls silent for longer than command_timeout_s: E2's stream, replayed, is refused as burnt
+    assert at(g, cmd(3, 500.0, epoch=E2), 1500.0).reason is RejectReason.EPOCH_REUSED
+    assert g.epoch == E1 and g.epoch_changes == 0
+
+
+def test_epoch_reused_an_earlier_stations_stream():
+    g = flying(E1)
+    assert at(g, cmd(1, 0.0, epoch=E2), 1300.0).accepted  # E1 silent for 300 ms: E2 (a restarted station) takes over
+    assert g.epoch == E2 and g.epoch_changes == 1
+    assert at(g, cmd(100, 700.0, epoch=E1), 1700.0).reason is RejectReason.EPOCH_REUSED  # newer seq, valid MAC
+
+
+def test_not_finite_and_over_limit():
+    g = flying()
+    assert at(g, cmd(2, 10.0, wrench=(math.nan, 0, 0, 0), allow_non_finite=True), 1010.0).reason is RejectReason.NOT_FINITE
+    assert at(g, cmd(3, 20.0, wrench=(0, 0, math.inf, 0), allow_non_finite=True), 1020.0).reason is RejectReason.NOT_FINITE
+    for i, wrench in enumerate([(0.51, 0, 0, 0), (0, -0.51, 0, 0), (0, 0, -0.6, 0), (0, 0, 0, 0.02)]):
+        assert at(g, cmd(4 + i, 30.0 + i, wrench=wrench), 1030.0 + i).reason is RejectReason.OVER_LIMIT
+    assert at(g, cmd(10, 40.0, wrench=(0.5, -0.5, 0.5, -0.01)), 1040.0).accepted  # the limits themselves fly
+
+
+def test_disarmed_cuts_the_fans_and_releases_the_estop():
+    g = flying()
+    g.latch_estop()
+    v = at(g, cmd(2, 10.0), 1010.0)
+    assert v.reason is RejectReason.ESTOP and not v.cut_fans
+    v = at(g, cmd(3, 20.0, armed=False), 1020.0)
+    assert v.reason is RejectReason.DISARMED and v.cut_fans and v.estop_released and not g.estop_latched
+    assert at(g, cmd(4, 30.0), 1030.0).accepted
+    v = at(g, cmd(5, 40.0, armed=False), 1040.0)
+    assert v.cut_fans and not v.estop_released
+
+
+def test_estop_latched_and_an_unauthenticated_disarm_does_not_release_it():
+    g = flying()
+    g.latch_estop()
+    assert at(g, cmd(2, 10.0, armed=False, auth=None), 1010.0).reason is RejectReason.BAD_MAC
+    assert g.estop_latched
+    assert at(g, cmd(3, 20.0), 1020.0).reason is RejectReason.ESTOP
+
+
+def test_no_groundstation_token_and_the_setting_that_waives_it():
+    g = flying()
+    assert at(g, cmd(2, 10.0), 1010.0, gs=False).reason is RejectReason.NO_GROUNDSTATION
+    lax = CommandGate(GateLimits(0.5, 0.01, 0.25, 0.1, require_groundstation=False), auth=None, session_nonce=1)
+    assert at(lax, cmd(1, 0.0, auth=None, nonce=0), 1.0, gs=False).accepted
+
+
+def test_shutting_down_refuses_everything_as_disarmed_without_cutting_twice():
+    g = flying()
+    g.stop()
+    v = at(g, cmd(2, 10.0), 1010.0)
+    assert v.reason is RejectReason.DISARMED and not v.cut_fans
+
+
+def test_rate_limited_a_token_bucket_over_samples():
+    """The cap in front of the gate (the bridge counts what it drops as RejectReason.RATE_LIMITED)."""
+    cap = SampleRateCap(rate_hz=1000.0, burst=10)
+    t = 5 * 10**9
+    assert [cap.admit(t) for _ in range(12)] == [True] * 10 + [False] * 2  # a burst, then dropped
+    assert not cap.admit(t + MS // 2) and cap.admit(t + MS)  # one more per millisecond
+    admitted = sum(cap.admit(t + 2 * MS + i * 10_000) for i in range(100_000))  # 100 kHz for 1 s
+    assert 1000 <= admitted <= 1011  # the rate plus at most the burst
+    assert cap.admit(t + 10 * 10**9) and sum(cap.admit(t + 10 * 10**9) for _ in range(20)) == 9  # refilled to the burst
+
+
+# --------------------------------------------------------------------------------------------- the rules around them
+def test_a_held_back_first_command_of_an_epoch():
+    """What bounds the first command of an epoch (docs/security.md section 4). Held back alone, it arrives after the
+    stream took the epoch: stale. With the whole start of the stream held back by the same 2 s, the first flies (the
+    epoch is new and the nonce this session's: nothing on the bridge tells it from a station whose clock is 2 s
+    behind), and so does the rest of the held burst; the first fresh command teaches the true offset, so nothing
+    held back as long flies after it. Held back past a bridge restart, it carries another session's nonce."""
+    alone = secured()
+    assert at(alone, cmd(2, 10.0), 15.0).accepted and at(alone, cmd(3, 20.0), 25.0).accepted
+    assert at(alone, cmd(1, 0.0), 2000.0).reason is RejectReason.STALE
+    start = secured()
+    assert at(start, cmd(1, 0.0), 2000.0).accepted
+    assert at(start, cmd(2, 10.0), 2010.0).accepted
+    assert at(start, cmd(3, 2010.0), 2015.0).accepted  # the first fresh one: offset 5 ms
+    assert at(start, cmd(4, 2020.0), 2200.0).reason is RejectReason.DELAYED
+    restarted = CommandGate(LIMITS, auth=AUTH, session_nonce=NONCE + 1)
+    assert at(restarted, cmd(1, 0.0), 2000.0).reason is RejectReason.BAD_NONCE
+
+
+def test_the_clocks_need_not_agree():
+    g = secured()  # the station's clock is an hour ahead of the bridge's: arrival - sender time is negative
+    hour = 3_600_000.0
+    assert at(g, cmd(1, hour), 1.0).accepted
+    assert at(g, cmd(2, hour + 10.0), 11.0 + 50.0).accepted
+    assert at(g, cmd(3, hour + 20.0), 21.0 + 101.0).reason is RejectReason.DELAYED
+
+
+def test_an_insecure_gate_keeps_the_old_rules():
+    g = CommandGate(LIMITS, auth=None, session_nonce=NONCE)
+    assert at(g, cmd(1, 0.0, epoch=5, auth=None, nonce=0), 1.0).accepted  # no MAC, no nonce
+    assert at(g, cmd(1, 0.0, epoch=6, auth=None, nonce=0), 2.0).accepted  # a new epoch at once restarts the sequence
+    assert at(g, cmd(1, 0.0, epoch=5, auth=None, nonce=0), 3.0).accepted  # and nothing is burnt
+    assert g.epoch_changes == 2 and not g.epochs_seen
+
+
+def test_refused_commands_leave_the_flying_state_alone():
+    g = flying()
+    state = (g.epoch, g.newest_seq, g.epoch_active_ns)
+    for raw, rx in ((b"junk", 1010.0), (cmd(9, 10.0, auth=None), 1010.0), (cmd(9, 10.0, nonce=1), 1010.0),
+                    (cmd(1, 10.0), 1010.0), (cmd(9, 10.0), 1500.0)):
+        assert not at(g, raw, rx).accepted
+    assert (g.epoch, g.newest_seq, g.epoch_active_ns) == state
