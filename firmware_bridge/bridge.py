@@ -12,8 +12,9 @@ Threads (a Pi Zero 2 W has four cores; the work per thread is tens of microsecon
 
 The command rules are the `CommandGate`'s (firmware_bridge/command_gate.py: decode, MAC, nonce, epoch, sequence,
 delay, limits, armed, e-stop, ground-station token; each refusal has its own counter in the status); this class
-keeps the ports, the threads and Zenoh. A flood is shed before the motor lock: samples over
-`max_command_rate_hz` are dropped unread, and size, version and MAC are checked outside the lock.
+keeps the ports, the threads and Zenoh. A flood is shed before the motor lock: samples not shaped as the flying
+epoch's next command are capped at `max_command_rate_hz` (the rest dropped unread), and size, version and MAC are
+checked outside the lock.
 
 Failsafe (what goes to the motor board):
 - zeros are written: at the latest `command_timeout_s` after the last valid command (the watchdog is scheduled
@@ -408,11 +409,13 @@ class Bridge:
         return self._intake(raw, time.monotonic_ns() if t_rx_ns is None else t_rx_ns)[0]
 
     def _intake(self, raw: bytes, t_rx: int) -> tuple[RejectReason | None, CommandTiming | None]:
-        """The cap and the gate's stateless checks outside the motor lock (a flood of junk never takes it), then
-        the gate's judgement and the packet under it."""
+        """The cap (for samples that do not look like the flying epoch's next command) and the gate's stateless
+        checks outside the motor lock (a flood of junk never takes it), then the gate's judgement and the packet
+        under it."""
+        current = self.gate.looks_current(raw)
         with self._intake_lock:
             self.counters.received += 1
-            admitted = self.rate_cap.admit(t_rx)
+            admitted = current or self.rate_cap.admit(t_rx)
         if not admitted:
             self._refused(Verdict(RejectReason.RATE_LIMITED))
             return RejectReason.RATE_LIMITED, None

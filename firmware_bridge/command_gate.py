@@ -23,11 +23,22 @@ first command of an epoch is in docs/security.md section 4.
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 
-from firmware_bridge.shared.wire import Command, CommandAuth, RejectReason, WireError, decode_command
+from firmware_bridge.shared.wire import (
+    COMMAND,
+    COMMAND_VERSION,
+    Command,
+    CommandAuth,
+    RejectReason,
+    WireError,
+    decode_command,
+)
 
 MAX_EPOCHS_REMEMBERED = 65536  # a station start adds one; far more than a bridge session ever sees
+_EPOCH_SEQ = struct.Struct("<II")  # at offset 4 of a command (docs/wire-formats.md section 1.1)
+_NONCE = struct.Struct("<Q")  # at offset 40
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,6 +98,20 @@ class CommandGate:
         if isinstance(screened, RejectReason):
             return Verdict(screened)
         return self.judge(screened, t_rx_ns, groundstation_alive)
+
+    def looks_current(self, raw: bytes) -> bool:
+        """Whether `raw` has the shape of the next command of the flying epoch (size, version, epoch, nonce, a newer
+        seq), read without the MAC. The bridge lets such samples past its sample cap, so a flood of anything else
+        cannot crowd the station's own stream out; a look-alike still has to pass `screen`. Safe without the
+        caller's lock: it only reads two numbers that another thread may be changing, and a wrong guess only
+        means the sample meets the cap."""
+        if len(raw) != COMMAND.size or raw[0] != COMMAND_VERSION:
+            return False
+        epoch, seq = _EPOCH_SEQ.unpack_from(raw, 4)
+        newest = self.newest_seq
+        if epoch != self.epoch or newest is None or seq <= newest:
+            return False
+        return self.auth is None or _NONCE.unpack_from(raw, 40)[0] == self.session_nonce
 
     def screen(self, raw: bytes) -> Command | RejectReason:
         """The stateless checks: decode, then (secured link) the MAC and the session nonce."""
@@ -173,8 +198,9 @@ class CommandGate:
 class SampleRateCap:
     """A token bucket over command samples: at most `rate_hz` per second on average, `burst` at once.
 
-    Applied to every sample before anything is read from it, so a flood costs the bridge one call per sample past
-    the cap. Not thread-safe: the caller serialises `admit`."""
+    The bridge applies it to every sample that does not look like the flying epoch's next command
+    (`CommandGate.looks_current`) before anything else is read from it, so a flood costs one call per sample past
+    the cap and never takes the station's own stream down with it. Not thread-safe: the caller serialises `admit`."""
 
     def __init__(self, rate_hz: float, burst: int) -> None:
         self.rate_per_ns = rate_hz * 1e-9

@@ -46,8 +46,9 @@ class BridgeSettings:
              "the station's clock need not agree with the bridge's) is refused as delayed.", gt=0, le=5, unit="s"
     )
     max_command_rate_hz: float = option(
-        1000.0, "Command samples read per second at most (bursts of a tenth of that, at least 10); the rest are dropped "
-                "unread and counted as rate limited. The station sends 100.", ge=10, le=100000, unit="Hz"
+        1000.0, "Command samples read per second at most (bursts of a tenth of that, at least 10), beside those shaped "
+                "as the flying epoch's next command; the rest are dropped unread and counted as rate limited. The "
+                "station sends 100.", ge=10, le=100000, unit="Hz"
     )
     status_rate_hz: float = option(5.0, "Rate of blimp/<id>/bridge/status.", gt=0, le=100, unit="Hz")
     publish_timing: bool = option(True, "Publish blimp/<id>/bridge/timing (received and written times) for every applied command.")

@@ -38,11 +38,11 @@ def expected_packet(wrench):
 
 
 class Rig:
-    def __init__(self, tmp_path, link: dict, command_timeout_s: float = 0.25) -> None:
+    def __init__(self, tmp_path, link: dict, command_timeout_s: float = 0.25, bridge: dict | None = None) -> None:
         self.packets: list = []
         self.lock = threading.Lock()
         cfg = load_bridge_config([], {"link": link, "bridge": {"imu_enabled": False, "imu_reset_gpio": None,
-                                                               "command_timeout_s": command_timeout_s}})
+                                                               "command_timeout_s": command_timeout_s, **(bridge or {})}})
         self.gondola = Gondola(SystemConfig(), realism="ideal", link_dir=tmp_path / "dev", on_packet=self._on_packet)
         self.gondola.start()
         self.bridge = Bridge(cfg, motor_port=self.gondola.motor_path, imu_port=self.gondola.imu_path, listen=[], connect=[])
@@ -138,6 +138,39 @@ def test_a_new_epoch_only_after_the_old_one_fell_silent_and_never_an_old_one_aga
     s = b.snapshot()
     assert s.epoch_changes == 1 and s.rejected_by(RejectReason.EPOCH_REUSED) == 1
     assert secured.last_packet().throttles == ZERO
+
+
+def test_a_flood_is_capped_unread_and_never_crowds_out_the_flying_stream(tmp_path, lab_pki, station_auth):
+    """Junk over the cap is dropped before it is read (counted as rate limited); the station's own commands, shaped
+    as the next of the flying epoch, pass the cap, and every one of them is applied. An insider's look-alike (the
+    right epoch, nonce and next seq, no MAC) passes the cap too, and is refused by its MAC."""
+    rig = Rig(tmp_path, to_plain(lab_pki.link), bridge={"max_command_rate_hz": 100.0})  # 100 a second, bursts of 10
+    try:
+        rig.bridge.start()
+        b = rig.bridge
+        tok = rig.token()  # noqa: F841
+        epoch, nonce, t = new_epoch(), b.session_nonce, time.monotonic_ns()
+
+        def signed(seq: int) -> bytes:
+            return encode_command(seq, *W, epoch=epoch, nonce=nonce, auth=station_auth, sender_time_ns=t)
+
+        assert b.handle_command(signed(1), t) is None  # the first of an epoch meets the cap (a full bucket)
+        junk = [bytes(64), b"\x02" + bytes(63), encode_command(1, *W, epoch=epoch, nonce=nonce)]
+        for seq in range(2, 52):  # 50 ms of bridge time: 100 junk samples, a look-alike and the command per ms
+            t += 1_000_000
+            for i in range(100):
+                b.handle_command(junk[i % 3], t)
+            assert b.handle_command(encode_command(seq, *W, epoch=epoch, nonce=nonce, sender_time_ns=t), t) is RejectReason.BAD_MAC
+            assert b.handle_command(signed(seq), t) is None
+        s = b.snapshot()
+        assert s.accepted == 51 and s.received == 1 + 50 * 102
+        screened = s.rejected_by(RejectReason.MALFORMED) + s.rejected_by(RejectReason.BAD_MAC) - 50
+        stale = s.rejected_by(RejectReason.STALE)  # the unsigned seq 1 (never: it fails its MAC first)
+        assert stale == 0 and 9 <= screened <= 9 + 5 + 1  # the burst left, plus 100 Hz for 50 ms
+        assert s.rejected_by(RejectReason.RATE_LIMITED) == 5000 - screened
+        assert rig.wait_for(lambda: rig.last_packet() == expected_packet(W))
+    finally:
+        rig.close()
 
 
 def test_a_recorded_stream_does_not_fly_after_the_bridge_restarts(tmp_path, lab_pki, station_auth):

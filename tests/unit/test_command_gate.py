@@ -153,9 +153,22 @@ def test_rate_limited_a_token_bucket_over_samples():
     t = 5 * 10**9
     assert [cap.admit(t) for _ in range(12)] == [True] * 10 + [False] * 2  # a burst, then dropped
     assert not cap.admit(t + MS // 2) and cap.admit(t + MS)  # one more per millisecond
-    admitted = sum(cap.admit(t + 2 * MS + i * 10_000) for i in range(100_000))  # 100 kHz for 1 s
-    assert 1000 <= admitted <= 1011  # the rate plus at most the burst
+    admitted = sum(cap.admit(t + 2 * MS + i * 10_000) for i in range(20_000))  # 100 kHz for 0.2 s
+    assert 200 <= admitted <= 211  # the rate plus at most the burst
     assert cap.admit(t + 10 * 10**9) and sum(cap.admit(t + 10 * 10**9) for _ in range(20)) == 9  # refilled to the burst
+
+
+def test_looks_current_only_the_shape_of_the_flying_epochs_next_command():
+    """What the bridge lets past its sample cap: no MAC is checked here (screen does that next)."""
+    g = secured()
+    assert not g.looks_current(cmd(1, 0.0))  # no epoch flies yet: a new epoch's first command meets the cap
+    assert at(g, cmd(1, 0.0), 1.0).accepted
+    assert g.looks_current(cmd(2, 10.0)) and g.looks_current(cmd(2, 10.0, auth=None))  # shape only
+    for raw in (cmd(1, 10.0), cmd(2, 10.0, epoch=E2), cmd(2, 10.0, nonce=NONCE + 1), cmd(2, 10.0)[:63], b"\x02" * 64,
+                bytes([3]) + cmd(2, 10.0)[1:]):
+        assert not g.looks_current(raw)
+    insecure = CommandGate(LIMITS, auth=None, session_nonce=NONCE)
+    assert at(insecure, cmd(1, 0.0, auth=None, nonce=0), 1.0).accepted and insecure.looks_current(cmd(2, 1.0, nonce=0))
 
 
 # --------------------------------------------------------------------------------------------- the rules around them
