@@ -49,7 +49,7 @@ import serial
 import zenoh
 
 from firmware_bridge.bno055 import Bno055, Bno055Error, GpioReset
-from firmware_bridge.command_gate import CommandGate, GateLimits, SampleRateCap, Verdict
+from firmware_bridge.command_gate import CommandGate, GateLimits, SampleRateCap
 from firmware_bridge.config import BridgeConfig
 from firmware_bridge.imu import ImuFrames
 from firmware_bridge.shared.keys import blimp_keys
@@ -95,6 +95,7 @@ _REFUSAL_LOG = {
                           "epoch (held back on the way?)",
     RejectReason.RATE_LIMITED: "command samples over bridge.max_command_rate_hz: dropped unread (a flood?)",
 }
+_REFUSAL_KIND = {reason: f"cmd-{reason.name.lower()}" for reason in RejectReason}
 _TRIP_INDEX = {
     BridgeState.TIMEOUT: 0,
     BridgeState.GROUNDSTATION_LOST: 1,
@@ -112,14 +113,24 @@ class _RateLimitedLog:
         self._suppressed: collections.Counter[str] = collections.Counter()
 
     def __call__(self, kind: str, msg: str, *args: object) -> None:
+        n = self.due(kind)
+        if n is not None:
+            log.warning(msg + self.suffix(n), *args)
+
+    def due(self, kind: str) -> int | None:
+        """None when a line of this kind is not to be logged now (it is counted), else how many were suppressed
+        since the last one: a flood of refusals costs a clock read each, not a formatted message."""
         now = time.monotonic()
         last = self._last.get(kind)
         if last is not None and now - last < self.interval_s:
             self._suppressed[kind] += 1
-            return
+            return None
         self._last[kind] = now
-        n = self._suppressed.pop(kind, 0)
-        log.warning(msg + (f" (and {n} more since the last report)" if n else ""), *args)
+        return self._suppressed.pop(kind, 0)
+
+    @staticmethod
+    def suffix(suppressed: int) -> str:
+        return f" (and {suppressed} more since the last report)" if suppressed else ""
 
 
 @dataclass
@@ -417,11 +428,11 @@ class Bridge:
             self.counters.received += 1
             admitted = current or self.rate_cap.admit(t_rx)
         if not admitted:
-            self._refused(Verdict(RejectReason.RATE_LIMITED))
+            self._refused(RejectReason.RATE_LIMITED)
             return RejectReason.RATE_LIMITED, None
         screened = self.gate.screen(raw)
         if isinstance(screened, RejectReason):
-            self._refused(Verdict(screened), len(raw))
+            self._refused(screened, size=len(raw))
             return screened, None
         timing = None
         with self._lock:
@@ -434,8 +445,8 @@ class Bridge:
             log.info("command epoch %08x taken: sequence restarts", screened.epoch)
         if verdict.estop_released:
             log.info("e-stop released by a disarmed command")
-        if not verdict.accepted:
-            self._refused(verdict)
+        if verdict.reason is not None:
+            self._refused(verdict.reason, screened)
         return verdict.reason, timing
 
     def _apply_locked(self, cmd: Command, t_rx: int) -> CommandTiming | None:
@@ -457,19 +468,17 @@ class Bridge:
         self.last_cmd_latency_us = min(lat // 1000, NEVER_US - 1)
         return CommandTiming(cmd.seq, cmd.sender_time_ns, t_rx, t_written)
 
-    def _refused(self, verdict: Verdict, size: int = 0) -> None:
+    def _refused(self, reason: RejectReason, cmd: Command | None = None, size: int = 0) -> None:
         """Count a refusal by reason, and say why in the log (rate-limited per reason)."""
-        reason = verdict.reason
-        assert reason is not None
         with self._intake_lock:
             self.rejected[reason] += 1
         template = _REFUSAL_LOG.get(reason)
-        if template is None:
+        suppressed = None if template is None else self._warn.due(_REFUSAL_KIND[reason])
+        if template is None or suppressed is None:
             return
-        cmd = verdict.command
-        self._warn(f"cmd-{reason.name.lower()}", template.format(
+        log.warning(template.format(
             size=size, blimp=self.config.blimp.id, epoch=cmd.epoch if cmd else 0, seq=cmd.seq if cmd else 0,
-            current=self.gate.epoch or 0, delay=self.settings.max_command_delay_s))
+            current=self.gate.epoch or 0, delay=self.settings.max_command_delay_s) + self._warn.suffix(suppressed))
 
     def _on_groundstation(self, sample: zenoh.Sample) -> None:
         try:

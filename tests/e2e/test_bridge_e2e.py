@@ -29,6 +29,7 @@ from groundstation.emulator.gondola import Gondola
 
 pytestmark = pytest.mark.e2e
 REPO = Path(__file__).resolve().parents[2]
+STANDIN = REPO / "tests" / "support" / "gs_standin.py"
 ZERO = bytes(PacketEncoder().zero_packet)
 
 
@@ -120,7 +121,7 @@ class Lab:
 
     def groundstation(self, wrench, *extra: str) -> subprocess.Popen:
         p = subprocess.Popen(
-            [sys.executable, str(REPO / "tests" / "gs_standin.py"), "--connect", json.dumps(self.locators),
+            [sys.executable, str(STANDIN), "--connect", json.dumps(self.locators),
              "--link", str(self.pki.overlay), "--wrench", *map(str, wrench), *extra],
             cwd=REPO, stdout=subprocess.PIPE, text=True,
         )

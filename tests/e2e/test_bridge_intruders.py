@@ -41,6 +41,7 @@ from groundstation.security.pki import _cert_pem, _key_pem, make_ca, make_leaf
 
 pytestmark = pytest.mark.e2e
 REPO = Path(__file__).resolve().parents[2]
+STANDIN = REPO / "tests" / "support" / "gs_standin.py"
 ZERO = bytes(PacketEncoder().zero_packet)
 W = (0.02, 0.0, -0.05, 0.0)  # the issue's intruder made fx = 0.020 N, fz = -0.050 N
 
@@ -297,7 +298,7 @@ def test_the_station_flies_the_dashboard_estops_and_a_recording_does_not_fly_aft
     bridge, observer = rig
     keys = blimp_keys(lab_pki.link, "01")
     recording = tmp_path / "stream.hex"
-    gs = subprocess.Popen([sys.executable, str(REPO / "tests" / "gs_standin.py"), "--connect", json.dumps(bridge.locators),
+    gs = subprocess.Popen([sys.executable, str(STANDIN), "--connect", json.dumps(bridge.locators),
                            "--link", str(lab_pki.overlay), "--wrench", *map(str, W), "--record", str(recording)],
                           cwd=REPO, stdout=subprocess.PIPE, text=True)
     try:
@@ -316,7 +317,7 @@ def test_the_station_flies_the_dashboard_estops_and_a_recording_does_not_fly_aft
         gs.wait(10)
     time.sleep(0.3)
     def replay() -> None:
-        done = subprocess.run([sys.executable, str(REPO / "tests" / "gs_standin.py"), "--connect", json.dumps(bridge.locators),
+        done = subprocess.run([sys.executable, str(STANDIN), "--connect", json.dumps(bridge.locators),
                                "--link", str(lab_pki.overlay), "--replay", str(recording)],
                               cwd=REPO, capture_output=True, text=True, timeout=60)
         assert done.returncode == 0 and "READY" in done.stdout, done.stdout + done.stderr
@@ -348,6 +349,117 @@ def test_the_station_flies_the_dashboard_estops_and_a_recording_does_not_fly_aft
         new_observer.close()
         observer.session = open_session(connect=bridge.locators, link=lab_pki.link, role=DASHBOARD)  # for the fixture
         observer.sub = observer.session.declare_subscriber(keys.status, observer._on)
+
+
+# ----------------------------------------------------------------- issue 17: insiders who see signed commands in clear
+@pytest.fixture
+def fresh(tmp_path, lab_pki):
+    """A bridge process of its own (no e-stop latched, no epoch taken) and a dashboard reading its status."""
+    bridge = SecuredBridge(tmp_path, lab_pki, "--set", "bridge.max_command_rate_hz=200")
+    observer = Observer(lab_pki, bridge.locators)
+    try:
+        observer.fresh(5.0)
+        yield bridge, observer
+    finally:
+        observer.close()
+        bridge.close()
+
+
+def standin(bridge: SecuredBridge, pki, *extra: str) -> list[str]:
+    """A stand-in station with the lab's keys (or, with --replay, an insider playing payloads it saw)."""
+    return [sys.executable, str(STANDIN), "--connect", json.dumps(bridge.locators), "--link", str(pki.overlay), *extra]
+
+
+def run_standin(bridge: SecuredBridge, pki, *extra: str) -> None:
+    done = subprocess.run(standin(bridge, pki, *extra), cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and "READY" in done.stdout, done.stdout + done.stderr
+
+
+def flying_station(bridge: SecuredBridge, pki, wrench=W) -> subprocess.Popen:
+    gs = subprocess.Popen(standin(bridge, pki, "--wrench", *map(str, wrench)), cwd=REPO, stdout=subprocess.PIPE, text=True)
+    assert gs.stdout is not None and gs.stdout.readline().startswith("READY")
+    assert bridge.wait_packet(packet_for(wrench), 5.0)
+    return gs
+
+
+def test_attack_1_a_stream_refused_as_busy_never_flies_later(fresh, lab_pki, tmp_path):
+    """A second station's signed stream, refused as epoch_busy while the first flies and recorded by an insider,
+    replayed once the first station has been silent for longer than command_timeout_s: its epoch was burnt when
+    first seen, so every command is refused (epoch_reused) and no fan moves."""
+    bridge, observer = fresh
+    w2, recording = (0.0, 0.02, -0.03, 0.0), tmp_path / "busy.hex"
+    t_start = time.monotonic()
+    first = flying_station(bridge, lab_pki)
+    try:
+        before = observer.fresh()
+        run_standin(bridge, lab_pki, "--wrench", *map(str, w2), "--record", str(recording), "--duration", "0.5")
+        n = len(recording.read_text().split())
+        busy = observer.fresh()
+        assert n >= 20 and busy.rejected_by(RejectReason.EPOCH_BUSY) - before.rejected_by(RejectReason.EPOCH_BUSY) == n
+    finally:
+        first.terminate()
+        first.wait(10)
+    time.sleep(0.5)  # the flying station is gone: silent for longer than command_timeout_s (0.25 s)
+    quiet = observer.fresh()
+    t0 = time.monotonic()
+    run_standin(bridge, lab_pki, "--replay", str(recording))
+    after = observer.fresh()
+    assert bridge.since(t0) <= {ZERO} and packet_for(w2) not in bridge.since(t_start)  # it never flew
+    assert after.accepted == quiet.accepted
+    assert after.rejected_by(RejectReason.EPOCH_REUSED) - quiet.rejected_by(RejectReason.EPOCH_REUSED) == n
+    assert "was seen earlier in this session" in bridge.log()
+
+
+def test_attack_2_a_held_back_tail_released_later_is_refused_as_delayed(fresh, lab_pki, tmp_path):
+    """A relaying router holds back the tail of a flight (the station made the commands, the bridge never got them)
+    and releases it later, in order, with newer seqs of the same epoch: each arrives far later than the epoch's
+    fastest command did, and is refused as delayed; no fan moves."""
+    bridge, observer = fresh
+    tail = tmp_path / "tail.hex"
+    run_standin(bridge, lab_pki, "--wrench", *map(str, W), "--hold-after", "0.8", "--withhold", str(tail),
+                "--duration", "1.4")
+    n = len(tail.read_text().split())
+    quiet = observer.fresh()
+    assert n >= 20 and quiet.accepted >= 40 and bridge.last_packet() == ZERO  # it flew, then the watchdog cut it
+    t0 = time.monotonic()
+    run_standin(bridge, lab_pki, "--replay", str(tail))
+    after = observer.fresh()
+    assert bridge.since(t0) <= {ZERO} and after.accepted == quiet.accepted
+    assert after.rejected_by(RejectReason.DELAYED) - quiet.rejected_by(RejectReason.DELAYED) == n
+    assert "held back on the way" in bridge.log()
+
+
+def test_attack_4_a_flood_with_a_copied_station_certificate_does_not_crowd_out_the_station(fresh, lab_pki):
+    """Junk commands from the station's certificate (no secret) at 3000 a second beside the station's 100 Hz: the
+    junk over the cap (200 a second here) is dropped unread, the rest refused by its MAC outside the motor lock;
+    the station's stream is not capped, the fans never stop and no timeout trips."""
+    from tools.bench_bridge_flood import flood_cmd
+
+    bridge, observer = fresh
+    station = flying_station(bridge, lab_pki)
+    try:
+        before = observer.fresh()
+        flooder = subprocess.Popen(flood_cmd(bridge.locators, lab_pki.overlay, "junk", 2.0, nonce=before.session_nonce,
+                                             rate=3000.0), cwd=REPO, stdout=subprocess.PIPE, text=True)
+        out, _ = flooder.communicate(timeout=60)
+        assert flooder.returncode == 0 and "READY" in out, out
+        sent = json.loads(next(x for x in out.splitlines() if x.startswith("FLOOD")).split(" ", 1)[1])["sent"]
+        t_end = time.monotonic()
+        after = observer.fresh()
+    finally:
+        station.terminate()
+        station.wait(10)
+    assert sent >= 1000
+    rate_limited = after.rejected_by(RejectReason.RATE_LIMITED) - before.rejected_by(RejectReason.RATE_LIMITED)
+    bad_mac = after.rejected_by(RejectReason.BAD_MAC) - before.rejected_by(RejectReason.BAD_MAC)
+    assert rate_limited > 0 and bad_mac > 0 and rate_limited + bad_mac <= sent
+    assert bad_mac <= 200 * 2.5 + 20  # the cap and its burst: the rest were never read
+    assert after.trips == before.trips and after.state == BridgeState.ACTIVE
+    window_s = (after.t_pub_ns - before.t_pub_ns) * 1e-9
+    assert after.accepted - before.accepted >= 0.9 * 100 * window_s  # the station's commands kept flying
+    with bridge.lock:
+        during = {p for ts, p in bridge.packets if t_end - window_s <= ts <= t_end}
+    assert during == {packet_for(W)}  # the fans never stopped
 
 
 def test_the_bridge_refuses_to_start_with_an_expired_certificate_or_on_plain_tcp(tmp_path, lab_pki):

@@ -12,7 +12,9 @@ flying station does for its dashboards.
 --link FILE: the lab's link overlay (DIR/link.yaml): the session is mutual TLS as --role (default groundstation),
 and, unless --no-sign, every command carries the bridge's session nonce (from its status, awaited before READY)
 and the MAC under the blimp's command secret. --record FILE writes every payload sent (hex, one a line);
---replay FILE sends those payloads instead of new commands (a recorded stream played again).
+--replay FILE sends those payloads instead of new commands (a recorded stream played again). --withhold FILE, with
+--hold-after S: the commands made after S seconds are written there instead of being sent (the tail a relaying
+router holds back, to release it later with --replay).
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ def main() -> int:
     p.add_argument("--no-sign", action="store_true", help="with --link: no nonce and no MAC in the commands")
     p.add_argument("--record", metavar="FILE")
     p.add_argument("--replay", metavar="FILE")
+    p.add_argument("--withhold", metavar="FILE", help="with --hold-after: write the commands made after it here, unsent")
     p.add_argument("--telemetry-hz", type=float, default=0.0)
     args = p.parse_args()
     stop = {"flag": False}
@@ -69,6 +72,7 @@ def main() -> int:
 
         status_sub = session.declare_subscriber(keys.status, on_status)
     record = open(args.record, "w") if args.record else None
+    withhold = open(args.withhold, "w") if args.withhold and args.hold_after is not None else None
     replay = [bytes.fromhex(line) for line in Path(args.replay).read_text().split()] if args.replay else None
     try:
         if not args.no_token:
@@ -98,7 +102,8 @@ def main() -> int:
                 telemetry.put(Telemetry(seq=seq, t=now, blimp=args.id).to_wire())
             if args.duration is not None and now - t0 > args.duration:
                 break
-            if args.hold_after is None or now - t0 < args.hold_after:
+            sending = args.hold_after is None or now - t0 < args.hold_after
+            if sending or withhold is not None:
                 seq += 1
                 if replay is not None:
                     if seq > len(replay):
@@ -106,14 +111,18 @@ def main() -> int:
                     payload = replay[seq - 1]
                 else:
                     payload = encode_command(seq, *args.wrench, armed=True, epoch=epoch, nonce=nonce["value"], auth=auth)
-                pub.put(payload)
-                if record is not None:
-                    record.write(payload.hex() + "\n")
+                if sending:
+                    pub.put(payload)
+                    if record is not None:
+                        record.write(payload.hex() + "\n")
+                elif withhold is not None:
+                    withhold.write(payload.hex() + "\n")
             nxt += period
             time.sleep(max(0.0, nxt - time.monotonic()))
     finally:
-        if record is not None:
-            record.close()
+        for f in (record, withhold):
+            if f is not None:
+                f.close()
         del status_sub
         session.close()
     return 0
