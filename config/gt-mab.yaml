@@ -104,6 +104,9 @@ link:
     command_secret: null
     verify_name: false
     close_link_on_expiration: true
+  # Who may arm, disarm, land and reset: the certificates operator-<name> (pki init / pki add-operator write this
+  # list into DIR/link.yaml); everyone else's dashboard is a viewer (telemetry and e-stop).
+  operators: []
   key_prefix: blimp
   lease_ms: 1000
   retry_init_ms: 100
@@ -160,4 +163,4 @@ sim:
   start_ned: [0.0, 0.0, -1.0]
 telemetry: {rate_hz: 20.0}
 log: {directory: flights, flush_interval_s: 0.1}
-dashboard: {refresh_hz: 4.0}
+dashboard: {refresh_hz: 4.0, operator: null}   # operator: your name of link.operators on an operator's machine

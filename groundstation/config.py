@@ -19,7 +19,7 @@ from typing import Any, Literal
 
 from firmware_bridge.config import BridgeSettings
 from firmware_bridge.shared.scheduling import RealtimeMode
-from firmware_bridge.shared.settings import ActuatorSettings, BlimpSettings, LinkSettings
+from firmware_bridge.shared.settings import ActuatorSettings, BlimpSettings, LinkSettings, operator_name_problem
 from firmware_bridge.shared.typed_config import ConfigError, build, iter_options, merge, option, read_yaml_files, to_plain
 from groundstation.records import ControllerKind, TrajectoryKind  # noqa: F401 -- TrajectoryKind: re-exported for trajectory.py
 
@@ -519,6 +519,15 @@ class LogSettings:
 class DashboardSettings:
     refresh_hz: float = option(4.0, "Dashboard redraw rate (its own process).", gt=0, le=30, unit="Hz")
     stale_after_s: float = option(1.0, "The dashboard marks telemetry stale when none arrived for this long.", gt=0, le=60, unit="s")
+    operator: str | None = option(
+        None,
+        "Open the dashboard as operator-<NAME> (that person's certificate, a name of link.operators): it may also arm, "
+        "disarm, land and reset. null: a viewer with the dashboard certificate (telemetry and e-stop only).",
+    )
+
+    def validate(self) -> None:
+        if self.operator is not None and (problem := operator_name_problem(self.operator)) is not None:
+            raise ConfigError("operator", problem)
 
 
 # --------------------------------------------------------------------------------------------- fleet

@@ -38,8 +38,8 @@ def flightlog_fixtures() -> Path:
 
 @pytest.fixture(scope="session")
 def lab_pki(tmp_path_factory):
-    """A lab PKI for blimps 01 and 02 (with the emulator's role), made once per test session: `groundstation pki init`'s
-    files and link.yaml; `.link` is the LinkSettings of its overlay."""
+    """A lab PKI for blimps 01 and 02 (with the emulator's role) and operators alice and bob, made once per test
+    session: `groundstation pki init`'s files and link.yaml; `.link` is the LinkSettings of its overlay."""
     import yaml
 
     from firmware_bridge.shared.settings import LinkSettings
@@ -47,7 +47,7 @@ def lab_pki(tmp_path_factory):
     from groundstation.security.pki import LabPki
 
     pki = LabPki(tmp_path_factory.mktemp("lab") / "pki")
-    pki.init(["01", "02"], emulator=True)
+    pki.init(["01", "02"], emulator=True, operators=["alice", "bob"])
     pki.link = build(LinkSettings, yaml.safe_load(pki.overlay.read_text())["link"])  # type: ignore[attr-defined]
     return pki
 

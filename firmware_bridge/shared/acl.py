@@ -33,7 +33,16 @@ from dataclasses import dataclass
 from typing import Any
 
 from firmware_bridge.shared.keys import blimp_keys, fleet_telemetry
-from firmware_bridge.shared.security import BRIDGE_PREFIX, DASHBOARD, EMULATOR, GROUNDSTATION, ROUTER, bridge_role
+from firmware_bridge.shared.security import (
+    BRIDGE_PREFIX,
+    DASHBOARD,
+    EMULATOR,
+    GROUNDSTATION,
+    ROUTER,
+    bridge_role,
+    operator_of,
+    operator_role,
+)
 from firmware_bridge.shared.settings import LinkSettings
 
 ANY = "any lab certificate"  # a flow's sender: every peer on a TLS link (its certificate chains to the lab CA)
@@ -64,28 +73,37 @@ class Flow:
 
 
 def flows(link: LinkSettings, blimp_id: str) -> list[Flow]:
-    """Every flow of blimp `blimp_id` (docs/security.md section 3)."""
+    """Every flow of blimp `blimp_id` (docs/security.md section 3). The viewers (`dashboard`, every
+    `operator-<name>` of `link.operators`) get the telemetry and the bridge's status; only an operator puts requests,
+    each on its own key (blimp/<id>/operator/<name>), so the key tells the station whose certificate asked."""
     k = blimp_keys(link, blimp_id)
     bridge = bridge_role(blimp_id)
-    return [
+    viewers = [DASHBOARD, *(operator_role(name) for name in link.operators)]
+    out = [
         Flow(GROUNDSTATION, bridge, puts=(k.cmd, k.estop), tokens=(k.alive_groundstation,)),
         Flow(bridge, GROUNDSTATION, puts=(k.imu, k.status, k.timing), tokens=(k.alive_bridge,)),
-        Flow(bridge, DASHBOARD, puts=(k.status,), tokens=(k.alive_bridge,)),
-        Flow(GROUNDSTATION, DASHBOARD, puts=(k.telemetry,), subscriptions=(fleet_telemetry(link),)),
-        Flow(DASHBOARD, GROUNDSTATION, puts=(k.operator, k.estop)),
         Flow(EMULATOR, GROUNDSTATION, puts=(k.truth,)),
-        # Stopping the fans must never depend on a role: any lab certificate may put an e-stop.
-        Flow(ANY, bridge, puts=(k.estop,)),
-        Flow(ANY, GROUNDSTATION, puts=(k.estop,)),
     ]
+    for viewer in viewers:
+        out += [Flow(bridge, viewer, puts=(k.status,), tokens=(k.alive_bridge,)),
+                Flow(GROUNDSTATION, viewer, puts=(k.telemetry,), subscriptions=(fleet_telemetry(link),))]
+    for name in link.operators:
+        # The station subscribes to blimp/<id>/operator/* once; each operator may put its own key only.
+        out.append(Flow(operator_role(name), GROUNDSTATION, puts=(k.operator_request(name),),
+                        subscriptions=(k.operators,)))
+    # Stopping the fans must never depend on a role: any lab certificate may put an e-stop.
+    out += [Flow(ANY, bridge, puts=(k.estop,)), Flow(ANY, GROUNDSTATION, puts=(k.estop,))]
+    return out
 
 
 def subject_id(role: str) -> str:
-    """The ACL subject id of a role: gs, dash, emu, router, br<id>, any_authenticated."""
+    """The ACL subject id of a role: gs, dash, op_<name>, emu, router, br<id>, any_authenticated."""
     if role == ANY:
         return ALL_AUTHENTICATED
     if role.startswith(BRIDGE_PREFIX):
         return f"br{role[len(BRIDGE_PREFIX):]}"
+    if (name := operator_of(role)) is not None:
+        return f"op_{name}"
     return {GROUNDSTATION: "gs", DASHBOARD: "dash", EMULATOR: "emu", ROUTER: "router"}[role]
 
 
@@ -183,8 +201,10 @@ def station_acl(link: LinkSettings, blimps: Sequence[str]) -> dict[str, Any]:
     - bridge-<id>: only its own blimp's IMU, status, command timing and liveliness token reach the station; it
       receives that blimp's commands, e-stops and the station's token (a certificate of another blimp, or a server
       with a public certificate at the bridge's address, gets nothing and gives nothing);
-    - dashboard: may put operator requests and e-stops and subscribe to the telemetry (one blimp's, or every
-      blimp's with the fleet wildcard);
+    - dashboard: may put e-stops and subscribe to the telemetry (one blimp's, or every blimp's with the fleet
+      wildcard); never an operator request;
+    - operator-<name> (each name of `link.operators`): as the dashboard, and may put operator requests on its own key
+      blimp/<id>/operator/<name> only (so the key names the certificate that asked);
     - emulator: may put the emulator's truth;
     - any peer with a lab certificate: may put an e-stop;
     - router (link.topology: router): all of the above.
@@ -203,3 +223,34 @@ def router_acl(link: LinkSettings, blimps: Sequence[str]) -> dict[str, Any]:
             b.receive_from(f.sender, f)
             b.send_to(f.receiver, f)
     return b.acl()
+
+
+def viewer_acl(link: LinkSettings, role: str, blimps: Sequence[str] = ()) -> dict[str, Any]:
+    """The ACL of a viewer (`dashboard`, `operator-<name>`, the Foxglove view as `dashboard`) for `blimps`; empty:
+    every blimp (the fleet dashboard), through the keys of blimp `*`.
+
+    The telemetry is taken from the station only (through a router: from the router, which took it from the station
+    only), the bridge's status from that bridge only (for named blimps: no certificate is called bridge-*); a viewer
+    sends e-stops (any lab role may) and an operator its requests. Any other certificate at the station's address,
+    putting telemetry, is dropped before the viewer sees it.
+    """
+    via_router = link.topology == "router"
+    b = AclBuilder()
+    for blimp_id in blimps or ["*"]:
+        for f in flows(link, blimp_id):
+            if "*" in f.sender or "*" in f.receiver:
+                continue  # bridge-*: the fleet view's flows with a bridge have no subject
+            if f.receiver == role:
+                b.receive_from(f.sender, f)
+                if via_router:
+                    b.receive_from(ROUTER, f)
+            elif f.sender in (role, ANY):
+                b.send_to(f.receiver, f)
+                if via_router:
+                    b.send_to(ROUTER, f)
+    return b.acl()
+
+
+def emulator_acl(link: LinkSettings, blimps: Sequence[str]) -> dict[str, Any]:
+    """The lab emulator's ACL: it sends each blimp's truth to the station and takes nothing from anyone."""
+    return endpoint_acl(link, EMULATOR, blimps)

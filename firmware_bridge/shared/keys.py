@@ -18,8 +18,8 @@ def key(link: LinkSettings, blimp_id: str, *parts: str) -> str:
 class BlimpKeys:
     """Every key of one blimp, built with `key`: the names both ends of the link use."""
 
-    __slots__ = ("alive_bridge", "alive_groundstation", "cmd", "estop", "imu", "operator", "status", "telemetry", "timing",
-                 "truth")
+    __slots__ = ("_operator", "alive_bridge", "alive_groundstation", "cmd", "estop", "imu", "operators", "status",
+                 "telemetry", "timing", "truth")
 
     def __init__(self, link: LinkSettings, blimp_id: str) -> None:
         self.cmd = key(link, blimp_id, "cmd")  # ground station -> bridge: firmware_bridge.shared.wire command
@@ -30,8 +30,15 @@ class BlimpKeys:
         self.alive_bridge = key(link, blimp_id, "alive", "bridge")  # liveliness token of the bridge
         self.alive_groundstation = key(link, blimp_id, "alive", "groundstation")  # liveliness token of the ground station
         self.telemetry = key(link, blimp_id, "telemetry")  # ground station -> dashboards: JSON (groundstation.records)
-        self.operator = key(link, blimp_id, "operator")  # dashboards -> ground station: JSON operator requests
+        # operators' dashboards -> ground station: JSON operator requests, one key per operator (operator_request):
+        # the ACLs let only the certificate operator-<name> put blimp/<id>/operator/<name>, so the key names the asker.
+        self.operators = key(link, blimp_id, "operator", "*")  # what the station subscribes to
         self.truth = key(link, blimp_id, "emulator", "truth")  # lab emulator -> anyone: the true state (binary)
+        self._operator = key(link, blimp_id, "operator")
+
+    def operator_request(self, name: str) -> str:
+        """`blimp/<id>/operator/<name>`: where operator `name` puts its requests (only its certificate may)."""
+        return f"{self._operator}/{name}"
 
     def __repr__(self) -> str:
         return f"BlimpKeys(cmd={self.cmd!r}, ...)"

@@ -3,9 +3,10 @@
 The lab's keys are made on the ground station (`groundstation pki init DIR`, `groundstation/security/pki.py`); what
 is here runs on the Pi too, so it needs nothing but the standard library:
 
-- **roles**: every certificate names its role in its common name: `groundstation`, `dashboard`, `emulator`, `router`
-  (the lab's Zenoh router), and `bridge-<id>` for the bridge of blimp <id>. The ACLs (`firmware_bridge.shared.acl`)
-  are written per role;
+- **roles**: every certificate names its role in its common name: `groundstation`, `dashboard` (a viewer: telemetry
+  and e-stop), `operator-<name>` (one per person: may also arm, disarm, land and reset), `emulator`, `router` (the
+  lab's Zenoh router), and `bridge-<id>` for the bridge of blimp <id>. The ACLs (`firmware_bridge.shared.acl`) are
+  written per role;
 - **files**: `link.tls.certificate` / `private_key` may contain `{role}` and `command_secret` `{id}`, so that one
   overlay (`DIR/link.yaml`) serves every process and every blimp;
 - **checks at start**: the endpoints of a secured link are `tls/` or `quic/`; the files exist; the process's own
@@ -25,7 +26,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from firmware_bridge.shared.settings import LinkSettings
+from firmware_bridge.shared.settings import LinkSettings, operator_name_problem
 
 log = logging.getLogger("firmware_bridge.security")
 
@@ -34,6 +35,7 @@ DASHBOARD = "dashboard"
 EMULATOR = "emulator"
 ROUTER = "router"  # the lab's Zenoh router (link.topology: router): what endpoints see as the peer of every link
 BRIDGE_PREFIX = "bridge-"
+OPERATOR_PREFIX = "operator-"
 SECURE_SCHEMES = ("tls", "quic")
 COMMAND_SECRET_BYTES = 32
 PKI_HINT = "create the lab's keys with `groundstation pki init DIR` and pass --config DIR/link.yaml"
@@ -48,13 +50,27 @@ def bridge_role(blimp_id: str) -> str:
     return f"{BRIDGE_PREFIX}{blimp_id}"
 
 
+def operator_role(name: str) -> str:
+    """The role (certificate common name) of operator `name`: operator-<name>."""
+    return f"{OPERATOR_PREFIX}{name}"
+
+
+def operator_of(role: str | None) -> str | None:
+    """The operator's name in a role operator-<name> (None for every other role)."""
+    if role and role.startswith(OPERATOR_PREFIX) and operator_name_problem(role[len(OPERATOR_PREFIX):]) is None:
+        return role[len(OPERATOR_PREFIX):]
+    return None
+
+
 def role_kind(common_name: str | None) -> str | None:
-    """"groundstation", "dashboard", "emulator", "router" or "bridge" for a lab role's common name; None for anything
-    else."""
+    """"groundstation", "dashboard", "operator", "emulator", "router" or "bridge" for a lab role's common name; None
+    for anything else."""
     if common_name in (GROUNDSTATION, DASHBOARD, EMULATOR, ROUTER):
         return common_name
     if common_name and common_name.startswith(BRIDGE_PREFIX) and len(common_name) > len(BRIDGE_PREFIX):
         return "bridge"
+    if operator_of(common_name) is not None:
+        return "operator"
     return None
 
 

@@ -13,8 +13,9 @@ Rules this module encodes (see ../shared/reference/zenoh.md and ../shared/refere
 - with `link.security: tls` (the default) every endpoint is tls/ (or quic/), every peer presents a certificate of
   the lab CA and verifies the other's (`enable_mtls` on both sides: each process listens and connects), the process's
   own certificate is checked before Zenoh sees it (`firmware_bridge.shared.security.check_certificate`), and the
-  bridge, the ground station and the router apply an ACL by certificate common name (`firmware_bridge.shared.acl`:
-  what each role may put, declare and receive). With `link.security: insecure` none of this: plain tcp/, flagged;
+  bridge, the ground station, the router, the emulator and every viewer apply an ACL by certificate common name
+  (`firmware_bridge.shared.acl`: what each role may put, declare and receive). With `link.security: insecure` none
+  of this: plain tcp/, flagged;
 - the lease is set on every side so a frozen peer is noticed after about `lease_ms`;
 - connect retries quickly, so a late listener is found within a few hundred milliseconds;
 - callers close the session on every path (`with open_session(...) as s:`): an unclosed session with a callback
@@ -35,9 +36,11 @@ from typing import Any, Literal, TextIO
 
 import zenoh
 
-from firmware_bridge.shared.acl import ALL_AUTHENTICATED, bridge_acl, router_acl, station_acl
+from firmware_bridge.shared.acl import ALL_AUTHENTICATED, bridge_acl, emulator_acl, router_acl, station_acl, viewer_acl
 from firmware_bridge.shared.security import (
     BRIDGE_PREFIX,
+    DASHBOARD,
+    EMULATOR,
     GROUNDSTATION,
     ROUTER,
     CertificateInfo,
@@ -45,15 +48,16 @@ from firmware_bridge.shared.security import (
     TlsFiles,
     check_certificate,
     check_endpoints,
+    operator_of,
     tls_files,
 )
 from firmware_bridge.shared.settings import LinkSettings
 
 __all__ = [
     "ALL_AUTHENTICATED", "SessionSecurity", "bridge_acl", "config_entries", "link_role", "link_roles", "nested_config",
-    "open_session", "open_zenoh", "own_locators",
+    "open_session", "open_zenoh", "own_locators", "role_acl",
     "route_zenoh_log", "router_acl", "session_config", "session_mode", "session_security", "station_acl", "tls_block",
-    "wait_matching",
+    "viewer_acl", "wait_matching",
 ]
 
 log = logging.getLogger("firmware_bridge.session")
@@ -84,27 +88,42 @@ def session_security(link: LinkSettings, role: str | None, endpoints: Sequence[s
     Raises `SecurityError` (naming the file and what to do) for a plain endpoint on a secured link, a missing or
     unreadable file, or a certificate that is expired, not yet valid, of another CA or of another role. A session
     with no endpoints at all (everything in one process) needs no keys. `blimps`: the blimps whose keys the ACL
-    covers (the bridge's own; the ground station's flights; the router's fleet).
+    covers (the bridge's own; the ground station's flights; the router's fleet; the emulator's; a viewer's, where
+    none means every blimp).
     """
     check_endpoints(link, endpoints)
     if link.security == "insecure" or not endpoints:
         return None
     if not role:
-        raise SecurityError("a process on a secured link needs a role (groundstation, dashboard, emulator, router or "
-                            "bridge-<id>)")
+        raise SecurityError("a process on a secured link needs a role (groundstation, dashboard, operator-<name>, "
+                            "emulator, router or bridge-<id>)")
     files = tls_files(link, role)
     info = check_certificate(files)
-    acl = None
+    return SessionSecurity(role, files, info, role_acl(link, role, blimps))
+
+
+def role_acl(link: LinkSettings, role: str, blimps: Sequence[str] = ()) -> dict[str, Any] | None:
+    """The ACL a process of `role` applies (None: none, for a role that is none of ours). `blimps`: the bridge's own,
+    the station's flights, the router's fleet, the emulator's blimps; a viewer's (empty: every blimp)."""
     if role.startswith(BRIDGE_PREFIX):
-        acl = bridge_acl(link, role[len(BRIDGE_PREFIX):])
-    elif role == GROUNDSTATION:
-        acl = station_acl(link, blimps)
-    elif role == ROUTER:
-        if not blimps:
-            raise SecurityError("the router needs the blimps it serves (--blimps, fleet.blimps or blimp.id): its ACL "
-                                "names each one's keys")
-        acl = router_acl(link, blimps)
-    return SessionSecurity(role, files, info, acl)
+        return bridge_acl(link, role[len(BRIDGE_PREFIX):])
+    if role == GROUNDSTATION:
+        return station_acl(link, blimps)
+    if role in (ROUTER, EMULATOR) and not blimps:
+        raise SecurityError(f"the {role} needs the blimps it serves (--blimps, fleet.blimps or blimp.id): its ACL "
+                            "names each one's keys")
+    if role == ROUTER:
+        return router_acl(link, blimps)
+    if role == EMULATOR:
+        return emulator_acl(link, blimps)
+    name = operator_of(role)
+    if name is not None and name not in link.operators:
+        raise SecurityError(f"{role}: {name!r} is not one of link.operators ({', '.join(link.operators) or 'none'}), so "
+                            f"the station would drop its requests and its telemetry would never come: `groundstation pki "
+                            f"add-operator {name}` adds it to the lab's link.yaml")
+    if role == DASHBOARD or name is not None:
+        return viewer_acl(link, role, blimps)
+    return None
 
 
 def session_mode(link: LinkSettings) -> Mode:

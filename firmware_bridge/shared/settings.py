@@ -7,6 +7,7 @@ default here is the GT-MAB as flown (`../shared/reference/gt-mab.md`, sections 2
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import Literal
 
@@ -104,6 +105,15 @@ class DashboardEndpointSettings:
 
 
 _PLACEHOLDERS = ("{role}", "{id}")
+# An operator's name: the <name> of its certificate operator-<name> and of its request key blimp/<id>/operator/<name>.
+OPERATOR_NAME = re.compile(r"[a-z0-9][a-z0-9_-]{0,31}")
+
+
+def operator_name_problem(name: str) -> str | None:
+    """Why `name` cannot be an operator's name (None: it can)."""
+    if OPERATOR_NAME.fullmatch(name):
+        return None
+    return f'expected an operator name of 1-32 lower-case letters, digits, - or _ (starting with a letter or digit), got "{name}"'
 
 
 @dataclass(frozen=True)
@@ -112,7 +122,8 @@ class TlsSettings:
 
     ca: str | None = option(None, "Lab CA certificate (PEM): every peer's certificate must chain to it.")
     certificate: str | None = option(
-        None, "This process's certificate (PEM); {role} is replaced by its role: groundstation, dashboard, emulator, bridge-<id>."
+        None, "This process's certificate (PEM); {role} is replaced by its role: groundstation, dashboard, "
+        "operator-<name>, emulator, router, bridge-<id>."
     )
     private_key: str | None = option(None, "This process's private key (PEM, mode 0600); {role} as in certificate.")
     command_secret: str | None = option(
@@ -154,6 +165,12 @@ class LinkSettings:
         "process is a Zenoh client of the lab's router (groundstation router, or zenohd) at its link.<role>.connect "
         "endpoints, and the router applies the access control by role (docs/security.md section 10).",
     )
+    operators: tuple[str, ...] = option(
+        [],
+        "The lab's operators by name: the certificate operator-<name> may arm, disarm, land and reset (its requests on "
+        "blimp/<id>/operator/<name>); every other lab certificate views and e-stops only. `groundstation pki init` and "
+        "`pki add-operator NAME` write this list into DIR/link.yaml (copy it to the router's machine again).",
+    )
     key_prefix: str = option("blimp", "First component of every key: <prefix>/<id>/cmd.", min_length=1)
     lease_ms: int = option(
         1000, "Zenoh transport lease: a frozen or vanished peer is noticed after about this long.", ge=100, le=60000, unit="ms"
@@ -172,6 +189,11 @@ class LinkSettings:
     router: RouterSettings = option(RouterSettings(), "The lab's router (link.topology: router; docs/fleet-across-machines.md).")
 
     def validate(self) -> None:
+        for name in self.operators:
+            if (problem := operator_name_problem(name)) is not None:
+                raise ConfigError("operators", problem)
+        if len(set(self.operators)) != len(self.operators):
+            raise ConfigError("operators", f"expected each operator once, got {list(self.operators)}")
         if self.retry_max_ms < self.retry_init_ms:
             raise ConfigError("retry_max_ms", f"expected a number >= retry_init_ms ({self.retry_init_ms}), got {self.retry_max_ms}")
         # Whether the endpoints suit `security` is checked where they are used (firmware_bridge.shared.security

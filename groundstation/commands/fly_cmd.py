@@ -90,6 +90,8 @@ def run(args: argparse.Namespace) -> int:
             pki_dir = None
             if args.emulator and config.link.security == "tls":
                 config, pki_dir = _with_ephemeral_pki(config, stack, [m.id for m in members])
+            elif args.emulator and config.dashboard.operator is None:
+                config = _local_operator(config)
             elif not args.emulator:
                 from groundstation.flight.link import GroundLink
 
@@ -115,8 +117,17 @@ def _with_ephemeral_pki(config, stack: contextlib.ExitStack, blimps: list[str]):
     from groundstation.security.pki import ephemeral_pki
 
     pki = stack.enter_context(ephemeral_pki(blimps, link=config.link, emulator=True))
-    tls = pki.overlay_data(config.link)["link"]["tls"]
-    return with_updates(config, {"link": {"tls": tls}}), pki.directory
+    link = pki.overlay_data(config.link)["link"]
+    config = with_updates(config, {"link": {"tls": link["tls"], "operators": link["operators"]}})
+    return _local_operator(config), pki.directory
+
+
+def _local_operator(config):
+    """An emulated flight's dashboard is its operator's: the person at this terminal (operator-local) may arm."""
+    from firmware_bridge.shared.typed_config import with_updates
+    from groundstation.security.pki import LOCAL_OPERATOR
+
+    return with_updates(config, {"dashboard": {"operator": LOCAL_OPERATOR}})
 
 
 async def _fly(args, config, members, rate: float, pki_dir: Path | None = None) -> int:

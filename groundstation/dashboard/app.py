@@ -26,13 +26,12 @@ from rich.panel import Panel
 from rich.text import Text
 
 from firmware_bridge.shared.scheduling import normal_scheduling
-from firmware_bridge.shared.security import DASHBOARD, SecurityError
-from firmware_bridge.shared.session import open_session
+from firmware_bridge.shared.security import SecurityError
 from groundstation.dashboard.fleet_link import FleetLink
 from groundstation.dashboard.fleet_model import FleetDashboardState
 from groundstation.dashboard.fleet_view import build_fleet_view
 from groundstation.dashboard.keyboard import FLEET_KEY_ACTIONS, Keyboard
-from groundstation.dashboard.link import DashboardLink
+from groundstation.dashboard.link import DashboardLink, open_dashboard_session
 from groundstation.dashboard.model import DashboardState
 from groundstation.dashboard.status import status_line, waiting_line
 from groundstation.dashboard.view import build_view
@@ -46,10 +45,10 @@ OPERATOR_LABELS = {"arm": "ARM", "disarm": "DISARM", "reset": "RESET"}
 def run_dashboard(config, connect_endpoints: Sequence[str], blimp_id: str, *, plain: bool | None = None) -> int:
     """Run the dashboard of blimp `blimp_id`, connecting to `connect_endpoints` (the ground station listens there).
 
-    `config` is the SystemConfig (link settings, `dashboard.refresh_hz`, `dashboard.stale_after_s`); on a secured
-    link the session is opened as `dashboard` with the lab's keys of `link.tls` (a `SecurityError` before anything
-    is drawn when they are missing or bad). The live view
-    needs a terminal on stdout; with `plain` (default: when stdout is not a terminal) it prints a status line a
+    `config` is the SystemConfig (link settings, `dashboard.refresh_hz`, `dashboard.stale_after_s`,
+    `dashboard.operator`); on a secured link the session is opened as `dashboard` (a viewer) or `operator-<name>`
+    with the lab's keys of `link.tls` (a `SecurityError` before anything is drawn when they are missing or bad). The
+    live view needs a terminal on stdout; with `plain` (default: when stdout is not a terminal) it prints a status line a
     second instead. Returns 0 after `q`; SIGTERM/SIGHUP raise SystemExit(128 + the signal number) and Ctrl-C
     raises KeyboardInterrupt, each after the terminal was restored and the session closed. Call it in the main
     thread of a process of its own (spawned, never forked from a process that opened a Zenoh session).
@@ -58,11 +57,11 @@ def run_dashboard(config, connect_endpoints: Sequence[str], blimp_id: str, *, pl
         plain = not sys.stdout.isatty()
     endpoints = [str(e) for e in connect_endpoints]
     with _signals_raise():
-        session = open_session(connect=endpoints, link=config.link, role=DASHBOARD)
+        session = open_dashboard_session(config, endpoints, [blimp_id])
         try:
-            link = DashboardLink(session, config.link, blimp_id)
+            link = DashboardLink(session, config.link, blimp_id, config.dashboard.operator)
             state = DashboardState(link.telemetry_key, time.monotonic(), config.dashboard.stale_after_s, tuple(endpoints),
-                                   name=config.blimp.name)
+                                   name=config.blimp.name, viewer=not link.may_operate)
             if plain:
                 return _run_plain(link, state, sys.stdout)
             return _run_live(link, state, config.dashboard.refresh_hz)
@@ -197,11 +196,11 @@ def run_fleet_dashboard(config, connect_endpoints: Sequence[str], *, plain: bool
         plain = not sys.stdout.isatty()
     endpoints = [str(e) for e in connect_endpoints]
     with _signals_raise():
-        session = open_session(connect=endpoints, link=config.link, role=DASHBOARD)
+        session = open_dashboard_session(config, endpoints)
         try:
-            link = FleetLink(session, config.link)
+            link = FleetLink(session, config.link, config.dashboard.operator)
             state = FleetDashboardState(time.monotonic(), config.dashboard.stale_after_s, tuple(endpoints),
-                                        config.link.key_prefix)
+                                        config.link.key_prefix, viewer=not link.may_operate)
             if plain:
                 return _run_fleet_plain(link, state, sys.stdout)
             return _run_fleet_live(link, state, config.dashboard.refresh_hz)

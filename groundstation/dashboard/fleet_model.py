@@ -44,6 +44,7 @@ class FleetDashboardState:
     peaks: dict[str, Peaks] = field(default_factory=dict)
     selected: int = 0
     keyboard: bool = True
+    viewer: bool = False  # a viewer's dashboard: arm, disarm, reset and land are unavailable (operators only)
     bad: int = 0  # payloads on a telemetry key that were not telemetry
     last_bad_error: str | None = None
     _fleet_notices: DashboardState | None = None

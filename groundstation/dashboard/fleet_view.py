@@ -19,6 +19,8 @@ from groundstation.dashboard.view import NOTICE_STYLES, STATE_STYLES
 from groundstation.records import Telemetry
 
 FLEET_KEYS_HELP = "[↑↓/1-9] select  [space] E-STOP ALL  [x] e-stop selected  [a/d/r/l] arm/disarm/reset/land  [q] quit"
+FLEET_VIEWER_KEYS_HELP = ("[↑↓/1-9] select  [space] E-STOP ALL  [x] e-stop selected  [q] quit  "
+                          "(viewer: arm/disarm/reset/land unavailable, operators only)")
 COLUMNS = f"  {'id':<6}{'state':<9}{'err m':>7}{'peak r/p °':>12}{'cbf':>6}{'mocap':>7}{'bridge':>8}{'miss':>6}"
 DETAIL_MIN = 3
 
@@ -148,6 +150,7 @@ def _footer(state: FleetDashboardState, now: float) -> RenderableType:
     if notices:
         newest = notices[-1]
         notice_line.append(f" {newest.text} ", style=NOTICE_STYLES.get(newest.level, "bold"))
-    keys = Text(FLEET_KEYS_HELP if state.keyboard else "keys disabled: no terminal to read them from",
+    help_text = FLEET_VIEWER_KEYS_HELP if state.viewer else FLEET_KEYS_HELP
+    keys = Text(help_text if state.keyboard else "keys disabled: no terminal to read them from",
                 style="dim", no_wrap=True, overflow="ellipsis")
     return Group(notice_line, keys)

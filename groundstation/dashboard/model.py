@@ -32,7 +32,7 @@ class DashboardState:
     """The latest telemetry and counters about the feed, plus the operator's recent actions."""
 
     def __init__(self, telemetry_key: str, started: float, stale_after_s: float, endpoints: tuple[str, ...] = (),
-                 name: str = "blimp") -> None:
+                 name: str = "blimp", viewer: bool = False) -> None:
         self.telemetry_key = telemetry_key
         self.name = name  # the blimp's human-readable name (config blimp.name), for titles
         self.endpoints = tuple(endpoints)
@@ -45,6 +45,7 @@ class DashboardState:
         self.last_bad_error: str | None = None
         self.skipped = 0  # messages published but never seen here (seq gaps: overwritten in the ring or lost)
         self.keyboard = True  # False when there is no terminal to read keys from
+        self.viewer = viewer  # a viewer's dashboard: arm, disarm, reset and land are unavailable (operators only)
         self._window: deque[tuple[int, float]] = deque()  # (seq, sender t) of recent messages
         self._notices: deque[Notice] = deque(maxlen=4)
 

@@ -26,6 +26,7 @@ FOOTER_HEIGHT = 2
 TWO_COLUMNS_MIN_WIDTH = 76  # below this each panel gets the full width
 TINY_WIDTH = 40
 KEYS_HELP = "[a] arm  [d] disarm  [space] E-STOP  [r] reset  [q] quit view"
+VIEWER_KEYS_HELP = "[space] E-STOP  [q] quit view  (viewer: arm/disarm/reset unavailable, operators only)"
 
 STATE_STYLES = {
     "disarmed": "bold white on grey30",
@@ -145,7 +146,8 @@ def _footer(state: DashboardState, now: float) -> RenderableType:
         notice_line.append(f" {newest.text} ", style=NOTICE_STYLES.get(newest.level, "bold"))
     if state.bad:
         notice_line.append(f"  bad telemetry {state.bad}", style="yellow")
-    keys = Text(KEYS_HELP if state.keyboard else "keys disabled: no terminal to read them from",
+    help_text = VIEWER_KEYS_HELP if state.viewer else KEYS_HELP
+    keys = Text(help_text if state.keyboard else "keys disabled: no terminal to read them from",
                 style="dim", no_wrap=True, overflow="ellipsis")
     return Group(notice_line, keys)
 

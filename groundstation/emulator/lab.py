@@ -298,8 +298,9 @@ class LabEmulator:
         from firmware_bridge.shared.security import EMULATOR
         from firmware_bridge.shared.session import open_session
 
+        # Its ACL: each blimp's truth out to the station, nothing in from anyone.
         self._session = open_session(listen=self.zenoh_listen or (), connect=self.zenoh_connect or (),
-                                     link=self.config.link, role=EMULATOR)
+                                     link=self.config.link, role=EMULATOR, blimps=[m.id for m in self.members])
         self._truth_pubs = [self._session.declare_publisher(blimp_keys(self.config.link, m.id).truth)
                             for m in self.members]
 

@@ -37,6 +37,15 @@ class ImuSample:
     packet: wire.ImuPacket
 
 
+@dataclass(frozen=True)
+class OperatorCall:
+    """An operator request as the station took it: the action, and who asked: `operator-<name>`, from the request's
+    key blimp/<id>/operator/<name>, which only that certificate may put (never the request's own `source`)."""
+
+    action: OperatorAction
+    asker: str
+
+
 @dataclass
 class LinkInputs:
     """What the link brought since the previous poll."""
@@ -46,7 +55,7 @@ class LinkInputs:
     status_arrival: float = math.nan
     bridge_events: list[bool] = field(default_factory=list)  # liveliness: True = appeared, False = gone
     estops: list[str] = field(default_factory=list)  # sources of e-stop messages
-    operator: list[OperatorAction] = field(default_factory=list)
+    operator: list[OperatorCall] = field(default_factory=list)
     truth: list[tuple[float, TruthRecord]] = field(default_factory=list)  # (time, true state) from the emulator
     timing: list[wire.CommandTiming] = field(default_factory=list)  # per applied command, bridge clock
 

@@ -27,10 +27,11 @@ from zenoh.handlers import RingChannel
 
 from firmware_bridge.shared import wire
 from firmware_bridge.shared.keys import blimp_keys
-from firmware_bridge.shared.security import GROUNDSTATION, read_command_secret
+from firmware_bridge.shared.security import GROUNDSTATION, operator_role, read_command_secret
 from firmware_bridge.shared.session import open_session, own_locators
+from firmware_bridge.shared.settings import operator_name_problem
 from groundstation.config import SystemConfig
-from groundstation.flight.interfaces import ImuSample, LinkInputs
+from groundstation.flight.interfaces import ImuSample, LinkInputs, OperatorCall
 from groundstation.records import OperatorRequest, RecordError, TruthRecord
 
 
@@ -64,6 +65,7 @@ class LinkCounters:
     status: int = 0
     status_bad: int = 0
     operator_bad: int = 0
+    operator_refused: int = 0  # requests on the key of a name not in link.operators (the ACL drops them before)
     estops: int = 0
     commands: int = 0
     commands_held: int = 0  # not sent: the bridge's session nonce is not known yet (a secured link)
@@ -126,7 +128,7 @@ class GroundLink:
             self._status = s.declare_subscriber(k.status, RingChannel(4))
             self._timing = s.declare_subscriber(k.timing, RingChannel(64))
             self._estop = s.declare_subscriber(k.estop, RingChannel(16))
-            self._operator = s.declare_subscriber(k.operator, RingChannel(16))
+            self._operator = s.declare_subscriber(k.operators, RingChannel(16))
             self._truth = s.declare_subscriber(k.truth, RingChannel(256))
             self._alive = s.liveliness().declare_subscriber(k.alive_bridge, RingChannel(16), history=True)
             self._token = s.liveliness().declare_token(k.alive_groundstation)
@@ -205,10 +207,9 @@ class GroundLink:
             except wire.WireError:
                 out.estops.append("undecodable message")
         while (sample := self._operator.try_recv()) is not None:
-            try:
-                out.operator.append(OperatorRequest.from_wire(sample.payload.to_bytes()).action)
-            except RecordError:
-                c.operator_bad += 1
+            call = self._operator_call(str(sample.key_expr), sample.payload.to_bytes())
+            if call is not None:
+                out.operator.append(call)
         while (sample := self._timing.try_recv()) is not None:
             try:
                 out.timing.append(wire.decode_cmd_timing(sample.payload.to_bytes()))
@@ -221,6 +222,24 @@ class GroundLink:
             except RecordError:
                 pass
         return out
+
+    def _operator_call(self, key: str, payload: bytes) -> OperatorCall | None:
+        """A request on blimp/<id>/operator/<name>, with who asked: the key's <name>. On a secured link only the
+        certificate operator-<name> may put that key (the station's ACL, and the router's), so the name is the
+        certificate's; the request's self-declared `source` is never used. None (counted) for a name that is not one
+        of link.operators or a payload that is not a request."""
+        name = key.rsplit("/", 1)[-1]
+        secured = self.config.link.security == "tls"
+        if operator_name_problem(name) is not None or (secured and name not in self.config.link.operators):
+            self.counters.operator_refused += 1
+            return None
+        try:
+            action = OperatorRequest.from_wire(payload).action
+        except RecordError:
+            self.counters.operator_bad += 1
+            return None
+        asker = operator_role(name) if secured else f"{operator_role(name)} (not authenticated: link.security insecure)"
+        return OperatorCall(action, asker)
 
     def send_command(self, u, armed: bool, t_send: float) -> int:
         """Publish one command (signed, on a secured link); returns its sequence number.

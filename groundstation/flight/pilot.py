@@ -197,8 +197,8 @@ class Pilot:
                 self.event(now, EventKind.BRIDGE_LOST, "bridge liveliness token disappeared")
         for source in inputs.estops:
             self.estop(now, f"Zenoh message from {source}", f"e-stop message on {self.link.keys.estop} ({source})")
-        for action in inputs.operator:
-            self.operator(now, action)
+        for call in inputs.operator:
+            self.operator(now, call.action, call.asker)
         for t_truth, truth in inputs.truth:
             deferred.append((truth, t_truth))
         for timing in inputs.timing:
@@ -214,8 +214,8 @@ class Pilot:
         self._deferred.clear()
 
     # ============================================================================================ operator
-    def operator(self, now: float, action: OperatorAction) -> None:
-        """An operator request (from a dashboard): arm, disarm, reset, land."""
+    def operator(self, now: float, action: OperatorAction, asker: str = "an operator") -> None:
+        """An operator request (from an operator's dashboard): arm, disarm, reset, land; `asker` goes in the event."""
         sup = self.supervisor
         if action == OperatorAction.RESET:
             sup.reset(now)
@@ -228,7 +228,7 @@ class Pilot:
             after: SafetyState = sup.state  # arm() changes the state: declared so that mypy drops the narrowing above
             if after == SafetyState.ARMED:
                 self._armed(now)
-        self.event(now, EventKind.OPERATOR, f"operator request: {action}")
+        self.event(now, EventKind.OPERATOR, f"operator request: {action} from {asker}")
 
     def estop(self, now: float, source: str, what: str) -> None:
         """E-stop (latched until an operator reset); `what` is the event's description."""

@@ -153,8 +153,9 @@ def run_live_view(config: Any, connect_endpoints: Sequence[str], blimp_id: str, 
     context = foxglove.Context()
     channels = make_channels(blimp_id, context)
     view = LiveView(config, blimp_id, channels)
-    # A viewer like the dashboard: on the secured link it is the `dashboard` role (telemetry in, nothing out).
-    session = open_session(connect=list(connect_endpoints), link=config.link, role=DASHBOARD)
+    # A viewer like the dashboard: on the secured link it is the `dashboard` role (telemetry in, nothing out), with
+    # the viewer's ACL: this blimp's telemetry from the station (or the router) only.
+    session = open_session(connect=list(connect_endpoints), link=config.link, role=DASHBOARD, blimps=[blimp_id])
     server = None
     try:
         sub = session.declare_subscriber(blimp_keys(config.link, blimp_id).telemetry, RingChannel(8))

@@ -2,13 +2,15 @@
 
     DIR/ca.pem, ca.key                       the lab CA (EC P-256; keep ca.key off the lab network once the lab is set up)
     DIR/groundstation.pem, .key              role certificates: the role is the common name
-    DIR/dashboard.pem, .key
+    DIR/dashboard.pem, .key                  the viewers' certificate (telemetry and e-stop; every lab laptop may have it)
+    DIR/operator-<name>.pem, .key            one per person who may arm, disarm, land and reset (`pki add-operator`)
     DIR/router.pem, .key                     the lab's Zenoh router (link.topology: router; `pki add-router` for an
                                              older directory)
     DIR/bridge-<id>.pem, .key                one per blimp
     DIR/emulator.pem, .key                   only with `emulator=True` (fly --emulator's ephemeral PKI)
     DIR/blimp-<id>.secret                    32 random bytes (hex) that authenticate blimp <id>'s commands
-    DIR/link.yaml                            the config overlay: link.security tls, the files, tls/ endpoints
+    DIR/link.yaml                            the config overlay: link.security tls, the files, tls/ endpoints, the
+                                             operators' names (link.operators)
 
 Every private file (keys, secrets) is created with mode 0600 (opened with O_EXCL and that mode, never chmod-ed
 after the fact) and the directory with 0700. The certificate shapes are the ones that mutual TLS in Zenoh 1.10
@@ -44,11 +46,13 @@ from firmware_bridge.shared.security import (
     DASHBOARD,
     EMULATOR,
     GROUNDSTATION,
+    OPERATOR_PREFIX,
     ROUTER,
     bridge_role,
+    operator_role,
     role_kind,
 )
-from firmware_bridge.shared.settings import BlimpSettings, LinkSettings
+from firmware_bridge.shared.settings import BlimpSettings, LinkSettings, operator_name_problem
 from firmware_bridge.shared.typed_config import ConfigError, build
 
 CA_NAME = "ca"
@@ -57,6 +61,8 @@ ORGANISATION = "GT-MAB lab"
 LEAF_DAYS = 397
 CA_DAYS = 3650
 BACKDATE = dt.timedelta(hours=1)  # a clock a little behind (a Pi before NTP) still accepts a fresh certificate
+DEFAULT_OPERATOR = "lab"  # the operator `pki init` makes when none is named (operator-lab)
+LOCAL_OPERATOR = "local"  # the operator of a throw-away PKI: the person at the terminal of `fly --emulator`
 
 
 class PkiError(RuntimeError):
@@ -188,6 +194,21 @@ def check_blimp_id(blimp_id: str) -> str:
     return blimp_id
 
 
+def check_operator_name(name: str) -> str:
+    """An operator's name as the config accepts it (it becomes a key component and the certificate operator-<name>)."""
+    if (problem := operator_name_problem(name)) is not None:
+        raise PkiError(f"operator {problem}")
+    return name
+
+
+def parse_operators(text: str) -> list[str]:
+    """"alice,bob" -> ["alice", "bob"] (each checked; duplicates refused)."""
+    names = [part.strip() for part in text.split(",") if part.strip()]
+    if not names or len(set(names)) != len(names):
+        raise PkiError(f"--operators: expected distinct names, comma-separated, e.g. alice,bob; got {text!r}")
+    return [check_operator_name(n) for n in names]
+
+
 def parse_blimps(text: str) -> list[str]:
     """"01,02" -> ["01", "02"] (each checked; duplicates refused)."""
     ids = [part.strip() for part in text.split(",") if part.strip()]
@@ -219,10 +240,13 @@ class LabPki:
         return self.path(CA_NAME, ".pem").exists()
 
     # ------------------------------------------------------------------------------------------ create
-    def init(self, blimps: Iterable[str], *, link: LinkSettings | None = None, days: int = LEAF_DAYS,
-             ca_days: int = CA_DAYS, emulator: bool = False, hosts: Sequence[str] = ()) -> list[Path]:
-        """Create the CA, the role certificates, one certificate and secret per blimp, and link.yaml."""
+    def init(self, blimps: Iterable[str], *, operators: Sequence[str] = (DEFAULT_OPERATOR,),
+             link: LinkSettings | None = None, days: int = LEAF_DAYS, ca_days: int = CA_DAYS, emulator: bool = False,
+             hosts: Sequence[str] = ()) -> list[Path]:
+        """Create the CA, the role certificates, one per operator, one certificate and secret per blimp, and
+        link.yaml (naming the operators)."""
         blimps = [check_blimp_id(b) for b in blimps]
+        operators = [check_operator_name(n) for n in operators]
         if self.exists():
             raise PkiError(f"{self.directory} already holds a lab PKI ({CA_NAME}.pem); use `pki add-blimp` or `pki renew`, "
                            "or another directory")
@@ -232,7 +256,7 @@ class LabPki:
         _write_private(self.path(CA_NAME, ".key"), _key_pem(ca_key))
         _write_public(self.path(CA_NAME, ".pem"), _cert_pem(ca_cert))
         written = [self.path(CA_NAME, ".pem"), self.path(CA_NAME, ".key")]
-        roles = [GROUNDSTATION, DASHBOARD, ROUTER] + ([EMULATOR] if emulator else [])
+        roles = [GROUNDSTATION, DASHBOARD, ROUTER, *map(operator_role, operators)] + ([EMULATOR] if emulator else [])
         for role in roles:
             written += self._issue(role, ca_key, ca_cert, days=days, hosts=hosts)
         for blimp_id in blimps:
@@ -243,12 +267,10 @@ class LabPki:
 
     def add_blimp(self, blimp_id: str, *, days: int = LEAF_DAYS, hosts: Sequence[str] = ()) -> list[Path]:
         """A certificate and a command secret for one more blimp (the overlay covers every id already)."""
-        check_blimp_id(blimp_id)
-        ca_key, ca_cert = self._load_ca()
-        role = bridge_role(blimp_id)
-        if self.path(role, ".pem").exists() or self.secret_path(blimp_id).exists():
+        role = bridge_role(check_blimp_id(blimp_id))
+        if self.secret_path(blimp_id).exists():
             raise PkiError(f"blimp {blimp_id} already has keys in {self.directory}; `pki renew {role}` replaces them")
-        return [*self._issue(role, ca_key, ca_cert, days=days, hosts=hosts), self._new_secret(blimp_id)]
+        return [*self._add(role, days=days, hosts=hosts), self._new_secret(blimp_id)]
 
     def add_router(self, *, days: int = LEAF_DAYS, hosts: Sequence[str] = ()) -> list[Path]:
         """The router's certificate, for a directory made before routers (`pki init` issues it now).
@@ -256,19 +278,30 @@ class LabPki:
         `hosts`: the router's addresses or names, only needed with `link.tls.verify_name` (every process then checks
         that the router's certificate names the host it connected to).
         """
+        return self._add(ROUTER, days=days, hosts=hosts)
+
+    def add_operator(self, name: str, *, days: int = LEAF_DAYS, hosts: Sequence[str] = ()) -> list[Path]:
+        """A certificate for one more operator (operator-<name>: may arm, disarm, land and reset), and its name in
+        link.yaml's `link.operators` (the station's and the router's ACLs are made from that list)."""
+        written = self._add(operator_role(check_operator_name(name)), days=days, hosts=hosts)
+        return [*written, self._overlay_with_operator(name)]
+
+    def _add(self, role: str, *, days: int, hosts: Sequence[str]) -> list[Path]:
+        """Issue the certificate of a role that has none yet in this directory."""
         ca_key, ca_cert = self._load_ca()
-        if self.path(ROUTER, ".pem").exists():
-            raise PkiError(f"{self.path(ROUTER, '.pem')} exists; `pki renew {ROUTER}` replaces it (--host for its addresses)")
-        return self._issue(ROUTER, ca_key, ca_cert, days=days, hosts=hosts)
+        if self.path(role, ".pem").exists():
+            raise PkiError(f"{self.path(role, '.pem')} exists; `pki renew {role}` replaces it (--host for its addresses)")
+        return self._issue(role, ca_key, ca_cert, days=days, hosts=hosts)
 
     def renew(self, name: str, *, days: int = LEAF_DAYS, secret: bool = False, hosts: Sequence[str] = ()) -> list[Path]:
         """A new key and certificate for role `name` (same name, same CA); with `secret`, also a new command secret."""
         if role_kind(name) is None:
-            raise PkiError(f"{name!r} is not a role: groundstation, dashboard, emulator, router or bridge-<id>")
+            raise PkiError(f"{name!r} is not a role: groundstation, dashboard, operator-<name>, emulator, router or "
+                           "bridge-<id>")
         ca_key, ca_cert = self._load_ca()
         if not self.path(name, ".pem").exists():
             raise PkiError(f"{self.path(name, '.pem')} does not exist (`pki add-blimp ID` for a new blimp, "
-                           "`pki add-router` for the router)")
+                           "`pki add-operator NAME` for a new operator, `pki add-router` for the router)")
         written = self._issue(name, ca_key, ca_cert, days=days, hosts=hosts, replace=True)
         if secret:
             if not name.startswith(BRIDGE_PREFIX):
@@ -324,6 +357,7 @@ class LabPki:
             "security": "tls",
             "tls": {"ca": f"{d}/{CA_NAME}.pem", "certificate": f"{d}/{{role}}.pem", "private_key": f"{d}/{{role}}.key",
                     "command_secret": f"{d}/blimp-{{id}}.secret"},
+            "operators": self.operators(),
             "topology": link.topology,
             "groundstation": {"listen": secure(link.groundstation.listen), "connect": secure(link.groundstation.connect)},
             "bridge": {"listen": secure(link.bridge.listen), "connect": secure(link.bridge.connect)},
@@ -332,14 +366,28 @@ class LabPki:
         }}
 
     def write_overlay(self, link: LinkSettings | None = None) -> Path:
+        return self._write_overlay_data(self.overlay_data(link))
+
+    def _overlay_with_operator(self, name: str) -> Path:
+        """link.yaml with `name` added to link.operators, the rest as it was (made by an older `pki init`, or not
+        here at all: made afresh)."""
+        data = yaml.safe_load(self.overlay.read_text()) if self.overlay.exists() else None
+        if not isinstance(data, dict) or not isinstance(data.get("link"), dict):
+            return self.write_overlay()
+        names = list(data["link"].get("operators") or [])
+        data["link"]["operators"] = names if name in names else [*names, name]
+        return self._write_overlay_data(data)
+
+    def _write_overlay_data(self, data: dict) -> Path:
         header = (f"# The lab's link, written by `groundstation pki init {self.directory}`.\n"
                   "# Pass it to every process: groundstation fly/dashboard --config ... --config link.yaml,\n"
                   "# firmware-bridge --config /etc/blimp.yaml --config link.yaml, groundstation router --config link.yaml.\n"
-                  "# {role} and {id} are filled in by each process (groundstation, dashboard, router, bridge-<id>).\n"
+                  "# {role} and {id} are filled in by each process (groundstation, dashboard, operator-<name>, router,\n"
+                  "# bridge-<id>); link.operators names who may arm (`pki add-operator NAME` adds one here).\n"
                   "# Copy to a Pi only: ca.pem, bridge-<id>.pem/.key, blimp-<id>.secret and this file (at the same\n"
                   "# paths, or change them below); to the router's machine: ca.pem, router.pem/.key and this file.\n"
                   "# See docs/security.md; several machines through one router: docs/fleet-across-machines.md.\n")
-        _write_public(self.overlay, (header + yaml.safe_dump(self.overlay_data(link), sort_keys=False)).encode())
+        _write_public(self.overlay, (header + yaml.safe_dump(data, sort_keys=False)).encode())
         return self.overlay
 
     # ------------------------------------------------------------------------------------------ show
@@ -370,19 +418,24 @@ class LabPki:
     def blimps(self) -> list[str]:
         return sorted(p.stem[len(BRIDGE_PREFIX):] for p in self.directory.glob(f"{BRIDGE_PREFIX}*.pem"))
 
+    def operators(self) -> list[str]:
+        """The names of the operators whose certificates are in the directory."""
+        return sorted(p.stem[len(OPERATOR_PREFIX):] for p in self.directory.glob(f"{OPERATOR_PREFIX}*.pem"))
+
 
 # ============================================================================================== for one flight
 @contextlib.contextmanager
-def ephemeral_pki(blimps: Sequence[str], *, link: LinkSettings | None = None, emulator: bool = True) -> Iterator[LabPki]:
+def ephemeral_pki(blimps: Sequence[str], *, link: LinkSettings | None = None, emulator: bool = True,
+                  operators: Sequence[str] = (LOCAL_OPERATOR,)) -> Iterator[LabPki]:
     """A throw-away lab PKI in a private temporary directory (fly --emulator, tests); removed on every exit path.
 
     Its certificates are valid for a day; the CA's key is deleted as soon as the certificates are made, so nothing
-    can ever be signed with it again.
+    can ever be signed with it again. Its one operator is `local` (the person at fly's terminal).
     """
     directory = Path(tempfile.mkdtemp(prefix="gt-mab-pki-"))
     try:
         pki = LabPki(directory / "pki")
-        pki.init(blimps, link=link, days=1, ca_days=1, emulator=emulator)
+        pki.init(blimps, operators=operators, link=link, days=1, ca_days=1, emulator=emulator)
         pki.path(CA_NAME, ".key").unlink()
         yield pki
     finally:

@@ -146,7 +146,8 @@ def main() -> int:
 
     threading.Thread(target=read_stdin, daemon=True).start()
     link = build(LinkSettings, {"security": "insecure"})  # a plain tcp/ listener: the view's tests are not about security
-    keys = {name: key(link, args.id, name) for name in ("telemetry", "operator", "estop")}
+    keys = {name: key(link, args.id, name) for name in ("telemetry", "estop")}
+    keys["operator"] = key(link, args.id, "operator", "*")  # every operator's requests (blimp/<id>/operator/<name>)
     session = open_session(listen=[args.listen], link=link, admin=True)
     try:
         emit(event="locators", locators=own_locators(session))

@@ -14,7 +14,7 @@ from typing import Any
 from firmware_bridge.shared import wire
 from firmware_bridge.shared.keys import blimp_keys
 from firmware_bridge.shared.settings import LinkSettings
-from groundstation.flight.interfaces import ImuSample, LinkInputs
+from groundstation.flight.interfaces import ImuSample, LinkInputs, OperatorCall
 from groundstation.flight.link import LinkCounters
 from groundstation.natnet.samples import MocapSample, NatNetStats
 from groundstation.records import LogRecordBase, OperatorAction
@@ -142,8 +142,8 @@ class FakeLab:
         self.link.pending.status = wire.BridgeStatus(seq=self.status_seq, t_pub_ns=int(self.clock() * 1e9), state=state)
         self.link.pending.status_arrival = self.clock()
 
-    def operator(self, action: OperatorAction) -> None:
-        self.link.pending.operator.append(action)
+    def operator(self, action: OperatorAction, asker: str = "operator-test") -> None:
+        self.link.pending.operator.append(OperatorCall(action, asker))
 
     def estop(self, source: str = "dashboard") -> None:
         self.link.pending.estops.append(source)

@@ -350,13 +350,14 @@ needs_tmux = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is no
 # test_fly_faults.py (its e-stop) and test_bridge_intruders.py (its certificate at the bridge).
 INSECURE = ["--set", "link.security=insecure"]
 FAST = ["--set", "dashboard.refresh_hz=10", *INSECURE]
+OPERATOR = ["--operator", "tester"]  # an operator's dashboard (arm, reset, disarm): its requests on .../operator/tester
 
 
 @pytest.mark.e2e
 @needs_tmux
 def test_dashboard_in_a_real_terminal(tmp_path):
     standin = StandIn(hold=True)
-    pane = TmuxPane(dashboard_command(standin.locators, "01", FAST), tmp_path)
+    pane = TmuxPane(dashboard_command(standin.locators, "01", [*FAST, *OPERATOR]), tmp_path)
     try:
         pane.start()
         # connected, but the ground station publishes nothing yet
@@ -377,7 +378,7 @@ def test_dashboard_in_a_real_terminal(tmp_path):
         assert " DISARMED " in after_screen
 
         pane.send_keys("a")
-        pane.wait_for("ARM sent \\(seq 1\\) on blimp/01/operator", 10)
+        pane.wait_for("ARM sent \\(seq 1\\) on blimp/01/operator/tester", 10)
         pane.wait_for(" FLYING ", 10)  # the stand-in reacted: armed, then flying after 1 s
 
         pane.send_keys(" ")
@@ -393,9 +394,9 @@ def test_dashboard_in_a_real_terminal(tmp_path):
 
         standin.wait_event(lambda e: e["event"] == "operator" and e["action"] == "disarm", 10)
         operator = [(e["key"], e["action"], e["seq"]) for e in standin.received("operator")]
-        assert operator == [("blimp/01/operator", "arm", 1), ("blimp/01/operator", "reset", 2),
-                            ("blimp/01/operator", "disarm", 3)]
-        assert all(e["source"].startswith("dashboard") for e in standin.received("operator"))
+        key = "blimp/01/operator/tester"
+        assert operator == [(key, "arm", 1), (key, "reset", 2), (key, "disarm", 3)]
+        assert all(e["source"].startswith("operator-tester:") for e in standin.received("operator"))
         estops = standin.received("estop")
         assert [(e["key"], e["source"], e["seq"]) for e in estops] == [("blimp/01/estop", 2, 1)]  # 2 = DASHBOARD
 

@@ -178,7 +178,7 @@ def test_without_auto_arm_the_operator_arms():
     rig.tick()
     assert rig.state == SafetyState.ARMED
     ops = [e for e in rig.log.of(EventRecord) if e.kind == EventKind.OPERATOR]
-    assert ops[-1].reason == "operator request: arm"
+    assert ops[-1].reason == "operator request: arm from operator-test"
 
 
 # ---------------------------------------------------------------------------------------------- every abort path

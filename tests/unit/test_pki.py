@@ -31,7 +31,7 @@ def test_init_writes_every_role_and_blimp_with_private_files_0600(tmp_path):
     written = pki.init(["01", "02", "07"])
     names = sorted(p.name for p in written)
     assert names == sorted(["ca.pem", "ca.key", "groundstation.pem", "groundstation.key", "dashboard.pem", "dashboard.key",
-                            "router.pem", "router.key", "bridge-01.pem", "bridge-01.key", "bridge-02.pem", "bridge-02.key", "bridge-07.pem",
+                            "operator-lab.pem", "operator-lab.key", "router.pem", "router.key", "bridge-01.pem", "bridge-01.key", "bridge-02.pem", "bridge-02.key", "bridge-07.pem",
                             "bridge-07.key", "blimp-01.secret", "blimp-02.secret", "blimp-07.secret", "link.yaml"])
     assert mode(pki.directory) == 0o700
     for p in written:
@@ -131,6 +131,39 @@ def test_router_certificate_add_router_and_its_hosts(tmp_path, capsys):
     assert link["router"] == {"listen": ["tls/0.0.0.0:7447"]} and link["topology"] == "direct"
 
 
+def test_operators_init_add_operator_files_modes_and_the_overlay(tmp_path, capsys):
+    """pki init makes one certificate per operator (operator-lab by default) and names them in link.yaml's
+    link.operators; add-operator adds one (0600 key, CN operator-<name>) and its name to the overlay, keeping the rest
+    of it; a bad or repeated name is refused; renew takes operator-<name>."""
+    pki = LabPki(tmp_path / "lab")
+    pki.init(["01"], operators=["alice"])
+    assert pki.operators() == ["alice"] and load_config([pki.overlay]).link.operators == ("alice",)
+    before = yaml.safe_load(pki.overlay.read_text())["link"]
+    assert main(["pki", "add-operator", "bob", "--dir", str(pki.directory)]) == 0
+    out = capsys.readouterr().out
+    assert "operator-bob.key  (0600)" in out and "--operator bob" in out
+    assert mode(pki.path("operator-bob", ".key")) == 0o600 and mode(pki.path("operator-bob", ".pem")) == 0o644
+    cert = load(pki.path("operator-bob", ".pem"))
+    assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "operator-bob"
+    cert.verify_directly_issued_by(load(pki.path("ca", ".pem")))
+    after = yaml.safe_load(pki.overlay.read_text())["link"]
+    assert after == {**before, "operators": ["alice", "bob"]}  # the rest of the overlay as it was
+    link = load_config([pki.overlay]).link
+    assert link.operators == ("alice", "bob") and load_bridge_config([pki.overlay]).link == link  # the Pi reads it too
+    assert check_certificate(tls_files(link, "operator-bob")).common_name == "operator-bob"
+    assert main(["pki", "add-operator", "bob", "--dir", str(pki.directory)]) == 1
+    assert "pki renew operator-bob" in capsys.readouterr().err
+    for bad in ("Bob", "bo b", "-x", "a/b", "a*"):
+        with pytest.raises(PkiError, match="operator name"):
+            pki.add_operator(bad)
+    serial = cert.serial_number
+    pki.renew("operator-bob")
+    assert load(pki.path("operator-bob", ".pem")).serial_number != serial
+    assert main(["pki", "init", str(tmp_path / "two"), "--operators", "carol,dave"]) == 0
+    assert LabPki(tmp_path / "two").operators() == ["carol", "dave"]
+    assert main(["pki", "init", str(tmp_path / "three"), "--operators", "carol,carol"]) == 1
+
+
 def test_show_reports_expiry_and_problems(tmp_path, capsys):
     pki = LabPki(tmp_path / "lab")
     pki.init(["01"])
@@ -164,6 +197,7 @@ def test_ephemeral_pki_is_complete_has_no_ca_key_and_is_removed(tmp_path):
     with ephemeral_pki(["01"]) as pki:
         root = pki.directory.parent
         assert pki.path("emulator", ".pem").exists() and pki.secret_path("01").exists()
+        assert pki.operators() == ["local"]  # the person at fly's terminal
         assert not pki.path("ca", ".key").exists()  # nothing can ever be signed with it again
         assert mode(root) == 0o700
         cert = load(pki.path("bridge-01", ".pem"))

@@ -225,20 +225,26 @@ def test_bridge_acl_by_role(lab_pki):
 
 
 def test_station_acl_by_role(lab_pki):
-    """What reaches the ground station: only bridge-01 its blimp's IMU, status and token; a dashboard operator
-    requests and e-stops; the emulator its truth; another blimp's bridge or a second station only e-stops."""
+    """What reaches the ground station: only bridge-01 its blimp's IMU, status and token; an operator its requests on
+    its own key only; the dashboard (a viewer) e-stops, never a request; the emulator its truth; another blimp's
+    bridge or a second station only e-stops. Every viewer gets the telemetry."""
     link = lab_pki.link
     k = blimp_keys(link, "01")
     got: list[str] = []
     station = open_session(listen=["tls/127.0.0.1:0"], link=link, admin=True, role="groundstation", blimps=["01"])
     try:
         loc = own_locators(station)
-        names = {"imu": k.imu, "status": k.status, "estop": k.estop, "operator": k.operator, "truth": k.truth}
-        subs = [station.declare_subscriber(key, lambda s, n=n: got.append(n)) for n, key in names.items()]
+        names = {"imu": k.imu, "status": k.status, "estop": k.estop, "truth": k.truth,
+                 "operator/alice": k.operator_request("alice"), "operator/bob": k.operator_request("bob"),
+                 "operator/mallory": k.operator_request("mallory")}
+        subs = [station.declare_subscriber(key, lambda s, n=n: got.append(n)) for n, key in names.items()
+                if not n.startswith("operator/")]
+        # as GroundLink: one subscriber on blimp/01/operator/*, the asker is the key's last part
+        subs.append(station.declare_subscriber(k.operators, lambda s: got.append(f"operator/{str(s.key_expr).split('/')[-1]}")))
         subs.append(station.liveliness().declare_subscriber(k.alive_bridge, lambda s: got.append("token"), history=True))
         telemetry = station.declare_publisher(k.telemetry)
         seen = {}
-        for role in ("bridge-01", "bridge-02", "dashboard", "emulator", "groundstation"):
+        for role in ("bridge-01", "bridge-02", "dashboard", "operator-alice", "emulator", "groundstation"):
             got.clear()
             peer = raw_peer(link, role, loc)
             try:
@@ -264,6 +270,7 @@ def test_station_acl_by_role(lab_pki):
         station.close()
     assert seen["bridge-01"] == (["estop", "imu", "status", "token"], [])
     assert seen["bridge-02"] == (["estop"], [])
-    assert seen["dashboard"] == (["estop", "operator"], ["telemetry"])
+    assert seen["dashboard"] == (["estop"], ["telemetry"])
+    assert seen["operator-alice"] == (["estop", "operator/alice"], ["telemetry"])
     assert seen["emulator"] == (["estop", "truth"], [])
     assert seen["groundstation"] == (["estop"], [])
