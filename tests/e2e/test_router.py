@@ -57,7 +57,7 @@ from firmware_bridge.shared.wire import (
 from groundstation.config import SystemConfig
 from groundstation.dashboard.fleet_link import FleetLink
 from groundstation.emulator.gondola import Gondola
-from groundstation.records import Telemetry
+from groundstation.records import OperatorAction, OperatorRequest, Telemetry
 from groundstation.security.pki import _cert_pem, _key_pem, make_ca, make_leaf
 
 pytestmark = pytest.mark.e2e
@@ -461,6 +461,40 @@ def test_the_router_exits_cleanly_and_refuses_to_start_without_its_keys(tmp_path
                        (router_argv(routed, "tls/127.0.0.1:0", ["0/1"]), "key-safe id")):
         out = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=60)
         assert out.returncode == 2 and says in out.stderr, (argv, out.stderr)
+
+
+def test_only_an_operator_asks_through_the_router_and_only_on_its_own_key(lab):
+    """Operator requests through the router: a viewer's certificate (dashboard) gets nothing across, whichever key
+    it tries; operator-bob cannot put alice's key (so cannot ask in her name); operator-alice's request on her own key
+    reaches the station, which reads who asked from the key, whatever the request's `source` claims."""
+    k = lab.keys
+    got: list[tuple[str, str]] = []
+    sub = lab.session.declare_subscriber(
+        k.operators, lambda s: got.append((str(s.key_expr), OperatorRequest.from_wire(s.payload.to_bytes()).source)))
+
+    def raw_client(role: str) -> zenoh.Session:
+        files = tls_files(lab.link, role)
+        security = SessionSecurity(role, files, check_certificate(files), None)  # no ACL of its own
+        session = open_zenoh(lambda: session_config([], lab.locators, lab.link, security=security), "client", lab.locators)
+        assert session is not None
+        return session
+
+    clients = {role: raw_client(role) for role in ("dashboard", "operator-bob", "operator-alice")}
+    try:
+        time.sleep(0.5)
+        tries = {"dashboard": [k.operator_request("alice"), k.operator_request("dashboard"), f"{k.operators[:-2]}"],
+                 "operator-bob": [k.operator_request("alice")], "operator-alice": [k.operator_request("alice")]}
+        for _ in range(5):
+            for role, keys in tries.items():
+                for key in keys:
+                    clients[role].put(key, OperatorRequest(OperatorAction.RESET, 1, f"{role} says operator-carol").to_wire())
+            time.sleep(0.05)
+        time.sleep(0.5)
+    finally:
+        for c in clients.values():
+            c.close()
+        sub.undeclare()
+    assert got and set(got) == {(k.operator_request("alice"), "operator-alice says operator-carol")}
 
 
 def test_a_dashboard_certificate_cannot_command_through_the_router(lab, lab_pki):

@@ -31,8 +31,9 @@ def test_init_writes_every_role_and_blimp_with_private_files_0600(tmp_path):
     written = pki.init(["01", "02", "07"])
     names = sorted(p.name for p in written)
     assert names == sorted(["ca.pem", "ca.key", "groundstation.pem", "groundstation.key", "dashboard.pem", "dashboard.key",
-                            "operator-lab.pem", "operator-lab.key", "router.pem", "router.key", "bridge-01.pem", "bridge-01.key", "bridge-02.pem", "bridge-02.key", "bridge-07.pem",
-                            "bridge-07.key", "blimp-01.secret", "blimp-02.secret", "blimp-07.secret", "link.yaml"])
+                            "operator-lab.pem", "operator-lab.key", "router.pem", "router.key", "bridge-01.pem",
+                            "bridge-01.key", "bridge-02.pem", "bridge-02.key", "bridge-07.pem", "bridge-07.key",
+                            "blimp-01.secret", "blimp-02.secret", "blimp-07.secret", "link.yaml"])
     assert mode(pki.directory) == 0o700
     for p in written:
         assert mode(p) == (0o600 if p.suffix in (".key", ".secret") else 0o644), p

@@ -31,6 +31,7 @@ from firmware_bridge.shared.session import (
     session_config,
     session_security,
     station_acl,
+    viewer_acl,
 )
 from firmware_bridge.shared.settings import LinkSettings
 from firmware_bridge.shared.typed_config import build, to_plain
@@ -119,14 +120,25 @@ def test_roles_and_link_config_placeholders():
 
 
 def test_acls_use_exact_keys_only():
-    """A wildcard in a put or token rule silently covers blimp/<id>/cmd too: those rules name every key. The one
-    wildcard is the fleet dashboard's subscription, blimp/*/telemetry (a declaration needs a rule that includes it)."""
-    for link in (LinkSettings(), LinkSettings(topology="router")):
-        for acl in (bridge_acl(link, "01"), station_acl(link, ["01", "02"]), router_acl(link, ["01", "02"])):
+    """A wildcard in a put or token rule silently covers blimp/<id>/cmd too: those rules name every key. The
+    wildcards are subscriptions (a declaration needs a rule that includes it): the fleet dashboard's
+    blimp/*/telemetry and the station's blimp/<id>/operator/*."""
+    subscriptions = {"blimp/*/telemetry", "blimp/01/operator/*", "blimp/02/operator/*"}
+    for link in (LinkSettings(operators=("alice",)), LinkSettings(topology="router", operators=("alice", "bob"))):
+        for acl in (bridge_acl(link, "01"), station_acl(link, ["01", "02"]), router_acl(link, ["01", "02"]),
+                    viewer_acl(link, "dashboard", ["01"]), viewer_acl(link, "operator-alice", ["01", "02"])):
             for rule in acl["rules"]:
                 wild = [k for k in rule["key_exprs"] if "*" in k or "$" in k]
-                assert not wild or (rule["messages"] == ["declare_subscriber"] and wild == ["blimp/*/telemetry"]), rule
+                assert not wild or (rule["messages"] == ["declare_subscriber"] and set(wild) <= subscriptions), rule
             assert acl["rules"] and acl["default_permission"] == "deny"
+        # The fleet view (every blimp) takes telemetry from the station's (or the router's) subject only, and puts
+        # nothing but e-stops (and, for an operator, its own requests).
+        for role in ("dashboard", "operator-alice"):
+            for rule in viewer_acl(link, role)["rules"]:
+                if rule["messages"] == ["put"]:
+                    allowed = {"ingress": {"blimp/*/telemetry"}, "egress": {"blimp/*/estop", "blimp/*/operator/alice"}}
+                    assert set(rule["key_exprs"]) <= allowed[rule["flows"][0]], rule
+                    assert rule["flows"] == ["egress"] or rule["id"] in ("gs_in_put", "router_in_put"), rule
     cmd_rules = [r["id"] for r in bridge_acl(LinkSettings(), "01")["rules"]
                  if "blimp/01/cmd" in r["key_exprs"] and "ingress" in r["flows"] and r["messages"] == ["put"]]
     assert cmd_rules == ["gs_in_put"]  # only the ground station's subject may put a command
@@ -274,3 +286,55 @@ def test_station_acl_by_role(lab_pki):
     assert seen["operator-alice"] == (["estop", "operator/alice"], ["telemetry"])
     assert seen["emulator"] == (["estop", "truth"], [])
     assert seen["groundstation"] == (["estop"], [])
+
+
+def test_viewers_take_telemetry_from_the_station_only_and_still_stop_and_ask(lab_pki):
+    """A viewer (dashboard, one blimp or the fleet's wildcard) and an operator's dashboard, each with its ACL,
+    connect to the station and to four forgers (other lab certificates listening, as at the station's address):
+    only the station's telemetry is shown; the same viewer without an ACL would take every forger's (so the forgers
+    were heard). Their e-stops (and the operator's requests) still reach the station through their own ACL."""
+    link = lab_pki.link
+    k = blimp_keys(link, "01")
+    station = open_session(listen=["tls/127.0.0.1:0"], link=link, admin=True, role="groundstation", blimps=["01"])
+    forgers = {role: raw_peer_listening(link, role) for role in ("emulator", "bridge-01", "dashboard", "operator-alice")}
+    viewers: dict[str, zenoh.Session] = {}
+    try:
+        at_station: list[str] = []
+        subs = [station.declare_subscriber(k.estop, lambda s: at_station.append(f"estop {s.payload.to_bytes().decode()}")),
+                station.declare_subscriber(k.operators, lambda s: at_station.append(str(s.key_expr)))]
+        endpoints = [*own_locators(station), *(loc for s in forgers.values() for loc in own_locators(s))]
+        viewers = {"dashboard": open_session(connect=endpoints, link=link, role="dashboard", blimps=["01"]),
+                   "fleet": open_session(connect=endpoints, link=link, role="dashboard"),
+                   "operator-alice": open_session(connect=endpoints, link=link, role="operator-alice", blimps=["01"]),
+                   "no acl": raw_peer(link, "dashboard", endpoints)}
+        shown: dict[str, set[str]] = {name: set() for name in viewers}
+        for name, v in viewers.items():
+            key = "blimp/*/telemetry" if name == "fleet" else k.telemetry
+            subs.append(v.declare_subscriber(key, lambda s, n=name: shown[n].add(s.payload.to_bytes().decode())))
+        deadline = time.monotonic() + 10
+        senders = {"groundstation": station, **forgers}
+        while time.monotonic() < deadline and len(shown["no acl"]) < len(senders):
+            for role, s in senders.items():
+                s.put(k.telemetry, role.encode())
+            time.sleep(0.05)
+        time.sleep(0.3)
+        for name in ("dashboard", "fleet", "operator-alice"):
+            viewers[name].put(k.estop, name.encode())
+        viewers["operator-alice"].put(k.operator_request("alice"), b"{}")
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and len(at_station) < 4:
+            time.sleep(0.02)
+        del subs
+    finally:
+        for s in (*viewers.values(), *forgers.values(), station):
+            s.close()
+    assert shown["no acl"] == set(senders)  # every forger was heard by a viewer without the ACL
+    assert shown["dashboard"] == shown["fleet"] == shown["operator-alice"] == {"groundstation"}
+    assert sorted(at_station) == ["blimp/01/operator/alice", "estop dashboard", "estop fleet", "estop operator-alice"]
+
+
+def raw_peer_listening(link: LinkSettings, role: str) -> zenoh.Session:
+    """A listening peer with the role's lab certificate and no ACL: someone else at the station's address."""
+    files = tls_files(link, role)
+    security = SessionSecurity(role, files, check_certificate(files), None)
+    return zenoh.open(session_config(["tls/127.0.0.1:0"], [], link, True, security))
