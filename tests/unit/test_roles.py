@@ -17,12 +17,10 @@ from firmware_bridge.shared.security import SecurityError, check_certificate, tl
 from firmware_bridge.shared.session import SessionSecurity, open_session, session_config, session_security
 from firmware_bridge.shared.typed_config import to_plain
 from groundstation.config import load_config
-from groundstation.dashboard.app import handle_action, handle_fleet_action
-from groundstation.dashboard.fleet_link import FleetLink
+from groundstation.dashboard.app import handle_action
 from groundstation.dashboard.fleet_model import FleetDashboardState
 from groundstation.dashboard.fleet_view import build_fleet_view
 from groundstation.dashboard.link import DashboardLink, NotAnOperator
-from groundstation.dashboard.model import DashboardState
 from groundstation.dashboard.view import build_view
 from groundstation.flight.interfaces import OperatorCall
 from groundstation.flight.link import GroundLink
@@ -73,7 +71,7 @@ def test_only_operators_reach_the_station_and_the_key_names_who_asked(lab_pki):
                         intruders[role].put(key, payload)
             time.sleep(0.05)
         assert poll_until(station, 1, timeout_s=1.0) == []
-        sent = DashboardLink(alice, lab_pki.link, "01", "alice").request("arm")
+        sent = DashboardLink(alice, lab_pki.link, "01", "alice").request("01", "arm")
         assert sent.key == "blimp/01/operator/alice" and sent.matched
         assert poll_until(station, 1) == [OperatorCall(OperatorAction.ARM, "operator-alice")]
         assert station.counters.operator_bad == station.counters.operator_refused == 0  # the ACL dropped them first
@@ -98,35 +96,43 @@ def test_the_station_refuses_a_name_it_does_not_know_and_a_bad_request_counted(l
 
 
 def test_a_viewers_dashboard_sends_no_request_and_shows_the_keys_unavailable(insecure_link):
-    """A viewer's link has no request publisher: a, d, r (and the fleet's l) note "operators" and nothing goes out;
-    its e-stop goes out as before; the help line shows the operator keys as unavailable."""
+    """A viewer's link has no request publisher: a, d, r, l note "operators" and nothing goes out; its e-stop goes
+    out as before; the help lines (one blimp, the fleet) show the operator keys as unavailable."""
     got: list[str] = []
     with zenoh.open(session_config(["tcp/127.0.0.1:0"], [], insecure_link)) as session:
         sub = session.declare_subscriber("blimp/01/**", lambda s: got.append(str(s.key_expr)))
         viewer = DashboardLink(session, insecure_link, "01")
-        assert not viewer.may_operate and viewer.operator_key is None
+        assert not viewer.may_operate
         with pytest.raises(NotAnOperator, match="for operators"):
-            viewer.request("arm")
-        state = DashboardState(viewer.telemetry_key, 0.0, 1.0, viewer=True)
-        for action in ("arm", "disarm", "reset", "estop"):
+            viewer.request("01", "arm")
+        state = FleetDashboardState.of_one("01", 0.0, 1.0)
+        state.set_viewer(not viewer.may_operate)
+        for action in ("arm", "reset", "land", "estop"):  # a blimp keeps its last four notices
             handle_action(viewer, state, action, 1.0)
         notes = [n.text for n in state.notices(1.0)]
-        assert [n.split(":")[0] for n in notes] == ["ARM NOT SENT", "DISARM NOT SENT", "RESET NOT SENT",
+        assert [n.split(":")[0] for n in notes] == ["ARM NOT SENT", "RESET NOT SENT", "LAND NOT SENT",
                                                     "E-STOP sent (seq 1) on blimp/01/estop"]
-        fleet = FleetLink(session, insecure_link)
-        fleet_state = FleetDashboardState(0.0, 1.0, viewer=True)
-        fleet_state.blimp("01", 1.0)
-        handle_fleet_action(fleet, fleet_state, "land", 1.0)
-        assert fleet_state.notices(1.0)[-1].text.startswith("LAND NOT SENT: land is for operators")
+        with pytest.raises(NotAnOperator):
+            viewer.request("01", "disarm")
+        assert "arm is for operators" in notes[0]
         time.sleep(0.3)
         del sub
     assert got == ["blimp/01/estop"]
-    console = Console(width=120, height=30, record=True, color_system=None, file=io.StringIO())
-    console.print(build_view(state, 1.0, 120, 30))
-    assert "arm/disarm/reset unavailable" in console.export_text() and "[a] arm" not in console.export_text()
-    console = Console(width=160, height=30, record=True, color_system=None, file=io.StringIO())
-    console.print(build_fleet_view(fleet_state, 1.0, 160, 30))
-    assert "arm/disarm/reset/land unavailable" in console.export_text()
+    blimp = state.selected_blimp
+    assert blimp is not None
+    one = screen(build_view(blimp, 1.0, 120, 30), 120, 30)
+    assert "arm/disarm/reset unavailable" in one and "[a] arm" not in one
+    fleet = FleetDashboardState(0.0, 1.0)
+    fleet.blimp("01", 1.0)
+    fleet.set_viewer(True)
+    assert "arm/disarm/reset/land unavailable" in screen(build_fleet_view(fleet, 1.0, 160, 30), 160, 30)
+    assert fleet.blimp("02", 1.0).viewer  # a blimp seen later is a viewer's too
+
+
+def screen(renderable, width: int, height: int) -> str:
+    console = Console(width=width, height=height, record=True, color_system=None, file=io.StringIO())
+    console.print(renderable)
+    return console.export_text()
 
 
 def test_an_operator_outside_link_operators_is_refused_before_a_session_opens(lab_pki):
