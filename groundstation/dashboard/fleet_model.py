@@ -46,6 +46,7 @@ class FleetDashboardState:
     peaks: dict[str, Peaks] = field(default_factory=dict)
     selected: int = 0
     keyboard: bool = True
+    viewer: bool = False  # a viewer's dashboard: arm, disarm, reset and land are unavailable (operators only)
     bad: int = 0  # payloads on a telemetry key that were not telemetry
     last_bad_error: str | None = None
     _fleet_notices: DashboardState | None = None
@@ -71,6 +72,7 @@ class FleetDashboardState:
             state = self.blimps[blimp_id] = DashboardState(f"{self.key_prefix}/{blimp_id}/telemetry", now,
                                                            self.stale_after_s, self.endpoints, self.name)
             state.keyboard = self.keyboard
+            state.viewer = self.viewer
             self.peaks[blimp_id] = Peaks()
             self.blimps = dict(sorted(self.blimps.items()))
             if selected_id is not None:  # the selection stays on the blimp it was on
@@ -89,6 +91,12 @@ class FleetDashboardState:
         blimp = self.blimps.get(blimp_id)
         if blimp is not None:
             blimp.on_bad(error, now)
+
+    def set_viewer(self, viewer: bool) -> None:
+        """A viewer's dashboard (arm, disarm, reset, land unavailable: operators only), for the fleet and every blimp."""
+        self.viewer = viewer
+        for blimp in self.blimps.values():
+            blimp.viewer = viewer
 
     def set_keyboard(self, available: bool) -> None:
         """Whether keys can be read (the views say so instead of listing them), for the fleet and every blimp."""
