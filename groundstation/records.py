@@ -93,6 +93,16 @@ class TrajectoryKind(StrEnum):
     SWAP = "swap"  # a fleet crossing through its centre (groundstation.fleet.member_trajectory)
 
 
+class ReferencePhase(StrEnum):
+    """Where a blimp is in its flight plan (`Reference.phase`, the telemetry's plan phase)."""
+
+    TRACK = "track"  # the trajectory is moving
+    SETTLE = "settle"  # holding the trajectory's end point
+    DONE = "done"  # the trajectory and its settle are over: the blimp lands
+    HOLD = "hold"  # holding the start pose (armed, before the trajectory starts)
+    IDLE = "idle"  # no reference (disarmed; telemetry only)
+
+
 class EventKind(StrEnum):
     """Kinds of "event" records."""
 
@@ -614,7 +624,7 @@ class PlanTelemetry:
     controller: str | None = None
     trajectory: str | None = None
     speed: float | None = None
-    phase: str | None = None  # track | settle | done | hold | idle
+    phase: ReferencePhase | None = None
     t_flight: float | None = None
     duration: float | None = None
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from groundstation.config import TrajectoryKind, TrajectorySettings
+from groundstation.records import ReferencePhase
 
 
 @dataclass(frozen=True)
@@ -32,7 +33,7 @@ class Reference:
     y: np.ndarray
     y_dot: np.ndarray
     y_ddot: np.ndarray
-    phase: str = "track"  # "track" while moving, "settle" while holding the end point, "done" after
+    phase: ReferencePhase = ReferencePhase.TRACK  # TRACK while moving, SETTLE while holding the end point, DONE after
 
     @property
     def position(self) -> np.ndarray:
@@ -77,12 +78,12 @@ class Trajectory:
         if t < self.move_duration:
             s = max(t, 0.0) * k
             d, dd, ddd = self.offset(s)
-            phase = "track"
+            phase = ReferencePhase.TRACK
             vel, acc = dd * k, ddd * k * k
         else:
             d, _, _ = self.offset(self.move_duration_1x)
             vel = acc = np.zeros(3)
-            phase = "settle" if t < self.duration else "done"
+            phase = ReferencePhase.SETTLE if t < self.duration else ReferencePhase.DONE
         y = np.array([*(self.start + d), self.yaw0])
         return Reference(y=y, y_dot=np.array([*vel, 0.0]), y_ddot=np.array([*acc, 0.0]), phase=phase)
 
@@ -188,12 +189,12 @@ class Swap(Trajectory):
         k = self.speed
         zero = np.zeros(4)
         if t < self.hold_s:
-            return Reference(y=np.array([*self.start, self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase="track")
+            return Reference(y=np.array([*self.start, self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase=ReferencePhase.TRACK)
         if t < self.move_duration:
             d, dd, ddd = self.offset((t - self.hold_s) * k)
             return Reference(y=np.array([*(self.start + d), self.yaw0]), y_dot=np.array([*(dd * k), 0.0]),
-                             y_ddot=np.array([*(ddd * k * k), 0.0]), phase="track")
-        phase = "settle" if t < self.duration else "done"
+                             y_ddot=np.array([*(ddd * k * k), 0.0]), phase=ReferencePhase.TRACK)
+        phase = ReferencePhase.SETTLE if t < self.duration else ReferencePhase.DONE
         return Reference(y=np.array([*self.waypoints[-1], self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase=phase)
 
 

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -41,17 +42,25 @@ class ControlOutput:
     solver: SolverReport | None = None  # NMPC: ladder rung and solver statistics
 
 
-class Controller(Protocol):
+class Controller(ABC):
     """controller.step(t, x, reference) -> ControlOutput, with x the 12-state of the paper.
 
-    `set_neighbours(neighbours)`: the other blimps of a fleet (groundstation.control.separation: Neighbour objects or
-    (id, position NED, velocity NED) tuples, estimated from the same mocap frame), set before `step` on each tick;
-    they hold until the next call. Only fbl-cbf built for a fleet acts on them (the separation barrier); every other
-    controller accepts and ignores them, and the supervisor's separation monitor is then the only protection.
+    The optional methods are no-ops here, so the flight calls them on every controller without asking which has
+    them: `prepare` (warm the code the next step runs, before a frame is expected) and `set_neighbours` (the other
+    blimps of a fleet: groundstation.control.separation's Neighbour objects or (id, position NED, velocity NED)
+    tuples, estimated from the same mocap frame, set before `step` on each tick and held until the next call).
+    Only fbl-cbf built for a fleet acts on neighbours (the separation barrier); for every other controller the
+    supervisor's separation monitor is then the only protection.
     """
 
-    name: str
+    name: ClassVar[str] = "controller"
 
-    def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput: ...
+    @abstractmethod
+    def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
+        """The command for state `x` at trajectory time `t` (raises ControllerError when there is none)."""
 
-    def set_neighbours(self, neighbours: Iterable[Any]) -> None: ...
+    def prepare(self, t: float, x: np.ndarray, reference: Reference) -> None:  # noqa: B027 -- optional, no-op by default
+        """Work on a predicted state and discard the result (no state may change). Default: nothing to warm."""
+
+    def set_neighbours(self, neighbours: Iterable[Any]) -> None:  # noqa: B027 -- optional, no-op by default
+        """The fleet's other blimps for the next steps. Default: accepted and ignored (no separation barrier)."""

@@ -6,13 +6,11 @@ A and B come from the model's output dynamics (sigma = x, y, z, psi); nothing is
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
-from typing import Any
 
 import numpy as np
 
 from groundstation.config import FblSettings
-from groundstation.control.base import ControllerError, ControlOutput
+from groundstation.control.base import Controller, ControllerError, ControlOutput
 from groundstation.model import OUTPUT_ROWS, BlimpModel
 from groundstation.rotations import GimbalLockError, wrap_pi
 from groundstation.trajectory import Reference
@@ -29,7 +27,7 @@ def tracking_error(x: np.ndarray, reference: Reference) -> np.ndarray:
     return e
 
 
-class FeedbackLinearization:
+class FeedbackLinearization(Controller):
     """The nominal controller of the paper: exact input-output linearization of (x, y, z, psi)."""
 
     name = "fbl"
@@ -85,9 +83,6 @@ class FeedbackLinearization:
     def prepare(self, t: float, x: np.ndarray, reference: Reference) -> None:
         """The nominal command for a predicted state, discarded (warms the code the next step runs; no state)."""
         self.nominal(x, reference)
-
-    def set_neighbours(self, neighbours: Iterable[Any]) -> None:
-        """Accepted and ignored: this controller has no separation barrier (only fbl-cbf does; docs/controller.md)."""
 
     def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         u, e, _, _, _ = self.nominal(x, reference)

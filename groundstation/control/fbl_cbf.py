@@ -10,14 +10,14 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 
-from groundstation.control.base import ControlOutput
+from groundstation.control.base import Controller, ControlOutput
 from groundstation.control.fbl import FeedbackLinearization
 from groundstation.control.hocbf import BarrierRow, HocbfFilter
 from groundstation.control.separation import NeighbourLike, SeparationBarrier
 from groundstation.trajectory import Reference
 
 
-class FblCbfController:
+class FblCbfController(Controller):
     """u* = argmin ||mu - u_fbl(x)||^2 s.t. the HOCBF rows, the separation rows (fleet) and the fans' envelope."""
 
     name = "fbl-cbf"

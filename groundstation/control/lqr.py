@@ -16,14 +16,12 @@ errors are expressed in the frame it was made in. Errors, in the state order (v,
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
-from typing import Any
 
 import numpy as np
 import scipy.linalg
 
 from groundstation.config import LqrSettings
-from groundstation.control.base import ControllerError, ControlOutput
+from groundstation.control.base import Controller, ControllerError, ControlOutput
 from groundstation.model import INPUT_SIZE, STATE_SIZE, BlimpModel, euler_rate_matrix, rotation
 from groundstation.rotations import GimbalLockError, wrap_pi
 from groundstation.trajectory import Reference
@@ -69,7 +67,7 @@ def lqr_gain(model: BlimpModel, settings: LqrSettings, rate_hz: float) -> np.nda
     return scale @ (b.T @ p)
 
 
-class LqrController:
+class LqrController(Controller):
     """u = -K e with the gain computed once (for the loop rate it runs at)."""
 
     name = "lqr"
@@ -97,9 +95,6 @@ class LqrController:
         e[10] = theta
         e[11] = wrap_pi(psi - reference.y[3])
         return e
-
-    def set_neighbours(self, neighbours: Iterable[Any]) -> None:
-        """Accepted and ignored: this controller has no separation barrier (only fbl-cbf does; docs/controller.md)."""
 
     def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         if not np.all(np.isfinite(x)):

@@ -32,15 +32,13 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from groundstation.config import NmpcSettings, SystemConfig
-from groundstation.control.base import ControllerError, ControlOutput
+from groundstation.control.base import Controller, ControllerError, ControlOutput
 from groundstation.control.fbl import tracking_error
 from groundstation.control.hocbf import Envelope
 from groundstation.control.lqr import LqrController
@@ -116,7 +114,7 @@ def compute_budget(fraction: float, absolute: float | None, rate_hz: float) -> f
     return float(absolute) if absolute is not None else float(fraction) / float(rate_hz)
 
 
-class _LadderController:
+class _LadderController(Controller):
     """The deadline/failure ladder around a solver; subclasses implement `_solve` and `_reset_warm_start`."""
 
     name = "nmpc"
@@ -176,9 +174,6 @@ class _LadderController:
         if idx >= self.n:
             return None
         return self.plan.u[idx].copy()
-
-    def set_neighbours(self, neighbours: Iterable[Any]) -> None:
-        """Accepted and ignored: this controller has no separation barrier (only fbl-cbf does; docs/controller.md)."""
 
     def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         x = np.asarray(x, dtype=float)

@@ -45,6 +45,7 @@ from groundstation.records import (
     MocapRecord,
     OperatorAction,
     RatesSource,
+    ReferencePhase,
     SafetyState,
     SolverReport,
     TickRecord,
@@ -144,7 +145,6 @@ class Pilot:
         self._fresh_sample = False
         self._sensed: tuple[float, float] | None = None  # (t_start, t_estimate) of a `sense` the tick has not used
         self._acted: tuple | None = None  # what `act` leaves for `finish_tick`
-        self._set_neighbours = getattr(self.controller, "set_neighbours", None)
 
     def retime(self, rate_hz: float) -> None:
         """The ticks run at `rate_hz` (frame-triggered: the camera's measured rate / divisor). Before the flight only:
@@ -155,7 +155,6 @@ class Pilot:
             self.controller = make_controller(self.plan.controller, self.config, rate_hz, gamma=self._gamma,
                                               fleet_size=self.fleet_size)
             self._controller_rate = rate_hz
-            self._set_neighbours = getattr(self.controller, "set_neighbours", None)
 
     # ============================================================================================ inputs
     def on_mocap(self, sample: MocapSample) -> None:
@@ -265,8 +264,7 @@ class Pilot:
         """The other blimps at this tick (a fleet): (id, estimated 12-state) or (id, NED position, NED velocity)
         tuples (groundstation.control.separation), for the controller's separation barrier; controllers without one
         ignore them."""
-        if self._set_neighbours is not None:
-            self._set_neighbours(neighbours)
+        self.controller.set_neighbours(neighbours)
 
     def _armed(self, now: float) -> None:
         """Capture the start pose; hold it for arm_hold_s, then the trajectory starts."""
@@ -277,7 +275,7 @@ class Pilot:
         else:
             self.trajectory = make_trajectory(self.plan.trajectory, self.config.trajectories, start, float(x[11]),
                                               self.plan.speed)
-        self.hold_reference = Reference(np.array([*start, x[11]]), np.zeros(4), np.zeros(4), phase="hold")
+        self.hold_reference = Reference(np.array([*start, x[11]]), np.zeros(4), np.zeros(4), phase=ReferencePhase.HOLD)
         self.t_trajectory = now + self.config.safety.arm_hold_s
 
     def prepare(self, t_next: float) -> None:
@@ -287,8 +285,7 @@ class Pilot:
         now = self.clock()
         self._take_link_inputs(now)
         est = self.estimator.estimate(t_next)
-        prepare = getattr(self.controller, "prepare", None)
-        if prepare is None or not est.valid:
+        if not est.valid:
             return
         sup = self.supervisor
         if sup.state == SafetyState.ARMED and self.hold_reference is not None:
@@ -296,9 +293,9 @@ class Pilot:
         elif sup.state in (SafetyState.FLYING, SafetyState.LANDING) and self.trajectory is not None:
             ref = self.trajectory(t_next - self.t_trajectory)
         else:
-            ref = Reference(np.array([*est.x[6:9], est.x[11]]), np.zeros(4), np.zeros(4), phase="hold")
+            ref = Reference(np.array([*est.x[6:9], est.x[11]]), np.zeros(4), np.zeros(4), phase=ReferencePhase.HOLD)
         try:
-            prepare(t_next - self.t_trajectory if self.trajectory is not None else math.nan, est.x, ref)
+            self.controller.prepare(t_next - self.t_trajectory if self.trajectory is not None else math.nan, est.x, ref)
         except ControllerError:
             pass
 
@@ -390,7 +387,7 @@ class Pilot:
             else:
                 assert self.trajectory is not None  # flying or landing: armed before, so the trajectory exists
                 ref = self.trajectory(t_flight)
-                if ref.phase == "done" and sup.state == SafetyState.FLYING:
+                if ref.phase == ReferencePhase.DONE and sup.state == SafetyState.FLYING:
                     sup.land(t_start)
             assert ref is not None
             try:

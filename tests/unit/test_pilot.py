@@ -11,7 +11,7 @@ import pytest
 from flight_fakes import FakeClock, FakeLab, FakeLink, FakeLog
 
 from groundstation.config import SystemConfig
-from groundstation.control import ControllerError, make_controller
+from groundstation.control import Controller, ControllerError, make_controller
 from groundstation.flight.pilot import FlightPlan, Pilot
 from groundstation.realtime.loop import DeadlineMonitor
 from groundstation.records import (
@@ -250,7 +250,7 @@ def test_abort_on_a_streak_of_missed_deadlines():
 def test_abort_on_a_controller_failure():
     rig = flying_rig()
 
-    class Failing:
+    class Failing(Controller):
         name = "failing"
 
         def step(self, t, x, ref):
@@ -265,7 +265,7 @@ def test_abort_on_a_non_finite_command():
     rig = flying_rig()
     real = rig.pilot.controller
 
-    class Broken:
+    class Broken(Controller):
         name = "broken"
 
         def step(self, t, x, ref):
