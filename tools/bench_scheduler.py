@@ -177,7 +177,7 @@ async def run_once(rate_hz: float, timer: str, seconds: float, work, work_us: fl
     return RunResult(
         timer=fixed.timer_kind or timer, rate_hz=rate_hz, udp_hz=udp_hz, work_us=work_us, seconds=seconds,
         cpu_percent=100.0 * cpu / (t1_wall - t0_wall), involuntary_switches=ru1.ru_nivcsw - ru0.ru_nivcsw,
-        datagrams=receiver.count, gc_collections=gc_after - gc_before, summary=monitor.summary(),
+        datagrams=receiver.count, gc_collections=gc_after - gc_before, summary=monitor.summary().as_dict(),
     )
 
 

@@ -22,7 +22,7 @@ import math
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ParamSpec
 
 import numpy as np
 
@@ -55,6 +55,7 @@ from groundstation.safety import Health, SafetySupervisor
 from groundstation.trajectory import Reference, Trajectory, cbf_gamma_override, make_trajectory
 
 ZERO = np.zeros(4)
+P = ParamSpec("P")
 TrajectoryFactory = Callable[[np.ndarray, float], Trajectory]
 """(start position NED, start yaw) -> the trajectory a blimp flies from there."""
 
@@ -101,8 +102,64 @@ class LastTick:
     t_flight: float = math.nan
 
 
+@dataclass(slots=True)
+class TickCommand:
+    """What the command step of a tick decided: the command (zeros unless the fans may run), the controller's
+    nominal command and tracking error, the reference, and what the safety filter or the solver did."""
+
+    u: np.ndarray = field(default_factory=lambda: ZERO)  # the shared zero: no allocation on a disarmed tick
+    u_nominal: np.ndarray = field(default_factory=lambda: ZERO)
+    ref: Reference | None = None
+    error: np.ndarray | None = None
+    status: CbfStatus = CbfStatus.NONE
+    active: tuple[str, ...] = ()
+    solver: SolverReport | None = None
+
+
+@dataclass(slots=True)
+class ActedTick:
+    """What `act` leaves for `finish_tick`: the release served, the tick's times, its estimate and health, its
+    command and the mocap sample it used."""
+
+    release: float
+    k: int
+    missed: int
+    seq: int
+    t_start: float
+    t_estimate: float
+    t_control: float
+    t_publish: float
+    t_flight: float
+    estimate: Estimate
+    health: Health
+    command: TickCommand
+    mocap: MocapSample | None
+
+    def record(self, safety: SafetyState, controller: str, dt: float) -> TickRecord:
+        """The tick's log record (`safety`: the supervisor's state once the tick's events are logged)."""
+        c, est, health, last = self.command, self.estimate, self.health, self.mocap
+        ref, error = c.ref, c.error
+        return TickRecord(
+            k=self.k, seq=self.seq, t_release=self.release, t_start=self.t_start, t_estimate=self.t_estimate,
+            t_control=self.t_control, t_publish=self.t_publish, lateness_s=self.t_start - self.release,
+            missed=self.missed, t_flight=self.t_flight if math.isfinite(self.t_flight) else None,
+            state=tuple(est.x.tolist()), u=tuple(float(v) for v in c.u), u_nominal=tuple(float(v) for v in c.u_nominal),
+            ref=tuple(ref.y.tolist()) if ref is not None else None,
+            ref_dot=tuple(ref.y_dot.tolist()) if ref is not None else None,
+            ref_ddot=tuple(ref.y_ddot.tolist()) if ref is not None else None,
+            error=tuple(error.tolist()) if error is not None else None,
+            compute_s=self.t_control - self.t_estimate, cbf_status=c.status, cbf_active=tuple(c.active), safety=safety,
+            controller=controller, dt=dt,
+            mocap_exposure=last.t_exposure if last is not None else None,
+            mocap_arrival=last.t_arrival if last is not None else None,
+            imu_age_s=health.imu_age_s if math.isfinite(health.imu_age_s) else None,
+            mocap_age_s=health.mocap_age_s if math.isfinite(health.mocap_age_s) else None,
+            rates_source=RatesSource(est.rates_source), coasting=est.coasting, valid=est.valid, solver=c.solver,
+        )
+
+
 class Pilot:
-    """One blimp in a flight. Create it, feed it samples, tick it; it never raises out of `tick_safely`."""
+    """One blimp in a flight. Create it, feed it samples, tick it; nothing raises out of `guard(step, ...)`."""
 
     def __init__(self, config: SystemConfig, plan: FlightPlan, link: StationLink, log: RecordSink,
                  monitor: DeadlineMonitor, *, clock: Clock, on_flight_start: Callable[[float], None] | None = None,
@@ -144,7 +201,7 @@ class Pilot:
         self._deferred: list[tuple[LogRecordBase, float]] = []
         self._fresh_sample = False
         self._sensed: tuple[float, float] | None = None  # (t_start, t_estimate) of a `sense` the tick has not used
-        self._acted: tuple | None = None  # what `act` leaves for `finish_tick`
+        self._acted: ActedTick | None = None  # what `act` leaves for `finish_tick`
 
     def retime(self, rate_hz: float) -> None:
         """The ticks run at `rate_hz` (frame-triggered: the camera's measured rate / divisor). Before the flight only:
@@ -299,45 +356,22 @@ class Pilot:
         except ControllerError:
             pass
 
-    def tick_safely(self, release: float, k: int, missed: int, may_arm: bool = True) -> None:
-        """`tick`, except that an exception in it aborts this blimp (fans off) instead of reaching the loop."""
-        if self.act_safely(release, k, missed, may_arm):
-            self.finish_tick_safely()
-
-    def sense_safely(self) -> None:
-        """`sense`; an exception in it aborts this blimp (its tick then sends zeros) instead of reaching the loop."""
+    def guard(self, step: Callable[P, object], *args: P.args, **kwargs: P.kwargs) -> bool:
+        """Run one step of the tick (`sense`, `act`, `finish_tick`, or `tick`); an exception in it aborts this blimp
+        (fans off: a disarmed zero goes out at once) instead of reaching the loop. Whether the step completed."""
         try:
-            self.sense()
-        except Exception as exc:
-            self.internal_errors += 1
-            self.abort(self.clock(), f"internal error in the control tick: {exc!r}")
-
-    def act_safely(self, release: float, k: int, missed: int, may_arm: bool = True) -> bool:
-        """`act`, an exception in it handled as in `tick_safely`; whether there is a tick to finish."""
-        try:
-            self.act(release, k, missed, may_arm)
+            step(*args, **kwargs)
             return True
         except Exception as exc:  # never let the loop die with the fans running: abort, zeros, keep ticking
             self._acted = None
-            self._internal_error(exc)
+            self.internal_errors += 1
+            now = self.clock()
+            self.abort(now, f"internal error in the control tick: {exc!r}")
+            try:
+                self.link.send_command(ZERO, armed=False, t_send=now)
+            except Exception:
+                pass
             return False
-
-    def finish_tick_safely(self) -> None:
-        """`finish_tick`, an exception in it handled as in `tick_safely`."""
-        try:
-            self.finish_tick()
-        except Exception as exc:
-            self._acted = None
-            self._internal_error(exc)
-
-    def _internal_error(self, exc: Exception) -> None:
-        self.internal_errors += 1
-        now = self.clock()
-        self.abort(now, f"internal error in the control tick: {exc!r}")
-        try:
-            self.link.send_command(ZERO, armed=False, t_send=now)
-        except Exception:
-            pass
 
     def sense(self) -> Estimate:
         """The first step of a tick, alone: what the link brought, then the state estimate now. A fleet senses every
@@ -356,15 +390,26 @@ class Pilot:
         return self.finish_tick()
 
     def act(self, release: float, k: int, missed: int, may_arm: bool = True) -> None:
-        """The tick up to its command published (supervisor, controller, publish, the monitor's figures);
-        `finish_tick` then logs it. A fleet acts for every blimp first and finishes them after, so that the k-th
-        blimp's command does not also wait for k-1 others' logging (docs/fleet.md)."""
-        clock = self.clock
+        """The tick up to its command published: the supervisor's checks, the command, its publication, the
+        monitor's figures; `finish_tick` then logs it. A fleet acts for every blimp first and finishes them after,
+        so that the k-th blimp's command does not also wait for k-1 others' logging (docs/fleet.md)."""
         if self._sensed is None:
             self.sense()
         assert self._sensed is not None
         (t_start, t_estimate), self._sensed = self._sensed, None
-        est = self.estimate
+        health = self._supervise(t_start, may_arm)
+        t_flight = t_start - self.t_trajectory if self.trajectory is not None else math.nan
+        command = self._command(t_start, t_flight)
+        clock = self.clock
+        t_control = clock()
+        seq = self.link.send_command(command.u, self.supervisor.fans_may_run, t_control)
+        t_publish = clock()
+        self._report_timing(t_estimate, t_control, t_publish)
+        self._acted = ActedTick(release, k, missed, seq, t_start, t_estimate, t_control, t_publish, t_flight,
+                                self.estimate, health, command, self.last_mocap)
+
+    def _supervise(self, t_start: float, may_arm: bool) -> Health:
+        """The supervisor's checks at the tick's start, then auto-arming and the end of the hold."""
         sup = self.supervisor
         health = self.health(t_start)
         sup.check(health)
@@ -376,11 +421,13 @@ class Pilot:
             self.flown = True
             if self.on_flight_start is not None:
                 self.on_flight_start(self.t_trajectory)
+        return health
 
-        u, u_nom, status, ref, error, failure = ZERO, ZERO, CbfStatus.NONE, None, None, ""
-        solver: SolverReport | None = None
-        active: tuple[str, ...] = ()
-        t_flight = t_start - self.t_trajectory if self.trajectory is not None else math.nan
+    def _command(self, t_start: float, t_flight: float) -> TickCommand:
+        """The controller's command for this tick when the fans may run (zeros otherwise), scaled by the landing
+        ramp, with the supervisor's verdict on it (a failure or a non-finite command aborts)."""
+        sup = self.supervisor
+        command = TickCommand()
         if sup.fans_may_run:
             if sup.state == SafetyState.ARMED:
                 ref = self.hold_reference
@@ -390,23 +437,26 @@ class Pilot:
                 if ref.phase == ReferencePhase.DONE and sup.state == SafetyState.FLYING:
                     sup.land(t_start)
             assert ref is not None
+            command.ref = ref
+            failure = ""
             try:
-                out = self.controller.step(t_flight, est.x, ref)
-                u, u_nom, error = out.u * sup.command_scale(t_start), out.u_nominal, out.error
-                solver = out.solver  # optimisation-based controllers: ladder rung and solver statistics
+                out = self.controller.step(t_flight, self.estimate.x, ref)
+                command.u, command.u_nominal, command.error = out.u * sup.command_scale(t_start), out.u_nominal, out.error
+                command.solver = out.solver  # optimisation-based controllers: ladder rung and solver statistics
                 if out.cbf is not None:
-                    status, active = out.cbf.status, out.cbf.active
+                    command.status, command.active = out.cbf.status, out.cbf.active
             except ControllerError as exc:
                 failure = str(exc)
-            sup.command_ok(t_start, u, failure)
+            sup.command_ok(t_start, command.u, failure)
             if sup.state == SafetyState.LANDING and sup.command_scale(t_start) <= 0.0:
                 sup.landed(t_start)
             if not sup.fans_may_run:
-                u = ZERO
-        self.cbf_counts[status] = self.cbf_counts.get(status, 0) + 1
-        t_control = clock()
-        seq = self.link.send_command(u, sup.fans_may_run, t_control)
-        t_publish = clock()
+                command.u = ZERO
+        self.cbf_counts[command.status] = self.cbf_counts.get(command.status, 0) + 1
+        return command
+
+    def _report_timing(self, t_estimate: float, t_control: float, t_publish: float) -> None:
+        """The command's time (its deadline is judged by it), the sample's age, and the stages up to it."""
         monitor = self.monitor
         monitor.report_command_out(t_publish)
         last = self.last_mocap
@@ -416,38 +466,19 @@ class Pilot:
                 monitor.report_stage("arrival_to_publish", t_publish - last.t_arrival)
         self._fresh_sample = False
         monitor.report_stage("controller", t_control - t_estimate)
-        self._acted = (release, k, missed, seq, t_start, t_estimate, t_control, t_publish, t_flight, est, health,
-                       u, u_nom, ref, error, status, active, solver, last)
 
     def finish_tick(self) -> TickRecord:
         """The rest of the tick `act` began: the records that waited for the command, the supervisor's events, the
         tick record."""
         assert self._acted is not None, "finish_tick without act"
-        (release, k, missed, seq, t_start, t_estimate, t_control, t_publish, t_flight, est, health,
-         u, u_nom, ref, error, status, active, solver, last), self._acted = self._acted, None
-        sup = self.supervisor
+        acted, self._acted = self._acted, None
         self.flush_records()
         self.log_supervisor_events()
-        x = est.x
-        record = TickRecord(
-            k=k, seq=seq, t_release=release, t_start=t_start, t_estimate=t_estimate, t_control=t_control,
-            t_publish=t_publish, lateness_s=t_start - release, missed=missed,
-            t_flight=t_flight if math.isfinite(t_flight) else None,
-            state=tuple(x.tolist()), u=tuple(float(v) for v in u), u_nominal=tuple(float(v) for v in u_nom),
-            ref=tuple(ref.y.tolist()) if ref is not None else None,
-            ref_dot=tuple(ref.y_dot.tolist()) if ref is not None else None,
-            ref_ddot=tuple(ref.y_ddot.tolist()) if ref is not None else None,
-            error=tuple(error.tolist()) if error is not None else None,
-            compute_s=t_control - t_estimate, cbf_status=status, cbf_active=tuple(active), safety=sup.state,
-            controller=self.controller.name, dt=1.0 / self.plan.rate_hz,
-            mocap_exposure=last.t_exposure if last is not None else None,
-            mocap_arrival=last.t_arrival if last is not None else None,
-            imu_age_s=health.imu_age_s if math.isfinite(health.imu_age_s) else None,
-            mocap_age_s=health.mocap_age_s if math.isfinite(health.mocap_age_s) else None,
-            rates_source=RatesSource(est.rates_source), coasting=est.coasting, valid=est.valid, solver=solver,
-        )
-        self.log.write_record(record, t_start)
-        self.last = LastTick(t_start, x, est.valid, est.rates_source, u, u_nom, ref, error, status, tuple(active), t_flight)
+        record = acted.record(self.supervisor.state, self.controller.name, 1.0 / self.plan.rate_hz)
+        self.log.write_record(record, acted.t_start)
+        c, est = acted.command, acted.estimate
+        self.last = LastTick(acted.t_start, est.x, est.valid, est.rates_source, c.u, c.u_nominal, c.ref, c.error, c.status,
+                             tuple(c.active), acted.t_flight)
         return record
 
     # ============================================================================================ events

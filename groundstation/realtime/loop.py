@@ -25,12 +25,14 @@ coordinated-omission correction. Its per-tick cost is ~1 us, plus ~0.4 us per re
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import inspect
 import logging
 import math
 import os
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 from groundstation.realtime.latency_histogram import REPORT_PERCENTILES, IntervalTracker, LatencyHistogram
@@ -160,6 +162,46 @@ def make_release_timer(kind: TimerKind, loop: asyncio.AbstractEventLoop) -> Rele
 
 
 # ============================================================================ deadline monitor
+HistogramSummary = dict[str, float | int]
+"""count, min, mean, p50, p90, p99, p99.9 and max of one histogram, in microseconds (LatencyHistogram.summary)."""
+
+
+@dataclass(frozen=True)
+class DeadlineSummary:
+    """A deadline monitor's end-of-flight figures (`DeadlineMonitor.summary()`); logged as its `as_dict()` in the
+    deadline record, and read back with `from_dict` (tolerant: a key an older log lacks takes its default)."""
+
+    trigger: str = "timer"
+    rate_hz: float = 0.0
+    period_us: float = 0.0
+    budget_us: float = 0.0
+    watchdog_releases: int = 0  # frame-triggered: ticks released because no frame came (the release schedule's)
+    dropped_frames: int = 0  # frame-triggered: frame numbers that never arrived (the release schedule's)
+    duration_s: float = 0.0
+    releases: int = 0
+    ticks: int = 0
+    deadline_misses: int = 0
+    missed_releases: int = 0
+    overruns: int = 0
+    longest_streak: int = 0
+    invalid_reports: int = 0
+    percentiles: list[str] = field(default_factory=list)
+    lateness_us: HistogramSummary = field(default_factory=dict)
+    compute_us: HistogramSummary = field(default_factory=dict)
+    sample_age_us: HistogramSummary = field(default_factory=dict)
+    stages_us: dict[str, HistogramSummary] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The logged form (the deadline record's `summary`): the fields by name, in order."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> DeadlineSummary:
+        """The summary of a logged deadline record; unknown keys are ignored, missing ones take their default."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in (data or {}).items() if k in names})
+
+
 class DeadlineMonitor:
     """Per-tick timing of a control loop: lateness, compute time, sample age, named stages, deadline misses.
 
@@ -323,30 +365,19 @@ class DeadlineMonitor:
         out["stages_us"] = stages
         return out
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> DeadlineSummary:
         """Everything the end-of-flight report needs: counts, rates and per-histogram percentiles (microseconds)."""
         span_ns = 0 if self.first_release_ns is None else self.last_release_ns - self.first_release_ns  # type: ignore[operator]
-        return {
-            "trigger": self.trigger,
-            "rate_hz": self.rate_hz,
-            "period_us": self.period_ns / 1000,
-            "budget_us": self.budget_ns / 1000,
-            "watchdog_releases": self.watchdog_releases,
-            "dropped_frames": self.dropped_frames,
-            "duration_s": span_ns / 1e9,
-            "releases": self.releases,
-            "ticks": self.ticks,
-            "deadline_misses": self.deadline_misses,
-            "missed_releases": self.missed_releases,
-            "overruns": self.overruns,
-            "longest_streak": self.longest_streak,
-            "invalid_reports": self.invalid_reports,
-            "percentiles": [f"p{p:g}" for p in REPORT_PERCENTILES],
-            "lateness_us": self.lateness.summary(),
-            "compute_us": self.compute.summary(),
-            "sample_age_us": self.sample_age.summary(),
-            "stages_us": {name: hist.summary() for name, hist in self.stages.items()},
-        }
+        return DeadlineSummary(
+            trigger=self.trigger, rate_hz=self.rate_hz, period_us=self.period_ns / 1000, budget_us=self.budget_ns / 1000,
+            watchdog_releases=self.watchdog_releases, dropped_frames=self.dropped_frames, duration_s=span_ns / 1e9,
+            releases=self.releases, ticks=self.ticks, deadline_misses=self.deadline_misses,
+            missed_releases=self.missed_releases, overruns=self.overruns, longest_streak=self.longest_streak,
+            invalid_reports=self.invalid_reports, percentiles=[f"p{p:g}" for p in REPORT_PERCENTILES],
+            lateness_us=self.lateness.summary(), compute_us=self.compute.summary(),
+            sample_age_us=self.sample_age.summary(),
+            stages_us={name: hist.summary() for name, hist in self.stages.items()},
+        )
 
     def histoblobs(self) -> dict[str, str]:
         """Every histogram as an HdrHistogram V2 base64 blob (names as in `histograms()`), for the flight log."""

@@ -4,6 +4,7 @@ fake clock: the run loop, the end of a flight, the phase lock to the camera, tel
 from __future__ import annotations
 
 import asyncio
+import math
 import dataclasses
 from pathlib import Path
 from typing import ClassVar
@@ -13,7 +14,7 @@ from flight_fakes import FakeClock, FakeLab, FakeLink, FakeLog, FakeMocap
 
 from firmware_bridge.shared.keys import blimp_keys
 from groundstation.config import SystemConfig
-from groundstation.flight.flight import Flight, FlightPlan
+from groundstation.flight.flight import Flight, FlightPlan, Seat, SyncState
 from groundstation.records import (
     ControllerKind,
     DeadlineRecord,
@@ -95,7 +96,7 @@ def make_flight(cfg: SystemConfig | None = None, world_inputs: bool = True, stat
         return FakeLoop(rate_hz, tick, world=world, **kw)
 
     plan = FlightPlan(ControllerKind.FBL_CBF, TrajectoryKind.LINE, 20.0, RATE)
-    flight = Flight(cfg, plan, mocap=mocap, link=link, log=log, status=status, clock=clock, loop_factory=factory)
+    flight = Flight(cfg, plan, mocap=mocap, seats=[Seat(cfg, link, log)], status=status, clock=clock, loop_factory=factory)
     return flight, clock, link, log, mocap, world
 
 
@@ -113,7 +114,9 @@ def test_a_whole_flight_lands_and_leaves_its_records():
     assert mocap.started and mocap.stopped and mocap.polls > 100
     assert [c.armed for c in link.commands[-5:]] == [False] * 5  # the tail of disarmed zeros
     deadline = log.of(DeadlineRecord)
-    assert len(deadline) == 1 and deadline[0].summary["ticks"] == outcome.deadline["ticks"] > 100
+    assert [b.id for b in outcome.blimps] == ["01"]  # a blimp is a fleet of one
+    assert len(deadline) == 1 and deadline[0].summary["ticks"] == outcome.blimps[0].deadline.ticks > 100
+    assert outcome.closest is None  # nobody to come close to
     telemetry = [Telemetry.from_wire(p) for p in link.telemetry]
     assert len(telemetry) > 10 and [t.seq for t in telemetry] == sorted({t.seq for t in telemetry})
     assert {t.safety.state for t in telemetry} >= {SafetyState.ARMED, SafetyState.FLYING}
@@ -138,7 +141,7 @@ def test_interrupt_aborts_and_ends_the_flight():
 
     async def main():
         task = asyncio.create_task(flight.run())
-        while not flight.pilot.flown:  # noqa: ASYNC110 -- a flag of the code under test, which has no event for it
+        while not flight.pilots[0].flown:  # noqa: ASYNC110 -- a flag of the code under test, which has no event for it
             await asyncio.sleep(0)
         flight.interrupt("operator interrupt (Ctrl-C)")
         return await task
@@ -151,7 +154,7 @@ def test_interrupt_aborts_and_ends_the_flight():
 def test_sigusr1_estop_reaches_the_bridge_directly():
     flight, _clock, link, *_ = make_flight()
     flight.estop_signal()
-    assert link.estops_sent == 1 and flight.pilot.supervisor.estop_latched
+    assert link.estops_sent == 1 and flight.pilots[0].supervisor.estop_latched
 
 
 def synced_samples(flight, world, camera_hz: float, n: int, latency_s: float = 0.0055) -> float:
@@ -177,10 +180,10 @@ def test_phase_lock_places_releases_just_after_the_frames_arrive():
     cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, sync="mocap", sync_margin_s=0.0005))
     flight, clock, _link, log, _mocap, world = make_flight(cfg)
     flight.plan = dataclasses.replace(flight.plan, rate_hz=100.0)
-    assert flight.sync_state == "waiting"
+    assert flight.sync_state == SyncState.WAITING
     last_exposure = synced_samples(flight, world, 100.0, 70)
     tick_on_a_loop(flight, clock())
-    assert flight.sync_state == "locked" and len(FakeLoop.made) == 2
+    assert flight.sync_state == SyncState.LOCKED and len(FakeLoop.made) == 2
     anchor = FakeLoop.made[-1].anchor
     base = last_exposure + 0.0055 + 0.0005  # exposure + the latency (p99 of a constant) + the margin
     phase = (anchor - base) / 0.01
@@ -196,7 +199,7 @@ def test_phase_lock_refuses_rates_that_do_not_divide():
     flight.plan = dataclasses.replace(flight.plan, rate_hz=100.0)
     synced_samples(flight, world, 120.0, 70)
     tick_on_a_loop(flight, clock())
-    assert flight.sync_state == "impossible" and len(FakeLoop.made) == 1
+    assert flight.sync_state == SyncState.IMPOSSIBLE and len(FakeLoop.made) == 1
     sync = [e for e in log.of(EventRecord) if e.kind == EventKind.SYNC]
     assert "not commensurate" in sync[-1].reason
 
@@ -222,7 +225,7 @@ class FrameWorld:
             sample = self.lab.mocap()
             sample = dataclasses.replace(sample, frame_number=self.frame)
             self.flight._on_mocap(sample)
-            self.flight._on_frame_end(self.frame, now, coalesced)
+            self.flight.mocap.on_frame_end(self.frame, now, coalesced)
 
 
 def make_frame_flight(cfg: SystemConfig, camera_hz: float):
@@ -230,7 +233,7 @@ def make_frame_flight(cfg: SystemConfig, camera_hz: float):
                                                             watchdog_intervals=100.0))
     clock, link, log, mocap = FakeClock(), FakeLink(), FakeLog(), FakeMocap()
     plan = FlightPlan(ControllerKind.LQR, TrajectoryKind.LINE, 20.0, 100.0)
-    flight = Flight(cfg, plan, mocap=mocap, link=link, log=log, clock=clock)
+    flight = Flight(cfg, plan, mocap=mocap, seats=[Seat(cfg, link, log)], clock=clock)
     return flight, clock, link, log, FrameWorld(flight, clock, link, camera_hz)
 
 
@@ -254,13 +257,15 @@ def test_frames_release_the_ticks_which_follow_the_cameras_rate_and_land():
     assert outcome is not None and outcome.flown and outcome.final_state == SafetyState.DISARMED
     sync = [e.reason for e in log.of(EventRecord) if e.kind == EventKind.SYNC]
     assert sync and "camera 120.00 Hz" in sync[0] and "120.00 Hz;" in sync[0]
-    assert flight.pilot.plan.rate_hz == pytest.approx(120.0) and flight.pilot.controller.rate_hz == pytest.approx(120.0)
+    assert flight.pilots[0].plan.rate_hz == pytest.approx(120.0) and flight.pilots[0].controller.rate_hz == pytest.approx(120.0)
     ticks = log.of(TickRecord)
     # one tick per frame, at the frame: release = the frame's arrival, the command out at once (fake clock)
     assert abs(len(ticks) - world.frame) <= 1
     assert all(abs(t.t_release - t.mocap_arrival) < 1e-6 for t in ticks if t.mocap_arrival is not None and t.valid)
-    assert flight.monitor.deadline_misses == 0 and flight.monitor.watchdog_releases == 0
-    assert flight.monitor.summary()["trigger"] == "frame"
+    releases, blimp = flight.schedule.monitor, flight.pilots[0].monitor
+    assert releases.deadline_misses == 0 and releases.watchdog_releases == 0 and blimp.deadline_misses == 0
+    assert releases.summary().trigger == blimp.summary().trigger == "frame"
+    assert flight.sync_state == SyncState.FRAMED
 
 
 def test_frame_divisor_ticks_on_every_nth_frame():
@@ -270,7 +275,7 @@ def test_frame_divisor_ticks_on_every_nth_frame():
     run_frames(flight, world, until=lambda: world.frame >= 600)
     ticks = log.of(TickRecord)
     assert 190 <= len(ticks) <= 201
-    assert flight.pilot.plan.rate_hz == pytest.approx(120.0)
+    assert flight.pilots[0].plan.rate_hz == pytest.approx(120.0)
 
 
 def test_coalesced_frames_are_missed_releases_and_lost_frames_are_counted_apart():
@@ -288,8 +293,10 @@ def test_coalesced_frames_are_missed_releases_and_lost_frames_are_counted_apart(
         return await task
 
     asyncio.run(main())
-    assert flight.monitor.missed_releases == 2
-    assert flight.monitor.dropped_frames == 5
+    assert flight.schedule.monitor.missed_releases == flight.pilots[0].monitor.missed_releases == 2
+    assert flight.schedule.monitor.dropped_frames == 5
+    summary = flight.pilots[0].log.of(DeadlineRecord)[0].summary  # the blimp's record carries the schedule's counts
+    assert summary["dropped_frames"] == 5 and summary["missed_releases"] == 2
 
 
 def test_when_frames_stop_the_watchdog_ticks_and_the_supervisor_aborts_on_stale_mocap():
@@ -305,21 +312,21 @@ def test_when_frames_stop_the_watchdog_ticks_and_the_supervisor_aborts_on_stale_
         return _time.monotonic() - base
 
     clock_fn = real
-    flight = Flight(cfg, FlightPlan(ControllerKind.FBL_CBF, TrajectoryKind.LINE, 1.0, 100.0), mocap=mocap, link=link,
-                    log=log, clock=clock_fn)
+    flight = Flight(cfg, FlightPlan(ControllerKind.FBL_CBF, TrajectoryKind.LINE, 1.0, 100.0), mocap=mocap,
+                    seats=[Seat(cfg, link, log)], clock=clock_fn)
     lab = FakeLab(type("C", (), {"__call__": lambda self: clock_fn()})(), link)
 
     async def main():
         task = asyncio.create_task(flight.run())
         frame = 0
-        while not flight.pilot.flown:
+        while not flight.pilots[0].flown:
             frame += 1
             await asyncio.sleep(0.01)
             lab.imu()
             lab.status()
             sample = dataclasses.replace(lab.mocap(), frame_number=frame)
             flight._on_mocap(sample)
-            flight._on_frame_end(frame, sample.t_arrival, 0)
+            flight.mocap.on_frame_end(frame, sample.t_arrival, 0)
         while not flight.done.is_set():  # the camera stops; the bridge keeps talking
             await asyncio.sleep(0.01)
             lab.imu()
@@ -328,7 +335,7 @@ def test_when_frames_stop_the_watchdog_ticks_and_the_supervisor_aborts_on_stale_
 
     outcome = asyncio.run(asyncio.wait_for(main(), 20.0))
     assert outcome.final_state == SafetyState.ABORTED and "mocap stale" in outcome.reason
-    assert flight.monitor.watchdog_releases >= 5
+    assert flight.schedule.monitor.watchdog_releases >= 5
 
 
 # ---------------------------------------------------------------------------------------------- a fleet
@@ -353,12 +360,11 @@ class FleetWorld:
             if self.visible[i]:
                 sample = dataclasses.replace(lab.mocap(), frame_number=self.frame, body=i, rigid_body_id=i + 1)
                 self.flight._on_mocap(sample)
-        self.flight._on_frame_end(self.frame, now, 0)
+        self.flight.mocap.on_frame_end(self.frame, now, 0)
 
 
 def make_fleet_flight(n: int = 3, cfg: SystemConfig | None = None, spacing: float = 1.5):
     from groundstation.fleet import fleet_members, member_config
-    from groundstation.flight.flight import Seat
 
     cfg = short_line(cfg or SystemConfig())
     cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, trigger="frame", timer="asyncio",
@@ -391,8 +397,8 @@ def test_a_fleet_of_three_arms_together_flies_and_lands_each_with_its_own_record
         assert summary["ticks"] == len(ticks) and summary["trigger"] == "frame"
     assert len(set(armed_at)) == 1  # the same tick: the fleet arms together
     # the slots are 1.5 m apart and the line moves every blimp alike: the closest approach stays near 1.5 m
-    assert outcome.min_separation_m == pytest.approx(1.5, abs=0.1)
-    assert outcome.closest is not None and len(outcome.closest["between"]) == 2
+    assert outcome.closest is not None and outcome.closest.distance_m == pytest.approx(1.5, abs=0.1)
+    assert len(set(outcome.closest.ids)) == 2 and math.isfinite(outcome.closest.t)  # flight time (the hold: < 0)
 
 
 def test_a_fleet_waits_to_arm_until_every_blimp_could():
@@ -461,4 +467,4 @@ def test_a_separation_breach_aborts_both_blimps_and_says_why():
         events = [e.reason for e in log.of(EventRecord) if e.kind == EventKind.SEPARATION]
         assert events and events[0].startswith("separation breach: 0.4") and f"from blimp {other}" in events[0]
     assert "separation breach" in outcome.blimps[0].reason
-    assert outcome.min_separation_m is not None and outcome.min_separation_m < 0.55
+    assert outcome.closest is not None and outcome.closest.distance_m < 0.55

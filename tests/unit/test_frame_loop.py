@@ -37,7 +37,7 @@ def test_each_frame_releases_its_tick_at_once_and_the_divisor_skips_frames():
     seen, loop = run(main())
     assert [k for _, k, _ in seen] == list(range(10))  # frames 1, 4, 7, ..., 28
     assert loop.monitor.ticks == 10 and loop.monitor.deadline_misses == 0
-    assert loop.monitor.summary()["trigger"] == "frame"
+    assert loop.monitor.summary().trigger == "frame"
 
 
 def test_coalesced_frames_are_missed_releases_with_their_lateness_and_lost_frames_are_counted_apart():

@@ -25,7 +25,7 @@ from groundstation.realtime.latency_histogram import (
     IntervalTracker,
     LatencyHistogram,
 )
-from groundstation.realtime.loop import DeadlineMonitor, FixedRateLoop, period_ns_for
+from groundstation.realtime.loop import DeadlineMonitor, DeadlineSummary, FixedRateLoop, period_ns_for
 from groundstation.realtime.timerfd import create_periodic_timer, read_expirations, timerfd_supported
 
 TIMERS = [
@@ -199,8 +199,10 @@ def test_monitor_reports_stages_snapshot_summary_and_blobs():
     assert snap["stages_us"]["arrival_to_publish"]["p99"] == 2000
     assert mon.snapshot()["lateness_us"]["recent_max"] == 0  # nothing new since the previous snapshot
     summary = mon.summary()
-    assert summary["releases"] == 50 and summary["duration_s"] == pytest.approx(0.49)
-    assert summary["compute_us"]["min"] == 251 and summary["compute_us"]["max"] == 300
+    assert summary.releases == 50 and summary.duration_s == pytest.approx(0.49)
+    assert summary.compute_us["min"] == 251 and summary.compute_us["max"] == 300
+    assert DeadlineSummary.from_dict(summary.as_dict()) == summary  # the logged form reads back
+    assert DeadlineSummary.from_dict({"ticks": 3, "from_a_newer_version": 1}).ticks == 3  # tolerant of other versions
     blobs = mon.histoblobs()
     assert set(blobs) == {"lateness", "compute", "sample_age", "stage.arrival_to_publish"}
     assert LatencyHistogram.decode(blobs["sample_age"]).summary() == mon.sample_age.summary()
@@ -300,7 +302,7 @@ def test_extreme_rates(rate_hz):
     expected = releases_between(fixed, *span)
     assert 1.4 * rate_hz <= expected and 0.95 * expected - 2 <= mon.releases <= expected
     assert len(seen) >= 0.5 * mon.releases  # most releases served even when the VM is busy
-    assert mon.summary()["rate_hz"] == rate_hz
+    assert mon.summary().rate_hz == rate_hz
     assert fixed.period == pytest.approx(1.0 / rate_hz)
 
 

@@ -311,6 +311,31 @@ def test_an_exception_in_the_tick_aborts_and_sends_a_disarmed_zero():
 
     rig.pilot.estimator.estimate = broken_estimate
     rig.clock.advance(DT)
-    rig.pilot.tick_safely(rig.clock(), rig.k + 1, 0)
+    assert not rig.pilot.guard(rig.pilot.tick, rig.clock(), rig.k + 1, 0)
     aborted_with(rig, "internal error in the control tick: RuntimeError('estimator bug')")
     assert rig.pilot.internal_errors == 1
+
+
+def test_an_exception_in_each_step_of_the_tick_is_guarded_alike():
+    """sense, act and finish_tick run under one guard: whichever raises, this blimp aborts and a disarmed zero goes out."""
+    for step in ("sense", "act", "finish_tick"):
+        rig = flying_rig()
+        rig.clock.advance(DT)
+        rig.pilot.on_mocap(rig.lab.mocap())
+        pilot = rig.pilot
+        calls = {"sense": (), "act": (rig.clock(), rig.k + 1, 0), "finish_tick": ()}
+        if step == "finish_tick":
+            assert pilot.guard(pilot.act, rig.clock(), rig.k + 1, 0)
+
+            def broken_flush() -> None:
+                raise RuntimeError(f"{step} bug")
+
+            pilot.flush_records = broken_flush
+        else:
+            def broken_inputs(now, step=step):
+                raise RuntimeError(f"{step} bug")
+
+            pilot._take_link_inputs = broken_inputs
+        assert not pilot.guard(getattr(pilot, step), *calls[step])
+        aborted_with(rig, f"internal error in the control tick: RuntimeError('{step} bug')")
+        assert pilot.internal_errors == 1 and pilot._acted is None

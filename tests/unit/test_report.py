@@ -101,7 +101,7 @@ def deadline_record(ticks: list[tuple[float, dict]]) -> dict:
     for _, d in ticks:
         monitor.begin_tick(round(d["t_release"] * 1e9), round(d["t_start"] * 1e9), d["missed"])
         monitor.end_tick(round(d["t_publish"] * 1e9))
-    return {"summary": monitor.summary(), "histograms": monitor.histoblobs()}
+    return {"summary": monitor.summary().as_dict(), "histograms": monitor.histoblobs()}
 
 
 def bridge_status(seq: int, t_sent: float, clock_offset_s: float, trips: list[int], stale: int) -> dict:
