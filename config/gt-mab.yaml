@@ -158,6 +158,20 @@ sim:
   realism: ideal
   seed: 0
   start_ned: [0.0, 0.0, -1.0]
+identify:
+  segment_s: 2.0
+  holdout_every: 4
+  max_step_s: 0.01
+  fan_time_constant_s: 0.05
+  command_latency_s: 0.003
+  scale_position_m: 0.01
+  scale_attitude_deg: 0.5
+  scale_velocity_mps: 0.02
+  scale_rate_dps: 2.0
+  max_evaluations: 40
+  max_relative_stderr: 0.2
+  max_correlation: 0.95
+  min_sensitivity: 0.001
 telemetry: {rate_hz: 20.0}
 log: {directory: flights, flush_interval_s: 0.1}
 dashboard: {refresh_hz: 4.0}

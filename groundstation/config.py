@@ -498,6 +498,31 @@ class SimSettings:
     start_ned: tuple[float, ...] = option([0.0, 0.0, -1.0], "Start position.", length=3, unit="m")
 
 
+@dataclass(frozen=True)
+class IdentifySettings:
+    """System identification from flight logs (`groundstation identify`, docs/identification.md)."""
+
+    segment_s: float = option(2.0, "Length of each simulated segment (multiple shooting).", ge=0.2, le=30, unit="s")
+    holdout_every: int = option(
+        4, "Every n-th segment of the fitted logs is held out to judge the fit (not fitted); --validate logs are all "
+        "held out.", ge=2, le=100)
+    max_step_s: float = option(0.01, "Largest RK4 step of the segment simulations (substeps per tick).", gt=0, le=0.05, unit="s")
+    fan_time_constant_s: float = option(0.05, "First-order lag of the fans' thrust (the actuator model).", ge=0, le=1, unit="s")
+    command_latency_s: float = option(0.003, "Tick start to the command reaching the fans.", ge=0, le=0.1, unit="s")
+    scale_position_m: float = option(0.01, "Position misfit that counts as one unit.", gt=0, unit="m")
+    scale_attitude_deg: float = option(0.5, "Roll, pitch and yaw misfit that counts as one unit.", gt=0, unit="deg")
+    scale_velocity_mps: float = option(0.02, "Body-velocity misfit that counts as one unit.", gt=0, unit="m/s")
+    scale_rate_dps: float = option(2.0, "Body-rate misfit that counts as one unit.", gt=0, unit="deg/s")
+    max_evaluations: int = option(40, "Most model evaluations (Jacobians included) the least-squares solver may use.",
+                                  ge=2, le=1000)
+    max_relative_stderr: float = option(0.2, "Warn when a parameter's standard error exceeds this fraction of it.", gt=0)
+    max_correlation: float = option(0.95, "Warn when two parameters' estimates correlate more strongly than this.",
+                                    gt=0, le=1)
+    min_sensitivity: float = option(
+        1e-3, "A parameter whose misfit sensitivity is below this fraction of the largest one is not excited by the "
+        "logs: kept at its nominal value, with a warning.", ge=0, lt=1)
+
+
 # --------------------------------------------------------------------------------------------- telemetry, log, dashboard
 @dataclass(frozen=True)
 class TelemetrySettings:
@@ -621,6 +646,7 @@ class SystemConfig:
     realism: RealismSettings = option(RealismSettings(), "Unmodelled effects of the real lab (lab realism).")
     emulator: EmulatorSettings = option(EmulatorSettings(), "The lab emulator.")
     sim: SimSettings = option(SimSettings(), "Lock-step simulator.")
+    identify: IdentifySettings = option(IdentifySettings(), "System identification from flight logs.")
     telemetry: TelemetrySettings = option(TelemetrySettings(), "Telemetry for dashboards.")
     log: LogSettings = option(LogSettings(), "Flight log.")
     dashboard: DashboardSettings = option(DashboardSettings(), "Live dashboard.")

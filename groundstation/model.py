@@ -450,6 +450,10 @@ class BatchModel:
 
     def _xdot(self, xt: np.ndarray, base: np.ndarray) -> np.ndarray:
         """x_dot (12, N) of the states xt (12, N), the inputs being already in base[_U:]."""
+        return self._w @ self._monomials(xt, base)
+
+    def _monomials(self, xt: np.ndarray, base: np.ndarray) -> np.ndarray:
+        """Every monomial (monomials, N) of the states xt (12, N), the inputs being already in base[_U:]."""
         np.sin(xt[9:12], out=base[_SIN:_SIN + 3])
         np.cos(xt[9:12], out=base[_COS:_COS + 3])
         cos_theta = base[_COS + _THETA]
@@ -462,7 +466,7 @@ class BatchModel:
         np.divide(1.0, cos_theta, out=base[_SEC])
         base[_NU:_NU + 6] = xt[0:6]
         # Every monomial of every blimp: gather the factors (degree, monomials, N), multiply them in order.
-        return self._w @ base.take(self._factors, axis=0).prod(axis=0)
+        return base.take(self._factors, axis=0).prod(axis=0)
 
     def derivative(self, x: Rows, u: Rows) -> np.ndarray:
         """x_dot (N, 12) for states x (N, 12) and inputs u (N, 4)."""
@@ -483,3 +487,48 @@ class BatchModel:
         k3 = f(xt + h * k2, base)
         k4 = f(xt + dt * k3, base)
         return (xt + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)).T
+
+
+class ParameterBatchModel:
+    """rk4_step for G parameter sets at once, S states each: x (G, S, 12), u (S, 4) shared by every set.
+
+    What system identification needs (groundstation.analysis.identify): the same segments simulated under the
+    nominal parameters and under each perturbed one (a finite-difference Jacobian) in one pass. Every set's x_dot
+    is BatchModel's sum of monomials with that set's own coefficients W_g: the monomials are computed once for all
+    G x S states and contracted with the stacked W (G, 12, monomials) in one batched matmul. The monomials are the
+    same for every set whose CG is below the CB (r_z_gb > 0, which the configuration requires); checked here.
+    Tests hold it equal to BlimpModel.rk4_step per set.
+    """
+
+    def __init__(self, models: Sequence[BlimpModel]) -> None:
+        if not models:
+            raise ValueError("a parameter batch needs at least one model")
+        batches = [BatchModel(m) for m in models]
+        self._first = batches[0]
+        for b in batches[1:]:
+            if b._factors.shape != self._first._factors.shape or np.any(b._factors != self._first._factors):
+                raise ValueError("parameter sets whose models have different monomials cannot be batched")
+        self._w = np.stack([b._w for b in batches])  # (G, 12, monomials)
+        self.groups = len(models)
+
+    def _xdot(self, xt: np.ndarray, base: np.ndarray, s: int) -> np.ndarray:
+        """x_dot (12, G S) of the states xt (12, G S), set g owning columns g S .. (g + 1) S."""
+        mono = self._first._monomials(xt, base)  # (monomials, G S)
+        per_set = mono.reshape(mono.shape[0], self.groups, s).transpose(1, 0, 2)  # (G, monomials, S)
+        return np.matmul(self._w, per_set).transpose(1, 0, 2).reshape(STATE_SIZE, self.groups * s)
+
+    def rk4_step(self, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        """One classical RK4 step of every state of every set, u (S, 4) held constant: BlimpModel.rk4_step's arithmetic."""
+        g, s, _ = x.shape
+        if g != self.groups:
+            raise ValueError(f"expected states for {self.groups} parameter sets, got {g}")
+        xt = x.reshape(g * s, STATE_SIZE).T
+        base = self._first._base_for(g * s)
+        base[_U:_U + INPUT_SIZE] = np.tile(np.asarray(u, dtype=float).T, (1, g))
+        h = 0.5 * dt
+        k1 = self._xdot(xt, base, s)
+        k2 = self._xdot(xt + h * k1, base, s)
+        k3 = self._xdot(xt + h * k2, base, s)
+        k4 = self._xdot(xt + dt * k3, base, s)
+        out = xt + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return out.T.reshape(g, s, STATE_SIZE)

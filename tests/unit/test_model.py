@@ -154,3 +154,24 @@ def test_rk4_conserves_the_undamped_pendulum():
         amp.append(abs(x[9]))
     # Explicit Euler at this step grows the swing by tens of percent; RK4 keeps it to a fraction of a percent.
     assert max(amp[-300:]) == pytest.approx(math.radians(5), rel=5e-3)
+
+
+def test_parameter_batch_equals_each_models_own_rk4_step():
+    """ParameterBatchModel: G parameter sets x S states in one pass, equal to BlimpModel.rk4_step per set."""
+    from groundstation.model import ParameterBatchModel
+
+    base = Parameters.from_settings(VehicleSettings())
+    sets = [base, dataclasses.replace(base, r_z_gb=0.08, r_z_tg=0.215, damping_linear=(0.02, 0.01, 0.06),
+                                      inertia=(0.007, 0.006, 0.004), added_mass=(0.05, 0.04, 0.06), net_weight_n=0.012),
+            dataclasses.replace(base, damping_angular=(0.002, 0.0005, 0.001))]
+    models = [BlimpModel(p) for p in sets]
+    rng = np.random.default_rng(7)
+    x = rng.normal(0.0, 0.3, (len(models), 6, 12))
+    u = rng.normal(0.0, 0.02, (6, 4))
+    batch = ParameterBatchModel(models)
+    for _ in range(20):
+        expected = np.array([[m.rk4_step(x[g, s], u[s], 0.01) for s in range(6)] for g, m in enumerate(models)])
+        x = batch.rk4_step(x, u, 0.01)
+        assert np.allclose(x, expected, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="parameter sets"):
+        batch.rk4_step(x[:2], u, 0.01)

@@ -1,0 +1,140 @@
+"""Segments of a few seconds cut from the logs, and the model simulated over all of them at once.
+
+Each segment starts from its logged state and is driven by the wrench the fans produced (identify_actuators);
+the model (groundstation.model, its ParameterBatchModel form: every segment under every parameter set in one
+batched RK4 pass) predicts the logged states at every tick. Segments of one batch share their tick period and
+length; logs of another period (the paper's 20 Hz beside our 100 Hz) make another batch.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from groundstation.analysis.identify_actuators import lagged_wrench, produced_wrench_open_blimp, produced_wrench_ours
+from groundstation.analysis.identify_data import FlightData
+from groundstation.config import IdentifySettings
+from groundstation.model import STATE_SIZE, BlimpModel, ParameterBatchModel
+from groundstation.rotations import GimbalLockError
+
+# A tick interval this much longer than the log's median is a gap: no segment spans it.
+GAP_FACTOR = 1.5
+# What a simulation that left the model's domain (gimbal lock, overflow) counts as, per sample and channel.
+DIVERGED = 1e3
+
+
+@dataclass(frozen=True)
+class SegmentRef:
+    """Where a segment comes from: the log's name, its first tick and that tick's time (s since the log's start)."""
+
+    log: str
+    start: int
+    t0: float
+
+
+@dataclass
+class SegmentBatch:
+    """S segments of `ticks` tick intervals each, `substeps` RK4 steps per tick."""
+
+    dt: float
+    substeps: int
+    x0: np.ndarray  # (S, 12) logged start states
+    inputs: np.ndarray  # (S, ticks * substeps, 4) mean wrench over each RK4 step
+    observed: np.ndarray  # (S, ticks + 1, 12) logged states at the ticks (the first is x0)
+    refs: list[SegmentRef]
+
+    @property
+    def size(self) -> int:
+        return len(self.refs)
+
+    @property
+    def ticks(self) -> int:
+        return self.observed.shape[1] - 1
+
+    def subset(self, keep: Sequence[int]) -> SegmentBatch:
+        idx = list(keep)
+        return SegmentBatch(self.dt, self.substeps, self.x0[idx], self.inputs[idx], self.observed[idx],
+                            [self.refs[i] for i in idx])
+
+
+def produced_wrench(data: FlightData, config_actuators) -> np.ndarray:
+    """The steady wrench of each logged command, through the actuator model of the log's source."""
+    if data.source == "paper_csv":
+        return produced_wrench_open_blimp(data.u, config_actuators)
+    return produced_wrench_ours(data.u, config_actuators)
+
+
+def cut_segments(data: FlightData, settings: IdentifySettings, actuators) -> SegmentBatch | None:
+    """Consecutive segments of `settings.segment_s` from one log (None when the log is shorter than one)."""
+    dt = data.dt
+    ticks = max(1, round(settings.segment_s / dt))
+    substeps = max(1, math.ceil(dt / settings.max_step_s - 1e-9))
+    lag = lagged_wrench(data.t, produced_wrench(data, actuators), substeps, settings.fan_time_constant_s,
+                        settings.command_latency_s)
+    gaps = np.diff(data.t) > GAP_FACTOR * dt
+    x0, inputs, observed, refs = [], [], [], []
+    for start in range(0, len(data.t) - ticks, ticks):
+        if gaps[start:start + ticks].any():
+            continue
+        x0.append(data.x[start])
+        inputs.append(lag[start * substeps:(start + ticks) * substeps])
+        observed.append(data.x[start:start + ticks + 1])
+        refs.append(SegmentRef(data.name, start, float(data.t[start])))
+    if not refs:
+        return None
+    return SegmentBatch(dt, substeps, np.array(x0), np.array(inputs), np.array(observed), refs)
+
+
+def merge_batches(batches: Sequence[SegmentBatch]) -> list[SegmentBatch]:
+    """Batches of the same tick period, length and substeps joined (one simulation pass each)."""
+    groups: dict[tuple[float, int, int], list[SegmentBatch]] = {}
+    for b in batches:
+        groups.setdefault((round(b.dt, 6), b.ticks, b.substeps), []).append(b)
+    out = []
+    for (_, _, _), group in groups.items():
+        first = group[0]
+        out.append(SegmentBatch(first.dt, first.substeps, np.concatenate([b.x0 for b in group]),
+                                np.concatenate([b.inputs for b in group]), np.concatenate([b.observed for b in group]),
+                                [r for b in group for r in b.refs]))
+    return out
+
+
+def simulate(models: Sequence[BlimpModel], batch: SegmentBatch) -> np.ndarray:
+    """(G, S, ticks + 1, 12): every segment simulated under every model; a diverged run is filled with NaN."""
+    pb = ParameterBatchModel(models)
+    g, s = len(models), batch.size
+    x = np.broadcast_to(batch.x0, (g, s, STATE_SIZE)).copy()
+    out = np.empty((g, s, batch.ticks + 1, STATE_SIZE))
+    out[:, :, 0] = x
+    h = batch.dt / batch.substeps
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            for k in range(batch.ticks):
+                for j in range(batch.substeps):
+                    x = pb.rk4_step(x, batch.inputs[:, k * batch.substeps + j], h)
+                out[:, :, k + 1] = x
+    except GimbalLockError:
+        out[:, :, k + 1:] = np.nan
+    return out
+
+
+def channel_weights(settings: IdentifySettings) -> np.ndarray:
+    """1 / (the misfit that counts as one unit) for each of the 12 state channels."""
+    return np.array([1.0 / settings.scale_velocity_mps] * 3 + [1.0 / math.radians(settings.scale_rate_dps)] * 3
+                    + [1.0 / settings.scale_position_m] * 3 + [1.0 / math.radians(settings.scale_attitude_deg)] * 3)
+
+
+def state_error(predicted: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """predicted - observed, the Euler angles' difference wrapped into (-pi, pi]."""
+    e = predicted - observed
+    e[..., 9:12] = (e[..., 9:12] + math.pi) % (2.0 * math.pi) - math.pi
+    return e
+
+
+def residuals(predicted: np.ndarray, batch: SegmentBatch, weights: np.ndarray) -> np.ndarray:
+    """(G, S, ticks, 12) weighted misfits after each segment's first tick; a diverged sample counts as DIVERGED."""
+    r = state_error(predicted[:, :, 1:], batch.observed[None, :, 1:]) * weights
+    return np.where(np.isfinite(r), r, DIVERGED)
