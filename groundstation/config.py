@@ -248,6 +248,40 @@ class SwapSettings:
 
 
 @dataclass(frozen=True)
+class SwingSettings:
+    hold_s: float = option(3.0, "Hover at the start before the first step (not sped up).", ge=0, unit="s")
+    step_m: float = option(0.15, "Size of each reference step (minimum jerk): +x, back, +y, back.", gt=0, le=1, unit="m")
+    step_s: float = option(2.0, "Duration of each step at speed 1: short, so the step is a force pulse.", gt=0, unit="s")
+    ring_s: float = option(8.0, "Hold after each step, the swing ringing freely (zero dynamics) at speed 1.", gt=0, unit="s")
+    settle_s: float = option(2.0, "Hover at the start point afterwards.", ge=0, unit="s")
+    cbf_gamma: float | None = option(None, "Override of the CBF gammas for this trajectory.", gt=0)
+
+
+@dataclass(frozen=True)
+class SysidSettings:
+    duration_s: float = option(60.0, "Length of the multi-sine at speed 1 (also its base period).", gt=0, unit="s")
+    amplitude_m: float = option(0.15, "Peak x and y excursion of the multi-sine (each axis).", gt=0, le=2, unit="m")
+    amplitude_z_m: float = option(0.1, "Peak z excursion.", gt=0, le=2, unit="m")
+    amplitude_yaw_deg: float = option(20.0, "Peak yaw excursion.", gt=0, le=90, unit="deg")
+    accel_mps2: float = option(
+        0.25, "Peak x and y acceleration of the multi-sine (z and yaw scaled by their peaks): each sine's amplitude is "
+        "the smaller of its share of the peak excursion and its share of this over (2 pi f)^2, so the fast ones stay "
+        "within the fans.", gt=0, unit="m/s^2")
+    min_frequency_hz: float = option(0.05, "Lowest sine.", gt=0, unit="Hz")
+    max_frequency_hz: float = option(0.7, "Highest sine (the swing mode is near 0.5 Hz).", gt=0, unit="Hz")
+    ramp_s: float = option(3.0, "Minimum-jerk fade in and out of the multi-sine (starts and ends at rest).", gt=0, unit="s")
+    settle_s: float = option(5.0, "Hover at the start point afterwards.", ge=0, unit="s")
+    cbf_gamma: float | None = option(None, "Override of the CBF gammas for this trajectory.", gt=0)
+
+    def validate(self) -> None:
+        if self.max_frequency_hz <= self.min_frequency_hz:
+            raise ConfigError("max_frequency_hz", f"expected above min_frequency_hz ({self.min_frequency_hz}), "
+                                                  f"got {self.max_frequency_hz}")
+        if 2 * self.ramp_s >= self.duration_s:
+            raise ConfigError("ramp_s", f"expected under half of duration_s ({self.duration_s}), got {self.ramp_s}")
+
+
+@dataclass(frozen=True)
 class TrajectorySettings:
     line: LineSettings = option(LineSettings(), "x = x0 + 0.05 t for 40 s, then hold.")
     helix: HelixSettings = option(HelixSettings(), "One turn of radius 0.75 m climbing 0.5 m in 40 s, then hold.")
@@ -255,6 +289,9 @@ class TrajectorySettings:
     swap: SwapSettings = option(
         SwapSettings(), "Fleet: every blimp crosses to the opposite slot through the formation's centre (two blimps: "
         "head-on), minimum jerk between hovers.")
+    swing: SwingSettings = option(
+        SwingSettings(), "Identification: short steps at hover (+x, back, +y, back), each followed by free ringing.")
+    sysid: SysidSettings = option(SysidSettings(), "Identification: a multi-sine in x, y, z and yaw within the envelope.")
 
 
 # --------------------------------------------------------------------------------------------- loop, safety
@@ -506,6 +543,9 @@ class IdentifySettings:
     holdout_every: int = option(
         4, "Every n-th segment of the fitted logs is held out to judge the fit (not fitted); --validate logs are all "
         "held out.", ge=2, le=100)
+    start_smoothing_s: float = option(
+        0.1, "Each segment starts from a quadratic fit of the logged position and attitude over this much either side "
+        "of its first tick (velocities and rates from its slope); 0: from the logged state as it is.", ge=0, le=2, unit="s")
     max_step_s: float = option(0.01, "Largest RK4 step of the segment simulations (substeps per tick).", gt=0, le=0.05, unit="s")
     fan_time_constant_s: float = option(0.05, "First-order lag of the fans' thrust (the actuator model).", ge=0, le=1, unit="s")
     command_latency_s: float = option(0.003, "Tick start to the command reaching the fans.", ge=0, le=0.1, unit="s")

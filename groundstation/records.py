@@ -91,6 +91,8 @@ class TrajectoryKind(StrEnum):
     HELIX = "helix"
     SAWTOOTH = "sawtooth"
     SWAP = "swap"  # a fleet crossing through its centre (groundstation.fleet.member_trajectory)
+    SWING = "swing"  # identification: pitch and roll swing tests (steps at hover, then free ringing)
+    SYSID = "sysid"  # identification: a multi-sine in x, y, z and yaw
 
 
 class EventKind(StrEnum):

@@ -9,6 +9,8 @@ As flown (gt-mab.md section 5), psi held at the start yaw:
   every leg and comes back down in the second half;
 - swap (not the paper's; for fleets): hover, a minimum-jerk crossing to the opposite slot of the formation, hover
   (one blimp alone: out along +x and back).
+- swing and sysid (not the paper's; for system identification, docs/identification.md): steps at hover followed by
+  free ringing of the roll/pitch swing, and a multi-sine in x, y, z and yaw.
 
 `speed` K > 1 replays the motion K times faster (the paper's 'aggressive' runs): p(t) = p1(K t), v = K p1',
 a = K^2 p1''. The settle phase afterwards is not sped up. Second derivatives are exact away from the kinks of the
@@ -197,6 +199,115 @@ class Swap(Trajectory):
         return Reference(y=np.array([*self.waypoints[-1], self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase=phase)
 
 
+class Swing(Trajectory):
+    """Swing tests at hover: short minimum-jerk steps (+x, back, +y, back), each followed by a hold.
+
+    Each step asks the controller for a short force pulse, which tips the gondola; during the hold the roll or pitch
+    swing rings freely (the zero dynamics: nothing tracks it), which is what shows the CG offset, the inertia and the
+    angular damping. The hover before (`hold_s`) and after (`settle_s`) is not sped up.
+    """
+
+    name = "swing"
+
+    def __init__(self, start_position, start_yaw, settings, speed: float = 1.0) -> None:
+        self.leg_1x = settings.step_s + settings.ring_s
+        super().__init__(start_position, start_yaw, speed, settings.settle_s, 4 * self.leg_1x)
+        self.hold_s = float(settings.hold_s)
+        self.step_s = float(settings.step_s)
+        d = settings.step_m
+        self.waypoints = [self.start + np.array(o) for o in ((0, 0, 0), (d, 0, 0), (0, 0, 0), (0, d, 0), (0, 0, 0))]
+
+    @property
+    def move_duration(self) -> float:
+        return self.hold_s + self.move_duration_1x / self.speed
+
+    def offset(self, s: float):
+        leg = min(int(s // self.leg_1x), 3)
+        p0, p1 = self.waypoints[leg], self.waypoints[leg + 1]
+        blend, rate, accel = minimum_jerk((s - leg * self.leg_1x) / self.step_s)
+        delta = p1 - p0
+        return p0 + blend * delta - self.start, delta * (rate / self.step_s), delta * (accel / self.step_s**2)
+
+    def __call__(self, t: float) -> Reference:
+        k, zero = self.speed, np.zeros(4)
+        if t < self.hold_s:
+            return Reference(y=np.array([*self.start, self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase="track")
+        if t < self.move_duration:
+            d, dd, ddd = self.offset((t - self.hold_s) * k)
+            return Reference(y=np.array([*(self.start + d), self.yaw0]), y_dot=np.array([*(dd * k), 0.0]),
+                             y_ddot=np.array([*(ddd * k * k), 0.0]), phase="track")
+        phase = "settle" if t < self.duration else "done"
+        return Reference(y=np.array([*self.start, self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase=phase)
+
+
+class Sysid(Trajectory):
+    """A multi-sine in x, y, z and yaw about the start pose, faded in and out (minimum jerk) so it starts and ends at rest.
+
+    The sines are the harmonics k / duration_s between min_frequency_hz and max_frequency_hz, dealt to the four axes
+    in turn (no two axes share a frequency, so their effects can be told apart), with Schroeder phases (a low peak
+    for the power). A sine's amplitude is its share of the axis's peak excursion, or less where its acceleration
+    would exceed its share of `accel_mps2` (the fans' forces grow with the square of the frequency): the sum never
+    exceeds the axis's peak excursion nor its peak acceleration (the fade adds a little at its ends).
+    """
+
+    name = "sysid"
+
+    def __init__(self, start_position, start_yaw, settings, speed: float = 1.0) -> None:
+        super().__init__(start_position, start_yaw, speed, settings.settle_s, settings.duration_s)
+        period = settings.duration_s
+        harmonics = [k for k in range(math.ceil(settings.min_frequency_hz * period), math.floor(settings.max_frequency_hz * period) + 1)
+                     if k > 0]
+        peaks = (settings.amplitude_m, settings.amplitude_m, settings.amplitude_z_m, math.radians(settings.amplitude_yaw_deg))
+        self.ramp = float(settings.ramp_s)
+        self.components: list[list[tuple[float, float, float]]] = []  # per axis: (omega, amplitude, phase)
+        for axis, peak in enumerate(peaks):
+            ks = harmonics[axis::4]
+            accel = settings.accel_mps2 * peak / settings.amplitude_m
+            omegas = [2 * math.pi * k / period for k in ks]
+            self.components.append([(w, min(peak, accel / (w * w)) / len(ks), -math.pi * i * (i + 1) / len(ks))
+                                    for i, w in enumerate(omegas)])
+        # The same as (4, n) arrays, padded with silent sines (amplitude 0), for one numpy pass per call.
+        n = max(len(c) for c in self.components)
+        self._omega, self._amplitude, self._phase = (np.zeros((4, n)) for _ in range(3))
+        for axis, comps in enumerate(self.components):
+            for i, (w, a, phi) in enumerate(comps):
+                self._omega[axis, i], self._amplitude[axis, i], self._phase[axis, i] = w, a, phi
+
+    def _envelope(self, s: float) -> tuple[float, float, float]:
+        end = self.move_duration_1x
+        if s < self.ramp:
+            e, de, dde = minimum_jerk(s / self.ramp)
+            return e, de / self.ramp, dde / self.ramp**2
+        if s > end - self.ramp:
+            e, de, dde = minimum_jerk((end - s) / self.ramp)
+            return e, -de / self.ramp, dde / self.ramp**2
+        return 1.0, 0.0, 0.0
+
+    def signal(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The four axes' offsets (x, y, z, yaw) at time s of the speed-1 motion, and their first two derivatives."""
+        w, a = self._omega, self._amplitude
+        arg = w * s + self._phase
+        sin, cos = np.sin(arg), np.cos(arg)
+        m = (a * sin).sum(axis=1)
+        dm = (a * w * cos).sum(axis=1)
+        ddm = -(a * w * w * sin).sum(axis=1)
+        e, de, dde = self._envelope(s)
+        return e * m, de * m + e * dm, dde * m + 2 * de * dm + e * ddm
+
+    def offset(self, s: float):
+        d, dd, ddd = self.signal(s)
+        return d[:3], dd[:3], ddd[:3]
+
+    def __call__(self, t: float) -> Reference:
+        k, zero = self.speed, np.zeros(4)
+        if t < self.move_duration:
+            d, dd, ddd = self.signal(max(t, 0.0) * k)
+            base = np.array([*self.start, self.yaw0])
+            return Reference(y=base + d, y_dot=dd * k, y_ddot=ddd * k * k, phase="track")
+        phase = "settle" if t < self.duration else "done"
+        return Reference(y=np.array([*self.start, self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase=phase)
+
+
 def make_trajectory(kind: TrajectoryKind, settings: TrajectorySettings, start_position, start_yaw: float = 0.0,
                     speed: float = 1.0) -> Trajectory:
     """The named trajectory of the configuration, starting at (start_position, start_yaw).
@@ -204,7 +315,7 @@ def make_trajectory(kind: TrajectoryKind, settings: TrajectorySettings, start_po
     For one blimp of a fleet use `groundstation.fleet.member_trajectory` (its slot, and the swap's goal).
     """
     classes = {"line": (Line, settings.line), "helix": (Helix, settings.helix), "sawtooth": (Sawtooth, settings.sawtooth),
-               "swap": (Swap, settings.swap)}
+               "swap": (Swap, settings.swap), "swing": (Swing, settings.swing), "sysid": (Sysid, settings.sysid)}
     if kind not in classes:
         raise ValueError(f"unknown trajectory {kind!r}: expected one of {', '.join(classes)}")
     cls, own = classes[kind]

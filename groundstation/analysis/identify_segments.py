@@ -17,7 +17,7 @@ import numpy as np
 from groundstation.analysis.identify_actuators import lagged_wrench, produced_wrench_open_blimp, produced_wrench_ours
 from groundstation.analysis.identify_data import FlightData
 from groundstation.config import IdentifySettings
-from groundstation.model import STATE_SIZE, BlimpModel, ParameterBatchModel
+from groundstation.model import STATE_SIZE, BlimpModel, ParameterBatchModel, euler_rate_matrix, rotation
 from groundstation.rotations import GimbalLockError
 
 # A tick interval this much longer than the log's median is a gap: no segment spans it.
@@ -67,6 +67,28 @@ def produced_wrench(data: FlightData, config_actuators) -> np.ndarray:
     return produced_wrench_ours(data.u, config_actuators)
 
 
+def smoothed_start(data: FlightData, i: int, half: int) -> np.ndarray:
+    """The 12-state at tick i from a quadratic fit of the logged position and attitude over ticks i - half .. i + half:
+    its value and slope there give p, Theta and (through R and T) v and w. Mocap's positions and angles are far more
+    precise than a tick's velocity and rate estimates, whose errors (noise, gyro bias, filter lag) a simulation
+    started from them carries through the whole segment."""
+    lo, hi = max(0, i - half), min(len(data.t), i + half + 1)
+    if hi - lo < 3:
+        return data.x[i].copy()
+    tau = data.t[lo:hi] - data.t[i]
+    y = data.x[lo:hi, 6:12].copy()
+    y[:, 3:] = np.unwrap(y[:, 3:], axis=0)
+    coeffs = np.polynomial.polynomial.polyfit(tau, y, 2)  # (3, 6): constant, slope, curvature
+    value, slope = coeffs[0], coeffs[1]
+    value[3:] = (value[3:] + math.pi) % (2 * math.pi) - math.pi
+    r = rotation(value[3:])
+    x = np.empty(STATE_SIZE)
+    x[0:3] = r.T @ slope[:3]
+    x[3:6] = np.linalg.solve(euler_rate_matrix(value[3], value[4]), slope[3:])
+    x[6:12] = value
+    return x
+
+
 def cut_segments(data: FlightData, settings: IdentifySettings, actuators) -> SegmentBatch | None:
     """Consecutive segments of `settings.segment_s` from one log (None when the log is shorter than one)."""
     dt = data.dt
@@ -75,11 +97,12 @@ def cut_segments(data: FlightData, settings: IdentifySettings, actuators) -> Seg
     lag = lagged_wrench(data.t, produced_wrench(data, actuators), substeps, settings.fan_time_constant_s,
                         settings.command_latency_s)
     gaps = np.diff(data.t) > GAP_FACTOR * dt
+    half = round(settings.start_smoothing_s / dt)
     x0, inputs, observed, refs = [], [], [], []
     for start in range(0, len(data.t) - ticks, ticks):
         if gaps[start:start + ticks].any():
             continue
-        x0.append(data.x[start])
+        x0.append(smoothed_start(data, start, half) if half > 0 else data.x[start])
         inputs.append(lag[start * substeps:(start + ticks) * substeps])
         observed.append(data.x[start:start + ticks + 1])
         refs.append(SegmentRef(data.name, start, float(data.t[start])))
