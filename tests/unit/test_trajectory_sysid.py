@@ -24,7 +24,7 @@ def _sampled(kind: str, dt: float = 0.01):
 
 @pytest.mark.parametrize("kind", ["swing", "sysid"])
 def test_derivatives_match_finite_differences_and_the_reference_starts_and_ends_at_rest(kind):
-    _, trajectory, ts, refs = _sampled(kind)
+    _, _, ts, refs = _sampled(kind)
     y = np.array([r.y for r in refs])
     y_dot = np.array([r.y_dot for r in refs])
     y_ddot = np.array([r.y_ddot for r in refs])
