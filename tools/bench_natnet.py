@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
 """NatNet benchmarks: decode time of a frame, and whether the client keeps up with 360 Hz on a busy machine.
 
-    python tools/bench_natnet.py                 # both parts, 10 s stream test
-    python tools/bench_natnet.py --decode-only
-    python tools/bench_natnet.py --duration 30 --burners 2 --transport unicast --json
+    python -m tools.bench_natnet                 # both parts, 10 s stream test
+    python -m tools.bench_natnet --decode-only
+    python -m tools.bench_natnet --duration 30 --burners 2 --transport unicast --json
 
 Part 1 times `decode()` of a one-rigid-body frame (NatNet 3.0 and 4.1; target p50 <= 20 us), of the
 emulator's realistic frame (markers and marker sets), and the client's whole per-frame path (peek, decode,
@@ -20,31 +20,23 @@ import dataclasses
 import json
 import multiprocessing
 import os
-import platform
 import socket
 import subprocess
 import sys
 import time
 import timeit
 
+from groundstation.config import SystemConfig
+from groundstation.natnet import FrameOfData, RigidBodyData, Version, decode, encode
+from tools.benchlib import machine, quantiles
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-
-from groundstation.config import SystemConfig  # noqa: E402
-from groundstation.natnet import FrameOfData, RigidBodyData, Version, decode, encode  # noqa: E402
-
-
-def percentiles(values: list[float]) -> dict:
-    values = sorted(values)
-    n = len(values)
-    return {"p50": values[n // 2], "p90": values[int(n * 0.9)], "p99": values[min(n - 1, int(n * 0.99))],
-            "max": values[-1], "n": n}
 
 
 def time_calls(fn, repeat: int = 2000, number: int = 50) -> dict:
     """Per-call microseconds: `repeat` batches of `number` calls (batching hides timer overhead)."""
     times = timeit.repeat(fn, number=number, repeat=repeat)
-    return {k: (v / number * 1e6 if k != "n" else v) for k, v in percentiles(times).items()}
+    return quantiles(times, scale=1e6 / number, levels=(50, 90, 99))
 
 
 def realistic_frame(version: Version) -> bytes:
@@ -78,7 +70,7 @@ def bench_client_path() -> dict:
     from groundstation.natnet.client import NatNetClient
     from groundstation.natnet.wire import I32
 
-    client = NatNetClient(SystemConfig().natnet, 1)
+    client = NatNetClient(SystemConfig().natnet, rigid_bodies=[1])
     client._on_server_info(ServerInfo(natnet_version=(4, 1, 0, 0)))
     v = client.version
     frames = [encode(FrameOfData(n, rigid_bodies=(RigidBodyData(1, (0.1, 1.2, -0.3), (0.0, 0.0, 0.0, 1.0), 2e-4, 1),),
@@ -127,7 +119,7 @@ async def stream(args) -> dict:
         latencies.append(s.t_arrival - s.t_exposure)
         lags.append(time.monotonic() - s.t_arrival)  # datagram in the socket -> sample delivered
 
-    client = NatNetClient(settings, on_sample=on_sample)
+    client = NatNetClient(settings, rigid_bodies=[settings.rigid_body], on_sample=on_sample)
     await client.start()
     await client.wait_for_sample(10.0, synced=True)
     latencies.clear()
@@ -162,15 +154,11 @@ async def stream(args) -> dict:
         "counts": delta, "samples_per_s": delta["samples"] / elapsed,
         "frames_lost_pct": 100.0 * delta["missing"] / max(1, delta["missing"] + delta["frames"]),
         "max_batch": st.max_batch,
-        "latency_exposure_to_arrival_ms": {k: (v * 1e3 if k != "n" else v) for k, v in percentiles(latencies).items()},
-        "arrival_to_sample_ms": {k: (v * 1e3 if k != "n" else v) for k, v in percentiles(lags).items()},
-        "control_tick_late_ms": {k: (v * 1e3 if k != "n" else v) for k, v in percentiles(tick_late).items()},
+        "latency_exposure_to_arrival_ms": quantiles(latencies, scale=1e3, levels=(50, 90, 99)),
+        "arrival_to_sample_ms": quantiles(lags, scale=1e3, levels=(50, 90, 99)),
+        "control_tick_late_ms": quantiles(tick_late, scale=1e3, levels=(50, 90, 99)),
         "clock_rtt_min_ms": client.clock.rtt_min * 1e3,
     }
-
-
-def machine() -> str:
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def main() -> int:
