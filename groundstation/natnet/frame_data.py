@@ -193,8 +193,7 @@ def read_frame(r: Reader, version: Version | None) -> FrameOfData:
     r.version = layout.version
     sized = layout.sized
     frame_number = r.int32("frame number")
-    marker_sets = _nested(r, "marker sets", 5, sized, lambda: MarkerSetData(
-        r.cstring("marker set name"), tuple(_counted_fixed(r, "marker set marker count", VEC3))))
+    marker_sets = _nested(r, "marker sets", 5, sized, _marker_set)
 
     n, end = r.section("other markers", 12, sized)
     other_markers = tuple(_fixed(r, n, VEC3)) if n else ()
@@ -204,16 +203,15 @@ def read_frame(r: Reader, version: Version | None) -> FrameOfData:
     rigid_bodies = tuple([_rigid_body(v) for v in _fixed(r, n, RIGID_BODY)]) if n else ()
     _check_end(r, "rigid bodies", end)
 
-    skeletons = _nested(r, "skeletons", 8, sized, lambda: SkeletonData(
-        r.int32("skeleton id"), tuple(_rigid_body(v) for v in _counted_fixed(r, "skeleton bone count", RIGID_BODY))))
-    assets = _nested(r, "assets", 12, True, lambda: _asset(r)) if sized else ()  # NatNet 4.1 on
+    skeletons = _nested(r, "skeletons", 8, sized, _skeleton)
+    assets = _nested(r, "assets", 12, True, _asset) if sized else ()  # NatNet 4.1 on
 
     n, end = r.section("labeled markers", MARKER.size, sized)
     labeled = tuple([_marker(v) for v in _fixed(r, n, MARKER)]) if n else ()
     _check_end(r, "labeled markers", end)
 
-    force_plates = _nested(r, "force plates", 8, sized, lambda: _analog(r, "force plate"))
-    devices = _nested(r, "devices", 8, sized, lambda: _analog(r, "device"))
+    force_plates = _nested(r, "force plates", 8, sized, _force_plate)
+    devices = _nested(r, "devices", 8, sized, _device)
 
     timecode, subframe, timestamp, mid, received, transmit = r.unpack(_SUFFIX, "frame suffix (timecode, timestamps)")
     prec_s = prec_f = 0
@@ -229,17 +227,35 @@ def read_frame(r: Reader, version: Version | None) -> FrameOfData:
                        params)
 
 
-def _nested(r: Reader, what: str, item_min: int, sized: bool, read_one: Callable[[], _T]) -> tuple[_T, ...]:
+def _nested(r: Reader, what: str, item_min: int, sized: bool, read_one: Callable[[Reader], _T]) -> tuple[_T, ...]:
     """A section whose items hold counts of their own: its count, then that many items read by `read_one`, all
-    inside the section's declared byte count (NatNet 4.1 on)."""
+    inside the section's declared byte count (NatNet 4.1 on). The readers are module functions, not closures:
+    this runs five times per frame on the control tick's path."""
     n, end = r.section(what, item_min, sized)
     if not n:
         _check_end(r, what, end)
         return ()
     outer = r.enter_section(end, what)
-    items = tuple(read_one() for _ in range(n))
+    items = tuple([read_one(r) for _ in range(n)])
     r.leave_section(what, outer, end)
     return items
+
+
+def _marker_set(r: Reader) -> MarkerSetData:
+    return MarkerSetData(r.cstring("marker set name"), tuple(_counted_fixed(r, "marker set marker count", VEC3)))
+
+
+def _skeleton(r: Reader) -> SkeletonData:
+    return SkeletonData(r.int32("skeleton id"),
+                        tuple(_rigid_body(v) for v in _counted_fixed(r, "skeleton bone count", RIGID_BODY)))
+
+
+def _force_plate(r: Reader) -> AnalogData:
+    return _analog(r, "force plate")
+
+
+def _device(r: Reader) -> AnalogData:
+    return _analog(r, "device")
 
 
 def _asset(r: Reader) -> AssetData:
