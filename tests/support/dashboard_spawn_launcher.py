@@ -1,4 +1,4 @@
-"""Stands in for `groundstation fly` starting its dashboard (run in tmux by tests/unit/test_dashboard.py).
+"""Stands in for `groundstation fly` starting its dashboard (run in tmux by tests/e2e/test_dashboard_tmux.py).
 
     python tests/support/dashboard_spawn_launcher.py REPORT_FILE ENDPOINT [--set KEY=VALUE ...]
 
