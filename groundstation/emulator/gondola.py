@@ -123,7 +123,7 @@ class Gondola:
         self._motor: _Pty | None = None
         self._imu: _Pty | None = None
         self._own_hub: GondolaHub | None = None  # the hub of one that start() made, closed with the gondola
-        self._on_replug: Callable[[], None] | None = None  # the serving hub's wake-up: new ptys to wait on
+        self._wake_server: Callable[[], None] | None = None  # the serving hub's wake-up: other ptys to wait on
         self.imu_dropped_bytes = 0
         self.serve_errors = 0
 
@@ -147,10 +147,11 @@ class Gondola:
         self._own_hub = GondolaHub([self]).start()
         return self
 
-    def open(self, on_replug: Callable[[], None] | None = None) -> None:
-        """Open the ptys and publish their links (the hub that serves this gondola calls it); `on_replug` is
-        called after a replug, from the replugging thread, to make the server wait on the new ptys."""
-        self._on_replug = on_replug
+    def open(self, wake_server: Callable[[], None] | None = None) -> None:
+        """Open the ptys and publish their links (the hub that serves this gondola calls it); `wake_server` is
+        called when the ptys change (a replug, a close), from the thread that changed them, so that the server
+        waits on the new ones."""
+        self._wake_server = wake_server
         self._motor = _Pty()
         self._imu = _Pty()
         self._publish_links()
@@ -166,6 +167,8 @@ class Gondola:
                 if p is not None:
                     p.close()
             self._motor = self._imu = None
+        if self._wake_server is not None:
+            self._wake_server()
         if self.link_dir is not None:
             for name in ("motor", "imu"):
                 try:
@@ -245,8 +248,8 @@ class Gondola:
             self._publish_links()
             if old is not None:
                 old.close()
-        if self._on_replug is not None:
-            self._on_replug()
+        if self._wake_server is not None:
+            self._wake_server()
 
     # ------------------------------------------------------------------ the wrench
     def _advance_to(self, t: float) -> None:
@@ -334,7 +337,7 @@ class GondolaHub:
     The lab emulator with N blimps uses it: N serving threads would wake N times as often and contend for the
     GIL with the physics; one thread costs the same wake-ups for any N and only the per-gondola work grows.
     `start()` opens every gondola's ptys; `close()` stops the thread, then closes the gondolas (or use `with`).
-    Its wake pipe ends the select() early: on close, and when a gondola was replugged (new ptys to wait on).
+    Its wake pipe ends the select() early: on close, and when a gondola's ptys changed (a replug, a close).
     """
 
     def __init__(self, gondolas: Sequence[Gondola]) -> None:
@@ -346,7 +349,7 @@ class GondolaHub:
     def start(self) -> GondolaHub:
         try:
             for g in self.gondolas:
-                g.open(on_replug=self._wake)
+                g.open(wake_server=self._wake)
         except BaseException:
             self.close()  # the gondolas opened so far, and the wake pipe
             raise
@@ -412,7 +415,7 @@ class GondolaHub:
             ready_set = set(ready)
             for g in serve:
                 g.service(ready_set, g.now())
-            if self._wake_r in ready_set:  # a replug (new ptys) or close()
+            if self._wake_r in ready_set:  # a gondola's ptys changed, or close()
                 try:
                     os.read(self._wake_r, 64)
                 except OSError:

@@ -1,9 +1,12 @@
-"""The gondola behind real pseudo-terminals: pyserial on the device paths, the CLI, the lag, replugging."""
+"""The gondola behind real pseudo-terminals: pyserial on the device paths, the CLI, the lag, replugging, one hub
+serving one or several gondolas."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -15,7 +18,7 @@ from firmware_bridge.shared import bno055_protocol as reg
 from firmware_bridge.shared.mixer import Mixer
 from firmware_bridge.shared.motor_packet import PacketEncoder
 from groundstation.config import SystemConfig
-from groundstation.emulator.gondola import Gondola
+from groundstation.emulator.gondola import Gondola, GondolaHub
 
 
 def wait(pred, timeout=2.0):
@@ -103,3 +106,57 @@ def test_cli_prints_the_device_paths():
     assert not Path(motor).exists()  # the symlinks went away with the gondola
     assert "firmware-bridge --motor-port" in lines[2]
     assert any("wrench fx=" in line for line in lines[3:])
+
+
+def open_fds() -> set[str]:
+    return set(os.listdir("/proc/self/fd"))
+
+
+def serving_threads() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name == "gondolas"]
+
+
+def test_one_hub_serves_each_of_three_gondolas_on_its_own_lines_and_a_replug(tmp_path):
+    """Three gondolas, one serving thread: each BNO055 answers on its own line, each board gets only its own
+    packets; a replugged line is served on its new pty (the hub is woken to wait on it); close() leaves no thread,
+    descriptor or link behind."""
+    before, threads_before = open_fds(), len(serving_threads())
+    wrenches = [(0.01, 0.0, 0.0, 0.0), (0.0, 0.01, 0.0, 0.0), (0.0, 0.0, -0.02, 0.0)]
+    hub = GondolaHub([Gondola(SystemConfig(), realism="ideal", imu_reset_time_s=0.05, link_dir=tmp_path / f"g{i}")
+                      for i in range(3)])
+    with hub:
+        assert len(serving_threads()) == threads_before + 1
+        for g, w in zip(hub.gondolas, wrenches):
+            with serial.Serial(g.motor_path, 921600, timeout=0) as motor, serial.Serial(g.imu_path, 115200, timeout=0.05) as imu:
+                motor.write(PacketEncoder().encode(Mixer().duties(w)))
+                assert wait(lambda g=g: g.board.last_packet is not None)
+                drv = Bno055(imu)
+                drv.initialise(reset=True, boot_timeout_s=1.0)
+                assert drv.read_sample().sys_status == 5
+        for g, w in zip(hub.gondolas, wrenches):
+            assert g.board.counters.good == 1 and g.board.commanded_wrench() == pytest.approx(w, abs=2e-4)
+        replugged = hub.gondolas[1]
+        old = replugged.motor_pty
+        replugged.replug_motor()
+        assert replugged.motor_pty != old
+        with serial.Serial(replugged.motor_path, 921600, timeout=0) as motor:
+            motor.write(PacketEncoder().zero_packet)
+            assert wait(lambda: replugged.board.counters.good == 2)
+        assert [g.board.counters.good for g in hub.gondolas] == [1, 2, 1]
+    assert len(serving_threads()) == threads_before
+    assert open_fds() == before
+    assert not any((tmp_path / f"g{i}" / name).exists() for i in range(3) for name in ("motor", "imu"))
+
+
+def test_a_gondola_on_its_own_is_a_hub_of_one(tmp_path):
+    before, threads_before = open_fds(), len(serving_threads())
+    g = Gondola(SystemConfig(), realism="ideal", link_dir=tmp_path).start()
+    try:
+        assert len(serving_threads()) == threads_before + 1
+        with serial.Serial(g.motor_path, 921600, timeout=0) as motor:
+            motor.write(PacketEncoder().zero_packet)
+            assert wait(lambda: g.board.counters.good == 1)
+    finally:
+        g.close()
+    g.close()  # idempotent
+    assert len(serving_threads()) == threads_before and open_fds() == before
