@@ -223,11 +223,6 @@ class LabEmulator:
         self.step_us = LatencyHistogram()  # one physics step of every blimp: wrenches in, RK4, history, truth
         self.ready: dict[str, Any] = {}
 
-    @property
-    def gondola(self) -> Gondola:
-        """The first blimp's gondola (the single blimp's, before fleets)."""
-        return self.gondolas[0]
-
     def _on_packet(self, callback: PacketCallback, index: int, t: float, packet: MotorPacket) -> None:
         callback(index, t, packet)
 
