@@ -18,8 +18,9 @@ in CPython against ~0.5 us, and the client decodes every frame it uses. Treat th
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, TypeVar
 
 from groundstation.natnet.wire import (
     COUNT_SIZE,
@@ -42,6 +43,7 @@ _SUFFIX = struct.Struct("<IIdQQQ")  # timecode, subframe, fTimestamp, mid-exposu
 _PRECISION = struct.Struct("<II")
 _TAIL = struct.Struct("<Hi")  # frame params, eod
 _ID_COUNT = struct.Struct("<ii")
+_Item = TypeVar("_Item")  # what one item of a frame's section decodes into
 
 
 @dataclass(slots=True)
@@ -185,84 +187,68 @@ def _check_end(r: Reader, what: str, end: int) -> None:
         raise r.error(f"{what}: the declared byte count leaves {end - r.pos} bytes unread")
 
 
+def _nested(r: Reader, what: str, min_item: int, sized: bool, read_one: Callable[[Reader], _Item]) -> tuple[_Item, ...]:
+    """A section of variable-size items, each read by `read_one`; a sized section's byte count is checked."""
+    n, end = r.section(what, min_item, sized)
+    if not n:
+        _check_end(r, what, end)
+        return ()
+    outer = r.enter_section(end, what)
+    items = tuple([read_one(r) for _ in range(n)])
+    r.leave_section(what, outer, end)
+    return items
+
+
+def _flat(r: Reader, what: str, fmt: struct.Struct, sized: bool, convert: Callable[[tuple], _Item]) -> tuple[_Item, ...]:
+    """A section of fixed-size items, each unpacked by `fmt` and made by `convert`."""
+    n, end = r.section(what, fmt.size, sized)
+    items = tuple([convert(v) for v in _fixed(r, n, fmt)]) if n else ()
+    _check_end(r, what, end)
+    return items
+
+
+def _as_is(v: tuple) -> tuple:
+    return v
+
+
+def _marker_set(r: Reader) -> MarkerSetData:
+    return MarkerSetData(r.cstring("marker set name"), tuple(_counted_fixed(r, "marker set marker count", VEC3)))
+
+
+def _skeleton(r: Reader) -> SkeletonData:
+    ident = r.int32("skeleton id")
+    return SkeletonData(ident, tuple(_rigid_body(v) for v in _counted_fixed(r, "skeleton bone count", RIGID_BODY)))
+
+
+def _asset(r: Reader) -> AssetData:
+    ident = r.int32("asset id")
+    bodies = tuple(_rigid_body(v) for v in _counted_fixed(r, "asset rigid body count", RIGID_BODY))
+    markers = tuple(_marker(v) for v in _counted_fixed(r, "asset marker count", MARKER))
+    return AssetData(ident, bodies, markers)
+
+
+def _force_plate(r: Reader) -> AnalogData:
+    return _analog(r, "force plate")
+
+
+def _device(r: Reader) -> AnalogData:
+    return _analog(r, "device")
+
+
 def read_frame(r: Reader, version: Version | None) -> FrameOfData:
     """Decode a frame payload (the reader spans exactly the payload)."""
     layout = layout_for(version, MessageId.FRAMEOFDATA)
     r.version = layout.version
     sized = layout.sized
     frame_number = r.int32("frame number")
-
-    marker_sets: tuple[MarkerSetData, ...] = ()
-    n, end = r.section("marker sets", 5, sized)
-    if n:
-        outer = r.enter_section(end, "marker sets")
-        sets = []
-        for _ in range(n):
-            name = r.cstring("marker set name")
-            sets.append(MarkerSetData(name, tuple(_counted_fixed(r, "marker set marker count", VEC3))))
-        marker_sets = tuple(sets)
-        r.leave_section("marker sets", outer, end)
-    else:
-        _check_end(r, "marker sets", end)
-
-    n, end = r.section("other markers", 12, sized)
-    other_markers = tuple(_fixed(r, n, VEC3)) if n else ()
-    _check_end(r, "other markers", end)
-
-    n, end = r.section("rigid bodies", RIGID_BODY.size, sized)
-    rigid_bodies = tuple([_rigid_body(v) for v in _fixed(r, n, RIGID_BODY)]) if n else ()
-    _check_end(r, "rigid bodies", end)
-
-    skeletons: tuple[SkeletonData, ...] = ()
-    n, end = r.section("skeletons", 8, sized)
-    if n:
-        outer = r.enter_section(end, "skeletons")
-        skeletons = tuple(
-            SkeletonData(r.int32("skeleton id"),
-                         tuple(_rigid_body(v) for v in _counted_fixed(r, "skeleton bone count", RIGID_BODY)))
-            for _ in range(n)
-        )
-        r.leave_section("skeletons", outer, end)
-    else:
-        _check_end(r, "skeletons", end)
-
-    assets: tuple[AssetData, ...] = ()
-    if sized:
-        n, end = r.section("assets", 12, True)
-        if n:
-            outer = r.enter_section(end, "assets")
-            found = []
-            for _ in range(n):
-                ident = r.int32("asset id")
-                bodies = tuple(_rigid_body(v) for v in _counted_fixed(r, "asset rigid body count", RIGID_BODY))
-                markers = tuple(_marker(v) for v in _counted_fixed(r, "asset marker count", MARKER))
-                found.append(AssetData(ident, bodies, markers))
-            assets = tuple(found)
-            r.leave_section("assets", outer, end)
-        else:
-            _check_end(r, "assets", end)
-
-    n, end = r.section("labeled markers", MARKER.size, sized)
-    labeled = tuple([_marker(v) for v in _fixed(r, n, MARKER)]) if n else ()
-    _check_end(r, "labeled markers", end)
-
-    force_plates: tuple[AnalogData, ...] = ()
-    devices: tuple[AnalogData, ...] = ()
-    n, end = r.section("force plates", 8, sized)
-    if n:
-        outer = r.enter_section(end, "force plates")
-        force_plates = tuple(_analog(r, "force plate") for _ in range(n))
-        r.leave_section("force plates", outer, end)
-    else:
-        _check_end(r, "force plates", end)
-    n, end = r.section("devices", 8, sized)
-    if n:
-        outer = r.enter_section(end, "devices")
-        devices = tuple(_analog(r, "device") for _ in range(n))
-        r.leave_section("devices", outer, end)
-    else:
-        _check_end(r, "devices", end)
-
+    marker_sets = _nested(r, "marker sets", 5, sized, _marker_set)
+    other_markers = _flat(r, "other markers", VEC3, sized, _as_is)
+    rigid_bodies = _flat(r, "rigid bodies", RIGID_BODY, sized, _rigid_body)
+    skeletons = _nested(r, "skeletons", 8, sized, _skeleton)
+    assets = _nested(r, "assets", 12, True, _asset) if sized else ()  # assets exist in the sized (4.1+) layouts only
+    labeled = _flat(r, "labeled markers", MARKER, sized, _marker)
+    force_plates = _nested(r, "force plates", 8, sized, _force_plate)
+    devices = _nested(r, "devices", 8, sized, _device)
     timecode, subframe, timestamp, mid, received, transmit = r.unpack(_SUFFIX, "frame suffix (timecode, timestamps)")
     prec_s = prec_f = 0
     if layout.precision_timestamp:
