@@ -52,6 +52,11 @@ def _title(report: FlightReport) -> str:
     return f"{log.controller or '?'} on {log.trajectory or '?'}{speed}{rate} ({log.source or 'unknown source'}): {Path(log.path).name}"
 
 
+def _enu(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """NED drawn as east, north, up: a right-handed view, seen as from above the room."""
+    return p[:, 1], p[:, 0], -p[:, 2]
+
+
 def _path_figure(Figure: Any, report: FlightReport) -> Any | None:
     s = report.series
     flown = np.isfinite(s.position).all(axis=1)
@@ -62,36 +67,37 @@ def _path_figure(Figure: Any, report: FlightReport) -> Any | None:
     # Constrained layout does not see the 3-D axes' z label: keep room for it between the panels.
     fig.get_layout_engine().set(wspace=0.1)
     fig.suptitle(_title(report))
-    # NED drawn as east, north, up: a right-handed view, seen as from above the room.
-    def enu(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return p[:, 1], p[:, 0], -p[:, 2]
-
     grid = fig.add_gridspec(1, 3, width_ratios=(1.35, 1, 1))
-    ax3 = fig.add_subplot(grid[0], projection="3d")
-    top = fig.add_subplot(grid[1])
-    err = fig.add_subplot(grid[2])
     ref_pts, pos_pts = s.position_ref[has_ref], s.position[flown]
-    ax3.plot(*enu(ref_pts), "k--", lw=1.2, label="reference")
-    ax3.plot(*enu(pos_pts), color="tab:blue", lw=1.2, label="flown (estimate)")
-    ax3.scatter(*enu(pos_pts[:1]), color="tab:green", s=25, label="start")
-    ax3.scatter(*enu(pos_pts[-1:]), color="tab:red", marker="s", s=25, label="end")
+    _path_3d(fig.add_subplot(grid[0], projection="3d"), ref_pts, pos_pts)
+    _top_view(fig.add_subplot(grid[1]), ref_pts, pos_pts, s.position_truth)
+    _position_error(fig.add_subplot(grid[2]), report, flown & has_ref)
+    return fig
+
+
+def _path_3d(ax3: Any, ref_pts: np.ndarray, pos_pts: np.ndarray) -> None:
+    from matplotlib.ticker import MaxNLocator
+
+    ax3.plot(*_enu(ref_pts), "k--", lw=1.2, label="reference")
+    ax3.plot(*_enu(pos_pts), color="tab:blue", lw=1.2, label="flown (estimate)")
+    ax3.scatter(*_enu(pos_pts[:1]), color="tab:green", s=25, label="start")
+    ax3.scatter(*_enu(pos_pts[-1:]), color="tab:red", marker="s", s=25, label="end")
     ax3.set_xlabel("east  y [m]")
     ax3.set_ylabel("north  x [m]")
     ax3.set_zlabel("up  -z [m]", labelpad=8)
     both = np.vstack([ref_pts, pos_pts])
-    spans = [max(float(np.ptp(c)), 0.05) for c in enu(both)]
-    ax3.set_box_aspect(spans)
-    from matplotlib.ticker import MaxNLocator
-
+    ax3.set_box_aspect([max(float(np.ptp(c)), 0.05) for c in _enu(both)])
     for axis in (ax3.xaxis, ax3.yaxis, ax3.zaxis):  # a narrow box side gets as many ticks as a wide one otherwise
         axis.set_major_locator(MaxNLocator(5))
     ax3.legend(loc="upper left", fontsize=8)
     ax3.set_title("3-D path")
 
+
+def _top_view(top: Any, ref_pts: np.ndarray, pos_pts: np.ndarray, position_truth: np.ndarray | None) -> None:
     top.plot(ref_pts[:, 1], ref_pts[:, 0], "k--", lw=1.2, label="reference")
     top.plot(pos_pts[:, 1], pos_pts[:, 0], color="tab:blue", lw=1.2, label="flown (estimate)")
-    if s.position_truth is not None:
-        truth = s.position_truth[np.isfinite(s.position_truth).all(axis=1)]
+    if position_truth is not None:
+        truth = position_truth[np.isfinite(position_truth).all(axis=1)]
         top.plot(truth[:, 1], truth[:, 0], color="tab:orange", lw=0.8, alpha=0.8, label="true (simulated)")
     top.set_aspect("equal", adjustable="datalim")
     top.set_xlabel("east  y [m]")
@@ -100,7 +106,9 @@ def _path_figure(Figure: Any, report: FlightReport) -> Any | None:
     top.grid(alpha=0.3)
     top.legend(fontsize=8)
 
-    rows = flown & has_ref
+
+def _position_error(err: Any, report: FlightReport, rows: np.ndarray) -> None:
+    s = report.series
     distance = np.linalg.norm(s.position_ref[rows] - s.position[rows], axis=1)
     err.plot(s.t[rows], distance, color="tab:blue", lw=1.0)
     _shade_not_flying(err, s.t, s.flying)
@@ -113,7 +121,6 @@ def _path_figure(Figure: Any, report: FlightReport) -> Any | None:
     err.set_ylabel("|p_ref - p| [m]")
     err.set_title("position error")
     err.grid(alpha=0.3)
-    return fig
 
 
 def _attitude_figure(Figure: Any, report: FlightReport) -> Any | None:
