@@ -18,7 +18,7 @@ from typing import Any
 
 from firmware_bridge.shared.scheduling import RealtimeMode
 from firmware_bridge.shared.settings import ActuatorSettings, BlimpSettings, LinkSettings
-from firmware_bridge.shared.typed_config import ConfigError, build, merge, option, read_yaml_files
+from firmware_bridge.shared.typed_config import ConfigError, build, option, read_config_files
 
 log = logging.getLogger("firmware_bridge")
 
@@ -94,9 +94,7 @@ class BridgeConfig:
 def load_bridge_config(paths: Iterable[str | Path] = (), overrides: Mapping[str, Any] | None = None) -> BridgeConfig:
     """Load the bridge's sections (those `BridgeConfig` declares) from system config files; every other section
     belongs to another program and is left to it (unknown keys inside the bridge's sections are still errors)."""
-    raw = read_yaml_files(paths)
-    if overrides:
-        raw = merge(raw, overrides)
+    raw = read_config_files(paths, overrides)
     own_sections = [f.name for f in fields(BridgeConfig)]
     others = sorted(str(k) for k in raw if k not in own_sections)
     for name in others:  # another program's section, unless it is a misspelling of one of ours

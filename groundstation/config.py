@@ -24,10 +24,9 @@ from firmware_bridge.shared.typed_config import (
     ConfigError,
     build,
     iter_options,
-    merge,
     option,
     parse_assignment,  # noqa: F401 -- re-exported: the station's --set
-    read_yaml_files,
+    read_config_files,
     to_plain,
 )
 from groundstation.records import ControllerKind, TrajectoryKind  # noqa: F401 -- TrajectoryKind: re-exported for trajectory.py
@@ -638,10 +637,7 @@ class SystemConfig:
 
 def load_config(paths: Iterable[str | Path] = (), overrides: Mapping[str, Any] | None = None) -> SystemConfig:
     """Load and validate config files (merged in order); no files gives the embedded GT-MAB defaults."""
-    raw = read_yaml_files(paths)
-    if overrides:
-        raw = merge(raw, overrides)
-    return build(SystemConfig, raw)
+    return build(SystemConfig, read_config_files(paths, overrides))
 
 
 def describe_options() -> str:

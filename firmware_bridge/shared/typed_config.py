@@ -363,6 +363,11 @@ def with_updates(obj: T, updates: Mapping[str, Any]) -> T:
     return build(type(obj), merge(to_plain(obj), updates))
 
 
+def read_config_files(paths: Iterable[str | Path], overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The raw mapping a program builds its configuration from: its files merged in order, then `overrides` (--set)."""
+    return merge(read_yaml_files(paths), overrides or {})
+
+
 def read_yaml_files(paths: Iterable[str | Path]) -> dict[str, Any]:
     """Read and deep-merge YAML files in order (later files override earlier ones)."""
     merged: dict[str, Any] = {}

@@ -4,24 +4,12 @@ against a running `emulate mocap`: tests/e2e/test_natnet_cli_live.py)."""
 from __future__ import annotations
 
 import json
-import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from gs_cli import run
 
 FIXTURES = Path(__file__).resolve().parents[1] / "data" / "natnet"
-
-
-def run(*args: str, timeout: float = 30) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "groundstation", *args], capture_output=True, text=True, timeout=timeout)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_decode_json_prints_one_object_per_file():
