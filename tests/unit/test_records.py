@@ -80,8 +80,33 @@ def test_a_log_written_before_the_records_module_exports_the_same_paper_csv(name
                            abs_=CROSS_MACHINE_TOLERANCE, path=column) == []
 
 
-def test_a_log_written_before_the_records_module_replays_within_rounding_on_any_machine():
-    result = replay(V1 / "flight-v1.mcap")
+@pytest.fixture(scope="module")
+def v1_replay():
+    return replay(V1 / "flight-v1.mcap")
+
+
+@pytest.fixture(scope="module")
+def log_of_this_machine(v1_replay, tmp_path_factory) -> Path:
+    """The fixture's inputs, its ticks' states and nominal commands as this machine computes them, and this machine's
+    numerics fingerprint in the metadata: what this machine would have logged."""
+    from groundstation.logs.flightlog import FlightLog
+
+    source, target = V1 / "flight-v1.mcap", tmp_path_factory.mktemp("numerics") / "here.mcap"
+    meta = read_flight_metadata(source)
+    versions = {**meta.versions, "numerics": numerics_fingerprint()}
+    with FlightLog(target, dataclasses.replace(meta, versions=versions)) as log:
+        for record in read_flight_log(source):
+            if record.channel == "metadata":
+                continue
+            data = dict(record.data)
+            if record.channel == "tick" and data.get("t_start") in v1_replay.replayed:
+                data.update(v1_replay.replayed[data["t_start"]])
+            log.write(record.channel, record.t, data)
+    return target
+
+
+def test_a_log_written_before_the_records_module_replays_within_rounding_on_any_machine(v1_replay):
+    result = v1_replay
     assert result.ticks == 201 and result.controlled == 181 and result.controller_errors == 0
     # The v1 log predates the numerics fingerprint: whose arithmetic made it is unknown, so only the cross-machine
     # bound can be claimed (measured: 2.8e-17 on an AMD EPYC guest, 0 on the machine that wrote it).
@@ -90,41 +115,20 @@ def test_a_log_written_before_the_records_module_replays_within_rounding_on_any_
     assert result.reproduces()
 
 
-def test_a_log_made_with_this_machines_numerics_replays_exactly(tmp_path):
-    """The fixture's inputs, its states and commands as this machine computes them, and this machine's fingerprint
-    in the metadata: a replay on the same numerics must reproduce every float bit for bit (tolerance 0)."""
-    first = replay(V1 / "flight-v1.mcap")
-    path = rewrite_with_this_machines_outputs(V1 / "flight-v1.mcap", tmp_path / "here.mcap")
-    again = replay(path)
-    assert again.same_numerics is True and again.tolerance == 0.0
-    assert again.controlled == first.controlled == 181
+def test_a_log_made_with_this_machines_numerics_replays_exactly(log_of_this_machine, v1_replay):
+    again = replay(log_of_this_machine)
+    assert again.same_numerics is True and again.tolerance == 0.0  # the same numerics: bit for bit
+    assert again.controlled == v1_replay.controlled == 181
     assert again.state_error_max == 0.0 and again.command_error_max == 0.0 and again.reproduces()
 
 
-def test_a_log_from_other_numerics_is_held_to_the_cross_machine_bound(tmp_path):
-    path = rewrite_with_this_machines_outputs(V1 / "flight-v1.mcap", tmp_path / "there.mcap", fingerprint="0" * 16)
-    result = replay(path)
+def test_a_log_from_other_numerics_is_held_to_the_cross_machine_bound(log_of_this_machine, monkeypatch):
+    import groundstation.analysis.replay as replay_module
+
+    monkeypatch.setattr(replay_module, "numerics_fingerprint", lambda: "0" * 16)  # as if replayed elsewhere
+    result = replay(log_of_this_machine)
     assert result.same_numerics is False and result.tolerance == CROSS_MACHINE_TOLERANCE and result.reproduces()
-    assert result.as_dict()["same_numerics"] is False
-
-
-def rewrite_with_this_machines_outputs(source: Path, target: Path, fingerprint: str | None = None) -> Path:
-    """A copy of `source` whose ticks hold the states and nominal commands a replay computes here, and whose metadata
-    names `fingerprint` (default: this machine's) as the numerics it was made with."""
-    from groundstation.logs.flightlog import FlightLog
-
-    replayed = replay(source).replayed
-    meta = read_flight_metadata(source)
-    versions = {**meta.versions, "numerics": fingerprint or numerics_fingerprint()}
-    with FlightLog(target, dataclasses.replace(meta, versions=versions)) as log:
-        for record in read_flight_log(source):
-            if record.channel == "metadata":
-                continue
-            data = dict(record.data)
-            if record.channel == "tick" and data.get("t_start") in replayed:
-                data.update(replayed[data["t_start"]])
-            log.write(record.channel, record.t, data)
-    return target
+    assert result.as_dict()["same_numerics"] is False and result.as_dict()["tolerance"] == CROSS_MACHINE_TOLERANCE
 
 
 def test_every_channel_of_an_old_log_decodes_into_its_record_with_every_field_it_wrote():
