@@ -27,9 +27,13 @@ import signal
 import sys
 import threading
 import time
+from typing import TYPE_CHECKING, TextIO
 
 from firmware_bridge.shared.scheduling import SchedulingError, apply_scheduling
 from firmware_bridge.shared.typed_config import ConfigError, merge, parse_assignment
+
+if TYPE_CHECKING:  # the bridge (and Zenoh) are imported only once the configuration is known to be good
+    from firmware_bridge.bridge import Bridge
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -82,7 +86,6 @@ def main(argv: list[str] | None = None) -> int:
         return stop_fans(config, args.motor_port)
 
     from firmware_bridge.bridge import Bridge
-    from firmware_bridge.shared.security import SecurityError
     from firmware_bridge.shared.session import route_zenoh_log
 
     log = logging.getLogger("firmware_bridge")
@@ -115,51 +118,53 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     t_start = time.monotonic()
     try:
-        try:
-            bridge.start()
-        except SecurityError as exc:  # a missing or bad key, an expired certificate, a plain endpoint
-            print(f"firmware-bridge: refusing to start: {exc}", file=sys.stderr)
-            return 2
-        except Exception as exc:  # zenoh.ZError for a bad endpoint, a port in use, ...
-            print(f"firmware-bridge: cannot start: {exc}", file=sys.stderr)
-            return 1
-        session = bridge.session
-        if session is None:  # a signal came while it waited for the router
-            return 0
-        if args.print_locators:
-            from firmware_bridge.shared.session import own_locators
-
-            print("LOCATORS " + json.dumps(own_locators(session)), file=out, flush=True)
-        # Everything built so far lives until exit: keep the collector from rescanning it in full collections,
-        # which stall the command path for tens of ms (measured on the ground station; groundstation/gc_pauses.py).
-        gc.collect()
-        gc.freeze()
-        print("READY", file=out, flush=True)
-        while not stop.wait(0.2):
-            pass
+        return _serve(bridge, args, out, stop)
     finally:
         bridge.close()
         if args.stats_on_exit:
-            ru = resource.getrusage(resource.RUSAGE_SELF)
-            snap = bridge.snapshot()
-            stats = {
-                "latency": bridge.latency_summary(),
-                "cpu_s": ru.ru_utime + ru.ru_stime,
-                "wall_s": time.monotonic() - t_start,
-                "max_rss_kb": ru.ru_maxrss,
-                "received": snap.received,
-                "accepted": snap.accepted,
-                "rejected": list(snap.rejected),
-                "trips": list(snap.trips),
-                "packets_written": snap.packets_written,
-                "serial_errors": snap.serial_errors,
-                "imu_samples": snap.imu_samples,
-                "imu_errors": snap.imu_errors,
-                "links": list(snap.links),
-                "insecure": snap.insecure,
-            }
-            print("STATS " + json.dumps(stats), file=out, flush=True)
+            print("STATS " + json.dumps(_stats(bridge, t_start)), file=out, flush=True)
+
+
+def _serve(bridge: Bridge, args: argparse.Namespace, out: TextIO, stop: threading.Event) -> int:
+    """Start the bridge, say LOCATORS and READY, and wait for a signal (the caller closes the bridge)."""
+    from firmware_bridge.shared.security import SecurityError
+
+    try:
+        bridge.start()
+    except SecurityError as exc:  # a missing or bad key, an expired certificate, a plain endpoint
+        print(f"firmware-bridge: refusing to start: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # zenoh.ZError for a bad endpoint, a port in use, ...
+        print(f"firmware-bridge: cannot start: {exc}", file=sys.stderr)
+        return 1
+    session = bridge.session
+    if session is None:  # a signal came while it waited for the router
+        return 0
+    if args.print_locators:
+        from firmware_bridge.shared.session import own_locators
+
+        print("LOCATORS " + json.dumps(own_locators(session)), file=out, flush=True)
+    # Everything built so far lives until exit: keep the collector from rescanning it in full collections,
+    # which stall the command path for tens of ms (measured on the ground station; groundstation/gc_pauses.py).
+    gc.collect()
+    gc.freeze()
+    print("READY", file=out, flush=True)
+    while not stop.wait(0.2):
+        pass
     return 0
+
+
+def _stats(bridge: Bridge, t_start: float) -> dict:
+    """What --stats-on-exit prints: latency, counters, CPU time."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    snap = bridge.snapshot()
+    return {
+        "latency": bridge.latency_summary(), "cpu_s": ru.ru_utime + ru.ru_stime, "wall_s": time.monotonic() - t_start,
+        "max_rss_kb": ru.ru_maxrss, "received": snap.received, "accepted": snap.accepted,
+        "rejected": list(snap.rejected), "trips": list(snap.trips), "packets_written": snap.packets_written,
+        "serial_errors": snap.serial_errors, "imu_samples": snap.imu_samples, "imu_errors": snap.imu_errors,
+        "links": list(snap.links), "insecure": snap.insecure,
+    }
 
 
 if __name__ == "__main__":
