@@ -19,7 +19,7 @@ from typing import Any, Literal
 
 from firmware_bridge.config import BridgeSettings
 from firmware_bridge.shared.scheduling import RealtimeMode
-from firmware_bridge.shared.settings import ActuatorSettings, BlimpSettings, LinkSettings
+from firmware_bridge.shared.settings import ActuatorSettings, BlimpSettings, LinkSettings, operator_name_problem
 from firmware_bridge.shared.typed_config import (
     ConfigError,
     build,
@@ -257,6 +257,40 @@ class SwapSettings:
 
 
 @dataclass(frozen=True)
+class SwingSettings:
+    hold_s: float = option(3.0, "Hover at the start before the first step (not sped up).", ge=0, unit="s")
+    step_m: float = option(0.15, "Size of each reference step (minimum jerk): +x, back, +y, back.", gt=0, le=1, unit="m")
+    step_s: float = option(2.0, "Duration of each step at speed 1: short, so the step is a force pulse.", gt=0, unit="s")
+    ring_s: float = option(8.0, "Hold after each step, the swing ringing freely (zero dynamics) at speed 1.", gt=0, unit="s")
+    settle_s: float = option(2.0, "Hover at the start point afterwards.", ge=0, unit="s")
+    cbf_gamma: float | None = option(None, "Override of the CBF gammas for this trajectory.", gt=0)
+
+
+@dataclass(frozen=True)
+class SysidSettings:
+    duration_s: float = option(60.0, "Length of the multi-sine at speed 1 (also its base period).", gt=0, unit="s")
+    amplitude_m: float = option(0.15, "Peak x and y excursion of the multi-sine (each axis).", gt=0, le=2, unit="m")
+    amplitude_z_m: float = option(0.1, "Peak z excursion.", gt=0, le=2, unit="m")
+    amplitude_yaw_deg: float = option(20.0, "Peak yaw excursion.", gt=0, le=90, unit="deg")
+    accel_mps2: float = option(
+        0.25, "Peak x and y acceleration of the multi-sine (z and yaw scaled by their peaks): each sine's amplitude is "
+        "the smaller of its share of the peak excursion and its share of this over (2 pi f)^2, so the fast ones stay "
+        "within the fans.", gt=0, unit="m/s^2")
+    min_frequency_hz: float = option(0.05, "Lowest sine.", gt=0, unit="Hz")
+    max_frequency_hz: float = option(0.7, "Highest sine (the swing mode is near 0.5 Hz).", gt=0, unit="Hz")
+    ramp_s: float = option(3.0, "Minimum-jerk fade in and out of the multi-sine (starts and ends at rest).", gt=0, unit="s")
+    settle_s: float = option(5.0, "Hover at the start point afterwards.", ge=0, unit="s")
+    cbf_gamma: float | None = option(None, "Override of the CBF gammas for this trajectory.", gt=0)
+
+    def validate(self) -> None:
+        if self.max_frequency_hz <= self.min_frequency_hz:
+            raise ConfigError("max_frequency_hz", f"expected above min_frequency_hz ({self.min_frequency_hz}), "
+                                                  f"got {self.max_frequency_hz}")
+        if 2 * self.ramp_s >= self.duration_s:
+            raise ConfigError("ramp_s", f"expected under half of duration_s ({self.duration_s}), got {self.ramp_s}")
+
+
+@dataclass(frozen=True)
 class TrajectorySettings:
     line: LineSettings = option(LineSettings(), "x = x0 + 0.05 t for 40 s, then hold.")
     helix: HelixSettings = option(HelixSettings(), "One turn of radius 0.75 m climbing 0.5 m in 40 s, then hold.")
@@ -264,6 +298,9 @@ class TrajectorySettings:
     swap: SwapSettings = option(
         SwapSettings(), "Fleet: every blimp crosses to the opposite slot through the formation's centre (two blimps: "
         "head-on), minimum jerk between hovers.")
+    swing: SwingSettings = option(
+        SwingSettings(), "Identification: short steps at hover (+x, back, +y, back), each followed by free ringing.")
+    sysid: SysidSettings = option(SysidSettings(), "Identification: a multi-sine in x, y, z and yaw within the envelope.")
 
 
 # --------------------------------------------------------------------------------------------- loop, safety
@@ -507,6 +544,34 @@ class SimSettings:
     start_ned: tuple[float, ...] = option([0.0, 0.0, -1.0], "Start position.", length=3, unit="m")
 
 
+@dataclass(frozen=True)
+class IdentifySettings:
+    """System identification from flight logs (`groundstation identify`, docs/identification.md)."""
+
+    segment_s: float = option(2.0, "Length of each simulated segment (multiple shooting).", ge=0.2, le=30, unit="s")
+    holdout_every: int = option(
+        4, "Every n-th segment of the fitted logs is held out to judge the fit (not fitted); --validate logs are all "
+        "held out.", ge=2, le=100)
+    start_smoothing_s: float = option(
+        0.1, "Each segment starts from a quadratic fit of the logged position and attitude over this much either side "
+        "of its first tick (velocities and rates from its slope); 0: from the logged state as it is.", ge=0, le=2, unit="s")
+    max_step_s: float = option(0.01, "Largest RK4 step of the segment simulations (substeps per tick).", gt=0, le=0.05, unit="s")
+    fan_time_constant_s: float = option(0.05, "First-order lag of the fans' thrust (the actuator model).", ge=0, le=1, unit="s")
+    command_latency_s: float = option(0.003, "Tick start to the command reaching the fans.", ge=0, le=0.1, unit="s")
+    scale_position_m: float = option(0.01, "Position misfit that counts as one unit.", gt=0, unit="m")
+    scale_attitude_deg: float = option(0.5, "Roll, pitch and yaw misfit that counts as one unit.", gt=0, unit="deg")
+    scale_velocity_mps: float = option(0.02, "Body-velocity misfit that counts as one unit.", gt=0, unit="m/s")
+    scale_rate_dps: float = option(2.0, "Body-rate misfit that counts as one unit.", gt=0, unit="deg/s")
+    max_evaluations: int = option(40, "Most model evaluations (Jacobians included) the least-squares solver may use.",
+                                  ge=2, le=1000)
+    max_relative_stderr: float = option(0.2, "Warn when a parameter's standard error exceeds this fraction of it.", gt=0)
+    max_correlation: float = option(0.95, "Warn when two parameters' estimates correlate more strongly than this.",
+                                    gt=0, le=1)
+    min_sensitivity: float = option(
+        1e-3, "A parameter whose misfit sensitivity is below this fraction of the largest one is not excited by the "
+        "logs: kept at its nominal value, with a warning.", ge=0, lt=1)
+
+
 # --------------------------------------------------------------------------------------------- telemetry, log, dashboard
 @dataclass(frozen=True)
 class TelemetrySettings:
@@ -528,6 +593,15 @@ class LogSettings:
 class DashboardSettings:
     refresh_hz: float = option(4.0, "Dashboard redraw rate (its own process).", gt=0, le=30, unit="Hz")
     stale_after_s: float = option(1.0, "The dashboard marks telemetry stale when none arrived for this long.", gt=0, le=60, unit="s")
+    operator: str | None = option(
+        None,
+        "Open the dashboard as operator-<NAME> (that person's certificate, a name of link.operators): it may also arm, "
+        "disarm, land and reset. null: a viewer with the dashboard certificate (telemetry and e-stop only).",
+    )
+
+    def validate(self) -> None:
+        if self.operator is not None and (problem := operator_name_problem(self.operator)) is not None:
+            raise ConfigError("operator", problem)
 
 
 # --------------------------------------------------------------------------------------------- fleet
@@ -630,6 +704,7 @@ class SystemConfig:
     realism: RealismSettings = option(RealismSettings(), "Unmodelled effects of the real lab (lab realism).")
     emulator: EmulatorSettings = option(EmulatorSettings(), "The lab emulator.")
     sim: SimSettings = option(SimSettings(), "Lock-step simulator.")
+    identify: IdentifySettings = option(IdentifySettings(), "System identification from flight logs.")
     telemetry: TelemetrySettings = option(TelemetrySettings(), "Telemetry for dashboards.")
     log: LogSettings = option(LogSettings(), "Flight log.")
     dashboard: DashboardSettings = option(DashboardSettings(), "Live dashboard.")

@@ -91,6 +91,18 @@ class TrajectoryKind(StrEnum):
     HELIX = "helix"
     SAWTOOTH = "sawtooth"
     SWAP = "swap"  # a fleet crossing through its centre (groundstation.fleet.member_trajectory)
+    SWING = "swing"  # identification: pitch and roll swing tests (steps at hover, then free ringing)
+    SYSID = "sysid"  # identification: a multi-sine in x, y, z and yaw
+
+
+class ReferencePhase(StrEnum):
+    """Where a blimp is in its flight plan (`Reference.phase`, the telemetry's plan phase)."""
+
+    TRACK = "track"  # the trajectory is moving
+    SETTLE = "settle"  # holding the trajectory's end point
+    DONE = "done"  # the trajectory and its settle are over: the blimp lands
+    HOLD = "hold"  # holding the start pose (armed, before the trajectory starts)
+    IDLE = "idle"  # no reference (disarmed; telemetry only)
 
 
 class EventKind(StrEnum):
@@ -614,7 +626,7 @@ class PlanTelemetry:
     controller: str | None = None
     trajectory: str | None = None
     speed: float | None = None
-    phase: str | None = None  # track | settle | done | hold | idle
+    phase: ReferencePhase | None = None
     t_flight: float | None = None
     duration: float | None = None
 

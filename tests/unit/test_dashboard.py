@@ -232,7 +232,7 @@ class FakeLink:
         return Sent(key, len(self.sent), self.matched)
 
     def request(self, blimp_id, action):
-        return self._send(action, f"blimp/{blimp_id}/operator")
+        return self._send(action, f"blimp/{blimp_id}/operator/tester")
 
     def estop(self, blimp_id):
         return self._send("estop", f"blimp/{blimp_id}/estop")
@@ -350,8 +350,8 @@ def test_the_link_of_one_blimp_hears_only_it_and_the_fleets_every_blimp(zenoh_pa
     station, dashboard = zenoh_pair
     estops, requests = [], []
     keep = [station.declare_subscriber("blimp/01/estop", lambda s: estops.append(s.payload.to_bytes())),
-            station.declare_subscriber("blimp/01/operator", lambda s: requests.append(s.payload.to_bytes()))]
-    one = DashboardLink(dashboard, insecure_link, "01")
+            station.declare_subscriber("blimp/01/operator/*", lambda s: requests.append(s.payload.to_bytes()))]
+    one = DashboardLink(dashboard, insecure_link, "01", operator="alice")  # an operator's: its requests on its key
     fleet = DashboardLink(dashboard, insecure_link)
     assert (one.telemetry_key, fleet.telemetry_key) == ("blimp/01/telemetry", "blimp/*/telemetry")
     publishers = {b: station.declare_publisher(f"blimp/{b}/telemetry") for b in ("01", "02")}
@@ -372,7 +372,7 @@ def test_the_link_of_one_blimp_hears_only_it_and_the_fleets_every_blimp(zenoh_pa
 
     wait_for(both_heard)
     first, second, arm = one.estop("01"), one.estop("01"), one.request("01", "arm")
-    assert first.key == "blimp/01/estop" and arm.key == "blimp/01/operator"
+    assert first.key == "blimp/01/estop" and arm.key == "blimp/01/operator/alice"
     assert second.seq == first.seq + 1 and arm.seq == first.seq  # each kind numbered on its own
     wait_for(lambda: estops and decode_estop(estops[-1]).seq == second.seq)
     wait_for(lambda: requests and OperatorRequest.from_wire(requests[-1]).seq == arm.seq)
