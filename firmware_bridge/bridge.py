@@ -134,6 +134,27 @@ class _RateLimitedLog:
 
 
 @dataclass
+class _LastCommand:
+    """The last applied command, for the watchdog and the status."""
+
+    valid_ns: int | None = None  # when it was received (None: none yet)
+    seq: int = 0
+    sender_ns: int = 0
+    latency_us: int = NEVER_US  # received -> packet written
+    saturation_scale: float = 1.0
+
+
+def _command_intake(config: BridgeConfig, session_nonce: int) -> tuple[CommandGate, SampleRateCap]:
+    """The gate and the sample cap of one bridge session. On a secured link the blimp's secret is read in
+    `Bridge.start()`; until then the gate holds a secret nobody knows, so it refuses every command."""
+    b = config.bridge
+    placeholder = CommandAuth(os.urandom(32), config.blimp.id) if config.link.security == "tls" else None
+    limits = GateLimits(b.max_force_n, b.max_torque_nm, b.command_timeout_s, b.max_command_delay_s, b.require_groundstation)
+    cap = SampleRateCap(b.max_command_rate_hz, max(10, int(b.max_command_rate_hz / 10)))
+    return CommandGate(limits, auth=placeholder, session_nonce=session_nonce), cap
+
+
+@dataclass
 class _Counters:
     received: int = 0
     accepted: int = 0
@@ -190,19 +211,11 @@ class Bridge:
         self.gs_alive = False
         self.secure = config.link.security == "tls"
         self.session_nonce = new_session_nonce()
-        # On a secured link the blimp's secret is read in start(); until then a secret nobody knows refuses all.
-        placeholder = CommandAuth(os.urandom(32), config.blimp.id) if self.secure else None
-        self.gate = CommandGate(GateLimits(b.max_force_n, b.max_torque_nm, b.command_timeout_s, b.max_command_delay_s,
-                                           b.require_groundstation), auth=placeholder, session_nonce=self.session_nonce)
-        self.rate_cap = SampleRateCap(b.max_command_rate_hz, max(10, int(b.max_command_rate_hz / 10)))
+        self.gate, self.rate_cap = _command_intake(config, self.session_nonce)
         self._intake_lock = threading.Lock()  # the cap and the counters; never held while anything else is taken
         self.links = (0, 0, 0, 0)  # by role: groundstation, dashboard, other, router
         self._link_names: tuple[str, ...] = ()
-        self.last_valid_ns: int | None = None
-        self.last_cmd_seq = 0
-        self.last_cmd_sender_ns = 0
-        self.last_cmd_latency_us = NEVER_US
-        self.saturation_scale = 1.0
+        self.last = _LastCommand()
         self.latencies_ns: collections.deque[int] = collections.deque(maxlen=200_000)
         self.imu_ok = False
         self._motor: serial.Serial | None = None
@@ -216,7 +229,6 @@ class Bridge:
         self._imu_pub: zenoh.Publisher | None = None
         self._status_pub: zenoh.Publisher | None = None
         self._timing_pub: zenoh.Publisher | None = None
-        self._last_timing: CommandTiming | None = None
         self._closed = False
 
     # ================================================================== life cycle
@@ -378,8 +390,8 @@ class Bridge:
         while not self._stop.is_set():
             now = time.monotonic()
             with self._lock:
-                if self.state == BridgeState.ACTIVE and self.last_valid_ns is not None:
-                    if time.monotonic_ns() - self.last_valid_ns >= self.timeout_ns:
+                if self.state == BridgeState.ACTIVE and self.last.valid_ns is not None:
+                    if time.monotonic_ns() - self.last.valid_ns >= self.timeout_ns:
                         self._failsafe_locked(BridgeState.TIMEOUT)
                 if self._motor is None and now >= self._next_reopen:
                     if self._open_motor_locked():
@@ -393,8 +405,8 @@ class Bridge:
                     if next_resend < now:  # fell behind (a stall): keep the rate, drop the missed slots
                         next_resend = now + self.resend_period_s
                 wake = next_resend
-                if self.state == BridgeState.ACTIVE and self.last_valid_ns is not None:
-                    wake = min(wake, now + (self.last_valid_ns + self.timeout_ns - time.monotonic_ns()) * 1e-9)
+                if self.state == BridgeState.ACTIVE and self.last.valid_ns is not None:
+                    wake = min(wake, now + (self.last.valid_ns + self.timeout_ns - time.monotonic_ns()) * 1e-9)
                 if self._motor is None:
                     wake = min(wake, self._next_reopen)
             if now >= next_status:
@@ -455,17 +467,17 @@ class Bridge:
         packet = self.encoder.encode(mix.duties)
         self.packet = packet
         self.state = BridgeState.ACTIVE
-        self.last_valid_ns = t_rx
-        self.last_cmd_seq = cmd.seq
-        self.last_cmd_sender_ns = cmd.sender_time_ns
-        self.saturation_scale = mix.scale
+        self.last.valid_ns = t_rx
+        self.last.seq = cmd.seq
+        self.last.sender_ns = cmd.sender_time_ns
+        self.last.saturation_scale = mix.scale
         self.counters.accepted += 1
         if not self._write_locked(packet):
             return None
         t_written = time.monotonic_ns()
         lat = t_written - t_rx
         self.latencies_ns.append(lat)
-        self.last_cmd_latency_us = min(lat // 1000, NEVER_US - 1)
+        self.last.latency_us = min(lat // 1000, NEVER_US - 1)
         return CommandTiming(cmd.seq, cmd.sender_time_ns, t_rx, t_written)
 
     def _refused(self, reason: RejectReason, cmd: Command | None = None, size: int = 0) -> None:
@@ -520,22 +532,22 @@ class Bridge:
                 flags |= STATUS_FLAG_GROUNDSTATION_ALIVE
             if self.estop_latched:
                 flags |= STATUS_FLAG_ESTOP_LATCHED
-            if self.saturation_scale < 1.0:
+            if self.last.saturation_scale < 1.0:
                 flags |= STATUS_FLAG_SATURATED
             if not self.secure:
                 flags |= STATUS_FLAG_INSECURE
             if self.secure and self.links[2]:
                 flags |= STATUS_FLAG_UNEXPECTED_PEER
-            age = NEVER_US if self.last_valid_ns is None else min((now - self.last_valid_ns) // 1000, NEVER_US - 1)
+            age = NEVER_US if self.last.valid_ns is None else min((now - self.last.valid_ns) // 1000, NEVER_US - 1)
             self._status_seq += 1
             return BridgeStatus(
                 seq=self._status_seq, t_pub_ns=now, state=self.state, flags=flags, received=c.received,
                 accepted=c.accepted, rejected=tuple(self.rejected), trips=tuple(self.trips),  # type: ignore[arg-type]
                 serial_errors=c.serial_errors, serial_reopens=c.serial_reopens, imu_errors=c.imu_errors,
                 imu_reinits=c.imu_reinits, imu_samples=c.imu_samples, packets_written=c.packets_written,
-                epoch_changes=self.gate.epoch_changes, estops=c.estops, last_cmd_seq=self.last_cmd_seq, last_cmd_age_us=age,
-                last_cmd_latency_us=self.last_cmd_latency_us, last_cmd_sender_time_ns=self.last_cmd_sender_ns,
-                saturation_scale=self.saturation_scale, uptime_ms=(now - self._t0_ns) // 1_000_000,
+                epoch_changes=self.gate.epoch_changes, estops=c.estops, last_cmd_seq=self.last.seq, last_cmd_age_us=age,
+                last_cmd_latency_us=self.last.latency_us, last_cmd_sender_time_ns=self.last.sender_ns,
+                saturation_scale=self.last.saturation_scale, uptime_ms=(now - self._t0_ns) // 1_000_000,
                 session_nonce=self.session_nonce, links=self.links,
             )
 
