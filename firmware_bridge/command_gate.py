@@ -4,9 +4,9 @@ No I/O, no threads, no clock of its own, no numpy: `Bridge` (firmware_bridge/bri
 threads and Zenoh and asks the gate; the tests ask it directly (tests/unit/test_command_gate.py, one test per
 refusal reason). The rules are in two stages, so that the bridge can shed junk before it takes its motor lock:
 
-- `screen(raw)` needs no state but the gate's fixed keys: size, version, flags and reserved bytes (`malformed`),
-  and on a secured link the MAC (`bad_mac`) and this bridge session's nonce (`bad_nonce`). It may run on any
-  thread at once with anything else.
+- `screen(raw)` needs no state but the gate's fixed keys: size and version (`malformed`), on a secured link the MAC
+  (`bad_mac`), flags and reserved bytes (`malformed`) and this bridge session's nonce (`bad_nonce`). It may run on
+  any thread at once with anything else.
 - `judge(command, t_rx_ns, groundstation_alive)` holds the state, in this order: the epoch (`epoch_reused`,
   `epoch_busy`, or taken; on a secured link every authenticated epoch is burnt the first time it is seen, whether
   it flies or is refused as busy), the sequence (`stale`), the delay (`delayed`: older than the epoch's learnt
@@ -114,16 +114,18 @@ class CommandGate:
         return self.auth is None or _NONCE.unpack_from(raw, 40)[0] == self.session_nonce
 
     def screen(self, raw: bytes) -> Command | RejectReason:
-        """The stateless checks: decode, then (secured link) the MAC and the session nonce."""
+        """The stateless checks, cheapest first: size and version, then (secured link) the MAC, then the rest of the
+        decoding (flags, reserved bytes) and the session nonce. Junk without the secret costs one HMAC, no decode."""
+        if len(raw) != COMMAND.size or raw[0] != COMMAND_VERSION:
+            return RejectReason.MALFORMED
+        if self.auth is not None and not self.auth.verify(raw):
+            return RejectReason.BAD_MAC
         try:
             cmd = decode_command(raw)
         except WireError:
             return RejectReason.MALFORMED
-        if self.auth is not None:
-            if not self.auth.verify(raw):
-                return RejectReason.BAD_MAC
-            if cmd.nonce != self.session_nonce:
-                return RejectReason.BAD_NONCE
+        if self.auth is not None and cmd.nonce != self.session_nonce:
+            return RejectReason.BAD_NONCE
         return cmd
 
     def judge(self, cmd: Command, t_rx_ns: int, groundstation_alive: bool) -> Verdict:

@@ -222,9 +222,11 @@ def window(station: Station, bridge_pid: int, kind: str, args: argparse.Namespac
     rejected = {r.name.lower(): after.rejected_by(r) - before.rejected_by(r) for r in RejectReason
                 if after.rejected_by(r) != before.rejected_by(r)}
     return {"flood": kind, "seconds": round(wall, 2), "commands_sent": seq1 - seq0, "applied": len(applied),
+            "accepted_by_status": after.accepted - before.accepted,
             "put_to_written": lat, "timeout_trips": after.trips[0] - before.trips[0],
             "trips": [a - b for a, b in zip(after.trips, before.trips)], "rejected": rejected,
             "bridge_received": after.received - before.received, "bridge_cpu_pct": round(100 * cpu / wall, 1),
+            "bridge_cpu_us_per_sample": round(1e6 * cpu / max(1, after.received - before.received), 1),
             "flood_sent": flood_stats.get("sent", 0),
             "flood_rate_hz": round(flood_stats.get("sent", 0) / max(flood_stats.get("seconds", 1.0), 1e-9))}
 
@@ -274,13 +276,13 @@ def run(args: argparse.Namespace) -> dict:
 def report(result: dict) -> None:
     print(f"machine: {result['machine']}; bridge on CPU {result['pinned_cpu']}, {result['cpu_limit']}; "
           f"load average {result['load_average'][0]:.2f}")
-    print(f"{'flood':<10} {'flood Hz':>9} {'sent':>6} {'applied':>8} {'p50 us':>8} {'p99 us':>9} {'timeouts':>9} "
-          f"{'bridge CPU':>11}  refused")
+    print(f"{'flood':<10} {'flood Hz':>9} {'sent':>6} {'applied':>8} {'(status)':>8} {'p50 us':>8} {'p99 us':>9} "
+          f"{'timeouts':>9} {'bridge CPU':>11} {'us/sample':>10}  refused")
     for w in result["windows"]:
         lat = w["put_to_written"]
-        print(f"{w['flood']:<10} {w['flood_rate_hz']:>9} {w['commands_sent']:>6} {w['applied']:>8} "
+        print(f"{w['flood']:<10} {w['flood_rate_hz']:>9} {w['commands_sent']:>6} {w['applied']:>8} {w['accepted_by_status']:>8} "
               f"{lat.get('p50_us', float('nan')):8.0f} {lat.get('p99_us', float('nan')):9.0f} {w['timeout_trips']:>9} "
-              f"{w['bridge_cpu_pct']:>10.1f}%  {w['rejected']}")
+              f"{w['bridge_cpu_pct']:>10.1f}% {w['bridge_cpu_us_per_sample']:>10.1f}  {w['rejected']}")
 
 
 def main() -> int:

@@ -144,7 +144,9 @@ def test_a_flood_is_capped_unread_and_never_crowds_out_the_flying_stream(tmp_pat
     """Junk over the cap is dropped before it is read (counted as rate limited); the station's own commands, shaped
     as the next of the flying epoch, pass the cap, and every one of them is applied. An insider's look-alike (the
     right epoch, nonce and next seq, no MAC) passes the cap too, and is refused by its MAC."""
-    rig = Rig(tmp_path, to_plain(lab_pki.link), bridge={"max_command_rate_hz": 100.0})  # 100 a second, bursts of 10
+    # 100 a second, bursts of 10; the arrival times are the test's (50 ms of them), the watchdog's clock is real: a
+    # long timeout keeps a slow machine's watchdog from cutting the fans while this loop runs
+    rig = Rig(tmp_path, to_plain(lab_pki.link), command_timeout_s=5.0, bridge={"max_command_rate_hz": 100.0})
     try:
         rig.bridge.start()
         b = rig.bridge

@@ -42,13 +42,15 @@ def flying(epoch: int = E1) -> CommandGate:
 
 # --------------------------------------------------------------------------------------------- one per reason
 def test_malformed_size_version_flags_and_reserved_bytes():
+    """Size and version before the MAC; flags and reserved bytes after it (signed here, so only they are wrong)."""
     g = secured()
     good = cmd(1, 0.0)
-    wrong_version = bytes([1]) + good[1:]
-    unknown_flag = good[:1] + bytes([0x81]) + good[2:]
-    reserved = good[:12] + struct.pack("<I", 1) + good[16:]
+    wrong_version = AUTH.sign(bytes([1]) + good[1:])
+    unknown_flag = AUTH.sign(good[:1] + bytes([0x81]) + good[2:])
+    reserved = AUTH.sign(good[:12] + struct.pack("<I", 1) + good[16:])
     for raw in (b"", b"\x02\x01", good + b"\x00", wrong_version, unknown_flag, reserved):
         assert at(g, raw, 1.0).reason is RejectReason.MALFORMED
+    assert at(g, good[:1] + bytes([0x81]) + good[2:], 1.0).reason is RejectReason.BAD_MAC  # changed after signing
     assert g.epoch is None and at(g, good, 1.0).accepted
 
 
