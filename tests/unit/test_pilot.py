@@ -11,7 +11,7 @@ import pytest
 from flight_fakes import FakeClock, FakeLab, FakeLink, FakeLog
 
 from groundstation.config import SystemConfig
-from groundstation.control import ControllerError, make_controller
+from groundstation.control import Controller, ControllerError, make_controller
 from groundstation.flight.pilot import FlightPlan, Pilot
 from groundstation.realtime.loop import DeadlineMonitor
 from groundstation.records import (
@@ -250,7 +250,7 @@ def test_abort_on_a_streak_of_missed_deadlines():
 def test_abort_on_a_controller_failure():
     rig = flying_rig()
 
-    class Failing:
+    class Failing(Controller):
         name = "failing"
 
         def step(self, t, x, ref):
@@ -265,7 +265,7 @@ def test_abort_on_a_non_finite_command():
     rig = flying_rig()
     real = rig.pilot.controller
 
-    class Broken:
+    class Broken(Controller):
         name = "broken"
 
         def step(self, t, x, ref):
@@ -311,6 +311,31 @@ def test_an_exception_in_the_tick_aborts_and_sends_a_disarmed_zero():
 
     rig.pilot.estimator.estimate = broken_estimate
     rig.clock.advance(DT)
-    rig.pilot.tick_safely(rig.clock(), rig.k + 1, 0)
+    assert not rig.pilot.guard(rig.pilot.tick, rig.clock(), rig.k + 1, 0)
     aborted_with(rig, "internal error in the control tick: RuntimeError('estimator bug')")
     assert rig.pilot.internal_errors == 1
+
+
+def test_an_exception_in_each_step_of_the_tick_is_guarded_alike():
+    """sense, act and finish_tick run under one guard: whichever raises, this blimp aborts and a disarmed zero goes out."""
+    for step in ("sense", "act", "finish_tick"):
+        rig = flying_rig()
+        rig.clock.advance(DT)
+        rig.pilot.on_mocap(rig.lab.mocap())
+        pilot = rig.pilot
+        calls = {"sense": (), "act": (rig.clock(), rig.k + 1, 0), "finish_tick": ()}
+        if step == "finish_tick":
+            assert pilot.guard(pilot.act, rig.clock(), rig.k + 1, 0)
+
+            def broken_flush() -> None:
+                raise RuntimeError(f"{step} bug")
+
+            pilot.flush_records = broken_flush
+        else:
+            def broken_inputs(now, step=step):
+                raise RuntimeError(f"{step} bug")
+
+            pilot._take_link_inputs = broken_inputs
+        assert not pilot.guard(getattr(pilot, step), *calls[step])
+        aborted_with(rig, f"internal error in the control tick: RuntimeError('{step} bug')")
+        assert pilot.internal_errors == 1 and pilot._acted is None
