@@ -95,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
             elif not args.emulator:
                 from groundstation.flight.link import GroundLink
 
-                GroundLink.check(config)  # before anything starts: no keys, no flight
+                # before anything starts: no keys (or a loose one, of any blimp of the fleet), no flight
+                GroundLink.check(config, blimps=[m.id for m in members])
             if config.link.security == "insecure":
                 print("groundstation fly: WARNING: link.security is insecure: plain tcp/, commands not authenticated; "
                       "anyone on the network can fly this blimp (docs/security.md)", file=sys.stderr)

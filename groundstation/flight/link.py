@@ -99,15 +99,20 @@ class GroundLink:
         self.bridge_nonce: int | None = None  # the bridge session's nonce, from its status (None: not known)
 
     @staticmethod
-    def check(config: SystemConfig, listen: list[str] | None = None, connect: list[str] | None = None) -> None:
+    def check(config: SystemConfig, listen: list[str] | None = None, connect: list[str] | None = None,
+              blimps: Sequence[str] = ()) -> None:
         """What `open` checks first, without opening anything: on a secured link, the endpoints, the station's
-        certificate and key, and the blimp's command secret (`SecurityError` naming the file and what to do)."""
+        certificate and key, and the command secret of every blimp of `blimps` (default: config.blimp.id), a key
+        or secret readable by others included unless link.tls.allow_readable_keys (`SecurityError` naming the file
+        and what to do)."""
         from firmware_bridge.shared.session import session_security
 
+        blimps = list(blimps) or [config.blimp.id]
         endpoints = [e for side in station_endpoints(config, listen, connect) for e in side]
-        session_security(config.link, GROUNDSTATION, endpoints, [config.blimp.id])
+        session_security(config.link, GROUNDSTATION, endpoints, blimps)
         if config.link.security == "tls":
-            read_command_secret(config.link, config.blimp.id)
+            for blimp_id in blimps:
+                read_command_secret(config.link, blimp_id)
 
     def open(self) -> GroundLink:
         """Open the session (raises `firmware_bridge.shared.security.SecurityError` for missing or bad keys)."""

@@ -47,3 +47,22 @@ def test_a_flight_with_an_expired_station_certificate_stops_with_a_clear_message
     done = fly(tmp_path, "--config", str(pki.overlay))
     assert done.returncode == 2
     assert "certificate has expired" in done.stderr and "groundstation pki renew groundstation" in done.stderr
+
+
+def test_a_key_or_secret_readable_by_others_refuses_the_flight_before_anything_starts(tmp_path):
+    """The station's private key readable by the group, or the command secret of a fleet's second blimp readable by
+    everyone: `fly` stops before anything starts, naming the file and the setting that would allow it."""
+    pki = LabPki(tmp_path / "lab")
+    pki.init(["01", "02"])
+    key = pki.path("groundstation", ".key")
+    key.chmod(0o640)
+    done = fly(tmp_path, "--config", str(pki.overlay))
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert str(key) in done.stderr and "link.tls.allow_readable_keys" in done.stderr
+    key.chmod(0o600)
+    secret = pki.secret_path("02")
+    secret.chmod(0o604)
+    fleet = tmp_path / "fleet.yaml"
+    fleet.write_text("fleet:\n  blimps:\n    - {id: '01'}\n    - {id: '02'}\n")
+    done = fly(tmp_path, "--config", str(pki.overlay), "--fleet", str(fleet))
+    assert done.returncode == 2 and str(secret) in done.stderr and "link.tls.allow_readable_keys" in done.stderr
