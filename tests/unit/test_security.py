@@ -12,6 +12,7 @@ import time
 import pytest
 import zenoh
 
+from firmware_bridge.shared.acl import emulator_acl
 from firmware_bridge.shared.keys import blimp_keys
 from firmware_bridge.shared.security import (
     SecurityError,
@@ -160,6 +161,17 @@ def test_acls_use_exact_keys_only():
     cmd_rules = [r["id"] for r in router_acl(LinkSettings(topology="router"), ["01"])["rules"]
                  if "blimp/01/cmd" in r["key_exprs"] and "ingress" in r["flows"] and r["messages"] == ["put"]]
     assert cmd_rules == ["gs_in_put"]  # at the router, only the station's certificate
+
+
+def test_the_emulator_takes_nothing_and_sends_only_each_blimps_truth():
+    """The lab emulator's ACL: no ingress put or token from anyone; egress puts of its blimps' truth only, to the
+    station (and through a router, to the router)."""
+    for link in (LinkSettings(operators=("alice",)), LinkSettings(topology="router", operators=("alice",))):
+        acl = emulator_acl(link, ["01", "02"])
+        data = {(r["id"].split("_")[0], r["flows"][0], k) for r in acl["rules"]
+                if r["messages"][0] in ("put", "liveliness_token") for k in r["key_exprs"]}
+        subjects = ["gs", "router"] if link.topology == "router" else ["gs"]
+        assert data == {(sid, "egress", f"blimp/{b}/emulator/truth") for sid in subjects for b in ("01", "02")}
 
 
 def test_the_router_subject_is_the_union_of_what_the_others_send_and_receive():
