@@ -548,6 +548,19 @@ class DeadlineRecord(LogRecordBase):
 
 
 @dataclass(frozen=True, slots=True)
+class FleetSection:
+    """A fleet member's log says which blimp of which fleet it is (`FlightMetadata.fleet`; the same keys as the
+    plain dict older logs hold)."""
+
+    id: str | None = None
+    index: int | None = None
+    blimps: tuple[str, ...] = ()  # every blimp of the fleet, in its order
+    slot: tuple[float, ...] | None = None  # NED offset from the formation's centre, m
+    rigid_body: str | None = None
+    logs: dict[str, str] = field(default_factory=dict)  # blimp id -> its log's file name (beside this one)
+
+
+@dataclass(frozen=True, slots=True)
 class FlightMetadata(LogRecordBase):
     """The first record of every log: what flew, how it was configured, on which versions."""
 
@@ -570,7 +583,7 @@ class FlightMetadata(LogRecordBase):
     realism: str | None = None
     endpoints: tuple[str, ...] = ()
     realtime: bool | None = None
-    fleet: dict[str, Any] | None = None  # a fleet's flight: this blimp's id, index, slot, rigid body; every id and log
+    fleet: FleetSection | None = None  # a fleet's flight: this blimp's place in it; None: a single blimp's flight
 
 
 @dataclass(frozen=True, slots=True)
@@ -584,6 +597,56 @@ class LogEnd(LogRecordBase):
     first_rejection: str | None = None
     partial_frame_bytes: int = 0
     ground_station: dict[str, Any] | None = None  # the ground-station side's counters (records_dropped, ...)
+
+
+# =============================================================================================== the fleet manifest
+@dataclass(frozen=True, slots=True)
+class ManifestBlimp:
+    """One blimp of a fleet's manifest: how its flight ended (the station's view) and its report's metrics."""
+
+    id: str | None = None
+    final_state: SafetyState | None = None
+    reason: str | None = None
+    flown: bool | None = None
+    log: str | None = None  # its log, as fly was given it
+    deadline_misses: int | None = None
+    releases: int | None = None
+    mean_position_error_m: float | None = None
+    peak_roll_deg: float | None = None
+    peak_pitch_deg: float | None = None
+    report_error: str | None = None  # why its report could not be built (then the metrics are None)
+
+
+@dataclass(frozen=True, slots=True)
+class ManifestClosest:
+    t_flight: float | None = None  # s since the first blimp's trajectory began
+    between: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class FleetManifest:
+    """`<stem>.fleet.json`, which `fly` writes after a fleet's flight (`fly --json` prints it): every blimp's outcome
+    and metrics, the closest approach the station measured live. Read tolerantly (`from_json`), as log records are."""
+
+    blimps: tuple[ManifestBlimp, ...] = ()
+    min_separation_m: float | None = None
+    closest: ManifestClosest | None = None
+    final_state: SafetyState | None = None
+    log_stem: str | None = None
+
+    def to_json(self, indent: int | None = None) -> str:
+        return json.dumps(finite_or_none(to_plain(self)), indent=indent)
+
+    @classmethod
+    def from_json(cls, text: str) -> FleetManifest:
+        """The manifest of `text`; RecordError if it is not JSON or not an object."""
+        try:
+            data = json.loads(text)
+        except ValueError as exc:
+            raise RecordError(f"not JSON: {exc}") from exc
+        if not isinstance(data, dict):
+            raise RecordError("not a JSON object")
+        return from_plain(cls, data)
 
 
 LOG_RECORDS: dict[str, type[LogRecordBase]] = {

@@ -22,7 +22,6 @@ fleet's closest approach from the logs themselves, not from the manifest:
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,11 +34,15 @@ from groundstation.fleet import closest_approach
 from groundstation.records import (
     EventKind,
     EventRecord,
+    FleetManifest,
+    FleetSection,
     FlightMetadata,
     MocapRecord,
+    RecordError,
     SafetyState,
     TickRecord,
     finite_or_none,
+    to_plain,
 )
 
 __all__ = [
@@ -168,38 +171,36 @@ def is_fleet_manifest(path: str | Path) -> bool:
     return str(path).endswith(MANIFEST_SUFFIX)
 
 
-def _members_from_manifest(path: Path) -> tuple[list[_Member], dict[str, Any], str]:
+def _members_from_manifest(path: Path) -> tuple[list[_Member], FleetManifest, str]:
     """The members a manifest lists (their logs looked for beside it), the manifest, and its log stem."""
     try:
-        manifest = json.loads(path.read_text())
+        manifest = FleetManifest.from_json(path.read_text())
     except OSError as exc:
         raise FleetReportError(path, f"cannot read the fleet manifest: {exc.strerror or exc}") from exc
-    except ValueError as exc:
-        raise FleetReportError(path, f"not a fleet manifest (not JSON: {exc})") from exc
-    blimps = manifest.get("blimps") if isinstance(manifest, dict) else None
-    if not isinstance(blimps, list) or not blimps:
+    except RecordError as exc:
+        raise FleetReportError(path, f"not a fleet manifest ({exc})") from exc
+    if not manifest.blimps:
         raise FleetReportError(path, "not a fleet manifest (no \"blimps\" list)")
     members = []
-    for entry in blimps:
-        if not isinstance(entry, dict) or not isinstance(entry.get("id"), str) or not isinstance(entry.get("log"), str):
+    for entry in manifest.blimps:
+        if entry.id is None or entry.log is None:
             raise FleetReportError(path, f"not a fleet manifest (a blimp entry without id and log: {entry!r})")
         # The manifest holds each path as fly was given it (maybe relative to where it ran): the logs are the files
         # of those names beside the manifest, wherever the directory is now.
-        log = path.parent / Path(entry["log"]).name
+        log = path.parent / Path(entry.log).name
         if not log.exists():
-            raise MissingMemberLogError(log, f"blimp {entry['id']}'s log, listed by {path.name}, does not exist")
-        members.append(_Member(entry["id"], log))
+            raise MissingMemberLogError(log, f"blimp {entry.id}'s log, listed by {path.name}, does not exist")
+        members.append(_Member(entry.id, log))
     stem = path.name[: -len(MANIFEST_SUFFIX)] if is_fleet_manifest(path.name) else path.stem
     return members, manifest, str(path.parent / f"{stem}.mcap")
 
 
-def _fleet_section(path: Path, metadata: FlightMetadata) -> dict[str, Any]:
+def _fleet_section(path: Path, metadata: FlightMetadata) -> FleetSection:
     fleet = metadata.fleet
-    if not fleet:
+    if fleet is None:
         raise NotAFleetMemberError(path, "not a fleet member's log (its metadata has no fleet section: "
                                          "a single blimp's flight)")
-    logs = fleet.get("logs")
-    if not isinstance(logs, dict) or not logs or not all(isinstance(v, str) for v in logs.values()):
+    if not fleet.logs:
         raise NotAFleetMemberError(path, "its metadata's fleet section names no member logs")
     return fleet
 
@@ -209,29 +210,29 @@ def _members_from_log(path: Path) -> tuple[list[_Member], str]:
     from groundstation.logs.reader import read_flight_metadata
 
     fleet = _fleet_section(path, read_flight_metadata(path))
-    logs: dict[str, str] = fleet["logs"]
-    order = [i for i in fleet.get("blimps") or [] if i in logs] + [i for i in logs if i not in (fleet.get("blimps") or [])]
+    logs = fleet.logs
+    order = [i for i in fleet.blimps if i in logs] + [i for i in logs if i not in fleet.blimps]
     members = []
     for blimp in order:
         log = path.parent / logs[blimp]
         if not log.exists():
             raise MissingMemberLogError(log, f"blimp {blimp}'s log, named by {path.name}, does not exist")
         members.append(_Member(blimp, log))
-    own = fleet.get("id")
+    own = fleet.id
     suffix = f"-{own}{path.suffix}"
-    stem = path.name[: -len(suffix)] if isinstance(own, str) and path.name.endswith(suffix) else path.stem
+    stem = path.name[: -len(suffix)] if own is not None and path.name.endswith(suffix) else path.stem
     return members, str(path.parent / f"{stem}{path.suffix}")
 
 
 def _check_member(member: _Member, metadata: FlightMetadata, logs: dict[str, str] | None, named_by: Path) -> dict[str, str]:
     """The member's own metadata agrees: a fleet member, the blimp expected, of the same flight. Its fleet.logs."""
     fleet = _fleet_section(member.log, metadata)
-    if fleet.get("id") != member.id:
-        raise NotAFleetMemberError(member.log, f"is the log of blimp {fleet.get('id')!r}, not of blimp {member.id!r} "
+    if fleet.id != member.id:
+        raise NotAFleetMemberError(member.log, f"is the log of blimp {fleet.id!r}, not of blimp {member.id!r} "
                                                f"as {named_by.name} says")
-    if logs is not None and fleet["logs"] != logs:
+    if logs is not None and fleet.logs != logs:
         raise NotAFleetMemberError(member.log, f"is blimp {member.id}'s log of another fleet flight than {named_by.name}'s")
-    return fleet["logs"]
+    return fleet.logs
 
 
 # ============================================================================ positions
@@ -350,7 +351,7 @@ def build_fleet_report(path: str | Path, *, bridge_clock_offset_s: float | None 
     from groundstation.logs.reader import read_flight_metadata
 
     path = Path(path)
-    manifest: dict[str, Any] | None = None
+    manifest: FleetManifest | None = None
     if is_fleet_manifest(path):
         members, manifest, log_stem = _members_from_manifest(path)
     else:
@@ -363,8 +364,7 @@ def build_fleet_report(path: str | Path, *, bridge_clock_offset_s: float | None 
     for member in members:
         metadata = read_flight_metadata(member.log)
         logs = _check_member(member, metadata, logs, path if logs is None else members[0].log)
-        index = (metadata.fleet or {}).get("index")
-        indices.append(index if isinstance(index, int) and not isinstance(index, bool) else None)
+        indices.append(metadata.fleet.index if metadata.fleet is not None else None)
 
     reports = [build_report(m.log, bridge_clock_offset_s=bridge_clock_offset_s) for m in members]
     tracks = [_read_track(m.log) for m in members]
@@ -392,9 +392,8 @@ def build_fleet_report(path: str | Path, *, bridge_clock_offset_s: float | None 
     final_state = SafetyState.ABORTED.value if SafetyState.ABORTED in states else states[0]
     station_sep = station_closest = None
     if manifest is not None:
-        sep = manifest.get("min_separation_m")
-        station_sep = float(sep) if isinstance(sep, (int, float)) and not isinstance(sep, bool) else None
-        station_closest = manifest.get("closest") if isinstance(manifest.get("closest"), dict) else None
+        station_sep = manifest.min_separation_m
+        station_closest = None if manifest.closest is None else to_plain(manifest.closest)
     return FleetReport(path, log_stem, blimps, final_state, closest, tuple(pairs), reference, t_ref,
                        station_sep, station_closest)
 

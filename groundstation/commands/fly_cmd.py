@@ -18,18 +18,23 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import dataclasses
-import json
+import functools
+import math
 import os
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from firmware_bridge.shared.scheduling import SchedulingError, apply_scheduling
+from firmware_bridge.shared.scheduling import SchedulingError
 from groundstation.cli import add_config_arguments, config_from_args
 from groundstation.commands.sim_cmd import add_flight_arguments
-from groundstation.records import SafetyState
+from groundstation.records import FleetManifest, ManifestBlimp, ManifestClosest, SafetyState, to_plain
+
+if TYPE_CHECKING:  # the flight stack is imported when fly runs, not by `groundstation --help`
+    from groundstation.flight.flight import FlightOutcome
+    from groundstation.flight.station import Station, StationOptions
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -59,6 +64,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Options -> station -> flight -> report; the exit status says how the flight ended."""
     if args.fleet:
         if args.blimps is not None:
             print("groundstation fly: --fleet names the blimps; --blimps is for an emulated fleet", file=sys.stderr)
@@ -71,252 +77,162 @@ def run(args: argparse.Namespace) -> int:
         print("groundstation fly: --blimps must be at least 1", file=sys.stderr)
         return 2
     config = config_from_args(args)
-    from groundstation.fleet import fleet_members
-
-    members = fleet_members(config, args.blimps, args.formation)
-    rate = args.rate or config.loop.rate_hz
-    if args.emulator and config.loop.trigger == "frame" and not args.rate:
-        # The emulated camera's rate is known: the controllers are built for the rate the ticks will have, instead
-        # of being rebuilt when the measured rate takes over (a stall of one OSQP setup per blimp, just before arming).
-        rate = config.realism.mocap_rate_hz / config.loop.frame_divisor
-    if not 20 <= rate <= 500:
+    options = _options(args, config)
+    if not 20 <= options.rate_hz <= 500:
         print("groundstation fly: --rate must be within 20..500 Hz", file=sys.stderr)
         return 2
     from firmware_bridge.shared.security import SecurityError
     from groundstation.logs.format import FlightLogError
 
+    if config.link.security == "insecure":
+        print("groundstation fly: WARNING: link.security is insecure: plain tcp/, commands not authenticated; "
+              "anyone on the network can fly this blimp (docs/security.md)", file=sys.stderr)
     try:
-        with contextlib.ExitStack() as stack:
-            pki_dir = None
-            if args.emulator and config.link.security == "tls":
-                config, pki_dir = _with_ephemeral_pki(config, stack, [m.id for m in members])
-            elif not args.emulator:
-                from groundstation.flight.link import GroundLink
-
-                GroundLink.check(config)  # before anything starts: no keys, no flight
-            if config.link.security == "insecure":
-                print("groundstation fly: WARNING: link.security is insecure: plain tcp/, commands not authenticated; "
-                      "anyone on the network can fly this blimp (docs/security.md)", file=sys.stderr)
-            return asyncio.run(_fly(args, config, members, rate, pki_dir))
-    except FlightLogError as exc:  # e.g. the --log file exists or its directory is not writable
-        print(f"groundstation fly: {exc}", file=sys.stderr)
-        return 2
-    except SchedulingError as exc:  # loop.realtime: require, and the kernel said no
-        print(f"groundstation fly: {exc}", file=sys.stderr)
-        return 2
-    except SecurityError as exc:  # no keys, an expired certificate, a plain endpoint on a secured link
+        return asyncio.run(_fly(args, config, options))
+    except (FlightLogError, SchedulingError, SecurityError) as exc:
+        # the --log file exists or its directory is not writable; loop.realtime: require, and the kernel said no;
+        # no keys, an expired certificate, a plain endpoint on a secured link
         print(f"groundstation fly: {exc}", file=sys.stderr)
         return 2
 
 
-def _with_ephemeral_pki(config, stack: contextlib.ExitStack, blimps: list[str]):
-    """A throw-away lab PKI for an emulated flight (removed when the stack closes: after every child has stopped)."""
-    from firmware_bridge.shared.typed_config import with_updates
-    from groundstation.security.pki import ephemeral_pki
+def _options(args: argparse.Namespace, config) -> StationOptions:
+    """The station's typed options from the command line and the configuration."""
+    from groundstation.fleet import fleet_members
+    from groundstation.flight.station import StationOptions
 
-    pki = stack.enter_context(ephemeral_pki(blimps, link=config.link, emulator=True))
-    tls = pki.overlay_data(config.link)["link"]["tls"]
-    return with_updates(config, {"link": {"tls": tls}}), pki.directory
+    rate = args.rate or config.loop.rate_hz
+    if args.emulator and config.loop.trigger == "frame" and not args.rate:
+        # The emulated camera's rate is known: the controllers are built for the rate the ticks will have, instead
+        # of being rebuilt when the measured rate takes over (a stall of one OSQP setup per blimp, just before arming).
+        rate = config.realism.mocap_rate_hz / config.loop.frame_divisor
+    return StationOptions(
+        members=tuple(fleet_members(config, args.blimps, args.formation)),
+        controller=args.controller or config.controller.kind, trajectory=args.trajectory, speed=args.speed,
+        rate_hz=rate, gamma=args.gamma, stay=args.stay, emulator=args.emulator,
+        log_path=Path(args.log) if args.log else None, run_info=Path(args.run_info) if args.run_info else None)
 
 
-async def _fly(args, config, members, rate: float, pki_dir: Path | None = None) -> int:
-    import yaml
+async def _fly(args: argparse.Namespace, config, options: StationOptions) -> int:
+    from groundstation.flight.station import Station
 
-    from firmware_bridge.shared.session import own_locators
-    from firmware_bridge.shared.typed_config import to_plain
-    from groundstation.fleet import member_config
-    from groundstation.flight.children import Children
-    from groundstation.flight.flight import Flight, FlightPlan, Seat
-    from groundstation.flight.link import GroundLink, open_station_session
-    from groundstation.logs.flightlog import FlightLog, flight_metadata, new_log_path
-    from groundstation.natnet.client import NatNetClient
-
-    # Before the Zenoh session starts its threads (they inherit it); children choose their own.
-    lc = config.loop
-    scheduling = apply_scheduling(lc.realtime, lc.realtime_priority or 50, lc.cpu_affinity, who="ground station")
-    realtime = scheduling.realtime
     interactive = args.dashboard == "on" or (args.dashboard == "auto" and sys.stdout.isatty())
-    if not interactive and scheduling.realtime:  # a refusal has already been logged, with how to grant it
-        print(scheduling.message, flush=True)
-
-    fleet = len(members) > 1
-    ids = [m.id for m in members]
-    controller = args.controller or config.controller.kind
-    log_path = Path(args.log) if args.log else new_log_path(config.log.directory, f"{args.trajectory}-{controller}")
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    log_paths = {m.id: log_path.with_name(f"{log_path.stem}-{m.id}{log_path.suffix}") if fleet else log_path
-                 for m in members}
-    label = log_path.stem
-    children = Children(log_path.parent, label)
-    plan = FlightPlan(controller, args.trajectory, args.speed, rate, args.gamma, stay=args.stay)
-    natnet = config.natnet
-    if args.emulator:
-        scheme = "tls" if config.link.security == "tls" else "tcp"
-        listen, connect = [f"{scheme}/127.0.0.1:0"], []
-    else:
-        listen = list(config.link.groundstation.listen)
-        connect = list(dict.fromkeys([*config.link.groundstation.connect, *(e for m in members for e in m.connect)]))
-    # One session for every blimp this station flies (its ACL covers exactly those); each blimp's link declares its
-    # keys on it.
-    session = open_station_session(config, ids, listen, connect, admin=True)
-    links = [GroundLink(member_config(config, m), session=session).open() for m in members]
-    logs: list = []
-    outcome = None
-    viewer = None
-    try:
-        endpoints = own_locators(session)
-        for m in members:
-            # Opened before any child starts: FlightLog refuses an existing path (a log is never overwritten), and a
-            # flight whose children fail to start still leaves its logs.
-            fleet_info = {"id": m.id, "index": m.index, "blimps": ids, "slot": list(m.slot), "rigid_body": m.rigid_body,
-                          "logs": {i: p.name for i, p in log_paths.items()}} if fleet else None
-            meta = flight_metadata(member_config(config, m), controller=controller, trajectory=args.trajectory,
-                                   rate_hz=rate, source="emulator" if args.emulator else "lab",
-                                   same_clock=bool(args.emulator), speed=args.speed, gamma=args.gamma,
-                                   endpoints=endpoints, realtime=realtime, fleet=fleet_info)
-            logs.append(FlightLog.open(config.log, meta, path=log_paths[m.id]))
-        if args.emulator:
-            config_path = log_path.with_suffix(".config.yaml")
-            config_path.write_text(yaml.safe_dump(to_plain(_bridges_config(config, fleet)), sort_keys=False))
-            info = children.start_emulator(config, endpoints, members=members)
-            natnet = dataclasses.replace(natnet, server_address="127.0.0.1", local_address="127.0.0.1",
-                                         command_port=info["command_port"], data_port=info["data_port"],
-                                         transport=info["transport"], multicast_group=info["multicast_group"])
-            children.start_bridges(config_path, endpoints)
-        if interactive:
-            from groundstation.dashboard import spawn_dashboard
-            from groundstation.dashboard.app import spawn_fleet_dashboard
-
-            children.adopt_dashboard(spawn_fleet_dashboard(config, endpoints) if fleet
-                                     else spawn_dashboard(config, endpoints, config.blimp.id))
-        if args.foxglove is not None:
-            from groundstation.foxglove.live import spawn_live_view
-
-            viewer = spawn_live_view(config, endpoints, members[0].id, args.foxglove)
-        if args.run_info:
-            run_info = json.dumps({"pid": os.getpid(), "children": children.pids(), "endpoints": endpoints,
-                                   "log": str(log_path), "logs": {i: str(p) for i, p in log_paths.items()},
-                                   "link_security": config.link.security,
-                                   "pki": None if pki_dir is None else str(pki_dir)})
-            Path(args.run_info).write_text(run_info)  # noqa: ASYNC240 -- a few hundred bytes, once, before the flight starts
+    viewers = [] if args.foxglove is None else [functools.partial(_foxglove, args.foxglove)]
+    async with Station(config, options, dashboard=_dashboard if interactive else None, viewers=viewers) as station:
+        scheduling = station.scheduling
+        if not interactive and scheduling is not None and scheduling.realtime:  # a refusal has already been logged
+            print(scheduling.message, flush=True)
+        several = len(station.members) > 1  # say which blimp a line is about
         if not args.skip_doctor:
-            for m in members:
-                member_natnet = dataclasses.replace(natnet, rigid_body=m.rigid_body)
-                if not await _preflight(member_config(config, m), member_natnet, session, fleet):
+            for m in station.members:
+                if not await _preflight(station.member_config(m), station.member_natnet(m), station.session, several):
                     return 4
-        status = None if interactive else _status_output()
-        seats = [Seat(member_config(config, m), link, log, _trajectory_factory(config, plan, m, members))
-                 for m, link, log in zip(members, links, logs)]
-        mocap = (NatNetClient(natnet, rigid_bodies=[m.rigid_body for m in members]) if fleet
-                 else NatNetClient(dataclasses.replace(natnet, rigid_body=members[0].rigid_body)))
-        flight = Flight(config, plan, mocap=mocap, seats=seats, status=status, on_flight_start=children.flight_started)
+        flight = station.flight(None if interactive else _status_output())
         if not interactive:
-            where = " against the emulator" if args.emulator else ""
-            who = f"{len(members)} blimps ({args.formation or config.fleet.formation})" if fleet else "blimp"
-            print(f"flying {who}: {controller} on {args.trajectory} x{args.speed:g} at {rate:g} Hz{where}; "
-                  f"log {log_path if not fleet else log_path.parent / (log_path.stem + '-<id>' + log_path.suffix)}",
-                  flush=True)
+            print(_flying_line(args, config, station), flush=True)
         outcome = await flight.run()
-    finally:
-        for log in logs:
-            await asyncio.get_running_loop().run_in_executor(None, log.close)
-        for link in links:
-            link.close()
-        session.close()
-        children.stop_all()
-        if viewer is not None:
-            viewer.terminate()
-            viewer.join(5)
-    if outcome is None:
-        return 1
-    if fleet:
-        for b in outcome.blimps:
-            print(f"flight ended: blimp {b.id} {b.final_state} ({b.reason})", flush=True)
-        manifest = _fleet_summary(outcome, log_path)
-        log_path.with_suffix(".fleet.json").write_text(json.dumps(manifest, indent=1))
-        if args.json:
-            print(json.dumps(manifest), flush=True)
-        elif not args.no_report:
-            _print_fleet_summary(manifest)
-    else:
-        print(f"flight ended: {outcome.final_state} ({outcome.reason})", flush=True)
-        if args.json:
-            print(json.dumps(_fleet_summary(outcome, log_path)), flush=True)
-        elif not args.no_report:
-            _print_report(log_path)
+    _report(args, outcome, station.log_path)
     if outcome.final_state == SafetyState.ABORTED:
         return 3
     return 0 if outcome.flown else 4
 
 
-def _bridges_config(config, fleet: bool):
-    """The configuration the emulated bridges read. A fleet's N bridges share this machine's cores with the station
-    (in a lab each has its own Pi): they run just below the station's SCHED_FIFO priority, not above it as one
-    bridge does, or every frame's tick would wait for N bridges' work (measured with 3 blimps: per-blimp
-    arrival -> publish p99 7.0 / 8.9 / 11.0 ms above the station, 4.3 / 5.9 / 7.4 ms below it; docs/fleet.md)."""
-    if not fleet:
-        return config
-    from firmware_bridge.shared.typed_config import with_updates
+def _dashboard(config, endpoints: list[str], members):
+    """The live dashboard (its own process): the fleet view for several blimps, the single-blimp view for one."""
+    from groundstation.dashboard import spawn_dashboard
+    from groundstation.dashboard.app import spawn_fleet_dashboard
 
-    station = config.loop.realtime_priority or 50
-    return with_updates(config, {"bridge": {"realtime_priority": max(1, min(config.bridge.realtime_priority, station - 5))}})
+    if len(members) > 1:
+        return spawn_fleet_dashboard(config, endpoints)
+    return spawn_dashboard(config, endpoints, members[0].id)
 
 
-def _trajectory_factory(config, plan, member, members):
-    """What one fleet member flies from the pose captured at arming (None, one blimp: the plan's trajectory).
+def _foxglove(port: int, config, endpoints: list[str], members):
+    """The Foxglove live view (its own process) of the first blimp, on ws://127.0.0.1:PORT."""
+    from groundstation.foxglove.live import spawn_live_view
 
-    The formation's centre is taken as the member's own start minus its slot: the blimps were placed in formation
-    (the emulator starts blimp i at emulator.start_ned + its slot), and each member then needs nothing of the
-    others' poses to build its reference (a swap's goal is a few cm off if a blimp stood a few cm off its slot)."""
-    import numpy as np
+    return spawn_live_view(config, endpoints, members[0].id, port)
 
-    from groundstation.fleet import member_trajectory
 
-    if len(members) == 1:
+def _flying_line(args: argparse.Namespace, config, station: Station) -> str:
+    o, log = station.options, station.log_path
+    where = " against the emulator" if o.emulator else ""
+    if len(station.members) > 1:
+        who = f"{len(station.members)} blimps ({args.formation or config.fleet.formation})"
+        log = log.parent / (log.stem + "-<id>" + log.suffix)
+    else:
+        who = "blimp"
+    return (f"flying {who}: {o.controller} on {o.trajectory} x{o.speed:g} at {o.rate_hz:g} Hz{where}; log {log}")
+
+
+# ============================================================================================== the report
+def _report(args: argparse.Namespace, outcome: FlightOutcome, log_path: Path) -> None:
+    """How the flight ended; then `--json`: the manifest of every blimp's outcome and metrics; else the report: the
+    fleet's table (analysis/fleet_report.py, computed once) for several blimps, the whole report for one."""
+    print(f"flight ended: {outcome.final_state} ({outcome.reason})", flush=True)
+    several = len(outcome.blimps) > 1
+    if several:
+        for b in outcome.blimps:
+            print(f"flight ended: blimp {b.id} {b.final_state} ({b.reason})", flush=True)
+    fleet_report = _fleet_report(outcome) if several else None
+    manifest = _manifest(outcome, log_path, fleet_report)
+    if several:
+        log_path.with_suffix(".fleet.json").write_text(manifest.to_json(indent=1))
+    if args.json:
+        print(manifest.to_json(), flush=True)
+    elif args.no_report:
+        return
+    elif fleet_report is not None:
+        from groundstation.analysis.fleet_report import format_fleet_report
+
+        closest = None if manifest.closest is None else to_plain(manifest.closest)
+        print(format_fleet_report(dataclasses.replace(fleet_report, station_min_separation_m=manifest.min_separation_m,
+                                                      station_closest=closest)))
+    elif not several:
+        _print_report(log_path)
+
+
+def _fleet_report(outcome: FlightOutcome):
+    """The fleet's report from its logs (the first blimp's metadata names the others); None if it cannot be built
+    (each blimp's manifest entry then says why)."""
+    from groundstation.analysis.fleet_report import build_fleet_report
+
+    try:
+        return build_fleet_report(outcome.blimps[0].log_path)
+    except Exception as exc:  # the flight is over and logged: a report problem is said, not raised
+        print(f"report: {type(exc).__name__}: {exc}", file=sys.stderr)
         return None
 
-    def factory(start, yaw):
-        centre = np.asarray(start, dtype=float) - np.asarray(member.slot, dtype=float)
-        return member_trajectory(config, plan.trajectory, member, members, centre, yaw, plan.speed, start=start)
 
-    return factory
-
-
-def _fleet_summary(outcome, log_path: Path) -> dict:
-    """`fly --json`: each blimp's outcome and its report's metrics, the fleet's closest approach."""
-    from groundstation.analysis.report import build_report
-
+def _manifest(outcome: FlightOutcome, log_path: Path, fleet_report) -> FleetManifest:
+    """Every blimp's outcome (the station's view) and its report's metrics, and the closest approach measured live."""
+    reports = {} if fleet_report is None else {b.id: b for b in fleet_report.blimps}
     blimps = []
     for b in outcome.blimps:
-        entry: dict = {"id": b.id, "final_state": str(b.final_state), "reason": b.reason, "flown": b.flown,
-                       "log": b.log_path, "deadline_misses": b.deadline.get("deadline_misses"),
-                       "releases": b.deadline.get("releases")}
-        try:
-            tracking = build_report(b.log_path).tracking.flying
-        except Exception as exc:  # the flight is over and logged: a report problem is said, not raised
-            entry["report_error"] = f"{type(exc).__name__}: {exc}"
-            tracking = None
-        for key in ("mean_position_error_m", "peak_roll_deg", "peak_pitch_deg"):
-            entry[key] = getattr(tracking, key) if tracking is not None else None
-        blimps.append(entry)
-    return {"blimps": blimps, "min_separation_m": outcome.min_separation_m, "closest": outcome.closest,
-            "final_state": str(outcome.final_state), "log_stem": str(log_path)}
+        metrics, error = _metrics(b.log_path, reports.get(b.id), single=len(outcome.blimps) == 1)
+        blimps.append(ManifestBlimp(b.id, b.final_state, b.reason, b.flown, b.log_path, b.deadline.deadline_misses,
+                                    b.deadline.releases, *metrics, report_error=error))
+    c = outcome.closest
+    closest = None if c is None else ManifestClosest(c.t if math.isfinite(c.t) else None, c.ids)
+    return FleetManifest(tuple(blimps), None if c is None else c.distance_m, closest, outcome.final_state, str(log_path))
 
 
-def _print_fleet_summary(manifest: dict) -> None:
-    print(f"{'blimp':<6}{'state':<10}{'mean err m':>11}{'peak roll':>10}{'peak pitch':>11}{'misses':>8}  log")
-    def num(b: dict, key: str, spec: str) -> str:
-        value = b.get(key)
-        return format(value, spec) if isinstance(value, (int, float)) else "--"
+def _metrics(log: str, member, single: bool) -> tuple[tuple[float | None, float | None, float | None], str | None]:
+    """(mean position error, peak roll, peak pitch) while flying, from the fleet's report of this blimp, or from
+    its own report (one blimp); and why there are none."""
+    if member is not None:
+        return (member.mean_position_error_m, member.peak_roll_deg, member.peak_pitch_deg), None
+    if not single:
+        return (None, None, None), "the fleet's report could not be built"
+    from groundstation.analysis.report import build_report
 
-    for b in manifest["blimps"]:
-        print(f"{b['id']:<6}{b['final_state']:<10}{num(b, 'mean_position_error_m', '11.3f')}"
-              f"{num(b, 'peak_roll_deg', '10.2f')}{num(b, 'peak_pitch_deg', '11.2f')}{num(b, 'deadline_misses', '8d')}  {b['log']}")
-    closest = manifest.get("closest") or {}
-    if manifest.get("min_separation_m") is not None:
-        when = closest.get("t_flight")
-        print(f"closest approach {manifest['min_separation_m']:.3f} m between {' and '.join(closest.get('between', []))}"
-              + (f" at t = {when:.1f} s" if isinstance(when, (int, float)) else ""))
+    try:
+        flying = build_report(log).tracking.flying
+    except Exception as exc:  # the flight is over and logged: a report problem is said, not raised
+        return (None, None, None), f"{type(exc).__name__}: {exc}"
+    if flying is None:
+        return (None, None, None), None
+    return (flying.mean_position_error_m, flying.peak_roll_deg, flying.peak_pitch_deg), None
 
 
 async def _preflight(config, natnet, session, fleet: bool = False) -> bool:

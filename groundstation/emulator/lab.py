@@ -47,6 +47,7 @@ from firmware_bridge.shared.scheduling import apply_scheduling
 from groundstation.config import MotiveEmulatorSettings, SystemConfig
 from groundstation.emulator.bno055 import ImuTruth
 from groundstation.emulator.gondola import Gondola, GondolaHub
+from groundstation.emulator.lab_info import LabBlimp, LabInfo, LabThreads, NatNetEndpoint
 from groundstation.emulator.motive import EmulatedBody, MocapPose, MotiveEmulator
 from groundstation.emulator.plant import BatchPlant
 from groundstation.fleet import FleetMember, fleet_members, member_config
@@ -221,7 +222,7 @@ class LabEmulator:
         self.steps = 0
         self.max_step_lag_s = 0.0
         self.step_us = LatencyHistogram()  # one physics step of every blimp: wrenches in, RK4, history, truth
-        self.ready: dict[str, Any] = {}
+        self.ready: LabInfo | None = None
 
     @property
     def gondola(self) -> Gondola:
@@ -270,23 +271,13 @@ class LabEmulator:
                 self._session.close()
                 self._session = None
 
-    def ready_info(self) -> dict[str, Any]:
-        """What a parent needs to attach to us: the NatNet endpoints and, per blimp, its ptys and rigid body.
-
-        {"natnet": {command_port, data_port, multicast_group, transport}, "blimps": [{id, index, rigid_body,
-        rigid_body_id, motor_port, imu_port, start_ned}], "pid": ..., "threads": {physics, gondolas: kernel thread
-        ids}}; the NatNet keys and the first blimp's motor_port / imu_port are also at the top level (what a
-        single-blimp parent reads).
-        """
+    def ready_info(self) -> LabInfo:
+        """What a parent needs to attach to us: the NatNet endpoint and, per blimp, its ptys and rigid body."""
         s = self.motive.settings
-        natnet = {"command_port": self.motive.command_port, "data_port": self.motive.data_port,
-                  "multicast_group": s.multicast_group, "transport": s.transport}
-        blimps = [{"id": m.id, "index": m.index, "rigid_body": name, "rigid_body_id": rb_id, "motor_port": g.motor_path,
-                   "imu_port": g.imu_path, "start_ned": list(start)}
-                  for m, g, (rb_id, name), (start, _) in zip(self.members, self.gondolas, self.bodies, self.starts)]
-        return {**natnet, "motor_port": blimps[0]["motor_port"], "imu_port": blimps[0]["imu_port"], "pid": os.getpid(),
-                "natnet": natnet, "blimps": blimps,
-                "threads": {"physics": threading.get_native_id(), "gondolas": self.hub.native_id}}
+        natnet = NatNetEndpoint(self.motive.command_port, self.motive.data_port, s.multicast_group, s.transport)
+        blimps = tuple(LabBlimp(m.id, m.index, name, rb_id, g.motor_path, g.imu_path, start)
+                       for m, g, (rb_id, name), (start, _) in zip(self.members, self.gondolas, self.bodies, self.starts))
+        return LabInfo(natnet, blimps, os.getpid(), LabThreads(threading.get_native_id(), self.hub.native_id))
 
     def stop(self) -> None:
         self._stop.set()
@@ -449,15 +440,14 @@ async def _serve(emulator: LabEmulator, duration: float | None) -> int:
     if duration is not None:
         loop.call_later(duration, emulator.stop)
 
-    def announce(info: dict[str, Any]) -> None:
-        n = info["natnet"]
-        where = (f"multicast {n['multicast_group']}:{n['data_port']}" if n["transport"] == "multicast"
-                 else "unicast to connected clients")
-        print(f"lab emulator: {len(info['blimps'])} blimp(s); Motive (NatNet) commands on 127.0.0.1:{n['command_port']}, "
+    def announce(info: LabInfo) -> None:
+        n = info.natnet
+        where = f"multicast {n.multicast_group}:{n.data_port}" if n.transport == "multicast" else "unicast to connected clients"
+        print(f"lab emulator: {len(info.blimps)} blimp(s); Motive (NatNet) commands on 127.0.0.1:{n.command_port}, "
               f"frames {where}", flush=True)
-        for b in info["blimps"]:
-            print(f"  blimp {b['id']}: rigid body {b['rigid_body_id']} '{b['rigid_body']}' at NED {b['start_ned']}; "
-                  f"attach: firmware-bridge --id {b['id']} --motor-port {b['motor_port']} --imu-port {b['imu_port']} "
+        for b in info.blimps:
+            print(f"  blimp {b.id}: rigid body {b.rigid_body_id} '{b.rigid_body}' at NED {list(b.start_ned)}; "
+                  f"attach: firmware-bridge --id {b.id} --motor-port {b.motor_port} --imu-port {b.imu_port} "
                   f"--connect <station endpoint>", flush=True)
 
     try:

@@ -2,12 +2,12 @@
 
 With N blimps (a fleet: `groundstation.fleet.fleet_members`)::
 
-    children.start_emulator(config, endpoints, members=members)   # info["blimps"][i]: blimp i's ptys, rigid body
+    children.start_emulator(config, endpoints, members=members)   # a LabInfo: .blimps[i] has blimp i's ptys, rigid body
     children.start_bridges(config_path, endpoints)                 # one `firmware-bridge` per blimp, as on N Pis
 
 Each bridge is its own process named `bridge-<id>` (its output in `<flight>.bridge-<id>.log`), started with
 `--id <id>` so that it serves that blimp's keys (blimp/<id>/cmd, .../imu, ...) and nothing else; one of them
-dying leaves the others flying. A single blimp keeps the names it always had (`bridge`, `<flight>.bridge.log`).
+dying leaves the others flying. One blimp is a fleet of one: its bridge is `bridge-<id>` too.
 
 Every child is started with multiprocessing's *spawn* context (a fresh interpreter; a forked copy of a process
 that has a Zenoh session hangs in zenoh.open). Each child's stdout and stderr go to its own file next to the
@@ -23,9 +23,12 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from groundstation.emulator.lab_info import LabBlimp, LabInfo
 
 SPAWN = multiprocessing.get_context("spawn")
 
@@ -81,23 +84,18 @@ class Children:
     label: str
     emulator: Any = None
     emulator_control: Any = None
-    emulator_info: dict = field(default_factory=dict)
+    emulator_info: LabInfo | None = None
     emulator_stats: dict = field(default_factory=dict)  # what the emulator said when it stopped
-    bridges: dict[str, Any] = field(default_factory=dict)  # process name ("bridge", "bridge-<id>") -> process
+    bridges: dict[str, Any] = field(default_factory=dict)  # process name ("bridge-<id>") -> process
     dashboard: Any = None
 
     def _output(self, name: str) -> str:
         return str(self.output_dir / f"{self.label}.{name}.log")
 
-    @property
-    def bridge(self) -> Any:
-        """The first bridge started (the single blimp's), or None."""
-        return next(iter(self.bridges.values()), None)
-
     # ------------------------------------------------------------------------------------------- start
-    def start_emulator(self, config, zenoh_connect: list[str], timeout_s: float = 30.0, members=None) -> dict:
-        """Start the lab emulator; returns its ready info (`LabEmulator.ready_info`: NatNet ports, and per blimp
-        its ptys and rigid body under "blimps"). `members`: the fleet (default: the configuration's one blimp)."""
+    def start_emulator(self, config, zenoh_connect: list[str], timeout_s: float = 30.0, members=None) -> LabInfo:
+        """Start the lab emulator; returns its ready info (`LabEmulator.ready_info`: the NatNet endpoint, and per
+        blimp its ptys and rigid body). `members`: the fleet (default: the configuration's one blimp)."""
         parent_end, child_end = SPAWN.Pipe(duplex=True)
         self.emulator = SPAWN.Process(target=_emulator_entry, name="lab-emulator", daemon=False,
                                       args=(config, child_end, zenoh_connect, self._output("emulator"),
@@ -110,19 +108,22 @@ class Children:
             if parent_end.poll(0.05):
                 msg = parent_end.recv()
                 if "ready" in msg:
-                    self.emulator_info = msg["ready"]
-                    return self.emulator_info
+                    info: LabInfo = msg["ready"]
+                    self.emulator_info = info
+                    return info
             if not self.emulator.is_alive():
                 break
         raise RuntimeError(f"the lab emulator did not start (see {self._output('emulator')})")
 
     def start_bridge(self, config_path: Path, motor_port: str, imu_port: str, connect: list[str], *,
-                     blimp_id: str | None = None, name: str = "bridge") -> Any:
+                     blimp_id: str | None = None, name: str | None = None) -> Any:
         """`firmware-bridge` attached to the emulator's pseudo-terminals, connecting to the ground station (with the
         link's security of `config_path`: its own certificate and the command secret on a secured link).
 
         `blimp_id` overrides blimp.id of the config file (`--id`: the keys it serves); `name` is the process's
-        name, its key in pids() and its output file `<flight>.<name>.log`. Returns the process."""
+        name, its key in pids() and its output file `<flight>.<name>.log` (default `bridge-<id>`, or `bridge` when
+        the config file's blimp serves). Returns the process."""
+        name = name or (f"bridge-{blimp_id}" if blimp_id is not None else "bridge")
         if name in self.bridges:
             raise ValueError(f"a bridge named {name!r} is already running")
         argv = ["--config", str(config_path), "--motor-port", motor_port, "--imu-port", imu_port, "--log-level", "WARNING"]
@@ -132,23 +133,23 @@ class Children:
             argv += ["--connect", endpoint]
         scheme = connect[0].split("/", 1)[0] if connect else "tcp"
         argv += ["--listen", f"{scheme}/127.0.0.1:0"]  # nothing connects to it; it keeps the bridge off the LAN
-        proc = SPAWN.Process(target=_bridge_entry, name="firmware-bridge" if name == "bridge" else name, daemon=False,
-                             args=(argv, self._output(name)))
+        proc = SPAWN.Process(target=_bridge_entry, name=name, daemon=False, args=(argv, self._output(name)))
         proc.start()
         self.bridges[name] = proc
         return proc
 
-    def start_bridges(self, config_path: Path, connect: list[str], blimps: list[dict] | None = None) -> dict[str, Any]:
-        """One bridge per blimp of the emulator (`blimps`: default the started emulator's info["blimps"]), each
-        with its blimp's id and ptys: `bridge-<id>` (just `bridge` for a single blimp). Returns name -> process."""
-        blimps = blimps if blimps is not None else self.emulator_info.get("blimps", [])
+    def start_bridges(self, config_path: Path, connect: list[str],
+                      blimps: Sequence[LabBlimp] | None = None) -> dict[str, Any]:
+        """One bridge per blimp of the emulator (`blimps`: default the started emulator's), each with its blimp's
+        id and ptys, named `bridge-<id>` (one blimp too). Returns name -> process."""
+        if blimps is None:
+            blimps = self.emulator_info.blimps if self.emulator_info is not None else ()
         if not blimps:
             raise RuntimeError("no blimps to start bridges for: start the emulator first")
         started = {}
         for b in blimps:
-            name = "bridge" if len(blimps) == 1 else f"bridge-{b['id']}"
-            started[name] = self.start_bridge(config_path, b["motor_port"], b["imu_port"], connect,
-                                              blimp_id=b["id"], name=name)
+            name = f"bridge-{b.id}"
+            started[name] = self.start_bridge(config_path, b.motor_port, b.imu_port, connect, blimp_id=b.id, name=name)
         return started
 
     def adopt_dashboard(self, process: Any) -> None:
@@ -165,10 +166,8 @@ class Children:
                 pass
 
     def pids(self) -> dict[str, int | None]:
-        """Process name -> pid: "emulator", "dashboard", and each bridge by its name ("bridge" or "bridge-<id>")."""
+        """Process name -> pid: "emulator", "dashboard", and each bridge by its name ("bridge-<id>")."""
         out: dict[str, int | None] = {"emulator": self.emulator.pid if self.emulator is not None else None}
-        if not self.bridges:
-            out["bridge"] = None
         out.update({name: p.pid for name, p in self.bridges.items()})
         out["dashboard"] = self.dashboard.pid if self.dashboard is not None else None
         return out

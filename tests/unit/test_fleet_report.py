@@ -34,7 +34,15 @@ from groundstation.analysis.report import build_report
 from groundstation.cli import main
 from groundstation.logs.flightlog import FlightLog, flight_metadata
 from groundstation.logs.reader import read_flight_log
-from groundstation.records import DeadlineRecord, EventKind, EventRecord, MocapRecord, SafetyState, TickRecord
+from groundstation.records import (
+    DeadlineRecord,
+    EventKind,
+    EventRecord,
+    FleetSection,
+    MocapRecord,
+    SafetyState,
+    TickRecord,
+)
 
 N, RATE, DT, T0 = 600, 100.0, 0.01, 1000.0
 MOCAP_LAG = 0.004
@@ -77,8 +85,7 @@ def write_member(directory: Path, blimp: str, logs: dict[str, str], *, fly: bool
                  fleet: bool = True) -> Path:
     """One member's log, written by FlightLog from typed records."""
     index = IDS.index(blimp)
-    fleet_info = {"id": blimp, "index": index, "blimps": list(logs), "slot": [0.0, 0.0, 0.0],
-                  "rigid_body": f"blimp-{blimp}", "logs": logs} if fleet else None
+    fleet_info = FleetSection(blimp, index, tuple(logs), (0.0, 0.0, 0.0), f"blimp-{blimp}", logs) if fleet else None
     meta = flight_metadata(CONFIG, controller="fbl-cbf", trajectory="swap", rate_hz=RATE, source="emulator",
                            same_clock=True, speed=1.0, fleet=fleet_info)
     path = directory / logs[blimp]

@@ -4,8 +4,8 @@ fake clock: the run loop, the end of a flight, the phase lock to the camera, tel
 from __future__ import annotations
 
 import asyncio
-import math
 import dataclasses
+import math
 from pathlib import Path
 from typing import ClassVar
 

@@ -316,26 +316,23 @@ def test_an_exception_in_the_tick_aborts_and_sends_a_disarmed_zero():
     assert rig.pilot.internal_errors == 1
 
 
-def test_an_exception_in_each_step_of_the_tick_is_guarded_alike():
+@pytest.mark.parametrize("step", ["sense", "act", "finish_tick"])
+def test_an_exception_in_each_step_of_the_tick_is_guarded_alike(step):
     """sense, act and finish_tick run under one guard: whichever raises, this blimp aborts and a disarmed zero goes out."""
-    for step in ("sense", "act", "finish_tick"):
-        rig = flying_rig()
-        rig.clock.advance(DT)
-        rig.pilot.on_mocap(rig.lab.mocap())
-        pilot = rig.pilot
-        calls = {"sense": (), "act": (rig.clock(), rig.k + 1, 0), "finish_tick": ()}
-        if step == "finish_tick":
-            assert pilot.guard(pilot.act, rig.clock(), rig.k + 1, 0)
+    rig = flying_rig()
+    rig.clock.advance(DT)
+    rig.pilot.on_mocap(rig.lab.mocap())
+    pilot = rig.pilot
+    calls = {"sense": (), "act": (rig.clock(), rig.k + 1, 0), "finish_tick": ()}
 
-            def broken_flush() -> None:
-                raise RuntimeError(f"{step} bug")
+    def broken(*_args) -> None:
+        raise RuntimeError(f"{step} bug")
 
-            pilot.flush_records = broken_flush
-        else:
-            def broken_inputs(now, step=step):
-                raise RuntimeError(f"{step} bug")
-
-            pilot._take_link_inputs = broken_inputs
-        assert not pilot.guard(getattr(pilot, step), *calls[step])
-        aborted_with(rig, f"internal error in the control tick: RuntimeError('{step} bug')")
-        assert pilot.internal_errors == 1 and pilot._acted is None
+    if step == "finish_tick":
+        assert pilot.guard(pilot.act, rig.clock(), rig.k + 1, 0)
+        pilot.flush_records = broken
+    else:
+        pilot._take_link_inputs = broken
+    assert not pilot.guard(getattr(pilot, step), *calls[step])
+    aborted_with(rig, f"internal error in the control tick: RuntimeError('{step} bug')")
+    assert pilot.internal_errors == 1 and pilot._acted is None
