@@ -39,6 +39,7 @@ import tempfile
 import threading
 import time
 import timeit
+from collections.abc import Sequence
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -52,6 +53,7 @@ from firmware_bridge.shared.session import open_session, own_locators  # noqa: E
 from firmware_bridge.shared.typed_config import to_plain  # noqa: E402
 from firmware_bridge.shared.wire import encode_command, new_epoch  # noqa: E402
 from groundstation.config import SystemConfig, load_config  # noqa: E402
+from groundstation.emulator.lab_info import LabBlimp  # noqa: E402
 from groundstation.fleet import fleet_members  # noqa: E402
 from groundstation.flight.children import Children  # noqa: E402
 
@@ -170,7 +172,7 @@ class SerialLoad:
     N real bridges on a 2-vCPU VM saturate it beyond a few blimps (`--load bridges` shows it): this delivers the
     full per-blimp load to the emulator at N = 16 and measures the emulator, not the machine."""
 
-    def __init__(self, blimps: list[dict], rate: float) -> None:
+    def __init__(self, blimps: Sequence[LabBlimp], rate: float) -> None:
         import heapq
 
         from firmware_bridge.shared import bno055_protocol as reg
@@ -180,8 +182,8 @@ class SerialLoad:
         self._heapq = heapq
         self.n = len(blimps)
         flags = os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK
-        self.motor = [os.open(b["motor_port"], flags) for b in blimps]
-        self.imu = [os.open(b["imu_port"], flags) for b in blimps]
+        self.motor = [os.open(b.motor_port, flags) for b in blimps]
+        self.imu = [os.open(b.imu_port, flags) for b in blimps]
         self.request = bytes([reg.START, reg.OP_READ, reg.BURST_START, reg.BURST_LEN])
         self.answer_len = 2 + reg.BURST_LEN
         encoder, mixer = PacketEncoder(), Mixer()
@@ -281,11 +283,11 @@ def run_once(config: SystemConfig, n: int, seconds: float, warmup: float, load: 
                 station.wait_for_imu(120.0)
                 station.sending.set()
             elif load == "serial":
-                serial = SerialLoad(info["blimps"], rate)
+                serial = SerialLoad(info.blimps, rate)
             time.sleep(warmup)
-            pid = int(info["pid"])
+            pid = info.pid
             bridge_pids = [p for name, p in children.pids().items() if name.startswith("bridge") and p]
-            named = info.get("threads") or {}
+            named = info.threads_by_role()
             u0, x0 = cpu_split(pid)
             cs0 = context_switches(pid)
             c0, w0, s0, th0 = cpu_seconds(pid), time.monotonic(), steal_seconds(), thread_cpu(pid, named)

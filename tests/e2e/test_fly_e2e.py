@@ -13,6 +13,7 @@ from flight_harness import fly
 
 from groundstation.analysis.report import build_report
 from groundstation.analysis.sim import simulate
+from groundstation.records import SafetyState
 
 pytestmark = pytest.mark.e2e
 
@@ -24,9 +25,9 @@ FLIGHTS = [
 
 
 def flying_errors(run) -> np.ndarray:
-    ticks = [r.data for r in run.records("tick") if r.data["safety"] == "flying"]
-    assert ticks, "no tick while flying"
-    return np.array([np.linalg.norm(t["error"][:3]) for t in ticks])
+    ticks = [t for t in run.ticks() if t.safety == SafetyState.FLYING]
+    assert ticks and all(t.error is not None for t in ticks), "no tick while flying"
+    return np.array([np.linalg.norm(t.error[:3]) for t in ticks])
 
 
 @pytest.mark.parametrize("trajectory, speed, overlay", FLIGHTS)
@@ -36,8 +37,9 @@ def test_fly_each_trajectory_against_the_emulator(tmp_path, trajectory, speed, o
     assert "landed" in run.stdout
     assert "Latency per stage" in run.stdout  # fly prints the report at the end, not a "report: <error>" line
     assert not any(line.startswith("report: ") for line in run.stdout.splitlines())
-    states = [e["state"] for e in run.events() if e.get("kind") == "transition"]
-    assert states[:3] == ["armed", "flying", "landing"] and states[-1] == "disarmed"
+    states = [e.state for e in run.transitions()]
+    assert states[:3] == [SafetyState.ARMED, SafetyState.FLYING, SafetyState.LANDING]
+    assert states[-1] == SafetyState.DISARMED
     errors = flying_errors(run)
     from firmware_bridge.shared.typed_config import build
     from groundstation.config import SystemConfig
@@ -46,17 +48,17 @@ def test_fly_each_trajectory_against_the_emulator(tmp_path, trajectory, speed, o
     sim = simulate(config, controller="fbl-cbf", trajectory=trajectory, speed=speed, rate_hz=100, realism="lab").metrics()
     bound = 1.5 * sim["mean_position_error_m"] + 0.02
     assert errors.mean() < bound, (errors.mean(), sim["mean_position_error_m"])
-    record = run.records("deadline")[0].data
-    deadline = record["summary"]
+    record = run.deadline()
+    deadline = run.deadline_summary()
     # Whole-VM pauses of 40-140 ms (flight_harness.TEST_DEADLINE_STREAK says why) cost 4-14 releases each: allow a
     # few such episodes. A landed flight already bounds the streak; a loop that is slow every tick still fails here.
-    assert deadline["deadline_misses"] <= max(15, deadline["releases"] // 100), deadline
+    assert deadline.deadline_misses <= max(15, deadline.releases // 100), deadline
     # Our own tick leaves a third of the interval at p99 (the deadline is the whole interval, loop.deadline_fraction).
     # Measured at 120 Hz: 4.4-4.5 ms (53-54 % of the period) on the quiet CI machine, 1.8-2.8 ms with a busy loop on
     # each core (docs/timing.md: this VM runs the tick faster when it is busy).
-    assert deadline["compute_us"]["p99"] < 2 / 3 * deadline["period_us"], deadline
+    assert deadline.compute_us["p99"] < 2 / 3 * deadline.period_us, deadline
     # Startup objects are frozen out of the collector (gc_pauses.py): no full collection stalls the loop.
-    assert record["gc"]["frozen_objects"] > 10_000 and record["gc"]["longest_s"] < 0.05, record["gc"]
+    assert record.gc["frozen_objects"] > 10_000 and record.gc["longest_s"] < 0.05, record.gc
     report = build_report(run.log)  # the log reads back into a report
     assert report is not None
     if trajectory == "line":  # replay: the estimator and controller on the logged inputs reproduce the flight

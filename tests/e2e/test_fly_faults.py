@@ -5,10 +5,11 @@ from __future__ import annotations
 import os
 import signal
 import time
-from pathlib import Path
 
 import pytest
 from flight_harness import fly, start_flight
+
+from groundstation.records import BridgeStatusRecord, LogEnd, MocapRecord, RatesSource, SafetyState
 
 pytestmark = pytest.mark.e2e
 
@@ -23,24 +24,18 @@ def with_faults(*faults, **sections):
 
 
 def abort_reason(run) -> str:
-    aborts = [e for e in run.events() if e.get("kind") == "transition" and e["state"] == "aborted"]
+    aborts = [e for e in run.transitions() if e.state == SafetyState.ABORTED]
     assert aborts, f"no abort; events: {run.events()}"
-    return aborts[0]["reason"]
-
-
-def flying_time(run) -> float:
-    return next(e["t"] for e in run.events() if e.get("kind") == "transition" and e["state"] == "flying")
+    return aborts[0].reason
 
 
 def test_tracking_lost_for_half_a_second_is_ridden_through(tmp_path):
     run = fly(tmp_path, *SHORT_LINE, overlay=with_faults({"kind": "tracking_lost", "start_s": 3.0, "duration_s": 0.5}))
     assert run.returncode == 0, run.stdout[-3000:]
-    assert not [e for e in run.events() if e.get("state") == "aborted"]
-    ticks = [r.data for r in run.records("tick") if r.data["safety"] == "flying"]
-    coasting = [t for t in ticks if t["coasting"]]
+    assert not [e for e in run.events() if e.state == SafetyState.ABORTED]
+    coasting = [t for t in run.ticks() if t.safety == SafetyState.FLYING and t.coasting]
     assert 30 <= len(coasting) <= 70  # ~0.5 s at 100 Hz: the estimator carried the state through
-    mocap = run.records("mocap")
-    assert sum(1 for r in mocap if not r.data["tracking_valid"]) > 40
+    assert sum(1 for r in run.records(MocapRecord) if not r.tracking_valid) > 40
 
 
 def test_tracking_lost_for_three_seconds_aborts(tmp_path):
@@ -60,15 +55,13 @@ def test_silent_imu_falls_back_to_mocap_rates_then_aborts(tmp_path):
     run = fly(tmp_path, *SHORT_LINE, overlay=with_faults({"kind": "imu_silent", "start_s": 3.0, "duration_s": 3.0}))
     assert run.returncode == 3
     assert "IMU stale" in abort_reason(run)
-    ticks = [r.data for r in run.records("tick")]
-    assert any(t["rates_source"] == "mocap" and t["safety"] == "flying" for t in ticks)  # it said so before giving up
+    assert any(t.rates_source == RatesSource.MOCAP and t.safety == SafetyState.FLYING for t in run.ticks())  # said so
 
 
 def test_garbage_on_the_natnet_port_is_counted_and_flown_through(tmp_path):
     run = fly(tmp_path, *SHORT_LINE, overlay=with_faults({"kind": "garbage", "start_s": 2.0, "duration_s": 4.0}))
     assert run.returncode == 0, run.stdout[-3000:]
-    stats = run.records("deadline")[0].data["natnet"]
-    assert stats["malformed"] > 50
+    assert run.deadline().natnet["malformed"] > 50
 
 
 def test_estop_message_mid_flight_cuts_the_fans_and_latches(tmp_path):
@@ -84,12 +77,13 @@ def test_estop_message_mid_flight_cuts_the_fans_and_latches(tmp_path):
 
     run = start_flight(tmp_path, *SHORT_LINE, overlay=BASE)
     try:
-        run.wait_state("flying")
+        run.wait_state(SafetyState.FLYING)
         time.sleep(1.0)
-        assert run.info["link_security"] == "tls" and run.info["endpoints"][0].startswith("tls/")
-        pki = Path(run.info["pki"])
+        info = run.run_info()
+        assert info.link_security == "tls" and info.endpoints[0].startswith("tls/") and info.pki is not None
+        pki = info.pki
         link = build(LinkSettings, yaml.safe_load((pki / "link.yaml").read_text())["link"])
-        with open_session(connect=run.info["endpoints"], link=link, role=DASHBOARD) as s:
+        with open_session(connect=info.endpoints, link=link, role=DASHBOARD) as s:
             pub = s.declare_publisher("blimp/01/estop")
             time.sleep(0.3)
             t_sent = time.monotonic()
@@ -103,39 +97,42 @@ def test_estop_message_mid_flight_cuts_the_fans_and_latches(tmp_path):
     fans_off = [t for t, off in run.motor_packets() if off and t > t_sent]
     assert fans_off and fans_off[0] - t_sent < 0.3
     assert not pki.parent.exists()  # the flight's keys were removed with it
-    status = [r.data for r in run.records("bridge_status")]
-    assert status and not any(st["flags"] & STATUS_FLAG_INSECURE for st in status)
-    assert status[-1]["accepted"] > 100 and status[-1]["links"][0] == 1
+    status = run.records(BridgeStatusRecord)
+    assert status and not any(st.flags & STATUS_FLAG_INSECURE for st in status)
+    assert status[-1].accepted > 100 and status[-1].links[0] == 1
     auth = [int(r) for r in (RejectReason.BAD_MAC, RejectReason.BAD_NONCE, RejectReason.EPOCH_REUSED, RejectReason.EPOCH_BUSY)]
-    assert sum(status[-1]["rejected"][i] for i in auth) == 0  # the station's every command was authenticated
+    assert sum(status[-1].rejected[i] for i in auth) == 0  # the station's every command was authenticated
 
 
 def test_bridge_killed_is_noticed_within_1_5_s(tmp_path):
     run = start_flight(tmp_path, *SHORT_LINE, overlay=BASE)
     try:
-        run.wait_state("flying")
+        run.wait_state(SafetyState.FLYING)
         time.sleep(1.0)
         t_kill = time.monotonic()
-        os.kill(run.info["children"]["bridge"], signal.SIGKILL)
+        bridge = run.run_info().children["bridge-01"]  # a blimp is a fleet of one: its bridge is named by its id
+        assert bridge is not None
+        os.kill(bridge, signal.SIGKILL)
         run.finish()
     finally:
         run.kill_leftovers()
     assert run.returncode == 3
     reason = abort_reason(run)
     assert "bridge lost" in reason
-    t_abort = next(e["t"] for e in run.events() if e.get("state") == "aborted")
+    t_abort = next(e.t for e in run.events() if e.state == SafetyState.ABORTED)
     assert t_abort - t_kill < 1.5
 
 
 def test_ground_station_killed_fans_zero_within_300_ms(tmp_path):
     run = start_flight(tmp_path, *SHORT_LINE, overlay=BASE)
     try:
-        run.wait_state("flying")
+        run.wait_state(SafetyState.FLYING)
         time.sleep(1.5)
         t_kill = time.monotonic()
         os.kill(run.proc.pid, signal.SIGKILL)
         run.finish()
-        emulator = run.info["children"]["emulator"]
+        emulator = run.run_info().children["emulator"]
+        assert emulator is not None
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:  # the emulator lingers, records the bridge's failsafe, then exits
             try:
@@ -157,7 +154,7 @@ def test_ground_station_killed_fans_zero_within_300_ms(tmp_path):
 def test_ctrl_c_lands_safely(tmp_path):
     run = start_flight(tmp_path, *SHORT_LINE, overlay=BASE)
     try:
-        run.wait_state("flying")
+        run.wait_state(SafetyState.FLYING)
         time.sleep(1.0)
         t_int = time.monotonic()
         run.proc.send_signal(signal.SIGINT)
@@ -168,11 +165,11 @@ def test_ctrl_c_lands_safely(tmp_path):
     assert "Ctrl-C" in abort_reason(run)
     fans_off = [t for t, off in run.motor_packets() if off and t > t_int]
     assert fans_off and fans_off[0] - t_int < 0.3
-    for pid in run.info["children"].values():  # every child was stopped
+    for pid in run.run_info().children.values():  # every child was stopped
         if pid:
             with pytest.raises(ProcessLookupError):
                 os.kill(pid, 0)
-    assert run.records("log_end")  # the log was closed properly
+    assert run.records(LogEnd)  # the log was closed properly
 
 
 def test_an_existing_log_is_refused_before_anything_starts(tmp_path):

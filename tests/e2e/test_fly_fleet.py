@@ -6,20 +6,20 @@ duplicate id is refused; the fleet dashboard in a real terminal e-stops them all
 from __future__ import annotations
 
 import csv
-import json
 import os
 import shlex
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import yaml
-from flight_harness import TEST_OPTIONS, FlightRun, start_flight
+from flight_harness import TEST_OPTIONS, FlightRun, log_events, start_flight
 from tmux_harness import TmuxPane
 
-from groundstation.logs.reader import read_flight_log, read_flight_metadata
+from groundstation.records import MocapRecord, SafetyState
 
 pytestmark = pytest.mark.e2e
 LINE = {"trajectories": {"line": {"settle_s": 2.0}}}
@@ -34,13 +34,6 @@ def fans_off_after(motor_csv, blimp: str, t0: float) -> list[float]:
                 and float(r["t"]) > t0]
 
 
-def summary_of(run: FlightRun) -> dict:
-    """The JSON object `fly --json` prints last."""
-    lines = [line for line in run.stdout.splitlines() if line.startswith("{")]
-    assert lines, run.stdout[-3000:]
-    return json.loads(lines[-1])
-
-
 def test_a_fleet_of_three_flies_the_line_and_every_blimp_lands(tmp_path):
     run = start_flight(tmp_path, "--blimps", "3", "--formation", "line", "--trajectory", "line", "--speed", "4",
                        "--json", overlay=LINE)
@@ -49,42 +42,44 @@ def test_a_fleet_of_three_flies_the_line_and_every_blimp_lands(tmp_path):
     finally:
         run.kill_leftovers()
     assert run.returncode == 0, run.stdout[-3000:]
-    result = summary_of(run)
-    blimps = result["blimps"]
-    assert [b["id"] for b in blimps] == ["01", "02", "03"]
-    for b in blimps:
-        assert b["final_state"] == "disarmed" and b["flown"], b
-        assert b["deadline_misses"] <= 0.01 * b["releases"], b
-        assert b["mean_position_error_m"] < 0.15 and b["peak_roll_deg"] < 5.5 and b["peak_pitch_deg"] < 5.5, b
+    result = run.printed_manifest()
+    assert [b.id for b in result.blimps] == ["01", "02", "03"]
+    for b in result.blimps:
+        assert b.final_state == SafetyState.DISARMED and b.flown, b
+        assert b.deadline_misses is not None and b.releases is not None and b.deadline_misses <= 0.01 * b.releases, b
+        assert b.mean_position_error_m is not None and b.mean_position_error_m < 0.15, b
+        assert b.peak_roll_deg is not None and b.peak_roll_deg < 5.5 and b.peak_pitch_deg is not None and b.peak_pitch_deg < 5.5, b
     # the line moves every blimp alike from slots 1.5 m apart: nobody comes close to anybody
-    assert 1.2 < result["min_separation_m"] < 1.8
-    manifest = json.loads(run.log.with_suffix(".fleet.json").read_text())
-    assert [b["id"] for b in manifest["blimps"]] == ["01", "02", "03"]
-    for b in blimps:
-        meta = read_flight_metadata(b["log"])
-        assert meta.fleet is not None and meta.fleet["id"] == b["id"] and meta.fleet["blimps"] == ["01", "02", "03"]
-        mocap = [r.data for r in read_flight_log(b["log"], ["mocap"])]
-        y = [m["position"][1] for m in mocap[:20]]
-        slot_y = meta.fleet["slot"][1]
-        assert all(abs(v - slot_y) < 0.3 for v in y), (b["id"], y[:3], slot_y)  # its own body, not a neighbour's
+    assert result.min_separation_m is not None and 1.2 < result.min_separation_m < 1.8
+    assert run.manifest() == result  # the manifest file says what was printed
+    for b in result.blimps:
+        assert b.log is not None
+        meta = run.metadata(Path(b.log))
+        assert meta.fleet is not None and meta.fleet.id == b.id and meta.fleet.blimps == ("01", "02", "03")
+        assert meta.fleet.slot is not None
+        y = [m.position[1] for m in run.records(MocapRecord, Path(b.log))[:20]]
+        slot_y = meta.fleet.slot[1]
+        assert all(abs(v - slot_y) < 0.3 for v in y), (b.id, y[:3], slot_y)  # its own body, not a neighbour's
 
 
 def test_one_blimps_bridge_killed_mid_flight_aborts_that_blimp_and_the_others_land(tmp_path):
     run = start_flight(tmp_path, "--blimps", "3", "--trajectory", "line", "--speed", "2", "--json", overlay=LINE)
     try:
         second = FlightRun(run.proc, tmp_path, run.log.with_name(f"{run.log.stem}-02.mcap"), run.info_path)
-        second.wait_state("flying", timeout_s=90)
+        second.wait_state(SafetyState.FLYING, timeout_s=90)
         time.sleep(1.0)
-        bridge = run.info["children"]["bridge-02"]
+        bridge = run.run_info().children["bridge-02"]
+        assert bridge is not None
         os.kill(bridge, signal.SIGKILL)
         run.finish(180)
     finally:
         run.kill_leftovers()
     assert run.returncode == 3, run.stdout[-3000:]  # one blimp aborted
-    states = {b["id"]: (b["final_state"], b["reason"]) for b in summary_of(run)["blimps"]}
-    assert states["02"][0] == "aborted" and "bridge" in states["02"][1], states
-    assert states["01"][0] == states["03"][0] == "disarmed", states
-    assert all(b["flown"] for b in summary_of(run)["blimps"])
+    result = run.printed_manifest()
+    states = {b.id: (b.final_state, b.reason or "") for b in result.blimps}
+    assert states["02"][0] == SafetyState.ABORTED and "bridge" in states["02"][1], states
+    assert states["01"][0] == states["03"][0] == SafetyState.DISARMED, states
+    assert all(b.flown for b in result.blimps)
 
 
 def test_two_blimps_swap_places_and_the_barrier_keeps_them_apart(tmp_path):
@@ -95,15 +90,17 @@ def test_two_blimps_swap_places_and_the_barrier_keeps_them_apart(tmp_path):
     finally:
         run.kill_leftovers()
     assert run.returncode == 0, run.stdout[-3000:]
-    result = summary_of(run)
-    assert all(b["final_state"] == "disarmed" and b["flown"] for b in result["blimps"]), result
-    assert result["min_separation_m"] > 0.7, result  # barrier d = 0.8 m; the supervisors abort both below 0.55
-    for b in result["blimps"]:
-        meta = read_flight_metadata(b["log"])
-        ticks = [r.data for r in read_flight_log(b["log"], ["tick"]) if r.data["safety"] != "disarmed"]
-        moved = ticks[-1]["state"][7] - ticks[0]["state"][7]  # NED y, from arming to touch-down
-        assert abs(moved + 2 * meta.fleet["slot"][1]) < 0.25, (b["id"], moved, meta.fleet["slot"])  # at the other's
-        assert b["peak_roll_deg"] < 5.5 and b["peak_pitch_deg"] < 5.5, b
+    result = run.printed_manifest()
+    assert all(b.final_state == SafetyState.DISARMED and b.flown for b in result.blimps), result
+    assert result.min_separation_m is not None and result.min_separation_m > 0.7, result  # barrier d = 0.8 m; abort < 0.55
+    for b in result.blimps:
+        assert b.log is not None
+        meta = run.metadata(Path(b.log))
+        assert meta.fleet is not None and meta.fleet.slot is not None
+        ticks = [t for t in run.ticks(Path(b.log)) if t.safety != SafetyState.DISARMED]
+        moved = ticks[-1].state[7] - ticks[0].state[7]  # NED y, from arming to touch-down
+        assert abs(moved + 2 * meta.fleet.slot[1]) < 0.25, (b.id, moved, meta.fleet.slot)  # at the other's slot
+        assert b.peak_roll_deg is not None and b.peak_roll_deg < 5.5 and b.peak_pitch_deg is not None and b.peak_pitch_deg < 5.5, b
 
 
 def test_a_fleet_file_with_a_duplicate_id_is_refused_naming_the_key(tmp_path):
@@ -134,8 +131,7 @@ def test_the_fleet_dashboard_space_key_stops_every_blimps_fans(tmp_path):
         pane.wait_for(r"E-STOP ALL sent to 3 blimps", timeout_s=20)
         assert pane.exit_status(timeout_s=90) == 3
     for i in ("01", "02", "03"):
-        blimp_log = log.with_name(f"fleet-{i}.mcap")
-        aborts = [r.data for r in read_flight_log(blimp_log, ["event"]) if r.data.get("state") == "aborted"]
-        assert aborts and "e-stop" in aborts[0]["reason"], i
+        aborts = [e for e in log_events(log.with_name(f"fleet-{i}.mcap")) if e.state == SafetyState.ABORTED]
+        assert aborts and "e-stop" in aborts[0].reason, i
         fans_off = fans_off_after(tmp_path / "fleet.motor.csv", i, t_key)
         assert fans_off and fans_off[0] - t_key < 1.0, i

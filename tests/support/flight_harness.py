@@ -1,4 +1,5 @@
-"""Running `groundstation fly --emulator` as a real process from tests, and reading what it left behind."""
+"""Running `groundstation fly --emulator` as a real process from tests, and reading what it left behind, typed:
+records of the log, the run info, the fleet manifest (tests compare enums and fields, not dict strings)."""
 
 from __future__ import annotations
 
@@ -9,12 +10,74 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import yaml
 
-from groundstation.logs.reader import read_flight_log
+from groundstation.logs.reader import read_flight_metadata, read_records
+from groundstation.realtime.loop import DeadlineSummary
+from groundstation.records import (
+    DeadlineRecord,
+    EventKind,
+    EventRecord,
+    FleetManifest,
+    FlightMetadata,
+    LogRecordBase,
+    SafetyState,
+    TickRecord,
+)
+
+R = TypeVar("R", bound=LogRecordBase)
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """What `fly --run-info` wrote: the station's pid, its children's pids by name, its endpoints and logs."""
+
+    pid: int
+    children: dict[str, int | None]
+    endpoints: list[str]
+    log: Path
+    logs: dict[str, Path]
+    link_security: str
+    pki: Path | None
+
+    @classmethod
+    def from_json(cls, text: str) -> RunInfo:
+        d = json.loads(text)
+        return cls(d["pid"], dict(d["children"]), list(d["endpoints"]), Path(d["log"]),
+                   {i: Path(p) for i, p in d["logs"].items()}, d["link_security"], Path(d["pki"]) if d["pki"] else None)
+
+
+@dataclass(frozen=True)
+class TimedEvent:
+    """An event record of the log and its record time."""
+
+    t: float
+    event: EventRecord
+
+    @property
+    def kind(self) -> str | None:
+        return self.event.kind
+
+    @property
+    def state(self) -> SafetyState | None:
+        return self.event.state
+
+    @property
+    def reason(self) -> str:
+        return self.event.reason
+
+    @property
+    def is_transition(self) -> bool:
+        return self.event.kind == EventKind.TRANSITION
+
+
+def log_events(log: Path) -> list[TimedEvent]:
+    """Every event record of a flight log, with its time."""
+    return [TimedEvent(t, r) for t, r in read_records(log, [EventRecord]) if isinstance(r, EventRecord)]
 
 
 @dataclass
@@ -25,23 +88,57 @@ class FlightRun:
     info_path: Path
     stdout: str = ""
     returncode: int | None = None
-    _info: dict = field(default_factory=dict)
+    _info: RunInfo | None = None
 
     @property
-    def info(self) -> dict:
-        if not self._info and self.info_path.exists():
+    def info(self) -> RunInfo | None:
+        """The run info, once fly wrote it (None before)."""
+        if self._info is None and self.info_path.exists():
             text = self.info_path.read_text()
             if text:
-                self._info = json.loads(text)
+                self._info = RunInfo.from_json(text)
         return self._info
 
-    def records(self, channel: str | None = None) -> list:
-        return [r for r in read_flight_log(self.log) if channel is None or r.channel == channel]
+    def run_info(self) -> RunInfo:
+        info = self.info
+        assert info is not None, f"fly wrote no run info to {self.info_path}"
+        return info
 
-    def events(self) -> list[dict]:
-        return [dict(r.data, t=r.t) for r in self.records("event")]
+    def records(self, kind: type[R], log: Path | None = None) -> list[R]:
+        """Every record of `kind` in the log (or in `log`, a fleet member's), typed."""
+        return [r for _, r in read_records(log or self.log, [kind]) if isinstance(r, kind)]
 
-    def wait_state(self, state: str, timeout_s: float = 30.0) -> float:
+    def ticks(self, log: Path | None = None) -> list[TickRecord]:
+        return self.records(TickRecord, log)
+
+    def events(self, log: Path | None = None) -> list[TimedEvent]:
+        return log_events(log or self.log)
+
+    def transitions(self, log: Path | None = None) -> list[TimedEvent]:
+        return [e for e in self.events(log) if e.is_transition]
+
+    def deadline(self, log: Path | None = None) -> DeadlineRecord:
+        records = self.records(DeadlineRecord, log)
+        assert records, "no deadline record"
+        return records[0]
+
+    def deadline_summary(self, log: Path | None = None) -> DeadlineSummary:
+        return DeadlineSummary.from_dict(self.deadline(log).summary)
+
+    def metadata(self, log: Path | None = None) -> FlightMetadata:
+        return read_flight_metadata(log or self.log)
+
+    def manifest(self) -> FleetManifest:
+        """A fleet's `<stem>.fleet.json`."""
+        return FleetManifest.from_json(self.log.with_suffix(".fleet.json").read_text())
+
+    def printed_manifest(self) -> FleetManifest:
+        """The manifest `fly --json` printed last."""
+        lines = [line for line in self.stdout.splitlines() if line.startswith("{")]
+        assert lines, self.stdout[-3000:]
+        return FleetManifest.from_json(lines[-1])
+
+    def wait_state(self, state: SafetyState, timeout_s: float = 30.0) -> float:
         """Wait until the (streamed) log shows a transition to `state`; returns that event's time."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -49,9 +146,9 @@ class FlightRun:
                 raise AssertionError(f"fly exited ({self.proc.returncode}) before reaching {state}: {self.finish()[-2000:]}")
             if self.log.exists():
                 try:
-                    for e in self.events():
-                        if e.get("kind") == "transition" and e["state"] == state:
-                            return e["t"]
+                    for e in self.transitions():
+                        if e.state == state:
+                            return e.t
                 except Exception:
                     pass  # the writer is mid-chunk: try again
             time.sleep(0.1)
@@ -74,7 +171,8 @@ class FlightRun:
             return [(float(r["t"]), r["fans_off"] == "1") for r in csv.DictReader(f)]
 
     def kill_leftovers(self) -> None:
-        for pid in (self.info.get("children") or {}).values():
+        info = self.info
+        for pid in (info.children if info is not None else {}).values():
             if pid:
                 try:
                     os.kill(pid, signal.SIGKILL)

@@ -411,9 +411,9 @@ def test_three_blimps_three_bridges_each_blimp_its_own(tmp_path):
         config_path = tmp_path / "fleet.config.yaml"
         config_path.write_text(yaml.safe_dump(to_plain(config), sort_keys=False))
         info = children.start_emulator(config, station.endpoints, members=members)
-        assert [b["id"] for b in info["blimps"]] == ids
-        assert len({b["motor_port"] for b in info["blimps"]} | {b["imu_port"] for b in info["blimps"]}) == 6
-        assert info["motor_port"] == info["blimps"][0]["motor_port"] and info["natnet"]["data_port"] == info["data_port"]
+        assert [b.id for b in info.blimps] == ids and [b.index for b in info.blimps] == [0, 1, 2]
+        assert len({b.motor_port for b in info.blimps} | {b.imu_port for b in info.blimps}) == 6
+        assert info.natnet.data_port > 0 and info.pid == children.pids()["emulator"]
         started = children.start_bridges(config_path, station.endpoints)
         assert sorted(started) == ["bridge-01", "bridge-02", "bridge-03"]
         assert set(children.pids()) >= {"emulator", "bridge-01", "bridge-02", "bridge-03"}
