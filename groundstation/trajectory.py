@@ -232,12 +232,12 @@ class Swing(Trajectory):
     def __call__(self, t: float) -> Reference:
         k, zero = self.speed, np.zeros(4)
         if t < self.hold_s:
-            return Reference(y=np.array([*self.start, self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase="track")
+            return Reference(y=np.array([*self.start, self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase=ReferencePhase.TRACK)
         if t < self.move_duration:
             d, dd, ddd = self.offset((t - self.hold_s) * k)
             return Reference(y=np.array([*(self.start + d), self.yaw0]), y_dot=np.array([*(dd * k), 0.0]),
-                             y_ddot=np.array([*(ddd * k * k), 0.0]), phase="track")
-        phase = "settle" if t < self.duration else "done"
+                             y_ddot=np.array([*(ddd * k * k), 0.0]), phase=ReferencePhase.TRACK)
+        phase = ReferencePhase.SETTLE if t < self.duration else ReferencePhase.DONE
         return Reference(y=np.array([*self.start, self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase=phase)
 
 
@@ -304,8 +304,8 @@ class Sysid(Trajectory):
         if t < self.move_duration:
             d, dd, ddd = self.signal(max(t, 0.0) * k)
             base = np.array([*self.start, self.yaw0])
-            return Reference(y=base + d, y_dot=dd * k, y_ddot=ddd * k * k, phase="track")
-        phase = "settle" if t < self.duration else "done"
+            return Reference(y=base + d, y_dot=dd * k, y_ddot=ddd * k * k, phase=ReferencePhase.TRACK)
+        phase = ReferencePhase.SETTLE if t < self.duration else ReferencePhase.DONE
         return Reference(y=np.array([*self.start, self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase=phase)
 
 

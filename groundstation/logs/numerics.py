@@ -11,6 +11,7 @@ which of the two it is doing: exact, or within `CROSS_MACHINE_TOLERANCE`.
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import platform
 from functools import cache
@@ -39,12 +40,15 @@ def numerics_parts() -> dict[str, Any]:
     numeric packages' versions and the BLAS numpy was built with."""
     import numpy as np
 
-    try:
-        from numpy._core._multiarray_umath import __cpu_features__ as features  # numpy >= 2
-    except ImportError:  # pragma: no cover - numpy 1.x
-        from numpy.core._multiarray_umath import __cpu_features__ as features
+    features: dict[str, bool] = {}
+    for module in ("numpy._core._multiarray_umath", "numpy.core._multiarray_umath"):  # numpy >= 2, then 1.x
+        try:
+            features = importlib.import_module(module).__cpu_features__
+            break
+        except (ImportError, AttributeError):
+            continue
     blas = (getattr(np.__config__, "CONFIG", {}).get("Build Dependencies", {}).get("blas", {}))
-    versions = {}
+    versions: dict[str, str | None] = {}
     for package in NUMERIC_PACKAGES:
         try:
             versions[package] = package_metadata.version(package)
