@@ -165,6 +165,7 @@ identify:
   segment_s: 2.0
   holdout_every: 4
   start_smoothing_s: 0.1
+  fit_tilt: true
   max_step_s: 0.01
   fan_time_constant_s: 0.05
   command_latency_s: 0.003

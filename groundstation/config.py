@@ -555,6 +555,10 @@ class IdentifySettings:
     start_smoothing_s: float = option(
         0.1, "Each segment starts from a quadratic fit of the logged position and attitude over this much either side "
         "of its first tick (velocities and rates from its slope); 0: from the logged state as it is.", ge=0, le=2, unit="s")
+    fit_tilt: bool = option(
+        True, "Fit a constant roll and pitch offset per fitted log (the real blimp hangs a few degrees tilted, "
+        "differently by day; the model has no term for it), taken out of its attitudes; a --validate log's is its "
+        "median roll and pitch. false: the attitudes are used as logged.")
     max_step_s: float = option(0.01, "Largest RK4 step of the segment simulations (substeps per tick).", gt=0, le=0.05, unit="s")
     fan_time_constant_s: float = option(0.05, "First-order lag of the fans' thrust (the actuator model).", ge=0, le=1, unit="s")
     command_latency_s: float = option(0.003, "Tick start to the command reaching the fans.", ge=0, le=0.1, unit="s")

@@ -4,22 +4,23 @@ Multiple shooting: the logs are cut into segments of a few seconds (identify_seg
 logged start state with the wrench the fans produced, and the weighted misfit to the logged states over all fitted
 segments is minimised over the chosen parameters (identify_params) by scipy's bounded trust-region least squares.
 scipy rather than CasADi: the model stays the one in groundstation/model.py (CasADi would need it written again
-symbolically), and its batched form evaluates the Jacobian by finite differences as one pass over every segment
+symbolically), and its batched form evaluates the Jacobian by forward differences as one pass over every segment
 under every perturbed parameter set, which is fast enough (tools/bench_identify.py).
 
-Honest output:
-- standard errors from the Jacobian at the optimum: s^2 (J^T J)^-1 with s^2 the residual variance (`stderr_white`),
-  and the same sandwiched with the residuals' correlation inside each segment (cluster-robust: the misfits of one
-  segment are far from independent); `stderr` is the larger of the two;
-- the correlation matrix of the estimates;
-- misfits before (the nominal model) and after on held-out segments only, beside holding the first state;
-- warnings: a parameter the logs do not excite (kept at nominal, not fitted), a large relative standard error,
-  strongly correlated pairs, an estimate at its bound, an ill-conditioned problem.
+Besides the parameters, each fitted log may have a constant roll and pitch offset (`identify.fit_tilt`): the real
+blimp hangs tilted by a few degrees, differently by day (gt-mab.md section 6), which the model has no term for. The
+offsets are nuisance unknowns (the rigid body's frame as Motive defines it vs the body's): taken out of the log's
+attitudes before simulating and comparing. A --validate log's offsets are its median roll and pitch, for the
+nominal and the fitted model alike. All of a log's offsets are perturbed in one Jacobian pass (a segment sees only
+its own log's), so they cost two simulations per Jacobian, whatever the number of logs.
+
+Honest output (identify_stats): standard errors and correlations from the Jacobian at the optimum, misfits
+before (the nominal model) and after on held-out segments only, beside holding the first state, and warnings for
+what the logs cannot show.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from collections.abc import Sequence
@@ -30,23 +31,15 @@ import numpy as np
 
 from groundstation.analysis.identify_data import FlightData
 from groundstation.analysis.identify_params import Component, ParameterMap
-from groundstation.analysis.identify_segments import (
-    SegmentBatch,
-    channel_weights,
-    cut_segments,
-    merge_batches,
-    residuals,
-    simulate,
-    state_error,
-)
+from groundstation.analysis.identify_segments import SegmentBatch, channel_weights, cut_segments, merge_batches, residuals, simulate
+from groundstation.analysis.identify_stats import correlation, covariances, fit_warnings, group_rms, larger, per_log_rms
 from groundstation.config import SystemConfig
 from groundstation.model import BlimpModel
 
-# Forward-difference step of the Jacobian, in the free numbers (1.0 = nominal).
+# Forward-difference step of the Jacobian, in the free numbers (1.0 = nominal; offsets in degrees).
 FD_STEP = 1e-4
-# Above this condition number (of the Jacobian with unit-norm columns) the fit is ill-posed.
-MAX_CONDITION = 1e4
-GROUPS = {"velocity_mps": slice(0, 3), "rate_dps": slice(3, 6), "position_m": slice(6, 9), "attitude_deg": slice(9, 12)}
+TILT_UNIT = math.radians(1.0)
+TILT_BOUND_DEG = 10.0
 
 
 class IdentifyError(ValueError):
@@ -55,37 +48,97 @@ class IdentifyError(ValueError):
 
 @dataclass
 class Problem:
-    """The fitted and held-out segments and the weights, with the residual function over them."""
+    """The fitted and held-out segments, the logs' tilts, and the residuals under (theta, offsets) pairs."""
 
     config: SystemConfig
     pmap: ParameterMap
     fit: list[SegmentBatch]
     held_out: list[SegmentBatch]
     weights: np.ndarray
+    log_names: list[str]
+    fitted_logs: int  # logs 0 .. fitted_logs - 1 are fitted; the rest only judge
+    tilt0: np.ndarray  # (logs, 2) roll and pitch offsets (rad): the medians
     evaluations: int = 0
-    _cache: tuple[bytes, np.ndarray] | None = None
 
-    def models(self, thetas: Sequence[np.ndarray]) -> list[BlimpModel]:
-        return [BlimpModel(self.pmap.parameters(t)) for t in thetas]
-
-    def residual_sets(self, thetas: Sequence[np.ndarray], batches: Sequence[SegmentBatch]) -> np.ndarray:
-        """(G, n) stacked weighted residuals of every batch under each parameter vector."""
-        models = self.models(thetas)
-        parts = [residuals(simulate(models, b), b, self.weights).reshape(len(thetas), -1) for b in batches]
+    def residual_sets(self, sets: Sequence[tuple[np.ndarray, np.ndarray]], batches: Sequence[SegmentBatch]) -> np.ndarray:
+        """(G, n) stacked weighted residuals of every batch under each (theta, offsets) pair."""
+        models = [BlimpModel(self.pmap.parameters(theta)) for theta, _ in sets]
+        parts = []
+        for b in batches:
+            adjusted = [b.tilted(offsets) for _, offsets in sets]
+            x0 = np.stack([a[0] for a in adjusted])
+            observed = np.stack([a[1] for a in adjusted])
+            parts.append(residuals(simulate(models, b, x0), observed, self.weights).reshape(len(sets), -1))
         self.evaluations += 1
         return np.concatenate(parts, axis=1)
 
-    def fun(self, theta: np.ndarray) -> np.ndarray:
-        r = self.residual_sets([theta], self.fit)[0]
-        self._cache = (theta.tobytes(), r)
+    def predictions(self, theta: np.ndarray, offsets: np.ndarray, batches: Sequence[SegmentBatch]):
+        """(observed, predicted) per batch with the tilts taken out, under one parameter vector."""
+        models = [BlimpModel(self.pmap.parameters(theta))]
+        observed, predicted = [], []
+        for b in batches:
+            x0, obs = b.tilted(offsets)
+            observed.append(obs)
+            predicted.append(simulate(models, b, x0[None])[0])
+        return observed, predicted
+
+
+class Unknowns:
+    """The solver's vector z: the free components (in ParameterMap units), then each fitted log's roll and pitch
+    offsets (degrees) when tilts are fitted; and the residuals and Jacobian in z."""
+
+    def __init__(self, problem: Problem, free: np.ndarray, fit_tilt: bool) -> None:
+        self.problem, self.free, self.fit_tilt = problem, free, fit_tilt
+        self.theta0 = problem.pmap.theta0()
+        self.tilts = problem.fitted_logs if fit_tilt else 0
+        self.entry_log = np.concatenate([np.repeat(b.log_index, b.ticks * 12) for b in problem.fit])
+        self._cache: tuple[bytes, np.ndarray] | None = None
+
+    def z0(self) -> np.ndarray:
+        return np.concatenate([self.theta0[self.free], self.problem.tilt0[: self.tilts].ravel() / TILT_UNIT])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = self.problem.pmap.bounds()
+        return (np.concatenate([lo[self.free], np.full(2 * self.tilts, -TILT_BOUND_DEG)]),
+                np.concatenate([hi[self.free], np.full(2 * self.tilts, TILT_BOUND_DEG)]))
+
+    def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(theta over every component, offsets (logs, 2) in rad)."""
+        theta = self.theta0.copy()
+        n = int(self.free.sum())
+        theta[self.free] = z[:n]
+        offsets = self.problem.tilt0.copy()
+        if self.tilts:
+            offsets[: self.tilts] = z[n:].reshape(self.tilts, 2) * TILT_UNIT
+        return theta, offsets
+
+    def fun(self, z: np.ndarray) -> np.ndarray:
+        r = self.problem.residual_sets([self.unpack(z)], self.problem.fit)[0]
+        self._cache = (z.tobytes(), r)
         return r
 
-    def jac(self, theta: np.ndarray) -> np.ndarray:
-        """Forward differences, every perturbed parameter set in one batched simulation."""
-        r0 = self._cache[1] if self._cache is not None and self._cache[0] == theta.tobytes() else self.fun(theta)
-        steps = FD_STEP * np.maximum(np.abs(theta), 1.0)
-        thetas = [theta + np.eye(len(theta))[i] * steps[i] for i in range(len(theta))]
-        return ((self.residual_sets(thetas, self.fit) - r0) / steps[:, None]).T
+    def jac(self, z: np.ndarray) -> np.ndarray:
+        """Forward differences: every perturbed component, and every log's roll (then pitch) at once, in one pass."""
+        r0 = self._cache[1] if self._cache is not None and self._cache[0] == z.tobytes() else self.fun(z)
+        theta, offsets = self.unpack(z)
+        free = np.flatnonzero(self.free)
+        steps = FD_STEP * np.maximum(np.abs(theta[free]), 1.0)
+        sets = []
+        for i, h in zip(free, steps):
+            t = theta.copy()
+            t[i] += h
+            sets.append((t, offsets))
+        for axis in range(2 if self.tilts else 0):
+            o = offsets.copy()
+            o[: self.tilts, axis] += FD_STEP * TILT_UNIT
+            sets.append((theta, o))
+        h = np.concatenate([steps, [FD_STEP] * (len(sets) - len(free))])
+        d = (self.problem.residual_sets(sets, self.problem.fit) - r0) / h[:, None]
+        columns = [d[k] for k in range(len(free))]
+        for log in range(self.tilts):
+            mask = self.entry_log == log
+            columns += [np.where(mask, d[len(free) + axis], 0.0) for axis in range(2)]
+        return np.column_stack(columns)
 
 
 @dataclass
@@ -93,8 +146,8 @@ class ParameterEstimate:
     name: str
     nominal: float | list[float]
     value: float | list[float]
-    stderr: float | list[float] | None
-    stderr_white: float | list[float] | None
+    stderr: float | list[float | None] | None
+    stderr_white: float | list[float | None] | None
     fitted: bool | list[bool]
 
 
@@ -105,6 +158,7 @@ class IdentifyResult:
     parameters: dict[str, ParameterEstimate]
     components: list[str]
     correlation: np.ndarray
+    tilts_deg: dict[str, dict[str, Any]]
     misfit: dict[str, Any]
     warnings: list[str]
     overlay: dict[str, Any]
@@ -112,8 +166,7 @@ class IdentifyResult:
     segments: dict[str, float]
     solver: dict[str, Any]
     wall_time_s: float
-    theta: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
-    # The held-out segments and their predictions (nominal, fitted): for the plots.
+    # The held-out segments with the tilts out, and their predictions ("before": nominal, "after": fitted): plots.
     held_out: list[SegmentBatch] = field(repr=False, default_factory=list)
     predictions: dict[str, list[np.ndarray]] = field(repr=False, default_factory=dict)
 
@@ -122,8 +175,9 @@ class IdentifyResult:
             "parameters": {n: {"value": p.value, "stderr": p.stderr, "stderr_white": p.stderr_white,
                                "nominal": p.nominal, "fitted": p.fitted} for n, p in self.parameters.items()},
             "correlation": {"components": self.components, "matrix": np.round(self.correlation, 4).tolist()},
-            "misfit": self.misfit, "warnings": self.warnings, "overlay": {"vehicle": self.overlay},
-            "logs": self.logs, "segments": self.segments, "solver": self.solver, "wall_time_s": self.wall_time_s,
+            "tilt_deg": self.tilts_deg, "misfit": self.misfit, "warnings": self.warnings,
+            "overlay": {"vehicle": self.overlay}, "logs": self.logs, "segments": self.segments, "solver": self.solver,
+            "wall_time_s": self.wall_time_s,
         }
 
 
@@ -132,206 +186,144 @@ def build_problem(config: SystemConfig, components: Sequence[Component], fit_log
     """Segments of the fitted logs (every `holdout_every`-th held out) and of the validation logs (all held out)."""
     settings = config.identify
     fit, held = [], []
-    for data in fit_logs:
-        batch = cut_segments(data, settings, config.actuators)
+    logs = [*fit_logs, *validate_logs]
+    for index, data in enumerate(logs):
+        batch = cut_segments(data, settings, config.actuators, index)
         if batch is None:
+            continue
+        if index >= len(fit_logs):
+            held.append(batch)
             continue
         keep = [i for i in range(batch.size) if (i + 1) % settings.holdout_every != 0]
         fit.append(batch.subset(keep))
-        held.append(batch.subset([i for i in range(batch.size) if i not in set(keep)]))
-    for data in validate_logs:
-        batch = cut_segments(data, settings, config.actuators)
-        if batch is not None:
-            held.append(batch)
-    fit_batches = [b for b in merge_batches([b for b in fit if b.size]) if b.size]
-    held_batches = [b for b in merge_batches([b for b in held if b.size]) if b.size]
+        held.append(batch.subset(sorted(set(range(batch.size)) - set(keep))))
+    fit_batches = merge_batches([b for b in fit if b.size])
+    held_batches = merge_batches([b for b in held if b.size])
     if not fit_batches:
         raise IdentifyError(f"no segment of {settings.segment_s:g} s to fit in the logs given")
-    return Problem(config, ParameterMap(config.vehicle, components), fit_batches, held_batches, channel_weights(settings))
+    tilt0 = np.array([np.median(d.x[:, 9:11], axis=0) if settings.fit_tilt else np.zeros(2) for d in logs])
+    return Problem(config, ParameterMap(config.vehicle, components), fit_batches, held_batches,
+                   channel_weights(settings), [d.name for d in logs], len(fit_logs), tilt0)
 
 
-def _excited(problem: Problem, theta0: np.ndarray) -> tuple[np.ndarray, list[str]]:
+def _excited(problem: Problem) -> tuple[np.ndarray, list[str]]:
     """Which components the fitted segments are sensitive to; warnings for the others (kept at nominal)."""
-    j = problem.jac(theta0)
-    norms = np.linalg.norm(j, axis=0)
-    threshold = problem.config.identify.min_sensitivity * max(float(norms.max()), 1e-300)
-    excited = norms > threshold
+    every = Unknowns(problem, np.ones(len(problem.pmap.components), dtype=bool), fit_tilt=False)
+    norms = np.linalg.norm(every.jac(every.z0()), axis=0)
+    largest = max(float(norms.max()), 1e-300)
+    excited = norms > problem.config.identify.min_sensitivity * largest
     warnings = [f"{label}: not identifiable from these logs (the misfit hardly depends on it: sensitivity "
-                f"{n / max(float(norms.max()), 1e-300):.1e} of the largest); kept at its nominal value"
+                f"{n / largest:.1e} of the largest); kept at its nominal value"
                 for label, n, e in zip(problem.pmap.labels, norms, excited) if not e]
     return excited, warnings
 
 
-class _Restricted:
-    """The problem seen through the excited components only (the others held at theta0)."""
-
-    def __init__(self, problem: Problem, theta0: np.ndarray, free: np.ndarray) -> None:
-        self.problem, self.theta0, self.free = problem, theta0, free
-
-    def full(self, sub: np.ndarray) -> np.ndarray:
-        theta = self.theta0.copy()
-        theta[self.free] = sub
-        return theta
-
-    def fun(self, sub: np.ndarray) -> np.ndarray:
-        return self.problem.fun(self.full(sub))
-
-    def jac(self, sub: np.ndarray) -> np.ndarray:
-        return self.problem.jac(self.full(sub))[:, self.free]
-
-
-def covariances(j: np.ndarray, r: np.ndarray, blocks: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-    """(white, cluster-robust) covariances of the free numbers from the Jacobian j (n, p) and residuals r (n,)
-    at the optimum; the clusters are the segments, `blocks` their residual counts in order."""
-    n, p = j.shape
-    s2 = float(r @ r) / max(n - p, 1)
-    info_inv = np.linalg.pinv(j.T @ j)
-    white = s2 * info_inv
-    edges = np.cumsum([0, *blocks])
-    scores = np.array([j[a:b].T @ r[a:b] for a, b in itertools.pairwise(edges)])
-    segments = len(blocks)
-    meat = scores.T @ scores * (segments / max(segments - p, 1))
-    return white, info_inv @ meat @ info_inv
-
-
 def identify(config: SystemConfig, components: Sequence[Component], fit_logs: Sequence[FlightData],
              validate_logs: Sequence[FlightData] = ()) -> IdentifyResult:
-    """Fit `components` of config.vehicle to the logs; misfits judged on the held-out segments."""
+    """Fit `components` of config.vehicle (and the logs' tilts) to the logs; misfits judged on held-out segments."""
     from scipy.optimize import least_squares
 
     wall0 = time.perf_counter()
     problem = build_problem(config, components, fit_logs, validate_logs)
-    pmap = problem.pmap
-    theta0 = pmap.theta0()
-    excited, warnings = _excited(problem, theta0)
+    excited, warnings = _excited(problem)
     if not excited.any():
         raise IdentifyError("the logs excite none of the parameters asked for")
-    view = _Restricted(problem, theta0, excited)
-    lo, hi = pmap.bounds()
-    sol = least_squares(view.fun, theta0[excited], jac=view.jac, bounds=(lo[excited], hi[excited]), method="trf",
-                        x_scale=1.0, max_nfev=config.identify.max_evaluations)
-    theta = view.full(sol.x)
-    segments = sum(b.size for b in problem.fit)
-    blocks = [b.ticks * 12 for b in problem.fit for _ in range(b.size)]
-    jac_opt = np.asarray(sol.jac)  # our jac() returns an ndarray
-    white, robust = covariances(jac_opt, sol.fun, blocks)
-    result_parts = _estimates(pmap, theta, excited, white, robust)
-    warnings += _warnings(pmap, theta, excited, result_parts[1], jac_opt, (lo, hi), config)
-    corr = _correlation(result_parts[1])
-    misfit, predictions = judge(problem, theta0, theta)
+    unknowns = Unknowns(problem, excited, config.identify.fit_tilt)
+    z0 = unknowns.z0()
+    cost_before = float(0.5 * np.sum(unknowns.fun(z0) ** 2))
+    sol = least_squares(unknowns.fun, z0, jac=unknowns.jac, bounds=unknowns.bounds(), method="trf", x_scale=1.0,
+                        max_nfev=config.identify.max_evaluations)
+    jac = np.asarray(sol.jac)  # Unknowns.jac returns an ndarray
+    white, robust = covariances(jac, sol.fun, [b.ticks * 12 for b in problem.fit for _ in range(b.size)])
+    cov = larger(white, robust)
+    theta, offsets = unknowns.unpack(sol.x)
+    n = int(excited.sum())
+    labels = [lab for lab, e in zip(problem.pmap.labels, excited) if e]
+    lo, hi = unknowns.bounds()
+    warnings += fit_warnings(labels, sol.x[:n], cov[:n, :n], jac[:, :n], (lo[:n], hi[:n]), config.identify)
+    misfit, held, predictions = judge(problem, unknowns.theta0, theta, offsets)
     return IdentifyResult(
-        parameters=result_parts[0], components=[lab for lab, e in zip(pmap.labels, excited) if e], correlation=corr,
-        misfit=misfit, warnings=warnings, overlay=pmap.vehicle_overlay(theta),
-        logs=sorted({r.log for b in problem.fit + problem.held_out for r in b.refs}),
-        segments={"fitted": segments, "held_out": sum(b.size for b in problem.held_out),
+        parameters=_estimates(problem.pmap, theta, excited, cov[:n, :n], white[:n, :n]), components=labels,
+        correlation=correlation(cov[:n, :n]), tilts_deg=_tilts(problem, offsets, cov, n, unknowns.tilts),
+        misfit=misfit, warnings=warnings, overlay=problem.pmap.vehicle_overlay(theta), logs=problem.log_names,
+        segments={"fitted": sum(b.size for b in problem.fit), "held_out": sum(b.size for b in problem.held_out),
                   "length_s": config.identify.segment_s},
         solver={"method": "scipy.optimize.least_squares (trf)", "status": sol.message, "evaluations": problem.evaluations,
-                "cost_before": float(0.5 * np.sum(view.fun(theta0[excited]) ** 2)), "cost_after": float(sol.cost)},
-        wall_time_s=time.perf_counter() - wall0, theta=theta, held_out=problem.held_out, predictions=predictions)
+                "cost_before": cost_before, "cost_after": float(sol.cost)},
+        wall_time_s=time.perf_counter() - wall0, held_out=held, predictions=predictions)
 
 
-def _estimates(pmap: ParameterMap, theta: np.ndarray, excited: np.ndarray, white: np.ndarray,
-               robust: np.ndarray) -> tuple[dict[str, ParameterEstimate], np.ndarray]:
-    """Per vehicle parameter (per-axis ones as lists): values, errors in SI; and the covariance used (SI)."""
-    free_units = pmap.units[excited]
-    cov = np.where(np.diag(robust)[:, None] >= np.diag(white)[:, None], robust, white)
-    cov = 0.5 * (cov + cov.T)  # the larger of the two estimates, row by row, kept symmetric
-    cov_si = cov * np.outer(free_units, free_units)
-    sd_si = np.sqrt(np.maximum(np.diag(cov_si), 0.0))
-    sd_white = np.sqrt(np.maximum(np.diag(white), 0.0)) * free_units
-    values = pmap.physical(theta)
-    nominal = pmap.physical(pmap.theta0())
-    per: dict[str, dict[int | None, tuple[float, float, float | None, float | None, bool]]] = {}
-    k = 0
-    for i, c in enumerate(pmap.components):
-        sd = sw = None
-        if excited[i]:
-            sd, sw = float(sd_si[k]), float(sd_white[k])
-            k += 1
-        per.setdefault(c.name, {})[c.axis] = (float(nominal[i]), float(values[i]), sd, sw, bool(excited[i]))
+def _tilts(problem: Problem, offsets: np.ndarray, cov: np.ndarray, n: int, fitted: int) -> dict[str, dict[str, Any]]:
+    """Each log's roll and pitch offset (deg): fitted (with its standard error) or its median."""
+    sd = np.sqrt(np.maximum(np.diag(cov)[n:], 0.0))
     out = {}
-    fitted_params = pmap.parameters(theta)
-    for name, axes in per.items():
-        if None in axes:
-            nom, val, sd, sw, fit = axes[None]
-            out[name] = ParameterEstimate(name, nom, val, sd, sw, fit)
-            continue
-        full = list(getattr(fitted_params, name))
-        noms = list(getattr(pmap.nominal, name))
-        sds: list[float | None] = [None, None, None]
-        sws: list[float | None] = [None, None, None]
-        fits = [False, False, False]
-        for axis, (_, _, sd, sw, fit) in axes.items():
-            assert axis is not None
-            sds[axis], sws[axis], fits[axis] = sd, sw, fit
-        out[name] = ParameterEstimate(name, noms, full, sds, sws, fits)  # type: ignore[arg-type]
-    return out, cov
-
-
-def _correlation(cov: np.ndarray) -> np.ndarray:
-    sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
-    return cov / np.outer(sd, sd)
-
-
-def _warnings(pmap: ParameterMap, theta: np.ndarray, excited: np.ndarray, cov: np.ndarray, j: np.ndarray,
-              bounds: tuple[np.ndarray, np.ndarray], config: SystemConfig) -> list[str]:
-    s = config.identify
-    labels = [lab for lab, e in zip(pmap.labels, excited) if e]
-    free = theta[excited]
-    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    out = []
-    for lab, v, e in zip(labels, free, sd):
-        if abs(v) > 0 and e > s.max_relative_stderr * abs(v):
-            out.append(f"{lab}: standard error {100 * e / abs(v):.0f} % of the estimate: poorly identified by these logs")
-    corr = _correlation(cov)
-    for a in range(len(labels)):
-        for b in range(a + 1, len(labels)):
-            if abs(corr[a, b]) > s.max_correlation:
-                out.append(f"{labels[a]} and {labels[b]} correlate {corr[a, b]:+.3f}: the logs tell mostly their "
-                           "combination, not each")
-    lo, hi = bounds[0][excited], bounds[1][excited]
-    for lab, v, low, high in zip(labels, free, lo, hi):
-        if math.isclose(v, low, rel_tol=1e-3) or math.isclose(v, high, rel_tol=1e-3):
-            out.append(f"{lab}: the estimate sits at its bound: the model cannot explain the logs with it inside")
-    norms = np.linalg.norm(j, axis=0)
-    if len(norms) > 1 and norms.min() > 0:
-        cond = float(np.linalg.cond(j / norms))
-        if cond > MAX_CONDITION:
-            out.append(f"ill-conditioned fit (condition number {cond:.1e}): some combination of the parameters is "
-                       "barely seen by the logs")
+    for i, name in enumerate(problem.log_names):
+        entry: dict[str, Any] = {"roll": math.degrees(offsets[i, 0]), "pitch": math.degrees(offsets[i, 1])}
+        if i < fitted:
+            entry.update({"roll_stderr": float(sd[2 * i]), "pitch_stderr": float(sd[2 * i + 1]), "source": "fitted"})
+        else:
+            entry["source"] = "median" if problem.config.identify.fit_tilt else "none"
+        out[name] = entry
     return out
 
 
-def group_rms(batches: Sequence[SegmentBatch], predicted: Sequence[np.ndarray]) -> dict[str, float]:
-    """RMS misfit per channel group (angles and rates in degrees) over the samples after each segment's start."""
-    errors = np.concatenate([state_error(p[:, 1:], b.observed[:, 1:]).reshape(-1, 12)
-                             for b, p in zip(batches, predicted)])
+def _estimates(pmap: ParameterMap, theta: np.ndarray, excited: np.ndarray, cov: np.ndarray,
+               white: np.ndarray) -> dict[str, ParameterEstimate]:
+    """Per vehicle parameter (per-axis ones as lists): values and errors in SI."""
+    units = pmap.units[excited]
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0)) * units
+    sd_white = np.sqrt(np.maximum(np.diag(white), 0.0)) * units
+    fitted = pmap.parameters(theta)
+    errors: dict[tuple[str, int | None], tuple[float, float]] = {}
+    for k, c in enumerate(c for c, e in zip(pmap.components, excited) if e):
+        errors[(c.name, c.axis)] = (float(sd[k]), float(sd_white[k]))
     out = {}
-    for name, cols in GROUPS.items():
-        e = errors[:, cols]
-        if name in ("rate_dps", "attitude_deg"):
-            e = np.degrees(e)
-        out[name] = float(np.sqrt(np.mean(e[np.isfinite(e)] ** 2))) if np.isfinite(e).any() else math.inf
+    for name in dict.fromkeys(c.name for c in pmap.components):
+        value, nominal = getattr(fitted, name), getattr(pmap.nominal, name)
+        if isinstance(value, tuple):
+            pairs = [errors.get((name, axis)) for axis in range(3)]
+            out[name] = ParameterEstimate(name, list(nominal), list(value), [p[0] if p else None for p in pairs],
+                                          [p[1] if p else None for p in pairs], [p is not None for p in pairs])
+        else:
+            pair = errors.get((name, None))
+            out[name] = ParameterEstimate(name, float(nominal), float(value), pair[0] if pair else None,
+                                          pair[1] if pair else None, pair is not None)
     return out
 
 
-def judge(problem: Problem, theta0: np.ndarray, theta: np.ndarray) -> tuple[dict[str, Any], dict[str, list[np.ndarray]]]:
-    """Held-out misfits: holding the first state, the nominal model and the fitted one (and the weighted total);
-    and the predictions per held-out batch ("before", "after")."""
+def judge(problem: Problem, theta0: np.ndarray, theta: np.ndarray,
+          offsets: np.ndarray) -> tuple[dict[str, Any], list[SegmentBatch], dict[str, list[np.ndarray]]]:
+    """Held-out misfits of holding the first state, the nominal model and the fitted one (the same tilts taken out
+    for both), overall and per log; and the predictions per held-out batch ("before", "after")."""
     batches = problem.held_out
-    predictions: dict[str, list[np.ndarray]] = {}
     if not batches:
-        return {"held_out_segments": 0}, predictions
-    hold = [np.broadcast_to(b.observed[:, :1], b.observed.shape) for b in batches]
-    out: dict[str, Any] = {"held_out_segments": sum(b.size for b in batches), "hold_first_state": group_rms(batches, hold)}
+        return {"held_out_segments": 0}, [], {}
+    out: dict[str, Any] = {"held_out_segments": sum(b.size for b in batches)}
+    predictions: dict[str, list[np.ndarray]] = {}
+    per_log: dict[str, dict[str, Any]] = {}
     for key, th in (("before", theta0), ("after", theta)):
-        models = problem.models([th])
-        predicted = predictions[key] = [simulate(models, b)[0] for b in batches]
-        out[key] = group_rms(batches, predicted)
-        r = np.concatenate([residuals(p[None], b, problem.weights).ravel() for b, p in zip(batches, predicted)])
-        out[key]["weighted_rms"] = float(np.sqrt(np.mean(r**2)))
-    hold_r = np.concatenate([residuals(h[None], b, problem.weights).ravel() for b, h in zip(batches, hold)])
-    out["hold_first_state"]["weighted_rms"] = float(np.sqrt(np.mean(hold_r**2)))
+        observed, predicted = problem.predictions(th, offsets, batches)
+        predictions[key] = predicted
+        out[key] = group_rms(observed, predicted)
+        out[key]["weighted_rms"] = _weighted(observed, predicted, problem.weights)
+        for name, rms in per_log_rms(batches, observed, predicted, problem.log_names).items():
+            per_log.setdefault(name, {})[key] = rms
+    hold = [np.broadcast_to(o[:, :1], o.shape) for o in observed]
+    out["hold_first_state"] = group_rms(observed, hold)
+    out["hold_first_state"]["weighted_rms"] = _weighted(observed, hold, problem.weights)
+    for name, rms in per_log_rms(batches, observed, hold, problem.log_names).items():
+        per_log[name]["hold_first_state"] = rms
     before, after = out["before"]["weighted_rms"], out["after"]["weighted_rms"]
     out["improvement"] = 1.0 - after / before if before > 0 else 0.0
-    return out, predictions
+    out["per_log"] = per_log
+    return out, [_untilted(b, offsets) for b in batches], predictions
+
+
+def _weighted(observed: Sequence[np.ndarray], predicted: Sequence[np.ndarray], weights: np.ndarray) -> float:
+    r = np.concatenate([residuals(p[None], o, weights).ravel() for o, p in zip(observed, predicted)])
+    return float(np.sqrt(np.mean(r**2)))
+
+
+def _untilted(batch: SegmentBatch, offsets: np.ndarray) -> SegmentBatch:
+    x0, observed = batch.tilted(offsets)
+    return SegmentBatch(batch.dt, batch.substeps, x0, batch.inputs, observed, batch.refs, batch.log_index)

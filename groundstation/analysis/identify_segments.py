@@ -45,6 +45,7 @@ class SegmentBatch:
     inputs: np.ndarray  # (S, ticks * substeps, 4) mean wrench over each RK4 step
     observed: np.ndarray  # (S, ticks + 1, 12) logged states at the ticks (the first is x0)
     refs: list[SegmentRef]
+    log_index: np.ndarray  # (S,) which log each segment is from (an index into the identification's logs)
 
     @property
     def size(self) -> int:
@@ -57,7 +58,13 @@ class SegmentBatch:
     def subset(self, keep: Sequence[int]) -> SegmentBatch:
         idx = list(keep)
         return SegmentBatch(self.dt, self.substeps, self.x0[idx], self.inputs[idx], self.observed[idx],
-                            [self.refs[i] for i in idx])
+                            [self.refs[i] for i in idx], self.log_index[idx])
+
+    def tilted(self, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x0, observed) with each log's constant tilt, offsets (logs, 2) of roll and pitch in rad, taken out."""
+        d = np.zeros((self.size, STATE_SIZE))
+        d[:, 9:11] = offsets[self.log_index]
+        return self.x0 - d, self.observed - d[:, None, :]
 
 
 def produced_wrench(data: FlightData, config_actuators) -> np.ndarray:
@@ -89,7 +96,7 @@ def smoothed_start(data: FlightData, i: int, half: int) -> np.ndarray:
     return x
 
 
-def cut_segments(data: FlightData, settings: IdentifySettings, actuators) -> SegmentBatch | None:
+def cut_segments(data: FlightData, settings: IdentifySettings, actuators, log_index: int = 0) -> SegmentBatch | None:
     """Consecutive segments of `settings.segment_s` from one log (None when the log is shorter than one)."""
     dt = data.dt
     ticks = max(1, round(settings.segment_s / dt))
@@ -108,7 +115,8 @@ def cut_segments(data: FlightData, settings: IdentifySettings, actuators) -> Seg
         refs.append(SegmentRef(data.name, start, float(data.t[start])))
     if not refs:
         return None
-    return SegmentBatch(dt, substeps, np.array(x0), np.array(inputs), np.array(observed), refs)
+    return SegmentBatch(dt, substeps, np.array(x0), np.array(inputs), np.array(observed), refs,
+                        np.full(len(refs), log_index, dtype=np.intp))
 
 
 def merge_batches(batches: Sequence[SegmentBatch]) -> list[SegmentBatch]:
@@ -121,15 +129,16 @@ def merge_batches(batches: Sequence[SegmentBatch]) -> list[SegmentBatch]:
         first = group[0]
         out.append(SegmentBatch(first.dt, first.substeps, np.concatenate([b.x0 for b in group]),
                                 np.concatenate([b.inputs for b in group]), np.concatenate([b.observed for b in group]),
-                                [r for b in group for r in b.refs]))
+                                [r for b in group for r in b.refs], np.concatenate([b.log_index for b in group])))
     return out
 
 
-def simulate(models: Sequence[BlimpModel], batch: SegmentBatch) -> np.ndarray:
-    """(G, S, ticks + 1, 12): every segment simulated under every model; a diverged run is filled with NaN."""
+def simulate(models: Sequence[BlimpModel], batch: SegmentBatch, x0: np.ndarray | None = None) -> np.ndarray:
+    """(G, S, ticks + 1, 12): every segment simulated under every model, from x0 (G, S, 12; default: the logged
+    start states for every model); a diverged run is filled with NaN."""
     pb = ParameterBatchModel(models)
     g, s = len(models), batch.size
-    x = np.broadcast_to(batch.x0, (g, s, STATE_SIZE)).copy()
+    x = np.broadcast_to(batch.x0 if x0 is None else x0, (g, s, STATE_SIZE)).copy()
     out = np.empty((g, s, batch.ticks + 1, STATE_SIZE))
     out[:, :, 0] = x
     h = batch.dt / batch.substeps
@@ -157,7 +166,8 @@ def state_error(predicted: np.ndarray, observed: np.ndarray) -> np.ndarray:
     return e
 
 
-def residuals(predicted: np.ndarray, batch: SegmentBatch, weights: np.ndarray) -> np.ndarray:
-    """(G, S, ticks, 12) weighted misfits after each segment's first tick; a diverged sample counts as DIVERGED."""
-    r = state_error(predicted[:, :, 1:], batch.observed[None, :, 1:]) * weights
+def residuals(predicted: np.ndarray, observed: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(G, S, ticks, 12) weighted misfits to observed ((G,) S, ticks + 1, 12) after each segment's first tick; a
+    diverged sample counts as DIVERGED."""
+    r = state_error(predicted[:, :, 1:], observed[..., 1:, :]) * weights
     return np.where(np.isfinite(r), r, DIVERGED)

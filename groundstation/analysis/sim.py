@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.config import Realism, SystemConfig
+from groundstation.config import Realism, SystemConfig, VehicleSettings
 from groundstation.control import Controller, ControllerError, make_controller
 from groundstation.control.fbl import tracking_error
 from groundstation.emulator.plant import Plant
@@ -53,6 +53,9 @@ class SimOptions:
     realism: Realism | None = None    # None: config.sim.realism
     duration_s: float | None = None   # None: the whole trajectory, settle included
     gamma: float | None = None        # override of the CBF gammas (None: the trajectory's as-flown value, if any)
+    # The plant's vehicle when it is not the controller's (None: config.vehicle). Re-flying with an identified overlay:
+    # the controller gets the overlay, the plant stays the blimp that was flown (lab realism still applies its mismatch).
+    plant_vehicle: VehicleSettings | None = None
 
 
 @dataclass
@@ -146,10 +149,10 @@ class SimulatedBlimp:
     """
 
     def __init__(self, config: SystemConfig, lab: bool, start: np.ndarray, start_yaw: float,
-                 rng: np.random.Generator) -> None:
+                 rng: np.random.Generator, plant_vehicle: VehicleSettings | None = None) -> None:
         self.config = config
         self.lab = lab
-        self.plant = Plant(config.vehicle, config.realism if lab else None, start, start_yaw)
+        self.plant = Plant(plant_vehicle or config.vehicle, config.realism if lab else None, start, start_yaw)
         self.rng = rng
         r = config.realism
         self.mocap_period = 1.0 / r.mocap_rate_hz
@@ -303,7 +306,8 @@ class LockstepSimulator:
         self.options, self.rate, self.steps_per_tick, self.dt = resolved_options(config, options)
         self.lab = self.options.realism == "lab"
         start = np.asarray(config.sim.start_ned, dtype=float)
-        self.blimp = SimulatedBlimp(config, self.lab, start, 0.0, np.random.default_rng(config.sim.seed))
+        self.blimp = SimulatedBlimp(config, self.lab, start, 0.0, np.random.default_rng(config.sim.seed),
+                                    options.plant_vehicle)
         self.plant = self.blimp.plant
         self.trajectory = make_trajectory(options.trajectory, config.trajectories, start, 0.0, options.speed)
         gamma = options.gamma if options.gamma is not None else cbf_gamma_override(options.trajectory, config.trajectories)

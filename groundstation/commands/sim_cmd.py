@@ -34,6 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_flight_arguments(p)
     p.add_argument("--realism", choices=["ideal", "lab"], default=None, help="default: config sim.realism")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: the whole trajectory)")
+    p.add_argument("--plant-config", action="append", default=[], metavar="FILE",
+                   help="the plant's vehicle from these config files (repeatable, merged) instead of the controller's: "
+                        "re-fly the same blimp with an identified overlay (`--config OVERLAY --plant-config BASE`)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--log", metavar="FILE", help="write a flight log (MCAP, as flown: metadata, tick and truth records); "
                    "a fleet writes one per blimp, FILE with -<id> before its suffix")
@@ -56,9 +59,18 @@ def run(args: argparse.Namespace) -> int:
     if args.blimps < 1:
         print("groundstation sim: --blimps must be at least 1", file=sys.stderr)
         return 2
+    plant_vehicle = None
+    if args.plant_config:
+        from groundstation.config import load_config
+
+        plant_vehicle = load_config(args.plant_config).vehicle
     options = SimOptions(controller=args.controller or config.controller.kind, trajectory=args.trajectory, speed=args.speed,
-                         rate_hz=args.rate, realism=args.realism, duration_s=args.duration, gamma=args.gamma)
+                         rate_hz=args.rate, realism=args.realism, duration_s=args.duration, gamma=args.gamma,
+                         plant_vehicle=plant_vehicle)
     if args.blimps > 1:
+        if plant_vehicle is not None:
+            print("groundstation sim: --plant-config flies one blimp (not a fleet)", file=sys.stderr)
+            return 2
         return run_fleet(args, config, options)
     sim = LockstepSimulator(config, options)
     result = sim.run()
