@@ -161,3 +161,22 @@ sim:
 telemetry: {rate_hz: 20.0}
 log: {directory: flights, flush_interval_s: 0.1}
 dashboard: {refresh_hz: 4.0}
+room:
+  min_ned: [-3.0, -3.0, -3.0]
+  max_ned: [3.0, 3.0, 0.0]
+  blimp_radius_m: 0.4
+  barriers: true
+  gamma: [0.4, 0.4]
+  gamma_vertical: [1.5, 1.5]
+  slack_weight: 100000.0
+rta:
+  enabled: true
+  horizon_s: 8.0
+  sample_s: 0.1
+  model_margin_m: 0.08
+  attitude_tolerance_deg: 0.5
+  separation_tolerance_m: 0.1
+  recover_s: 1.0
+  recover_margin_m: 0.1
+  backup: {velocity_gain: 0.04, swing_damping: 0.08, altitude_gain: 0.1, climb_damping: 0.1, heading_gain: 0.002,
+    yaw_damping: 0.004}

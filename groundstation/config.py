@@ -347,6 +347,81 @@ class SafetySettings:
     arm_timeout_s: float = option(15.0, "Give up (exit non-zero) when arming preconditions are not met within this long.", gt=0, unit="s")
 
 
+# --------------------------------------------------------------------------------------------- room, runtime assurance
+@dataclass(frozen=True)
+class RoomSettings:
+    """The lab's volume: four walls, the floor and the ceiling, each a position barrier (docs/safety.md)."""
+
+    min_ned: tuple[float, ...] = option(
+        [-3.0, -3.0, -3.0], "Walls at the low x and y, and the ceiling (z min: NED z points down). The default "
+        "encloses the paper's trajectories from sim.start_ned (x 0..2 m, y -0.75..0.75 m, z -1.5..-1 m) with at least "
+        "0.6 m between the blimp's surface and every wall.", length=3, unit="m")
+    max_ned: tuple[float, ...] = option([3.0, 3.0, 0.0], "Walls at the high x and y, and the floor (z = 0).", length=3, unit="m")
+    blimp_radius_m: float = option(
+        0.4, "Radius of the sphere about the CB that holds the whole blimp (envelope 0.51 m tall, gondola below it; "
+        "Baird's RTA on this blimp used 0.38 m): a barrier keeps the CB this far from its wall.", gt=0, le=2, unit="m")
+    barriers: bool = option(True, "Add the six room rows (relative degree 2) to fbl-cbf's QP.")
+    gamma: tuple[float, ...] = option(
+        [0.4, 0.4], "(gamma_1, gamma_2) of the walls' HOCBF h_ddot + (g1 + g2) h_dot + g1 g2 h >= 0: small, because "
+        "the 5 deg pitch limit allows only ~0.1 m/s^2 of horizontal braking.", gt=0, length=2)
+    gamma_vertical: tuple[float, ...] = option(
+        [1.5, 1.5], "(gamma_1, gamma_2) of the floor and the ceiling: fz brakes without tilting the blimp (~0.5 m/s^2 "
+        "up), so they may act late (the sawtooth x8 descends at 0.18 m/s to 0.6 m above the floor's barrier).",
+        gt=0, length=2)
+    slack_weight: float = option(
+        1e5, "Weight of a room row's slack in the relaxed QP (the attitude rows' is controller.cbf.qp.slack_weight): "
+        "when both cannot hold, the attitude limit gives way first.", gt=0)
+
+    def validate(self) -> None:
+        for i, (lo, hi) in enumerate(zip(self.min_ned, self.max_ned)):
+            if hi - lo <= 2.0 * self.blimp_radius_m:
+                raise ConfigError(f"max_ned[{i}]", f"expected a number > min_ned[{i}] + 2 blimp_radius_m "
+                                                  f"({lo + 2.0 * self.blimp_radius_m:g}), got {hi:g}")
+
+
+@dataclass(frozen=True)
+class BackupSettings:
+    """The backup controller of the runtime assurance: brake and hold (groundstation/control/backup.py)."""
+
+    velocity_gain: float = option(
+        0.04, "k_v: fx, fy = -k_v v (body frame): brakes at ~0.02 N from 0.5 m/s, a steady pitch of 4.6 deg.", gt=0,
+        unit="N s/m")
+    swing_damping: float = option(
+        0.08, "k_q: fx -= k_q w_y, fy += k_q w_x: damps the 0.51 Hz roll/pitch swing (zeta 0.02 -> 0.47).", ge=0,
+        unit="N s/rad")
+    altitude_gain: float = option(0.1, "k_z: fz = -k_z (z - z_hold) - k_vz vz.", gt=0, unit="N/m")
+    climb_damping: float = option(0.1, "k_vz.", gt=0, unit="N s/m")
+    heading_gain: float = option(0.002, "k_psi: tau_z = -k_psi (psi - psi_hold) - k_r w_z.", gt=0, unit="N m/rad")
+    yaw_damping: float = option(0.004, "k_r.", gt=0, unit="N m s/rad")
+
+
+@dataclass(frozen=True)
+class RtaSettings:
+    """Runtime assurance (Simplex): a monitor hands over to the backup before a barrier can be crossed."""
+
+    enabled: bool = option(True, "Run the monitor and the switch in sim and fly (`sim --rta on|off` overrides).")
+    horizon_s: float = option(
+        8.0, "How far the backup is rolled out: its slowest mode (braking) has a 3 s time constant, so 8 s leaves 7 % "
+        "of the initial speed; the rest position (t -> inf, closed form) is checked as well.", gt=0, le=30, unit="s")
+    sample_s: float = option(0.1, "Spacing of the rollout's checked points.", gt=0, le=1, unit="s")
+    model_margin_m: float = option(
+        0.08, "Distance the rollout keeps from a wall beyond the barrier: the linear rollout's error against the "
+        "nonlinear model from the envelope's worst states (0.5 m/s, 5 deg of roll and pitch: tested below 0.06 m), "
+        "plus what the estimate may be off.",
+        ge=0, unit="m")
+    attitude_tolerance_deg: float = option(
+        0.5, "Roll and pitch along the rollout may exceed the CBF limits by this much.", ge=0, le=10, unit="deg")
+    separation_tolerance_m: float = option(
+        0.1, "A fleet: the rollout may come this much nearer a neighbour than fleet.min_separation_m (each neighbour "
+        "taken to brake with the same backup from its own velocity).", ge=0, unit="m")
+    recover_s: float = option(
+        1.0, "Hysteresis: back to the nominal controller once its command has been accepted for this long.", ge=0,
+        unit="s")
+    recover_margin_m: float = option(
+        0.1, "... and the rollout's room margin is at least this (m).", ge=0, unit="m")
+    backup: BackupSettings = option(BackupSettings(), "The backup controller.")
+
+
 # --------------------------------------------------------------------------------------------- estimator
 @dataclass(frozen=True)
 class EstimatorSettings:
@@ -625,6 +700,8 @@ class SystemConfig:
     log: LogSettings = option(LogSettings(), "Flight log.")
     dashboard: DashboardSettings = option(DashboardSettings(), "Live dashboard.")
     fleet: FleetSettings = option(FleetSettings(), "Several blimps flown together.")
+    room: RoomSettings = option(RoomSettings(), "The lab's walls, floor and ceiling as barriers.")
+    rta: RtaSettings = option(RtaSettings(), "Runtime assurance: monitor, switch and backup controller.")
 
 
 def load_config(paths: Iterable[str | Path] = (), overrides: Mapping[str, Any] | None = None) -> SystemConfig:

@@ -104,6 +104,14 @@ class EventKind(StrEnum):
     SYNC = "sync"  # the loop's phase lock to the camera
     ARM_TIMEOUT = "arm_timeout"
     SEPARATION = "separation"  # a fleet: two blimps closer than fleet.breach_m (both aborted), or the fleet's abort
+    RTA = "rta"  # the runtime assurance switched to the backup or back to the nominal controller (the reason says why)
+
+
+class RtaMode(StrEnum):
+    """Which controller the runtime assurance lets through (groundstation.control.rta)."""
+
+    NOMINAL = "nominal"
+    BACKUP = "backup"
 
 
 class OperatorAction(StrEnum):

@@ -14,6 +14,7 @@ from groundstation.control.fbl import FeedbackLinearization
 from groundstation.control.fbl_cbf import FblCbfController
 from groundstation.control.hocbf import Envelope, HocbfFilter
 from groundstation.control.lqr import LqrController
+from groundstation.control.room import RoomBarrier
 from groundstation.control.separation import Neighbour, SeparationBarrier, neighbour_from_state
 from groundstation.model import BlimpModel
 
@@ -85,16 +86,22 @@ def make_controller(kind: ControllerKind, config: SystemConfig, rate_hz: float |
         capacity = separation_capacity(config, fleet_size)
         envelope = actuator_envelope(config)
         fleet = config.fleet
+        room = RoomBarrier(config.room) if config.room.barriers else None
+        room_rows = room.ROWS if room is not None else 0
+
+        def filter_for(separation_rows: int) -> HocbfFilter:
+            return HocbfFilter(config.controller.cbf, envelope, separation_rows, fleet.separation_slack_weight,
+                               room_rows, config.room.slack_weight)
 
         def with_separation(rows: int) -> tuple[HocbfFilter, SeparationBarrier]:
-            return HocbfFilter(config.controller.cbf, envelope, rows, fleet.separation_slack_weight), SeparationBarrier(fleet, rows)
+            return filter_for(rows), SeparationBarrier(fleet, rows)
 
         if capacity:
             safety, separation = with_separation(capacity)
         else:
-            safety, separation = HocbfFilter(config.controller.cbf, envelope), None
+            safety, separation = filter_for(0), None
         if gamma is not None:
             safety.set_gamma(gamma)
         late = (lambda: with_separation(fleet.max_neighbours)) if fleet.separation and not capacity else None
-        return FblCbfController(fbl, safety, separation, late)
+        return FblCbfController(fbl, safety, separation, late, room)
     raise ValueError(f"unknown controller {kind!r}: expected fbl-cbf, fbl, lqr, nmpc or nmpc-rti")

@@ -21,13 +21,14 @@ class CbfReport:
     """What the safety filter did on one tick."""
 
     status: CbfStatus                # solved, inactive (no QP needed), infeasible_relaxed, solver_failed
-    active: tuple[str, ...] = ()     # constraints active at the answer: "cbf_phi", "cbf_theta", "cbf_yaw", "sep_<id>", "actuators"
+    active: tuple[str, ...] = ()     # constraints active at the answer: "cbf_phi", "cbf_theta", "cbf_yaw", "room_<wall>", "sep_<id>", "actuators"
     barrier: dict[str, float] = field(default_factory=dict)   # h_i at this state (separation: |p_i - p_j|^2 - d^2, m^2)
     psi: dict[str, float] = field(default_factory=dict)       # Psi_i = L_f h_i + gamma_i h_i
     slack: float = 0.0               # attitude-row violation accepted by the relaxed QP (0 when the hard QP was feasible)
     iterations: int = 0
     solve_time_s: float = 0.0
     separation_slack: float = 0.0    # the same for the separation rows (m^2/s^2; far costlier, so normally 0)
+    room_slack: float = 0.0          # the same for the room rows (m/s^2; as costly as separation)
 
 
 @dataclass

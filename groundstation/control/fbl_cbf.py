@@ -1,7 +1,8 @@
 """The paper's controller: FBL nominal command, then the HOCBF QP that keeps roll and pitch within limits.
 
 Built for a fleet (`make_controller(..., fleet_size=N)` with `fleet.separation` on) it also carries the pairwise
-separation barrier (groundstation.control.separation): `set_neighbours` before each `step`.
+separation barrier (groundstation.control.separation): `set_neighbours` before each `step`. With `room.barriers` on
+(the default) the room's walls, floor and ceiling are six more rows (groundstation.control.room).
 """
 
 from __future__ import annotations
@@ -13,22 +14,29 @@ import numpy as np
 from groundstation.control.base import ControlOutput
 from groundstation.control.fbl import FeedbackLinearization
 from groundstation.control.hocbf import BarrierRow, HocbfFilter
+from groundstation.control.room import RoomBarrier
 from groundstation.control.separation import NeighbourLike, SeparationBarrier
 from groundstation.trajectory import Reference
 
 
 class FblCbfController:
-    """u* = argmin ||mu - u_fbl(x)||^2 s.t. the HOCBF rows, the separation rows (fleet) and the fans' envelope."""
+    """u* = argmin ||mu - u_fbl(x)||^2 s.t. the HOCBF rows, the room rows, the separation rows (fleet) and the fans'
+    envelope."""
 
     name = "fbl-cbf"
 
     def __init__(self, fbl: FeedbackLinearization, safety_filter: HocbfFilter,
                  separation: SeparationBarrier | None = None,
-                 late_separation: Callable[[], tuple[HocbfFilter, SeparationBarrier]] | None = None) -> None:
+                 late_separation: Callable[[], tuple[HocbfFilter, SeparationBarrier]] | None = None,
+                 room: RoomBarrier | None = None) -> None:
         """`late_separation`: builds the filter and barrier to switch to if neighbours arrive at a controller built
-        without the barrier (see `set_neighbours`); None: neighbours are then ignored."""
+        without the barrier (see `set_neighbours`); None: neighbours are then ignored. `room`: the room's rows (the
+        filter must have been built with as many `room_rows`)."""
         if separation is not None and separation.capacity != safety_filter.separation_rows:
             raise ValueError(f"the separation barrier has {separation.capacity} rows, the QP {safety_filter.separation_rows}")
+        if (room.ROWS if room is not None else 0) != safety_filter.room_rows:
+            raise ValueError(f"the room has {room.ROWS if room is not None else 0} rows, the QP {safety_filter.room_rows}")
+        self.room = room
         self.fbl = fbl
         self.filter = safety_filter
         self.separation = separation
@@ -80,11 +88,14 @@ class FblCbfController:
         self.filter.rows(x, a, b, eta_dot[3:6], reference)
 
     def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
-        if self.separation is None:  # one blimp: the paper's controller, nothing else on its path
+        if self.separation is None:  # one blimp: the paper's controller (and the room), nothing else on its path
             u_nom, e, a, b, eta_dot = self.fbl.nominal(x, reference)
-            rows = self.filter.rows(x, a, b, eta_dot[3:6], reference)
+            rows, sep_rows = self.filter.rows(x, a, b, eta_dot[3:6], reference), []
         else:
             u_nom, e, a, b, eta_dot, sep_rows = self._fleet_nominal(x, reference)
-            rows = self.filter.rows(x, a, b, eta_dot[3:6], reference) + sep_rows
+            rows = self.filter.rows(x, a, b, eta_dot[3:6], reference)
+        if self.room is not None:
+            rows += self.room.rows(x[6:9], eta_dot[:3], a[:3], b[:3])
+        rows += sep_rows
         u, report = self.filter.filter(u_nom, rows)
         return ControlOutput(u=u, u_nominal=u_nom, cbf=report, error=e)

@@ -24,10 +24,11 @@ cannot be solved:
    into the envelope along its own direction; status "solver_failed", counted.
 The loop never exits because of the QP.
 
-A fleet adds `separation_rows` more rows (groundstation.control.separation), after roll, pitch (and yaw): always
-that many in the QP, so its sparsity never changes; a tick with fewer neighbours fills the rest with zero rows and
-no lower bound. Their slack in the relaxed QP weighs `separation_slack_weight` instead of `qp.slack_weight`, so
-when the attitude and separation rows cannot all hold it is the attitude limits that give way.
+The room adds `room_rows` rows (groundstation.control.room: its walls, floor and ceiling), after roll, pitch (and
+yaw), and a fleet `separation_rows` more (groundstation.control.separation) after those: always that many in the QP,
+so its sparsity never changes; a tick with fewer neighbours fills the rest with zero rows and no lower bound. Their
+slack in the relaxed QP weighs `room_slack_weight` and `separation_slack_weight` instead of `qp.slack_weight`, so
+when the attitude, room and separation rows cannot all hold it is the attitude limits that give way.
 """
 
 from __future__ import annotations
@@ -85,8 +86,10 @@ class HocbfFilter:
     """The safety filter of section IV."""
 
     def __init__(self, settings: CbfSettings, envelope: Envelope | None = None, separation_rows: int = 0,
-                 separation_slack_weight: float = 1e5) -> None:
+                 separation_slack_weight: float = 1e5, room_rows: int = 0, room_slack_weight: float = 1e5) -> None:
         self.settings = settings
+        self.room_rows = int(room_rows)
+        self.room_slack_weight = float(room_slack_weight)
         self.separation_rows = int(separation_rows)
         self.separation_slack_weight = float(separation_slack_weight)
         self.quartic = settings.barrier == "quartic"
@@ -141,7 +144,7 @@ class HocbfFilter:
 
     def _setup_solvers(self) -> None:
         n_att = len(self.names)
-        n_cbf = n_att + self.separation_rows
+        n_cbf = n_att + self.room_rows + self.separation_rows
         env = self._qp_envelope
         n_env = 0 if env is None else len(env.b)
         qp = self.settings.qp
@@ -160,7 +163,8 @@ class HocbfFilter:
         self._u_hard = u_hard
         # Relaxed QP: variables (z, s), s >= 0 one per cbf row; objective ||z - z_nominal||^2 + w ||s||^2.
         w = qp.slack_weight
-        p_soft = sp.csc_matrix(np.diag([2.0] * 4 + [2.0 * w] * n_att + [2.0 * self.separation_slack_weight] * self.separation_rows))
+        p_soft = sp.csc_matrix(np.diag([2.0] * 4 + [2.0 * w] * n_att + [2.0 * self.room_slack_weight] * self.room_rows
+                                       + [2.0 * self.separation_slack_weight] * self.separation_rows))
         a_cbf_soft = np.hstack([np.ones((n_cbf, 4)), np.eye(n_cbf)])
         a_slack = np.hstack([np.zeros((n_cbf, 4)), np.eye(n_cbf)])
         blocks = [a_cbf_soft, a_slack] + ([np.hstack([env.A, np.zeros((n_env, n_cbf))])] if env is not None and n_env else [])
@@ -218,7 +222,8 @@ class HocbfFilter:
     def filter(self, u_nominal: np.ndarray, rows: list[BarrierRow]) -> tuple[np.ndarray, CbfReport]:
         """u* = argmin (mu - u_nominal)' W (mu - u_nominal) subject to the rows and the envelope (fallbacks above).
 
-        `rows`: the attitude rows of `rows()` (in that order), then at most `separation_rows` separation rows.
+        `rows`: the attitude rows of `rows()` (in that order), the `room_rows` room rows, then at most
+        `separation_rows` separation rows.
         """
         t0 = time.perf_counter()
         lg = np.array([r.lg for r in rows])
@@ -232,8 +237,9 @@ class HocbfFilter:
             self.counters[CbfStatus.INACTIVE] += 1
             return u_nominal.copy(), CbfReport(CbfStatus.INACTIVE, (), barrier, psi, solve_time_s=time.perf_counter() - t0)
         n_att = len(self.names)
+        n_fixed = n_att + self.room_rows
         if len(rows) > self._n_rows:
-            raise ValueError(f"{len(rows) - n_att} separation rows given, the QP has {self.separation_rows}")
+            raise ValueError(f"{len(rows) - n_fixed} separation rows given, the QP has {self.separation_rows}")
         if len(rows) < self._n_rows:  # unused separation rows: zero rows without a lower bound (the pattern stays)
             pad = self._n_rows - len(rows)
             lg = np.vstack([lg, np.zeros((pad, 4))])
@@ -254,7 +260,9 @@ class HocbfFilter:
         safe_norms = np.where(steerable, norms, 1.0)
         rhs_scaled = rhs / safe_norms
         lg_n = np.where(steerable[:, None], lg / safe_norms[:, None], 0.0)
-        is_sep = np.arange(len(names)) >= n_att
+        index = np.arange(len(names))
+        is_sep = index >= n_fixed
+        is_att = index < n_att
         rhs_n = np.where(steerable, np.minimum(rhs_scaled, self._reach), -_INF)
         unsteerable_violated = bool(np.any(~steerable & (rhs > 0.0)) or np.any(steerable & (rhs_scaled > self._reach)))
 
@@ -281,11 +289,12 @@ class HocbfFilter:
             if soft.info.status in ("solved", "solved inaccurate") and np.all(np.isfinite(soft.x)):
                 z = np.asarray(soft.x[:4], dtype=float)
                 violation = np.maximum(rhs - lg @ z, 0.0)
-                slack = float(np.max(violation[~is_sep])) if n_att else 0.0
+                slack = float(np.max(violation[is_att])) if n_att else 0.0
                 sep_slack = float(np.max(violation[is_sep])) if self.separation_rows else 0.0
+                room_slack = float(np.max(violation[~is_att & ~is_sep])) if self.room_rows else 0.0
                 self.counters[CbfStatus.INFEASIBLE_RELAXED] += 1
                 return z * self._scale, CbfReport(CbfStatus.INFEASIBLE_RELAXED, self._active(names, z, lg_n, rhs_n), barrier,
-                                                  psi, slack, iterations, time.perf_counter() - t0, sep_slack)
+                                                  psi, slack, iterations, time.perf_counter() - t0, sep_slack, room_slack)
         self.counters[CbfStatus.SOLVER_FAILED] += 1
         u = env.scale_into(u_nominal) if env is not None else u_nominal.copy()
         if not np.all(np.isfinite(u)):

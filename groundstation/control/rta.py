@@ -1,0 +1,183 @@
+"""Runtime assurance (Simplex): a monitor lets the nominal command out only if the backup could still catch the blimp.
+
+Pure logic like the SafetySupervisor (no threads, no clock of its own): the tick calls `decide(t, x, u_nominal,
+fault)` once, after the nominal controller, and sends the command it returns. Each tick
+
+1. predicts the state one tick ahead under the nominal command (one Euler step of the model: 10 ms);
+2. rolls the backup (brake and hold, groundstation.control.backup) out from there in closed form
+   (groundstation.control.rollout: `rta.horizon_s` sampled every `rta.sample_s`, and the rest position);
+3. lets the nominal command out only if along that rollout every room margin stays >= `rta.model_margin_m`, roll
+   and pitch within the CBF limits + `rta.attitude_tolerance_deg`, and every neighbour (braking likewise) farther
+   than `fleet.min_separation_m` - `rta.separation_tolerance_m`; else the backup's command goes out, this tick.
+   The backup's own rollout was checked one tick earlier, from this very state: that is the invariant.
+4. A recoverable fault (`fault`: the controller raised or returned garbage, the QP failed, a mocap gap, a deadline
+   streak) engages the backup at once as well.
+5. Back to the nominal controller once its command has passed the check, with a room margin of at least
+   `rta.recover_margin_m` and no fault, for `rta.recover_s` (hysteresis).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from groundstation.config import SystemConfig
+from groundstation.control.backup import BrakeAndHold
+from groundstation.control.hocbf import Envelope
+from groundstation.control.rollout import BackupRollout, Rollout
+from groundstation.control.room import walls
+from groundstation.control.separation import NeighbourLike, plain_neighbour
+from groundstation.model import BlimpModel
+from groundstation.records import RtaMode
+
+
+@dataclass(frozen=True)
+class RolloutCheck:
+    """What the monitor found along one rollout."""
+
+    safe: bool
+    room_margin_m: float          # the closest the rollout comes to a wall (surface to wall; negative: through it)
+    wall: str                     # which wall that is
+    attitude_deg: float           # the largest |roll| or |pitch| along it
+    separation_m: float = math.inf  # the closest a neighbour comes (centre to centre)
+
+    def why(self, attitude_limit_deg: float, model_margin_m: float) -> str:
+        if self.room_margin_m < model_margin_m:
+            return f"predicted breach: {self.room_margin_m:.3f} m from the {self.wall} wall"
+        if self.attitude_deg > attitude_limit_deg:
+            return f"predicted attitude {self.attitude_deg:.2f} deg beyond {attitude_limit_deg:.2f} deg"
+        return f"predicted separation {self.separation_m:.3f} m"
+
+
+@dataclass(frozen=True)
+class RtaDecision:
+    u: np.ndarray
+    mode: RtaMode
+    margin_m: float               # room margin of the nominal command's rollout (nan: no nominal command to check)
+    switched: str = ""            # why the mode changed on this tick ('' when it did not)
+
+
+@dataclass(frozen=True)
+class RtaSwitch:
+    t: float
+    mode: RtaMode
+    reason: str
+
+
+@dataclass
+class RtaCounters:
+    ticks: int = 0
+    backup_ticks: int = 0
+    engagements: int = 0
+    releases: int = 0
+
+
+class RuntimeAssurance:
+    """The monitor and the switch of one blimp."""
+
+    def __init__(self, config: SystemConfig, rate_hz: float, envelope: Envelope | None,
+                 model: BlimpModel | None = None) -> None:
+        s = config.rta
+        self.settings = s
+        self.model = model or BlimpModel(config.vehicle)
+        self.dt = 1.0 / float(rate_hz)
+        self.backup = BrakeAndHold(s.backup, envelope)
+        self.rollout = BackupRollout(self.model, s.backup, s.horizon_s, s.sample_s)
+        cbf = config.controller.cbf
+        self.attitude_limit_deg = max(cbf.phi_limit_deg, cbf.theta_limit_deg) + s.attitude_tolerance_deg
+        self._att_limit = math.radians(self.attitude_limit_deg)
+        self.walls = walls(config.room)
+        self.radius = float(config.room.blimp_radius_m)
+        self.min_distance = max(0.0, config.fleet.min_separation_m - s.separation_tolerance_m)
+        self.mode = RtaMode.NOMINAL
+        self.reason = ""
+        self.counters = RtaCounters()
+        self.switches: list[RtaSwitch] = []
+        self._recovered_since = math.nan
+        self._neighbours: list[tuple[str, tuple[float, ...], tuple[float, ...]]] = []
+        self.last_check: RolloutCheck | None = None
+
+    def set_neighbours(self, neighbours: Iterable[NeighbourLike]) -> None:
+        """The other blimps for the next decisions (as the controller's set_neighbours takes them)."""
+        out = []
+        for item in neighbours:
+            n = plain_neighbour(item)
+            if all(math.isfinite(c) for c in (*n[1], *n[2])):
+                out.append(n)
+        self._neighbours = out
+
+    # ------------------------------------------------------------------------------------ the monitor
+    def predict(self, x: np.ndarray, u: np.ndarray) -> list[float]:
+        """The state one tick on under u (one Euler step of the model: 10 ms at 100 Hz)."""
+        xs = [float(c) for c in x]
+        f = self.model.derivative(xs, [float(c) for c in u])
+        dt = self.dt
+        return [a + dt * b for a, b in zip(xs, f)]
+
+    def check(self, x: np.ndarray | list[float], z_hold: float, psi_hold: float) -> RolloutCheck:
+        """Roll the backup out from x (holding z_hold, psi_hold) and check every barrier along it."""
+        ro = self.rollout.run(x, z_hold, psi_hold)
+        extremes = {0: (float(ro.x.min()), float(ro.x.max())), 1: (float(ro.y.min()), float(ro.y.max())),
+                    2: (float(ro.z.min()), float(ro.z.max()))}
+        margin, wall = math.inf, ""
+        for w in self.walls:
+            lo, hi = extremes[w.axis]
+            h = (lo - w.bound if w.sign > 0 else w.bound - hi) - self.radius
+            if h < margin:
+                margin, wall = h, w.name
+        attitude = max(float(np.abs(ro.roll).max()), float(np.abs(ro.pitch).max()))
+        separation = self._separation(ro) if self._neighbours else math.inf
+        s = self.settings
+        safe = (margin >= s.model_margin_m and attitude <= self._att_limit and separation >= self.min_distance)
+        return RolloutCheck(safe, margin, wall, math.degrees(attitude), separation)
+
+    def _separation(self, ro: Rollout) -> float:
+        gh, gv = self.rollout.neighbour_h, self.rollout.neighbour_v
+        closest = math.inf
+        for _nid, (qx, qy, qz), (vx, vy, vz) in self._neighbours:
+            d2 = (ro.x - (qx + gh * vx)) ** 2 + (ro.y - (qy + gh * vy)) ** 2 + (ro.z - (qz + gv * vz)) ** 2
+            closest = min(closest, float(d2.min()))
+        return math.sqrt(closest)
+
+    # ------------------------------------------------------------------------------------ the switch
+    def decide(self, t: float, x: np.ndarray, u_nominal: np.ndarray | None, fault: str = "") -> RtaDecision:
+        """The command to send at this tick: the nominal one if the monitor accepts it, else the backup's."""
+        self.counters.ticks += 1
+        if not fault and (u_nominal is None or not all(math.isfinite(float(c)) for c in u_nominal)):
+            fault = "non-finite nominal command"
+        check = None
+        if not fault:
+            x1 = self.predict(x, u_nominal)  # type: ignore[arg-type]  # not None: checked above
+            check = self.last_check = self.check(x1, x1[8], x1[11])
+        margin = check.room_margin_m if check is not None else math.nan
+        s = self.settings
+        if self.mode == RtaMode.NOMINAL:
+            if check is not None and check.safe:
+                return RtaDecision(np.asarray(u_nominal, dtype=float), RtaMode.NOMINAL, margin)
+            reason = f"fault: {fault}" if fault else check.why(self.attitude_limit_deg, s.model_margin_m)  # type: ignore[union-attr]
+            return self._engage(t, x, margin, reason)
+        recovered = check is not None and check.safe and check.room_margin_m >= s.recover_margin_m
+        if not recovered:
+            self._recovered_since = math.nan
+        elif math.isnan(self._recovered_since):
+            self._recovered_since = t
+        if recovered and t - self._recovered_since >= s.recover_s - 1e-9:
+            self.mode, self.reason = RtaMode.NOMINAL, f"margins recovered for {s.recover_s:g} s"
+            self.backup.z_hold = self.backup.psi_hold = math.nan
+            self.counters.releases += 1
+            self.switches.append(RtaSwitch(t, RtaMode.NOMINAL, self.reason))
+            return RtaDecision(np.asarray(u_nominal, dtype=float), RtaMode.NOMINAL, margin, self.reason)
+        self.counters.backup_ticks += 1
+        return RtaDecision(np.array(self.backup.command(x)), RtaMode.BACKUP, margin)
+
+    def _engage(self, t: float, x: np.ndarray, margin: float, reason: str) -> RtaDecision:
+        self.mode, self.reason = RtaMode.BACKUP, reason
+        self._recovered_since = math.nan
+        self.backup.hold(x)
+        self.counters.engagements += 1
+        self.counters.backup_ticks += 1
+        self.switches.append(RtaSwitch(t, RtaMode.BACKUP, reason))
+        return RtaDecision(np.array(self.backup.command(x)), RtaMode.BACKUP, margin, reason)
