@@ -59,6 +59,7 @@ trajectories:
   helix: {radius_m: 0.75, period_s: 40.0, climb_m: 0.5, settle_s: 20.0, cbf_gamma: null}
   sawtooth: {side_m: 0.5, leg_s: 45.0, height_m: 0.5, settle_s: 0.0, cbf_gamma: 1.0}
   swap: {hold_s: 3.0, move_s: 40.0, settle_s: 15.0, distance_m: 1.5, cbf_gamma: null}
+  breakout: {speed_mps: 0.3, distance_m: 4.0, settle_s: 5.0, cbf_gamma: null}
 loop: {rate_hz: 100.0, timer: timerfd}
 safety:
   mocap_stale_s: 0.2
@@ -176,7 +177,9 @@ rta:
   model_margin_m: 0.08
   attitude_tolerance_deg: 0.5
   separation_tolerance_m: 0.1
+  mocap_gap_s: 0.05
+  abort_streak: 50
   recover_s: 1.0
-  recover_margin_m: 0.1
+  recover_margin_m: 0.0
   backup: {velocity_gain: 0.04, swing_damping: 0.08, altitude_gain: 0.1, climb_damping: 0.1, heading_gain: 0.002,
     yaw_damping: 0.004}

@@ -248,6 +248,15 @@ class SwapSettings:
 
 
 @dataclass(frozen=True)
+class BreakoutSettings:
+    speed_mps: float = option(0.3, "Speed along +x, from the start (a velocity step, as the line's).", gt=0, unit="m/s")
+    distance_m: float = option(
+        4.0, "How far it goes: from sim.start_ned, 1 m past the default room's x_max wall.", gt=0, unit="m")
+    settle_s: float = option(5.0, "Hold at the end point afterwards.", ge=0, unit="s")
+    cbf_gamma: float | None = option(None, "Override of the CBF gammas for this trajectory.", gt=0)
+
+
+@dataclass(frozen=True)
 class TrajectorySettings:
     line: LineSettings = option(LineSettings(), "x = x0 + 0.05 t for 40 s, then hold.")
     helix: HelixSettings = option(HelixSettings(), "One turn of radius 0.75 m climbing 0.5 m in 40 s, then hold.")
@@ -255,6 +264,9 @@ class TrajectorySettings:
     swap: SwapSettings = option(
         SwapSettings(), "Fleet: every blimp crosses to the opposite slot through the formation's centre (two blimps: "
         "head-on), minimum jerk between hovers.")
+    breakout: BreakoutSettings = option(
+        BreakoutSettings(), "Not a flight to fly: straight at the x_max wall at 0.3 m/s and past it (runtime assurance "
+        "tests).")
 
 
 # --------------------------------------------------------------------------------------------- loop, safety
@@ -414,11 +426,18 @@ class RtaSettings:
     separation_tolerance_m: float = option(
         0.1, "A fleet: the rollout may come this much nearer a neighbour than fleet.min_separation_m (each neighbour "
         "taken to brake with the same backup from its own velocity).", ge=0, unit="m")
+    mocap_gap_s: float = option(
+        0.05, "A mocap gap this long (no new sample) hands over to the backup, which flies on the estimator's coasting "
+        "prediction; safety.mocap_stale_s still aborts.", gt=0, unit="s")
+    abort_streak: int = option(
+        50, "With the runtime assurance on, safety.missed_deadline_streak missed releases in a row hand over to the "
+        "backup, and only this many abort (0.5 s at 100 Hz: a blind spot that long ends the flight).", ge=1)
     recover_s: float = option(
         1.0, "Hysteresis: back to the nominal controller once its command has been accepted for this long.", ge=0,
         unit="s")
     recover_margin_m: float = option(
-        0.1, "... and the rollout's room margin is at least this (m).", ge=0, unit="m")
+        0.0, "... with a rollout room margin of at least model_margin_m + this. The backup does not back away from a "
+        "wall, so a larger value can keep a blimp braked near a wall on the backup for good.", ge=0, unit="m")
     backup: BackupSettings = option(BackupSettings(), "The backup controller.")
 
 

@@ -91,6 +91,7 @@ class TrajectoryKind(StrEnum):
     HELIX = "helix"
     SAWTOOTH = "sawtooth"
     SWAP = "swap"  # a fleet crossing through its centre (groundstation.fleet.member_trajectory)
+    BREAKOUT = "breakout"  # straight at a wall and past it (the runtime assurance's test)
 
 
 class EventKind(StrEnum):

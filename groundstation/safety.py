@@ -157,8 +157,11 @@ class SafetySupervisor:
             return f"pitch {pitch:.1f} deg beyond the hard limit {s.max_pitch_deg:g} deg"
         return ""
 
-    def check(self, h: Health) -> SafetyEvent | None:
-        """Once per tick, before the controller: abort on any stale input or bad state while the fans may run."""
+    def check(self, h: Health, streak_limit: int | None = None) -> SafetyEvent | None:
+        """Once per tick, before the controller: abort on any stale input or bad state while the fans may run.
+
+        `streak_limit`: missed releases in a row that abort (None: `missed_deadline_streak`; the runtime assurance
+        hands a shorter streak over to its backup and passes its own `rta.abort_streak`)."""
         if self.state not in ACTIVE_STATES:
             return None
         s = self.settings
@@ -172,7 +175,7 @@ class SafetySupervisor:
             return self.abort(h.t, "bridge lost: its liveliness token disappeared")
         if not h.bridge_status_age_s < s.bridge_lost_s:
             return self.abort(h.t, f"bridge lost: no status for {_ms(h.bridge_status_age_s)}")
-        if h.missed_streak >= s.missed_deadline_streak:
+        if h.missed_streak >= (s.missed_deadline_streak if streak_limit is None else streak_limit):
             return self.abort(h.t, f"{h.missed_streak} missed deadlines in a row")
         if h.state is not None:
             problem = self._state_problem(h.state)

@@ -145,6 +145,19 @@ class Sawtooth(Trajectory):
         return np.array([xy[0], xy[1], z]), np.array([speed * dx, speed * dy, vz]), np.zeros(3)
 
 
+class Breakout(Trajectory):
+    """Straight along +x at `speed_mps` for `distance_m`, through whatever wall is there (the RTA's adversary)."""
+
+    name = "breakout"
+
+    def __init__(self, start_position, start_yaw, settings, speed: float = 1.0) -> None:
+        super().__init__(start_position, start_yaw, speed, settings.settle_s, settings.distance_m / settings.speed_mps)
+        self.v = settings.speed_mps
+
+    def offset(self, s: float):
+        return np.array([self.v * s, 0.0, 0.0]), np.array([self.v, 0.0, 0.0]), np.zeros(3)
+
+
 def minimum_jerk(tau: float) -> tuple[float, float, float]:
     """The minimum-jerk blend s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 on [0, 1] and its first two derivatives."""
     tau = min(max(tau, 0.0), 1.0)
@@ -204,7 +217,7 @@ def make_trajectory(kind: TrajectoryKind, settings: TrajectorySettings, start_po
     For one blimp of a fleet use `groundstation.fleet.member_trajectory` (its slot, and the swap's goal).
     """
     classes = {"line": (Line, settings.line), "helix": (Helix, settings.helix), "sawtooth": (Sawtooth, settings.sawtooth),
-               "swap": (Swap, settings.swap)}
+               "swap": (Swap, settings.swap), "breakout": (Breakout, settings.breakout)}
     if kind not in classes:
         raise ValueError(f"unknown trajectory {kind!r}: expected one of {', '.join(classes)}")
     cls, own = classes[kind]

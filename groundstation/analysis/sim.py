@@ -24,8 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.config import Realism, SystemConfig
-from groundstation.control import Controller, ControllerError, make_controller
+from groundstation.config import Realism, RoomSettings, SystemConfig
+from groundstation.analysis.sim_faults import FaultyController, SimFault, active
+from groundstation.control import Controller, ControllerError, actuator_envelope, make_controller
+from groundstation.control.room import room_margins
+from groundstation.control.rta import RuntimeAssurance
 from groundstation.control.fbl import tracking_error
 from groundstation.emulator.plant import Plant
 from groundstation.estimator import ImuMeasurement, MocapMeasurement, StateEstimator
@@ -34,6 +37,7 @@ from groundstation.records import (
     ENGAGED_STATUSES,
     CbfStatus,
     ControllerKind,
+    RtaMode,
     SafetyState,
     SolverReport,
     TickRecord,
@@ -41,6 +45,7 @@ from groundstation.records import (
     TruthRecord,
 )
 from groundstation.rotations import quat_from_rotation_vector, quat_multiply
+from groundstation.safety import Health, SafetySupervisor
 from groundstation.trajectory import Reference, cbf_gamma_override, make_trajectory
 
 
@@ -53,6 +58,8 @@ class SimOptions:
     realism: Realism | None = None    # None: config.sim.realism
     duration_s: float | None = None   # None: the whole trajectory, settle included
     gamma: float | None = None        # override of the CBF gammas (None: the trajectory's as-flown value, if any)
+    rta: bool | None = None           # runtime assurance (None: config.rta.enabled)
+    faults: tuple[SimFault, ...] = ()  # injected faults (groundstation.analysis.sim_faults)
 
 
 @dataclass
@@ -76,6 +83,30 @@ class SimResult:
     errors: list[np.ndarray] = field(default_factory=list)  # the controller's tracking error at each tick
     cbf_active: list[tuple[str, ...]] = field(default_factory=list)
     solver: list[SolverReport | None] = field(default_factory=list)  # per tick: NMPC ladder and solver statistics
+    rta_mode: list[RtaMode | None] = field(default_factory=list)  # per tick (None: runtime assurance off)
+    rta_margin: list[float] = field(default_factory=list)  # per tick: the nominal command's rollout room margin (m)
+    rta_switches: list[tuple[float, RtaMode, str]] = field(default_factory=list)
+    abort_reason: str = ""            # why the supervisor aborted the flight ('' when it did not; fans off after)
+    abort_t: float = math.nan
+
+    def room_margins(self, room: RoomSettings) -> dict[str, float]:
+        """The closest approach of the blimp's surface to each wall over the flight (true states; m)."""
+        out: dict[str, float] = {}
+        for p in self.state[:, 6:9]:
+            for name, h in room_margins(room, p).items():
+                out[name] = min(out.get(name, math.inf), h)
+        return out
+
+    def rta_metrics(self, room: RoomSettings) -> dict[str, Any]:
+        """room_min_margin_m, the closest approach per wall, rta (on/off), rta_switches, rta_backup_fraction,
+        aborted and reason."""
+        walls = self.room_margins(room)
+        modes = [m for m in self.rta_mode if m is not None]
+        return {"room_min_margin_m": min(walls.values()) if walls else math.nan, "room_margins_m": walls,
+                "rta": bool(modes), "rta_switches": sum(1 for _t, mode, _r in self.rta_switches if mode == RtaMode.BACKUP),
+                "rta_backup_fraction": (sum(1 for m in modes if m == RtaMode.BACKUP) / len(modes)) if modes else 0.0,
+                "rta_events": [{"t": t, "mode": str(mode), "reason": r} for t, mode, r in self.rta_switches],
+                "aborted": bool(self.abort_reason), "reason": self.abort_reason or None}
 
     def metrics(self) -> dict:
         """The paper's metrics plus RMS error, CBF activity and compute-time percentiles."""
@@ -159,6 +190,9 @@ class SimulatedBlimp:
         self.pending_cmd: deque[tuple[float, np.ndarray]] = deque()
         self.pending_mocap: deque[tuple[float, MocapMeasurement]] = deque()
         self.pending_imu: deque[tuple[float, ImuMeasurement]] = deque()
+        self.frozen = False  # mocap frozen (a fault): no sample reaches the estimator, which coasts
+        self.last_mocap_t = 0.0
+        self._last_seen: np.ndarray | None = None
         if lab:
             from firmware_bridge.shared.mixer import Mixer
             from firmware_bridge.shared.motor_packet import PacketEncoder
@@ -186,9 +220,14 @@ class SimulatedBlimp:
         """The state the controller sees at tick time t: the estimate from the samples that arrived by t (lab), or
         the true state (ideal, and lab before the first mocap sample)."""
         if not self.lab:
-            return self.plant.state
+            if not self.frozen or self._last_seen is None:
+                self._last_seen, self.last_mocap_t = self.plant.state, t
+            return self._last_seen
         while self.pending_mocap and self.pending_mocap[0][0] <= t:
-            self.estimator.add_mocap(self.pending_mocap.popleft()[1])
+            arrival, sample = self.pending_mocap.popleft()
+            if not self.frozen:
+                self.estimator.add_mocap(sample)
+                self.last_mocap_t = arrival
         while self.pending_imu and self.pending_imu[0][0] <= t:
             self.estimator.add_imu(self.pending_imu.popleft()[1])
         est = self.estimator.estimate(t)
@@ -240,7 +279,15 @@ class TickRecorder:
         self.errors: list[np.ndarray] = []
         self.active: list[tuple[str, ...]] = []
         self.solver: list[SolverReport | None] = []
+        self.rta_mode: list[RtaMode | None] = []
+        self.rta_margin: list[float] = []
         self.controller_errors = 0
+
+    def note_rta(self, mode: RtaMode, margin_m: float, u: np.ndarray) -> None:
+        """The runtime assurance's choice for the tick just recorded (the command it let out replaces the nominal one)."""
+        self.rta_mode[-1] = mode
+        self.rta_margin[-1] = margin_m
+        self.u[-1] = np.asarray(u, dtype=float)
 
     def step(self, controller: Controller, t: float, x_seen: np.ndarray, ref: Reference, true_state: np.ndarray,
              before: Callable[[], None] | None = None) -> np.ndarray:
@@ -271,13 +318,15 @@ class TickRecorder:
         self.reference.append(ref.y.copy())
         self.status.append(status)
         self.solver.append(solver)
+        self.rta_mode.append(None)
+        self.rta_margin.append(math.nan)
         return np.asarray(u, dtype=float)
 
     def result(self, options: SimOptions, rate_hz: float, wall_time_s: float, extra: dict) -> SimResult:
         return SimResult(options, rate_hz, np.array(self.t), np.array(self.state), np.array(self.estimate),
                          np.array(self.u), np.array(self.u_nominal), np.array(self.reference), self.status,
                          np.array(self.compute), self.controller_errors, wall_time_s, extra, self.references,
-                         self.errors, self.active, self.solver)
+                         self.errors, self.active, self.solver, self.rta_mode, self.rta_margin)
 
 
 def resolved_options(config: SystemConfig, options: SimOptions) -> tuple[SimOptions, float, int, float]:
@@ -296,7 +345,13 @@ def tick_count(options: SimOptions, rate: float, trajectory_duration: float) -> 
 
 
 class LockstepSimulator:
-    """Runs one flight faster than real time; `run()` returns a SimResult."""
+    """Runs one flight faster than real time; `run()` returns a SimResult.
+
+    The safety supervisor watches it as it would a flight (geofence, attitude, mocap staleness, deadline streaks,
+    controller failures): an abort cuts the fans (zero commands) and the plant drifts on to the end. With the runtime
+    assurance on (`options.rta`, default `rta.enabled`) the monitor picks each tick's command, and the recoverable
+    faults hand over to the backup instead of aborting (docs/safety.md).
+    """
 
     def __init__(self, config: SystemConfig, options: SimOptions) -> None:
         self.config = config
@@ -307,7 +362,54 @@ class LockstepSimulator:
         self.plant = self.blimp.plant
         self.trajectory = make_trajectory(options.trajectory, config.trajectories, start, 0.0, options.speed)
         gamma = options.gamma if options.gamma is not None else cbf_gamma_override(options.trajectory, config.trajectories)
-        self.controller = make_controller(options.controller, config, self.rate, gamma=gamma)
+        self.controller: Controller = make_controller(options.controller, config, self.rate, gamma=gamma)
+        if options.faults:
+            self.controller = FaultyController(self.controller, options.faults)
+        rta_on = config.rta.enabled if options.rta is None else options.rta
+        self.rta = RuntimeAssurance(config, self.rate, actuator_envelope(config)) if rta_on else None
+        self.supervisor = SafetySupervisor(config.safety, state=SafetyState.FLYING)
+        self._streak = 0
+
+    def _fault(self, t: float, status: CbfStatus, u: np.ndarray) -> str:
+        """The recoverable fault of this tick, if any ('' when none)."""
+        if status == CbfStatus.CONTROLLER_ERROR:
+            return "controller failure"
+        if status == CbfStatus.SOLVER_FAILED:
+            return "QP failure"
+        if not np.all(np.isfinite(u)):
+            return "non-finite nominal command"
+        if t - self.blimp.last_mocap_t >= self.config.rta.mocap_gap_s:
+            return f"mocap gap of {1e3 * (t - self.blimp.last_mocap_t):.0f} ms"
+        if self._streak >= self.config.safety.missed_deadline_streak:
+            return f"{self._streak} missed deadlines in a row"
+        return ""
+
+    def _supervise(self, t: float, x_seen: np.ndarray, status: CbfStatus, u: np.ndarray) -> None:
+        """The supervisor's checks of this tick (with the runtime assurance, a streak aborts only at rta.abort_streak)."""
+        sup = self.supervisor
+        health = Health(t, t - self.blimp.last_mocap_t, 0.0, 0.0, True, 0.0, x_seen, self._streak)
+        sup.check(health, None if self.rta is None else self.config.rta.abort_streak)
+        if self.rta is None:
+            sup.command_ok(t, u, "controller error" if status == CbfStatus.CONTROLLER_ERROR else "")
+
+    def _command(self, k: int, t: float, recorder: TickRecorder) -> np.ndarray:
+        """One tick: observe, the nominal controller, the monitor (if on), the supervisor; the command sent."""
+        blimp, faults = self.blimp, self.options.faults
+        blimp.frozen = active(faults, "mocap_freeze", t)
+        self._streak = self._streak + 1 if active(faults, "deadline_streak", t) else 0
+        x_seen = blimp.observe(t)
+        u = recorder.step(self.controller, t, x_seen, self.trajectory(t), self.plant.state)
+        status = recorder.status[-1]
+        if self.rta is not None and self.supervisor.fans_may_run:
+            fault = self._fault(t, status, u)
+            decision = self.rta.decide(t, x_seen, None if fault else u, fault)
+            u = decision.u
+            recorder.note_rta(decision.mode, decision.margin_m, u)
+        self._supervise(t, x_seen, status, u)
+        if not self.supervisor.fans_may_run:
+            u = np.zeros(4)
+            recorder.u[-1] = u
+        return u
 
     def run(self) -> SimResult:
         n_ticks = tick_count(self.options, self.rate, self.trajectory.duration)
@@ -317,16 +419,21 @@ class LockstepSimulator:
         for k in range(n_ticks):
             t = k / self.rate
             # ---- control tick at t (the plant is at t)
-            x_seen = blimp.observe(t)
-            u = recorder.step(self.controller, t, x_seen, self.trajectory(t), self.plant.state)
-            blimp.command(t, u)
+            blimp.command(t, self._command(k, t, recorder))
             if k == n_ticks - 1:
                 break
             # ---- physics until the next tick
             for _ in range(self.steps_per_tick):
                 blimp.physics_step(step * self.dt, self.dt)
                 step += 1
-        return recorder.result(self.options, self.rate, time.perf_counter() - wall0, blimp.extra())
+        result = recorder.result(self.options, self.rate, time.perf_counter() - wall0, blimp.extra())
+        if self.rta is not None:
+            result.rta_switches = [(sw.t, sw.mode, sw.reason) for sw in self.rta.switches]
+        sup = self.supervisor
+        if sup.state == SafetyState.ABORTED:
+            result.abort_reason = sup.reason
+            result.abort_t = next(ev.t for ev in sup.events if ev.state == SafetyState.ABORTED)
+        return result
 
 
 def simulate(config: SystemConfig, **options) -> SimResult:

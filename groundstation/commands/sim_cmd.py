@@ -34,6 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_flight_arguments(p)
     p.add_argument("--realism", choices=["ideal", "lab"], default=None, help="default: config sim.realism")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: the whole trajectory)")
+    p.add_argument("--rta", choices=["on", "off"], default=None,
+                   help="runtime assurance: the monitor and the backup (default: config rta.enabled, on)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--log", metavar="FILE", help="write a flight log (MCAP, as flown: metadata, tick and truth records); "
                    "a fleet writes one per blimp, FILE with -<id> before its suffix")
@@ -57,12 +59,14 @@ def run(args: argparse.Namespace) -> int:
         print("groundstation sim: --blimps must be at least 1", file=sys.stderr)
         return 2
     options = SimOptions(controller=args.controller or config.controller.kind, trajectory=args.trajectory, speed=args.speed,
-                         rate_hz=args.rate, realism=args.realism, duration_s=args.duration, gamma=args.gamma)
+                         rate_hz=args.rate, realism=args.realism, duration_s=args.duration, gamma=args.gamma,
+                         rta=None if args.rta is None else args.rta == "on")
     if args.blimps > 1:
         return run_fleet(args, config, options)
     sim = LockstepSimulator(config, options)
     result = sim.run()
     metrics = result.metrics()
+    metrics.update(result.rta_metrics(config.room))
     if args.log:
         write_sim_log(args.log, config, result, sim)
         metrics["log"] = args.log
@@ -125,6 +129,12 @@ def print_metrics(m: dict) -> None:
     print(f"  CBF active on {100 * m['cbf_active_fraction']:.1f} % of {m['ticks']} ticks "
           f"(relaxed {m['cbf_infeasible']}, solver fallbacks {m['cbf_solver_failed']}); controller errors {m['controller_errors']}")
     print(f"  controller compute p50 {m['compute_p50_us']:.0f} us, p99 {m['compute_p99_us']:.0f} us, max {m['compute_max_us']:.0f} us")
+    if m.get("rta"):
+        print(f"  runtime assurance: {m['rta_switches']} switches to the backup, on it {100 * m['rta_backup_fraction']:.1f} % "
+              f"of the ticks")
+    print(f"  closest to a wall  {m['room_min_margin_m']:.3f} m (surface to wall)")
+    if m.get("aborted"):
+        print(f"  aborted: {m['reason']}")
     if "solver_status" in m:
         ladder = ", ".join(f"{k} {v}" for k, v in m["solver_status"].items())
         print(f"  NMPC ladder: {ladder}; mean iterations {m['solver_iterations_mean']:.1f}; budget {1e3 * m['solver_budget_s']:.1f} ms")

@@ -13,7 +13,7 @@ fault)` once, after the nominal controller, and sends the command it returns. Ea
 4. A recoverable fault (`fault`: the controller raised or returned garbage, the QP failed, a mocap gap, a deadline
    streak) engages the backup at once as well.
 5. Back to the nominal controller once its command has passed the check, with a room margin of at least
-   `rta.recover_margin_m` and no fault, for `rta.recover_s` (hysteresis).
+   `rta.model_margin_m` + `rta.recover_margin_m` and no fault, for `rta.recover_s` (hysteresis).
 """
 
 from __future__ import annotations
@@ -159,7 +159,7 @@ class RuntimeAssurance:
                 return RtaDecision(np.asarray(u_nominal, dtype=float), RtaMode.NOMINAL, margin)
             reason = f"fault: {fault}" if fault else check.why(self.attitude_limit_deg, s.model_margin_m)  # type: ignore[union-attr]
             return self._engage(t, x, margin, reason)
-        recovered = check is not None and check.safe and check.room_margin_m >= s.recover_margin_m
+        recovered = check is not None and check.safe and check.room_margin_m >= s.model_margin_m + s.recover_margin_m
         if not recovered:
             self._recovered_since = math.nan
         elif math.isnan(self._recovered_since):

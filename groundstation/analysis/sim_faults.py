@@ -1,0 +1,56 @@
+"""Faults the lock-step simulator can inject (tests of the runtime assurance, `SimOptions.faults`).
+
+- `controller_fail`: from `t_s` on (for `duration_s`, inf: for good) the controller raises ControllerError;
+- `controller_garbage`: ... it returns a non-finite command;
+- `mocap_freeze`: no mocap sample reaches the estimator (it coasts) for `duration_s`;
+- `deadline_streak`: every release is missed (counted as the deadline monitor would) for `duration_s`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from groundstation.control.base import Controller, ControllerError, ControlOutput
+from groundstation.trajectory import Reference
+
+FaultKind = Literal["controller_fail", "controller_garbage", "mocap_freeze", "deadline_streak"]
+
+
+@dataclass(frozen=True)
+class SimFault:
+    kind: FaultKind
+    t_s: float
+    duration_s: float = math.inf
+
+    def active(self, t: float) -> bool:
+        return self.t_s <= t < self.t_s + self.duration_s
+
+
+def active(faults: tuple[SimFault, ...], kind: FaultKind, t: float) -> bool:
+    """Whether a fault of this kind is active at t."""
+    return any(f.kind == kind and f.active(t) for f in faults)
+
+
+class FaultyController:
+    """The controller, failing or returning garbage while a controller fault is active."""
+
+    def __init__(self, inner: Controller, faults: tuple[SimFault, ...]) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.faults = faults
+
+    def set_neighbours(self, neighbours) -> None:  # type: ignore[no-untyped-def]
+        self.inner.set_neighbours(neighbours)
+
+    def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
+        if active(self.faults, "controller_fail", t):
+            raise ControllerError("injected controller failure")
+        out = self.inner.step(t, x, reference)
+        if active(self.faults, "controller_garbage", t):
+            garbage = np.full(4, math.nan)
+            return ControlOutput(u=garbage, u_nominal=garbage, cbf=out.cbf, error=out.error, solver=out.solver)
+        return out
