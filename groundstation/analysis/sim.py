@@ -24,12 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.config import Realism, RoomSettings, SystemConfig
 from groundstation.analysis.sim_faults import FaultyController, SimFault, active
+from groundstation.config import Realism, RoomSettings, SystemConfig
 from groundstation.control import Controller, ControllerError, actuator_envelope, make_controller
+from groundstation.control.fbl import tracking_error
 from groundstation.control.room import room_margins
 from groundstation.control.rta import RuntimeAssurance
-from groundstation.control.fbl import tracking_error
 from groundstation.emulator.plant import Plant
 from groundstation.estimator import ImuMeasurement, MocapMeasurement, StateEstimator
 from groundstation.metrics import tracking_metrics

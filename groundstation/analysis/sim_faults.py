@@ -9,8 +9,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -43,7 +44,7 @@ class FaultyController:
         self.name = inner.name
         self.faults = faults
 
-    def set_neighbours(self, neighbours) -> None:  # type: ignore[no-untyped-def]
+    def set_neighbours(self, neighbours: Iterable[Any]) -> None:
         self.inner.set_neighbours(neighbours)
 
     def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:

@@ -21,7 +21,7 @@ class CbfReport:
     """What the safety filter did on one tick."""
 
     status: CbfStatus                # solved, inactive (no QP needed), infeasible_relaxed, solver_failed
-    active: tuple[str, ...] = ()     # constraints active at the answer: "cbf_phi", "cbf_theta", "cbf_yaw", "room_<wall>", "sep_<id>", "actuators"
+    active: tuple[str, ...] = ()     # rows active at the answer: "cbf_phi", "cbf_theta", "cbf_yaw", "room_<wall>", "sep_<id>", "actuators"
     barrier: dict[str, float] = field(default_factory=dict)   # h_i at this state (separation: |p_i - p_j|^2 - d^2, m^2)
     psi: dict[str, float] = field(default_factory=dict)       # Psi_i = L_f h_i + gamma_i h_i
     slack: float = 0.0               # attitude-row violation accepted by the relaxed QP (0 when the hard QP was feasible)

@@ -90,7 +90,8 @@ class FblCbfController:
     def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         if self.separation is None:  # one blimp: the paper's controller (and the room), nothing else on its path
             u_nom, e, a, b, eta_dot = self.fbl.nominal(x, reference)
-            rows, sep_rows = self.filter.rows(x, a, b, eta_dot[3:6], reference), []
+            rows = self.filter.rows(x, a, b, eta_dot[3:6], reference)
+            sep_rows: list[BarrierRow] = []
         else:
             u_nom, e, a, b, eta_dot, sep_rows = self._fleet_nominal(x, reference)
             rows = self.filter.rows(x, a, b, eta_dot[3:6], reference)

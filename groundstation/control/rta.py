@@ -29,7 +29,7 @@ from groundstation.control.backup import BrakeAndHold
 from groundstation.control.hocbf import Envelope
 from groundstation.control.rollout import BackupRollout, Rollout
 from groundstation.control.room import walls
-from groundstation.control.separation import NeighbourLike, plain_neighbour
+from groundstation.control.separation import NeighbourLike, neighbour_floats
 from groundstation.model import BlimpModel
 from groundstation.records import RtaMode
 
@@ -104,7 +104,7 @@ class RuntimeAssurance:
         """The other blimps for the next decisions (as the controller's set_neighbours takes them)."""
         out = []
         for item in neighbours:
-            n = plain_neighbour(item)
+            n = neighbour_floats(item)
             if all(math.isfinite(c) for c in (*n[1], *n[2])):
                 out.append(n)
         self._neighbours = out

@@ -75,7 +75,7 @@ def plain_neighbour(blimp_id: str, x: Sequence[float] | np.ndarray) -> tuple[str
     return _plain_neighbour((blimp_id, x))
 
 
-def plain_neighbour(item: NeighbourLike) -> tuple[str, tuple[float, ...], tuple[float, ...]]:
+def neighbour_floats(item: NeighbourLike) -> tuple[str, tuple[float, ...], tuple[float, ...]]:
     """(id, NED position, NED velocity) as plain floats, from any NeighbourLike (the runtime assurance reads these)."""
     return _plain_neighbour(item)
 

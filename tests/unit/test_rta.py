@@ -146,7 +146,7 @@ def test_breakout_is_stopped_before_the_wall_by_the_rta_alone_and_not_without_it
     bare = load_config(overrides={"room": {"barriers": False}})
     _, off = run("breakout", config=bare, rta=False)
     assert off["room_min_margin_m"] < 0.0 or off["aborted"]
-    result, on = run("breakout", config=bare, rta=True)
+    _, on = run("breakout", config=bare, rta=True)
     assert on["room_min_margin_m"] >= 0.0 and not on["aborted"]
     assert on["rta_switches"] >= 1 and on["peak_pitch_deg"] <= ATTITUDE_LIMIT_DEG
     _, both = run("breakout", rta=True)
