@@ -59,6 +59,9 @@ trajectories:
   helix: {radius_m: 0.75, period_s: 40.0, climb_m: 0.5, settle_s: 20.0, cbf_gamma: null}
   sawtooth: {side_m: 0.5, leg_s: 45.0, height_m: 0.5, settle_s: 0.0, cbf_gamma: 1.0}
   swap: {hold_s: 3.0, move_s: 40.0, settle_s: 15.0, distance_m: 1.5, cbf_gamma: null}
+  swing: {hold_s: 3.0, step_m: 0.15, step_s: 2.0, ring_s: 8.0, settle_s: 2.0, cbf_gamma: null}
+  sysid: {duration_s: 60.0, amplitude_m: 0.15, amplitude_z_m: 0.1, amplitude_yaw_deg: 20.0, accel_mps2: 0.25,
+          min_frequency_hz: 0.05, max_frequency_hz: 0.7, ramp_s: 3.0, settle_s: 5.0, cbf_gamma: null}
   breakout: {speed_mps: 0.3, distance_m: 4.0, settle_s: 5.0, cbf_gamma: null}
 loop: {rate_hz: 100.0, timer: timerfd}
 safety:
@@ -105,6 +108,10 @@ link:
     command_secret: null
     verify_name: false
     close_link_on_expiration: true
+    allow_readable_keys: false
+  # Who may arm, disarm, land and reset: the certificates operator-<name> (pki init / pki add-operator write this
+  # list into DIR/link.yaml); everyone else's dashboard is a viewer (telemetry and e-stop).
+  operators: []
   key_prefix: blimp
   lease_ms: 1000
   retry_init_ms: 100
@@ -126,6 +133,8 @@ bridge:
   command_timeout_s: 0.25
   max_force_n: 0.5
   max_torque_nm: 0.01
+  max_command_delay_s: 0.1
+  max_command_rate_hz: 1000.0
   status_rate_hz: 5.0
   reopen_interval_s: 0.5
   imu_retry_s: 1.0
@@ -159,9 +168,24 @@ sim:
   realism: ideal
   seed: 0
   start_ned: [0.0, 0.0, -1.0]
+identify:
+  segment_s: 2.0
+  holdout_every: 4
+  start_smoothing_s: 0.1
+  max_step_s: 0.01
+  fan_time_constant_s: 0.05
+  command_latency_s: 0.003
+  scale_position_m: 0.01
+  scale_attitude_deg: 0.5
+  scale_velocity_mps: 0.02
+  scale_rate_dps: 2.0
+  max_evaluations: 40
+  max_relative_stderr: 0.2
+  max_correlation: 0.95
+  min_sensitivity: 0.001
 telemetry: {rate_hz: 20.0}
 log: {directory: flights, flush_interval_s: 0.1}
-dashboard: {refresh_hz: 4.0}
+dashboard: {refresh_hz: 4.0, operator: null}   # operator: your name of link.operators on an operator's machine
 room:
   min_ned: [-3.0, -3.0, -3.0]
   max_ned: [3.0, 3.0, 0.0]

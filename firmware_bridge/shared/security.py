@@ -3,15 +3,17 @@
 The lab's keys are made on the ground station (`groundstation pki init DIR`, `groundstation/security/pki.py`); what
 is here runs on the Pi too, so it needs nothing but the standard library:
 
-- **roles**: every certificate names its role in its common name: `groundstation`, `dashboard`, `emulator`, `router`
-  (the lab's Zenoh router), and `bridge-<id>` for the bridge of blimp <id>. The ACLs (`firmware_bridge.shared.acl`)
-  are written per role;
+- **roles**: every certificate names its role in its common name: `groundstation`, `dashboard` (a viewer: telemetry
+  and e-stop), `operator-<name>` (one per person: may also arm, disarm, land and reset), `emulator`, `router` (the
+  lab's Zenoh router), and `bridge-<id>` for the bridge of blimp <id>. The ACLs (`firmware_bridge.shared.acl`) are
+  written per role;
 - **files**: `link.tls.certificate` / `private_key` may contain `{role}` and `command_secret` `{id}`, so that one
   overlay (`DIR/link.yaml`) serves every process and every blimp;
 - **checks at start**: the endpoints of a secured link are `tls/` or `quic/`; the files exist; the process's own
   certificate is valid now, chains to the lab CA, carries the role's name and both key usages, and matches its key
   (an in-memory TLS handshake of the certificate with itself, with `ssl`); the key and the secret are not readable
-  by others. Each failure is a `SecurityError` whose text names the file and what to do.
+  by others (unless `link.tls.allow_readable_keys`, named in the error). Each failure is a `SecurityError` whose
+  text names the file and what to do.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from firmware_bridge.shared.settings import LinkSettings
+from firmware_bridge.shared.settings import LinkSettings, operator_name_problem
 
 log = logging.getLogger("firmware_bridge.security")
 
@@ -34,6 +36,7 @@ DASHBOARD = "dashboard"
 EMULATOR = "emulator"
 ROUTER = "router"  # the lab's Zenoh router (link.topology: router): what endpoints see as the peer of every link
 BRIDGE_PREFIX = "bridge-"
+OPERATOR_PREFIX = "operator-"
 SECURE_SCHEMES = ("tls", "quic")
 COMMAND_SECRET_BYTES = 32
 PKI_HINT = "create the lab's keys with `groundstation pki init DIR` and pass --config DIR/link.yaml"
@@ -48,13 +51,27 @@ def bridge_role(blimp_id: str) -> str:
     return f"{BRIDGE_PREFIX}{blimp_id}"
 
 
+def operator_role(name: str) -> str:
+    """The role (certificate common name) of operator `name`: operator-<name>."""
+    return f"{OPERATOR_PREFIX}{name}"
+
+
+def operator_of(role: str | None) -> str | None:
+    """The operator's name in a role operator-<name> (None for every other role)."""
+    if role and role.startswith(OPERATOR_PREFIX) and operator_name_problem(role[len(OPERATOR_PREFIX):]) is None:
+        return role[len(OPERATOR_PREFIX):]
+    return None
+
+
 def role_kind(common_name: str | None) -> str | None:
-    """"groundstation", "dashboard", "emulator", "router" or "bridge" for a lab role's common name; None for anything
-    else."""
+    """"groundstation", "dashboard", "operator", "emulator", "router" or "bridge" for a lab role's common name; None
+    for anything else."""
     if common_name in (GROUNDSTATION, DASHBOARD, EMULATOR, ROUTER):
         return common_name
     if common_name and common_name.startswith(BRIDGE_PREFIX) and len(common_name) > len(BRIDGE_PREFIX):
         return "bridge"
+    if operator_of(common_name) is not None:
+        return "operator"
     return None
 
 
@@ -106,7 +123,10 @@ def _resolve(template: str | None, what: str, *, role: str = "", blimp_id: str =
     return Path(os.path.expanduser(template.replace("{role}", role).replace("{id}", blimp_id)))
 
 
-def _check_readable(path: Path, what: str, *, private: bool) -> None:
+ALLOW_READABLE_KEYS = "link.tls.allow_readable_keys"
+
+
+def _check_readable(path: Path, what: str, *, private: bool, allow_readable: bool = False) -> None:
     try:
         st = path.stat()
     except FileNotFoundError:
@@ -118,7 +138,12 @@ def _check_readable(path: Path, what: str, *, private: bool) -> None:
     if not os.access(path, os.R_OK):
         raise SecurityError(f"{what} {path}: not readable by this user")
     if private and st.st_mode & 0o077:
-        log.warning("%s %s is readable by other users (mode %o): chmod 600 it", what, path, stat.S_IMODE(st.st_mode))
+        mode = stat.S_IMODE(st.st_mode)
+        if not allow_readable:
+            raise SecurityError(f"{what} {path}: readable by other users (mode {mode:o}); chmod 600 it (or set "
+                                f"{ALLOW_READABLE_KEYS}: true to start anyway, on a throw-away bench)")
+        log.warning("%s %s is readable by other users (mode %o), allowed by %s: chmod 600 it", what, path, mode,
+                    ALLOW_READABLE_KEYS)
 
 
 def tls_files(link: LinkSettings, role: str) -> TlsFiles:
@@ -128,7 +153,7 @@ def tls_files(link: LinkSettings, role: str) -> TlsFiles:
                      _resolve(t.private_key, "private_key", role=role))
     _check_readable(files.ca, "lab CA certificate", private=False)
     _check_readable(files.certificate, f"{role} certificate", private=False)
-    _check_readable(files.private_key, f"{role} private key", private=True)
+    _check_readable(files.private_key, f"{role} private key", private=True, allow_readable=t.allow_readable_keys)
     return files
 
 
@@ -139,7 +164,8 @@ def command_secret_path(link: LinkSettings, blimp_id: str) -> Path:
 def read_command_secret(link: LinkSettings, blimp_id: str) -> bytes:
     """Blimp `blimp_id`'s command secret (`link.tls.command_secret`, {id} replaced): 32 bytes, written as hex."""
     path = command_secret_path(link, blimp_id)
-    _check_readable(path, f"command secret of blimp {blimp_id}", private=True)
+    _check_readable(path, f"command secret of blimp {blimp_id}", private=True,
+                    allow_readable=link.tls.allow_readable_keys)
     text = path.read_text().strip()
     try:
         secret = bytes.fromhex(text)

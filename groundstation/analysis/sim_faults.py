@@ -36,12 +36,12 @@ def active(faults: tuple[SimFault, ...], kind: FaultKind, t: float) -> bool:
     return any(f.kind == kind and f.active(t) for f in faults)
 
 
-class FaultyController:
+class FaultyController(Controller):
     """The controller, failing or returning garbage while a controller fault is active."""
 
     def __init__(self, inner: Controller, faults: tuple[SimFault, ...]) -> None:
         self.inner = inner
-        self.name = inner.name
+        self.name = inner.name  # type: ignore[misc]  # the wrapped controller's name, per instance
         self.faults = faults
 
     def set_neighbours(self, neighbours: Iterable[Any]) -> None:

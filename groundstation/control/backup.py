@@ -19,13 +19,12 @@ Plain floats (no numpy): the command is a handful of products, and numpy's per-c
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
-from typing import Any
+from collections.abc import Sequence
 
 import numpy as np
 
 from groundstation.config import BackupSettings
-from groundstation.control.base import ControllerError, ControlOutput
+from groundstation.control.base import Controller, ControllerError, ControlOutput
 from groundstation.control.fbl import tracking_error
 from groundstation.control.hocbf import Envelope
 from groundstation.model import BlimpModel, hover_state
@@ -35,7 +34,7 @@ from groundstation.trajectory import Reference
 Command = tuple[float, float, float, float]
 
 
-class BrakeAndHold:
+class BrakeAndHold(Controller):
     """u = backup law at x for the held altitude and heading, within the envelope."""
 
     name = "backup"
@@ -85,9 +84,6 @@ class BrakeAndHold:
         return self.saturate(self.law(x, self.z_hold, self.psi_hold))
 
     # ------------------------------------------------------------------------ the Controller interface
-    def set_neighbours(self, neighbours: Iterable[Any]) -> None:
-        """Accepted and ignored: braking alone is the backup's answer to neighbours (the monitor checks it)."""
-
     def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         if not all(math.isfinite(float(c)) for c in x):
             raise ControllerError(f"non-finite state: {x}")

@@ -32,12 +32,11 @@ from rich.panel import Panel
 from rich.text import Text
 
 from firmware_bridge.shared.scheduling import normal_scheduling
-from firmware_bridge.shared.security import DASHBOARD, SecurityError
-from firmware_bridge.shared.session import open_session
+from firmware_bridge.shared.security import SecurityError
 from groundstation.dashboard.fleet_model import FleetDashboardState
 from groundstation.dashboard.fleet_view import build_fleet_view
 from groundstation.dashboard.keyboard import FLEET_KEY_ACTIONS, KEY_ACTIONS, Keyboard
-from groundstation.dashboard.link import DashboardLink
+from groundstation.dashboard.link import DashboardLink, open_dashboard_session
 from groundstation.dashboard.model import DashboardState
 from groundstation.dashboard.status import status_line, waiting_line
 from groundstation.dashboard.view import build_view
@@ -72,11 +71,11 @@ def run_dashboard(config, connect_endpoints: Sequence[str], blimp_id: str | None
     `connect_endpoints` (a ground station, or a router that several stations use; one line each, the selected
     one in detail, space e-stops them all).
 
-    `config` is the SystemConfig (link settings, `dashboard.refresh_hz`, `dashboard.stale_after_s`); on a secured
-    link the session is opened as `dashboard` with the lab's keys of `link.tls` (a `SecurityError` before anything
-    is drawn when they are missing or bad). The live view
-    needs a terminal on stdout; with `plain` (default: when stdout is not a terminal) it prints a status line a
-    second (one per blimp) instead. Returns 0 after `q`; SIGTERM/SIGHUP raise SystemExit(128 + the signal
+    `config` is the SystemConfig (link settings, `dashboard.refresh_hz`, `dashboard.stale_after_s`,
+    `dashboard.operator`); on a secured link the session is opened as `dashboard` (a viewer) or `operator-<name>`
+    with the lab's keys of `link.tls` (a `SecurityError` before anything is drawn when they are missing or bad).
+    The live view needs a terminal on stdout; with `plain` (default: when stdout is not a terminal) it prints a
+    status line a second (one per blimp) instead. Returns 0 after `q`; SIGTERM/SIGHUP raise SystemExit(128 + the signal
     number) and Ctrl-C raises KeyboardInterrupt, each after the terminal was restored and the session closed.
     Call it in the main thread of a process of its own (spawned, never forked from a process that opened a
     Zenoh session).
@@ -85,10 +84,11 @@ def run_dashboard(config, connect_endpoints: Sequence[str], blimp_id: str | None
         plain = not sys.stdout.isatty()
     endpoints = [str(e) for e in connect_endpoints]
     with _signals_raise():
-        session = open_session(connect=endpoints, link=config.link, role=DASHBOARD)
+        session = open_dashboard_session(config, endpoints, [] if blimp_id is None else [blimp_id])
         try:
-            link = DashboardLink(session, config.link, blimp_id)
+            link = DashboardLink(session, config.link, blimp_id, config.dashboard.operator)
             state = dashboard_state(config, tuple(endpoints), blimp_id, time.monotonic())
+            state.set_viewer(not link.may_operate)
             if plain:
                 return _run_plain(link, state, sys.stdout)
             return _run_live(link, state, FLEET if blimp_id is None else ONE_BLIMP, config.dashboard.refresh_hz)
