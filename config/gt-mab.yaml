@@ -62,6 +62,7 @@ trajectories:
   swing: {hold_s: 3.0, step_m: 0.15, step_s: 2.0, ring_s: 8.0, settle_s: 2.0, cbf_gamma: null}
   sysid: {duration_s: 60.0, amplitude_m: 0.15, amplitude_z_m: 0.1, amplitude_yaw_deg: 20.0, accel_mps2: 0.25,
           min_frequency_hz: 0.05, max_frequency_hz: 0.7, ramp_s: 3.0, settle_s: 5.0, cbf_gamma: null}
+  breakout: {speed_mps: 0.3, distance_m: 4.0, settle_s: 5.0, cbf_gamma: null}
 loop: {rate_hz: 100.0, timer: timerfd}
 safety:
   mocap_stale_s: 0.2
@@ -186,3 +187,24 @@ identify:
 telemetry: {rate_hz: 20.0}
 log: {directory: flights, flush_interval_s: 0.1}
 dashboard: {refresh_hz: 4.0, operator: null}   # operator: your name of link.operators on an operator's machine
+room:
+  min_ned: [-3.0, -3.0, -3.0]
+  max_ned: [3.0, 3.0, 0.0]
+  blimp_radius_m: 0.4
+  barriers: true
+  gamma: [0.4, 0.4]
+  gamma_vertical: [1.5, 1.5]
+  slack_weight: 100000.0
+rta:
+  enabled: true
+  horizon_s: 8.0
+  sample_s: 0.1
+  model_margin_m: 0.08
+  attitude_tolerance_deg: 0.5
+  separation_tolerance_m: 0.1
+  mocap_gap_s: 0.05
+  abort_streak: 50
+  recover_s: 1.0
+  recover_margin_m: 0.0
+  backup: {velocity_gain: 0.04, swing_damping: 0.08, altitude_gain: 0.1, climb_damping: 0.1, heading_gain: 0.002,
+    yaw_damping: 0.004}

@@ -91,6 +91,7 @@ class TrajectoryKind(StrEnum):
     HELIX = "helix"
     SAWTOOTH = "sawtooth"
     SWAP = "swap"  # a fleet crossing through its centre (groundstation.fleet.member_trajectory)
+    BREAKOUT = "breakout"  # straight at a wall and past it (the runtime assurance's test)
     SWING = "swing"  # identification: pitch and roll swing tests (steps at hover, then free ringing)
     SYSID = "sysid"  # identification: a multi-sine in x, y, z and yaw
 
@@ -116,6 +117,14 @@ class EventKind(StrEnum):
     SYNC = "sync"  # the loop's phase lock to the camera
     ARM_TIMEOUT = "arm_timeout"
     SEPARATION = "separation"  # a fleet: two blimps closer than fleet.breach_m (both aborted), or the fleet's abort
+    RTA = "rta"  # the runtime assurance switched to the backup or back to the nominal controller (the reason says why)
+
+
+class RtaMode(StrEnum):
+    """Which controller the runtime assurance lets through (groundstation.control.rta)."""
+
+    NOMINAL = "nominal"
+    BACKUP = "backup"
 
 
 class OperatorAction(StrEnum):

@@ -17,6 +17,7 @@ from groundstation.control.fbl import FeedbackLinearization
 from groundstation.control.fbl_cbf import FblCbfController
 from groundstation.control.hocbf import Envelope, HocbfFilter
 from groundstation.control.lqr import LqrController
+from groundstation.control.room import RoomBarrier
 from groundstation.control.separation import SeparationBarrier
 from groundstation.model import BlimpModel
 
@@ -62,18 +63,24 @@ def _fbl_cbf(b: ControllerBuild) -> Controller:
     config, fleet = b.config, b.config.fleet
     capacity = separation_capacity(config, b.fleet_size)
     envelope = actuator_envelope(config)
+    room = RoomBarrier(config.room) if config.room.barriers else None
+    room_rows = room.ROWS if room is not None else 0
+
+    def filter_for(separation_rows: int) -> HocbfFilter:
+        return HocbfFilter(config.controller.cbf, envelope, separation_rows, fleet.separation_slack_weight,
+                           room_rows, config.room.slack_weight)
 
     def with_separation(rows: int) -> tuple[HocbfFilter, SeparationBarrier]:
-        return HocbfFilter(config.controller.cbf, envelope, rows, fleet.separation_slack_weight), SeparationBarrier(fleet, rows)
+        return filter_for(rows), SeparationBarrier(fleet, rows)
 
     if capacity:
         safety, separation = with_separation(capacity)
     else:
-        safety, separation = HocbfFilter(config.controller.cbf, envelope), None
+        safety, separation = filter_for(0), None
     if b.gamma is not None:
         safety.set_gamma(b.gamma)
     late = (lambda: with_separation(fleet.max_neighbours)) if fleet.separation and not capacity else None
-    return FblCbfController(FeedbackLinearization(b.model, config.controller.fbl), safety, separation, late)
+    return FblCbfController(FeedbackLinearization(b.model, config.controller.fbl), safety, separation, late, room)
 
 
 def _lqr(b: ControllerBuild) -> Controller:
