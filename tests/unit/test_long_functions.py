@@ -6,21 +6,12 @@ from __future__ import annotations
 from tools.long_functions import LIMIT as LINES
 from tools.long_functions import long_functions
 
-# path::qualified name -> why it is still long. Set from the count after the merges of issue 21's round; the target
-# is at most 5.
+# path::qualified name -> why it is still long. Issue 21's target is at most 5; shortening one means taking it off.
 ALLOWED: dict[str, str] = {
-    "groundstation/commands/fly_cmd.py::_fly": "the station's assembly; issue 21 item 4 moves it into a Station",
-    "firmware_bridge/main.py::main": "the bridge's start-up order (config, stop-fans, session, scheduling, signals)",
     "groundstation/control/nmpc_rti.py::RtiNmpc._build": "one CasADi graph: splitting it scatters the formulation",
     "groundstation/control/nmpc.py::IpoptNmpc._build": "one CasADi NLP: splitting it scatters the formulation",
     "groundstation/control/hocbf.py::HocbfFilter.filter": "the tick's QP assembly, kept in one place for timing",
     "groundstation/records.py::_build_decoder": "generates every record's decoder at import (one code path)",
-    "firmware_bridge/bridge.py::Bridge.__init__": "issue 21 item 5 moves the rules into a CommandGate",
-    "firmware_bridge/bridge.py::Bridge.handle_command": "issue 21 item 5 moves the rules into a CommandGate",
-    "groundstation/flight/flight.py::Flight.run": "issue 21 item 2 moves the release strategies behind a seam",
-    "groundstation/natnet/client.py::NatNetClient._frames": "the receive loop's hot path (one frame per call)",
-    "groundstation/flight/pilot.py::Pilot.act": "issue 21 item 3 replaces its 19-tuple by a typed phase",
-    "groundstation/flight/flight.py::Flight.__init__": "issue 21 item 1 drops the single-blimp aliases",
 }
 LIMIT = len(ALLOWED)
 
