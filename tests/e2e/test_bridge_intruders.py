@@ -130,7 +130,7 @@ class Observer:
 
     def __init__(self, pki, locators) -> None:
         self.status = None
-        self.session = open_session(connect=locators, link=pki.link, role=DASHBOARD)
+        self.session = open_session(connect=locators, link=pki.link, role=DASHBOARD, blimps=["01"])
         self.sub = self.session.declare_subscriber(blimp_keys(pki.link, "01").status, self._on)
 
     def _on(self, sample) -> None:
@@ -347,7 +347,7 @@ def test_the_station_flies_the_dashboard_estops_and_a_recording_does_not_fly_aft
         assert "is not this session's" in bridge.log()
     finally:
         new_observer.close()
-        observer.session = open_session(connect=bridge.locators, link=lab_pki.link, role=DASHBOARD)  # for the fixture
+        observer.session = open_session(connect=bridge.locators, link=lab_pki.link, role=DASHBOARD, blimps=["01"])  # for the fixture
         observer.sub = observer.session.declare_subscriber(keys.status, observer._on)
 
 
