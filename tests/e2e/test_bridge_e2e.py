@@ -167,7 +167,7 @@ def test_sigkill_of_the_groundstation_zeros_the_fans_and_a_new_one_flies(lab):
     assert lab.wait_packet(ZERO, 1.0)
     first_zero = next(t for t, p in lab.since(t_kill) if p == ZERO)
     assert first_zero - t_kill <= 0.3, first_zero - t_kill
-    assert lab.gondolas[0].wrench() == (0.0, 0.0, 0.0, 0.0)
+    assert lab.gondola.wrench() == (0.0, 0.0, 0.0, 0.0)
     time.sleep(0.3)
     assert all(p == ZERO for _, p in lab.since(first_zero))  # zeros until valid commands resume
     # the bridge is still there: a new ground station (new epoch) flies again
@@ -211,7 +211,7 @@ def test_random_bytes_on_the_motor_line_never_command_a_new_wrench(lab):
     gs = lab.groundstation(w)
     assert lab.wait_packet(packet_for(w), 3.0)
     rng = random.Random(20261212)
-    fd = os.open(lab.gondolas[0].motor_path, os.O_WRONLY | os.O_NOCTTY)
+    fd = os.open(lab.gondola.motor_path, os.O_WRONLY | os.O_NOCTTY)
     bursts = []
     t0 = time.monotonic()
     try:
@@ -234,7 +234,7 @@ def test_random_bytes_on_the_motor_line_never_command_a_new_wrench(lab):
                 pass
     assert taken <= {packet_for(w), ZERO} | spelled
     assert lab.last_packet() == packet_for(w)
-    stats = lab.gondolas[0].stats()
+    stats = lab.gondola.stats()
     assert stats["packets_bad"] + stats["skipped_bytes"] > 1000
     gs.kill()
     gs.wait(5)

@@ -457,8 +457,8 @@ def test_attack_4_a_flood_with_a_copied_station_certificate_does_not_crowd_out_t
     assert after.trips == before.trips and after.state == BridgeState.ACTIVE
     window_s = (after.t_pub_ns - before.t_pub_ns) * 1e-9
     assert after.accepted - before.accepted >= 0.9 * 100 * window_s  # the station's commands kept flying
-    with bridge.lock:
-        during = {p for ts, p in bridge.packets if t_end - window_s <= ts <= t_end}
+    with bridge.lock:  # from the status before the flood (the bridge's CLOCK_MONOTONIC is this process's) to its end
+        during = {p for ts, p in bridge.packets if before.t_pub_ns * 1e-9 <= ts <= t_end}
     assert during == {packet_for(W)}  # the fans never stopped
 
 
