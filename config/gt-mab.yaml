@@ -59,9 +59,9 @@ trajectories:
   helix: {radius_m: 0.75, period_s: 40.0, climb_m: 0.5, settle_s: 20.0, cbf_gamma: null}
   sawtooth: {side_m: 0.5, leg_s: 45.0, height_m: 0.5, settle_s: 0.0, cbf_gamma: 1.0}
   swap: {hold_s: 3.0, move_s: 40.0, settle_s: 15.0, distance_m: 1.5, cbf_gamma: null}
-  swing: {hold_s: 3.0, step_m: 0.15, step_s: 2.0, ring_s: 8.0, settle_s: 2.0, cbf_gamma: null}
-  sysid: {duration_s: 60.0, amplitude_m: 0.15, amplitude_z_m: 0.1, amplitude_yaw_deg: 20.0, accel_mps2: 0.25,
-          min_frequency_hz: 0.05, max_frequency_hz: 0.7, ramp_s: 3.0, settle_s: 5.0, cbf_gamma: null}
+  swing: {hold_s: 3.0, step_m: 0.1, step_s: 2.0, ring_s: 8.0, settle_s: 2.0, cbf_gamma: null}
+  sysid: {duration_s: 60.0, amplitude_m: 0.4, amplitude_z_m: 0.1, amplitude_yaw_deg: 20.0, accel_mps2: 0.15,
+          min_frequency_hz: 0.05, max_frequency_hz: 0.4, ramp_s: 3.0, settle_s: 5.0, cbf_gamma: null}
   breakout: {speed_mps: 0.3, distance_m: 4.0, settle_s: 5.0, cbf_gamma: null}
 loop: {rate_hz: 100.0, timer: timerfd}
 safety:

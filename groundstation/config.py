@@ -267,7 +267,10 @@ class BreakoutSettings:
 @dataclass(frozen=True)
 class SwingSettings:
     hold_s: float = option(3.0, "Hover at the start before the first step (not sped up).", ge=0, unit="s")
-    step_m: float = option(0.15, "Size of each reference step (minimum jerk): +x, back, +y, back.", gt=0, le=1, unit="m")
+    step_m: float = option(
+        0.1, "Size of each reference step (minimum jerk): +x, back, +y, back. Small enough that the swing stays within "
+        "the CBF's roll and pitch limits, or the runtime assurance's backup takes over and damps the ringing.",
+        gt=0, le=1, unit="m")
     step_s: float = option(2.0, "Duration of each step at speed 1: short, so the step is a force pulse.", gt=0, unit="s")
     ring_s: float = option(8.0, "Hold after each step, the swing ringing freely (zero dynamics) at speed 1.", gt=0, unit="s")
     settle_s: float = option(2.0, "Hover at the start point afterwards.", ge=0, unit="s")
@@ -277,15 +280,17 @@ class SwingSettings:
 @dataclass(frozen=True)
 class SysidSettings:
     duration_s: float = option(60.0, "Length of the multi-sine at speed 1 (also its base period).", gt=0, unit="s")
-    amplitude_m: float = option(0.15, "Peak x and y excursion of the multi-sine (each axis).", gt=0, le=2, unit="m")
+    amplitude_m: float = option(0.4, "Peak x and y excursion of the multi-sine (each axis).", gt=0, le=2, unit="m")
     amplitude_z_m: float = option(0.1, "Peak z excursion.", gt=0, le=2, unit="m")
     amplitude_yaw_deg: float = option(20.0, "Peak yaw excursion.", gt=0, le=90, unit="deg")
     accel_mps2: float = option(
-        0.25, "Peak x and y acceleration of the multi-sine (z and yaw scaled by their peaks): each sine's amplitude is "
+        0.15, "Peak x and y acceleration of the multi-sine (z and yaw scaled by their peaks): each sine's amplitude is "
         "the smaller of its share of the peak excursion and its share of this over (2 pi f)^2, so the fast ones stay "
-        "within the fans.", gt=0, unit="m/s^2")
+        "within the fans and the roll and pitch within the CBF's limits.", gt=0, unit="m/s^2")
     min_frequency_hz: float = option(0.05, "Lowest sine.", gt=0, unit="Hz")
-    max_frequency_hz: float = option(0.7, "Highest sine (the swing mode is near 0.5 Hz).", gt=0, unit="Hz")
+    max_frequency_hz: float = option(
+        0.4, "Highest sine: few, strong sines at the low frequencies that show the linear damping and the mass (their "
+        "time constant is ~10 s); the swing trajectory rings the swing mode (near 0.5 Hz).", gt=0, unit="Hz")
     ramp_s: float = option(3.0, "Minimum-jerk fade in and out of the multi-sine (starts and ends at rest).", gt=0, unit="s")
     settle_s: float = option(5.0, "Hover at the start point afterwards.", ge=0, unit="s")
     cbf_gamma: float | None = option(None, "Override of the CBF gammas for this trajectory.", gt=0)
@@ -648,6 +653,11 @@ class IdentifySettings:
     start_smoothing_s: float = option(
         0.1, "Each segment starts from a quadratic fit of the logged position and attitude over this much either side "
         "of its first tick (velocities and rates from its slope); 0: from the logged state as it is.", ge=0, le=2, unit="s")
+    derivative_half_window_s: float = option(
+        0.05, "The logs' body velocities and rates are rebuilt from their pose by a quadratic Savitzky-Golay "
+        "differentiator over this much either side of each tick (at least one tick: central differences), not taken "
+        "from the estimator, whose velocity and rates lag the pose; 0: ours as logged, the paper's by central "
+        "differences.", ge=0, le=1, unit="s")
     fit_tilt: bool = option(
         True, "Fit a constant roll and pitch offset per fitted log (the real blimp hangs a few degrees tilted, "
         "differently by day; the model has no term for it), taken out of its attitudes; a --validate log's is its "

@@ -7,6 +7,9 @@ scipy rather than CasADi: the model stays the one in groundstation/model.py (Cas
 symbolically), and its batched form evaluates the Jacobian by forward differences as one pass over every segment
 under every perturbed parameter set, which is fast enough (tools/bench_identify.py).
 
+The velocities and rates compared are rebuilt from each log's pose (identify_data.rebuild_velocities): the
+estimator's lag it, and a lag reads as dynamics.
+
 Besides the parameters, each fitted log may have a constant roll and pitch offset (`identify.fit_tilt`): the real
 blimp hangs tilted by a few degrees, differently by day (gt-mab.md section 6), which the model has no term for. The
 offsets are nuisance unknowns (the rigid body's frame as Motive defines it vs the body's): taken out of the log's
@@ -29,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.analysis.identify_data import FlightData
+from groundstation.analysis.identify_data import FlightData, rebuild_velocities
 from groundstation.analysis.identify_params import Component, ParameterMap
 from groundstation.analysis.identify_segments import SegmentBatch, channel_weights, cut_segments, merge_batches, residuals, simulate
 from groundstation.analysis.identify_stats import correlation, covariances, fit_warnings, group_rms, larger, per_log_rms
@@ -187,6 +190,8 @@ def build_problem(config: SystemConfig, components: Sequence[Component], fit_log
     settings = config.identify
     fit, held = [], []
     logs = [*fit_logs, *validate_logs]
+    if settings.derivative_half_window_s > 0:
+        logs = [rebuild_velocities(d, settings.derivative_half_window_s) for d in logs]
     for index, data in enumerate(logs):
         batch = cut_segments(data, settings, config.actuators, index)
         if batch is None:

@@ -2,11 +2,18 @@
 
 Two sources (docs/identification.md):
 - our flight logs (MCAP, groundstation.logs.reader): the tick records while the fans may run, with the state the
-  controller saw (the estimator's) and the command it sent;
+  controller saw (the estimator's) and the command it sent (the runtime assurance's choice: the nominal
+  controller's or the backup's, whichever reached the fans);
 - the paper's CSV logs (groundstation.logs.paper_csv), repaired as reference/gt-mab.md section 6 says: the Euler
   angles are scipy's intrinsic 'XYZ' angles (rebuilt as R and taken again as the model's Z-Y-X angles), the logged
   body velocities and rates are lagged and rotated with the wrong convention (rebuilt from central differences of
   the position and of R: v = R^T p_dot, S(w) = R^T R_dot), and the tick period is the metadata's dT.
+
+In both, identify rebuilds the body velocities and rates it compares with the model from the logged pose by a symmetric
+(Savitzky-Golay) differentiator over `identify.derivative_half_window_s` either side (at the paper's 20 Hz and
+0.05 s: central differences). Ours would otherwise be the estimator's, which lag the pose: its velocity (a Kalman
+filter on mocap) by ~50 ms, its rates (the gyro, sampled and sent) by ~10 ms; an output-error fit reads a lag as
+dynamics (in the lab test it moved the roll damping by -12 %). The pose itself is mocap's, not lagged.
 
 What the fans produced from a command is the actuator model's business (groundstation.analysis.identify_actuators);
 here `source` says which one applies: ours (the bridge's mixer, motor packet and fan tables) or the paper's
@@ -15,6 +22,7 @@ open-blimp host code, which clipped each axis.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -24,6 +32,8 @@ import numpy as np
 from groundstation.records import ACTIVE_STATES, TickRecord
 
 Source = Literal["mcap", "paper_csv"]
+# A tick interval this much longer than the log's median is a gap (no derivative window, no segment spans it).
+GAP_FACTOR = 1.5
 
 
 class IdentifyDataError(ValueError):
@@ -108,8 +118,36 @@ def rebuild_attitude(phi: np.ndarray, theta: np.ndarray, psi: np.ndarray) -> np.
 def body_velocities(p: np.ndarray, r: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """(v, w) in the body frame from positions p (N, 3) and attitudes r (N, 3, 3) by central differences
     (one-sided at the ends): v = R^T p_dot and S(w) = R^T R_dot (its skew part)."""
-    p_dot = np.gradient(p, dt, axis=0)
-    r_dot = np.gradient(r, dt, axis=0)
+    return _body_frame(r, np.gradient(p, dt, axis=0), np.gradient(r, dt, axis=0))
+
+
+def rebuild_velocities(data: FlightData, half_window_s: float) -> FlightData:
+    """data with its body velocities and rates rebuilt from its positions and attitudes: v = R^T p_dot and
+    S(w) = R^T R_dot, the derivatives from a quadratic Savitzky-Golay fit over `half_window_s` either side of each
+    tick (at least one tick), separately on each stretch between gaps (a stretch of fewer than 3 ticks keeps its
+    logged values)."""
+    from scipy.signal import savgol_filter
+
+    from groundstation.model import rotation
+
+    dt = data.dt
+    half = max(1, round(half_window_s / dt))
+    x = data.x.copy()
+    breaks = np.flatnonzero(np.diff(data.t) > GAP_FACTOR * dt) + 1
+    for lo, hi in itertools.pairwise([0, *breaks.tolist(), len(data.t)]):
+        n = hi - lo
+        if n < 3:
+            continue
+        window = min(2 * half + 1, n if n % 2 else n - 1)
+        r = np.array([rotation(e) for e in x[lo:hi, 9:12]])
+        p_dot = savgol_filter(x[lo:hi, 6:9], window, 2, deriv=1, delta=dt, axis=0)
+        r_dot = savgol_filter(r, window, 2, deriv=1, delta=dt, axis=0)
+        x[lo:hi, 0:3], x[lo:hi, 3:6] = _body_frame(r, p_dot, r_dot)
+    return FlightData(data.name, data.source, data.t, x, data.u)
+
+
+def _body_frame(r: np.ndarray, p_dot: np.ndarray, r_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(v, w) in the body frame from the NED p_dot and R_dot: v = R^T p_dot, w from the skew part of R^T R_dot."""
     v = np.einsum("nji,nj->ni", r, p_dot)
     s = np.einsum("nji,njk->nik", r, r_dot)
     w = 0.5 * np.column_stack([s[:, 2, 1] - s[:, 1, 2], s[:, 0, 2] - s[:, 2, 0], s[:, 1, 0] - s[:, 0, 1]])

@@ -15,13 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from groundstation.analysis.identify_actuators import lagged_wrench, produced_wrench_open_blimp, produced_wrench_ours
-from groundstation.analysis.identify_data import FlightData
+from groundstation.analysis.identify_data import GAP_FACTOR, FlightData
 from groundstation.config import IdentifySettings
 from groundstation.model import STATE_SIZE, BlimpModel, ParameterBatchModel, euler_rate_matrix, rotation
 from groundstation.rotations import GimbalLockError
 
-# A tick interval this much longer than the log's median is a gap: no segment spans it.
-GAP_FACTOR = 1.5
 # What a simulation that left the model's domain (gimbal lock, overflow) counts as, per sample and channel.
 DIVERGED = 1e3
 

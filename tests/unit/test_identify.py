@@ -3,7 +3,9 @@
 The lab-realism test flies the swing and sysid trajectories in the lock-step simulator with the plant off the
 controller's model (realism.mismatch: r_z_gb x1.1, added mass x1.15, angular damping x1.3, linear damping x1.2,
 inertia x1.1, 0.014 N heavy) and the controller seeing only the estimator's state from noisy, late mocap and a
-biased gyro; identify sees what a flight log holds (the estimate and the commands), never the truth.
+biased gyro; identify sees what a flight log holds (the estimate and the commands), never the truth. The runtime
+assurance is on, as in any flight: the manoeuvres stay within the CBF's limits, so its backup never takes over
+(when it does, it damps the swing the flight is meant to show; the commands logged are still the ones that flew).
 """
 
 from __future__ import annotations
@@ -23,23 +25,25 @@ from groundstation.config import load_config
 from groundstation.emulator.motor_board import MotorBoard
 from groundstation.emulator.plant import plant_parameters
 from groundstation.model import BlimpModel, Parameters
+from groundstation.records import RtaMode
 
-# Fast lock-step settings: 50 Hz control, 5 ms RK4, shorter rings and multi-sine (the physics is the same).
+# Fast lock-step settings: 50 Hz control, 5 ms RK4, shorter rings and multi-sine (the physics is the same); the
+# multi-sine's fades as long as the shorter base period needs to keep the roll and pitch within the CBF's limits.
 FAST = {"sim": {"physics_step_s": 0.005}, "realism": {"mocap_rate_hz": 100.0},
         "trajectories": {"swing": {"ring_s": 5.0, "hold_s": 1.0, "settle_s": 0.0},
-                         "sysid": {"duration_s": 24.0, "settle_s": 0.0, "ramp_s": 2.0}}}
+                         "sysid": {"duration_s": 24.0, "settle_s": 0.0, "ramp_s": 4.0}}}
 LAB_PARAMS = ["r_z_gb", "damping_linear.x", "damping_linear.y", "damping_angular.x", "damping_angular.y",
               "added_mass.x", "added_mass.y", "inertia.x", "inertia.y", "net_weight_n"]
 
 
 @pytest.fixture(scope="module")
 def lab_flights():
-    """(config, plant's true Parameters, [swing, sysid] as FlightData, the swing's SimResult)."""
+    """(config, plant's true Parameters, [swing, sysid] as FlightData, {kind: SimResult})."""
     config = load_config([], FAST)
     results = {kind: simulate(config, controller="fbl-cbf", trajectory=kind, rate_hz=50, realism="lab")
                for kind in ("swing", "sysid")}
     logs = [FlightData(kind, "mcap", r.t, r.estimate, r.u) for kind, r in results.items()]
-    return config, plant_parameters(config.vehicle, config.realism), logs, results["swing"]
+    return config, plant_parameters(config.vehicle, config.realism), logs, results
 
 
 def _axis_value(p: Parameters, label: str) -> float:
@@ -49,7 +53,9 @@ def _axis_value(p: Parameters, label: str) -> float:
 
 
 def test_lab_flights_recover_the_plant_within_the_targets_and_three_sigma(lab_flights):
-    config, truth, logs, _ = lab_flights
+    config, truth, logs, flights = lab_flights
+    for kind, flight in flights.items():  # the excitation is the trajectory's: the backup never took over
+        assert flight.rta_mode and set(flight.rta_mode) == {RtaMode.NOMINAL}, kind
     result = identify(config, parse_components(LAB_PARAMS), logs)
     tolerance = {"r_z_gb": 0.05, "damping_linear": 0.15, "damping_angular": 0.15, "added_mass": 0.15}
     for label in LAB_PARAMS:
@@ -71,6 +77,40 @@ def test_lab_flights_recover_the_plant_within_the_targets_and_three_sigma(lab_fl
     # The overlay keeps the gondola where it is: r_z_gb + r_z_tg unchanged.
     overlay = result.overlay
     assert math.isclose(overlay["r_z_gb"] + overlay["r_z_tg"], config.vehicle.r_z_gb + config.vehicle.r_z_tg)
+
+
+def test_a_flight_the_backup_took_over_logs_the_commands_that_flew_it(tmp_path):
+    """Steps too large for the attitude limits: the monitor hands over to the backup. The flight log's commands
+    are the ones the fans were given (the backup's on its ticks), so the true model driven by them through identify's
+    actuator model replays the true flight, backup stretches included."""
+    from groundstation.analysis.identify_segments import cut_segments
+    from groundstation.analysis.identify_segments import simulate as simulate_segments
+    from groundstation.analysis.sim import LockstepSimulator, SimOptions
+    from groundstation.commands.sim_cmd import write_sim_log
+
+    config = load_config([], {**FAST, "trajectories": {"swing": {**FAST["trajectories"]["swing"], "step_m": 0.2}}})
+    sim = LockstepSimulator(config, SimOptions(trajectory="swing", rate_hz=50, realism="lab"))  # type: ignore[arg-type]
+    flight = sim.run()
+    backup = np.array([m == RtaMode.BACKUP for m in flight.rta_mode])
+    assert backup.mean() > 0.1
+    assert np.abs(flight.u[backup] - flight.u_nominal[backup]).max() > 1e-3  # not the nominal controller's
+    log = tmp_path / "swing.mcap"
+    write_sim_log(str(log), config, flight, sim)
+    logged = load_flight_data(log)
+    assert np.allclose(logged.u, flight.u)
+    batch = cut_segments(FlightData("truth", "mcap", logged.t, flight.state, logged.u), config.identify, config.actuators)
+    assert batch is not None
+    predicted = simulate_segments([BlimpModel(plant_parameters(config.vehicle, config.realism))], batch)[0]
+    starts = [r.start for r in batch.refs]
+    on_backup = np.array([backup[s:s + batch.ticks].any() for s in starts])
+    assert on_backup.sum() >= 3
+    # Over 2 s the replay stays within a few mm and a tenth of a degree of the true flight (measured: 2.3 mm and
+    # 0.11 deg on the backup's segments, whose fast commands show the sim's 5 ms physics steps; 0.4 mm and 0.01 deg
+    # elsewhere). Driven by the nominal controller's commands instead it is off by 50-440 mm and 0.2-20 deg.
+    error = predicted - batch.observed
+    position_mm = 1e3 * np.abs(error[on_backup, :, 6:9]).max()
+    attitude_deg = np.degrees(np.abs(error[on_backup, :, 9:11]).max())
+    assert position_mm < 5.0 and attitude_deg < 0.3, (position_mm, attitude_deg)
 
 
 def _excite(model_truth: BlimpModel, config, inputs: np.ndarray, rate_hz: float) -> FlightData:
@@ -95,8 +135,9 @@ def _excite(model_truth: BlimpModel, config, inputs: np.ndarray, rate_hz: float)
 
 
 def _noise_free_config():
+    # The logged states are exact: no smoothing of the start states, velocities and rates used as logged.
     return load_config([], {"identify": {"fan_time_constant_s": 0.0, "command_latency_s": 0.0, "start_smoothing_s": 0.0,
-                                         "max_step_s": 0.02}})
+                                         "derivative_half_window_s": 0.0, "max_step_s": 0.02}})
 
 
 def test_noise_free_flight_of_a_known_model_is_recovered_exactly():
@@ -153,7 +194,8 @@ def test_cli_fits_a_flight_log_writes_an_overlay_that_sim_and_analyze_accept(lab
     from groundstation.cli import main
     from groundstation.commands.sim_cmd import write_sim_log
 
-    config, _, _, swing = lab_flights
+    config, _, _, flights = lab_flights
+    swing = flights["swing"]
     log = tmp_path / "swing.mcap"
     write_sim_log(str(log), config, swing, None)
     overlay = tmp_path / "fitted.yaml"
