@@ -22,7 +22,8 @@ from groundstation.config import IdentifySettings
 
 # Above this condition number (of the Jacobian with unit-norm columns) the fit is ill-posed.
 MAX_CONDITION = 1e4
-GROUPS = {"velocity_mps": slice(0, 3), "rate_dps": slice(3, 6), "position_m": slice(6, 9), "attitude_deg": slice(9, 12)}
+GROUPS = {"velocity_mps": slice(0, 3), "rate_dps": slice(3, 6), "position_m": slice(6, 9), "attitude_deg": slice(9, 12),
+          "roll_pitch_deg": slice(9, 11)}
 
 
 def covariances(j: np.ndarray, r: np.ndarray, blocks: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -81,7 +82,7 @@ def group_rms(observed: Sequence[np.ndarray], predicted: Sequence[np.ndarray]) -
     out = {}
     for name, cols in GROUPS.items():
         e = errors[:, cols]
-        if name in ("rate_dps", "attitude_deg"):
+        if name.endswith("_deg") or name == "rate_dps":
             e = np.degrees(e)
         out[name] = float(np.sqrt(np.mean(e[np.isfinite(e)] ** 2))) if np.isfinite(e).any() else math.inf
     return out

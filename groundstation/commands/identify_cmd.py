@@ -78,11 +78,12 @@ def print_result(result, overlay_path: str | None) -> None:
     m = result.misfit
     if m.get("held_out_segments"):
         print(f"Held-out misfit (RMS over {m['held_out_segments']} segments):")
-        print(f"  {'':<18} {'position m':>11} {'attitude deg':>13} {'velocity m/s':>13} {'rates deg/s':>12} {'weighted':>9}")
+        print(f"  {'':<18} {'position m':>11} {'roll/pitch deg':>15} {'+ yaw deg':>10} {'velocity m/s':>13} "
+              f"{'rates deg/s':>12} {'weighted':>9}")
         for key, label in (("hold_first_state", "hold first state"), ("before", "nominal model"), ("after", "fitted model")):
             g = m[key]
-            print(f"  {label:<18} {g['position_m']:11.4f} {g['attitude_deg']:13.3f} {g['velocity_mps']:13.4f} "
-                  f"{g['rate_dps']:12.3f} {g['weighted_rms']:9.3f}")
+            print(f"  {label:<18} {g['position_m']:11.4f} {g['roll_pitch_deg']:15.3f} {g['attitude_deg']:10.3f} "
+                  f"{g['velocity_mps']:13.4f} {g['rate_dps']:12.3f} {g['weighted_rms']:9.3f}")
         print(f"  fitted vs nominal: {100 * m['improvement']:.0f} % closer (weighted)")
     else:
         print("No held-out segments: the misfit is not judged (give longer logs or --validate LOG).")
