@@ -171,6 +171,7 @@ class IdentifyResult:
     wall_time_s: float
     # The held-out segments with the tilts out, and their predictions ("before": nominal, "after": fitted): plots.
     held_out: list[SegmentBatch] = field(repr=False, default_factory=list)
+    validation_logs: list[str] = field(default_factory=list)  # the --validate logs (never fitted)
     predictions: dict[str, list[np.ndarray]] = field(repr=False, default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
@@ -255,7 +256,8 @@ def identify(config: SystemConfig, components: Sequence[Component], fit_logs: Se
                   "length_s": config.identify.segment_s},
         solver={"method": "scipy.optimize.least_squares (trf)", "status": sol.message, "evaluations": problem.evaluations,
                 "cost_before": cost_before, "cost_after": float(sol.cost)},
-        wall_time_s=time.perf_counter() - wall0, held_out=held, predictions=predictions)
+        wall_time_s=time.perf_counter() - wall0, held_out=held, predictions=predictions,
+        validation_logs=problem.log_names[problem.fitted_logs:])
 
 
 def _tilts(problem: Problem, offsets: np.ndarray, cov: np.ndarray, n: int, fitted: int) -> dict[str, dict[str, Any]]:

@@ -19,7 +19,8 @@ MAX_SEGMENTS = 8
 
 
 def write_plots(result: IdentifyResult, directory: Path) -> list[Path]:
-    """`identify-heldout-<n>.png` per batch of held-out segments (the first MAX_SEGMENTS, one after the other)."""
+    """`identify-heldout-<n>.png` per batch of held-out segments (MAX_SEGMENTS of them, one after the other: the
+    --validate logs' first, as they judge the fit on logs it never saw)."""
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
@@ -28,8 +29,11 @@ def write_plots(result: IdentifyResult, directory: Path) -> list[Path]:
     directory.mkdir(parents=True, exist_ok=True)
     written = []
     for n, batch in enumerate(result.held_out):
-        before, after = result.predictions["before"][n], result.predictions["after"][n]
-        count = min(batch.size, MAX_SEGMENTS)
+        unseen = [i for i, r in enumerate(batch.refs) if r.log in result.validation_logs]
+        shown = (unseen + [i for i in range(batch.size) if i not in unseen])[:MAX_SEGMENTS]
+        observed = batch.observed[shown]
+        before, after = result.predictions["before"][n][shown], result.predictions["after"][n][shown]
+        count = len(shown)
         fig = Figure(figsize=(11, 9))
         FigureCanvasAgg(fig)
         axes = fig.subplots(len(CHANNELS), 1, sharex=True)
@@ -37,14 +41,14 @@ def write_plots(result: IdentifyResult, directory: Path) -> list[Path]:
         for ax, (col, label, k) in zip(axes, CHANNELS):
             for s in range(count):
                 offset = s * (t[-1] + batch.dt)
-                ax.plot(t + offset, batch.observed[s, :, col] * k, color="black", lw=1.2, label="logged" if s == 0 else None)
+                ax.plot(t + offset, observed[s, :, col] * k, color="black", lw=1.2, label="logged" if s == 0 else None)
                 ax.plot(t + offset, before[s, :, col] * k, color="tab:red", ls="--", lw=1, label="nominal" if s == 0 else None)
                 ax.plot(t + offset, after[s, :, col] * k, color="tab:blue", lw=1, label="fitted" if s == 0 else None)
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
         axes[0].legend(loc="upper right", ncol=3)
         axes[-1].set_xlabel(f"time in held-out segments of {t[-1]:.1f} s, one after the other (s)")
-        fig.suptitle(f"Held-out segments: {', '.join(sorted({r.log for r in batch.refs[:count]}))}")
+        fig.suptitle(f"Held-out segments: {', '.join(sorted({batch.refs[i].log for i in shown}))}")
         path = directory / f"identify-heldout-{n + 1}.png"
         fig.savefig(path, dpi=90)
         written.append(path)

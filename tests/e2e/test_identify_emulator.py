@@ -1,0 +1,38 @@
+"""identify on a real flight against the emulator (issue 22 item 4): `groundstation fly --emulator` flies the swing
+trajectory (real processes, NatNet over UDP, Zenoh, the bridge on ptys, the emulated motor board and plant) with the
+emulator's blimp off the controller's model (its CG 20 % lower); identify, from the flight log alone, recovers the
+emulated plant's r_z_gb within 5 % and with the truth inside three standard errors."""
+
+from __future__ import annotations
+
+import pytest
+from flight_harness import fly
+
+from groundstation.analysis.identify import identify
+from groundstation.analysis.identify_data import load_flight_data
+from groundstation.analysis.identify_params import parse_components
+from groundstation.emulator.plant import plant_parameters
+
+pytestmark = pytest.mark.e2e
+
+# Two of the four steps' rings are enough for the CG (the fit's error is ~0.2 %); shorter rings keep it ~30 s.
+OVERLAY = {"trajectories": {"swing": {"hold_s": 1.0, "ring_s": 5.0, "settle_s": 0.0}},
+           "realism": {"mismatch": {"r_z_gb": 1.2}}}
+
+
+def test_identify_recovers_the_emulated_plants_cg_from_a_swing_flight_log(tmp_path):
+    from firmware_bridge.shared.typed_config import build
+    from groundstation.config import SystemConfig
+
+    run = fly(tmp_path, "--trajectory", "swing", "--rate", "100", overlay=OVERLAY)
+    assert run.returncode == 0, run.stdout[-3000:]
+    config = build(SystemConfig, OVERLAY)
+    truth = plant_parameters(config.vehicle, config.realism).r_z_gb
+    assert truth != pytest.approx(config.vehicle.r_z_gb, rel=0.1)  # the controller's model is off
+    result = identify(config, parse_components(["r_z_gb", "damping_angular.x", "damping_angular.y", "inertia.x",
+                                                "inertia.y"]), [load_flight_data(run.log)])
+    estimate = result.parameters["r_z_gb"]
+    assert isinstance(estimate.value, float) and isinstance(estimate.stderr, float)
+    assert abs(estimate.value / truth - 1.0) <= 0.05, (estimate.value, truth)
+    assert abs(estimate.value - truth) <= 3.0 * estimate.stderr, (estimate.value, estimate.stderr, truth)
+    assert result.misfit["after"]["weighted_rms"] < result.misfit["before"]["weighted_rms"]
