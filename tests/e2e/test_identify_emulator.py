@@ -15,7 +15,7 @@ from groundstation.emulator.plant import plant_parameters
 
 pytestmark = pytest.mark.e2e
 
-# Two of the four steps' rings are enough for the CG (the fit's error is ~0.2 %); shorter rings keep it ~30 s.
+# Shorter rings keep the flight ~30 s; the CG still comes out within ~1 % (measured: 0.05960 +- 0.00022 m, truth 0.06).
 OVERLAY = {"trajectories": {"swing": {"hold_s": 1.0, "ring_s": 5.0, "settle_s": 0.0}},
            "realism": {"mismatch": {"r_z_gb": 1.2}}}
 
@@ -30,9 +30,10 @@ def test_identify_recovers_the_emulated_plants_cg_from_a_swing_flight_log(tmp_pa
     truth = plant_parameters(config.vehicle, config.realism).r_z_gb
     assert truth != pytest.approx(config.vehicle.r_z_gb, rel=0.1)  # the controller's model is off
     result = identify(config, parse_components(["r_z_gb", "damping_angular.x", "damping_angular.y", "inertia.x",
-                                                "inertia.y"]), [load_flight_data(run.log)])
+                                                "inertia.y", "net_weight_n"]), [load_flight_data(run.log)])
     estimate = result.parameters["r_z_gb"]
     assert isinstance(estimate.value, float) and isinstance(estimate.stderr, float)
     assert abs(estimate.value / truth - 1.0) <= 0.05, (estimate.value, truth)
     assert abs(estimate.value - truth) <= 3.0 * estimate.stderr, (estimate.value, estimate.stderr, truth)
-    assert result.misfit["after"]["weighted_rms"] < result.misfit["before"]["weighted_rms"]
+    # Held-out 2-s predictions (measured: weighted misfit 2.08 nominal, 0.18 fitted; the emulated blimp is heavy).
+    assert result.misfit["after"]["weighted_rms"] < 0.3 * result.misfit["before"]["weighted_rms"]
