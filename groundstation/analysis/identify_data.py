@@ -13,7 +13,7 @@ In both, identify rebuilds the body velocities and rates it compares with the mo
 (Savitzky-Golay) differentiator over `identify.derivative_half_window_s` either side (at the paper's 20 Hz and
 0.05 s: central differences). Ours would otherwise be the estimator's, which lag the pose: its velocity (a Kalman
 filter on mocap) by ~50 ms, its rates (the gyro, sampled and sent) by ~10 ms; an output-error fit reads a lag as
-dynamics (in the lab test it moved the roll damping by -12 %). The pose itself is mocap's, not lagged.
+dynamics (in the lab test it moved the roll damping by -10 to -13 %). The pose itself is mocap's, not lagged.
 
 What the fans produced from a command is the actuator model's business (groundstation.analysis.identify_actuators);
 here `source` says which one applies: ours (the bridge's mixer, motor packet and fan tables) or the paper's
