@@ -7,6 +7,9 @@ scipy rather than CasADi: the model stays the one in groundstation/model.py (Cas
 symbolically), and its batched form evaluates the Jacobian by forward differences as one pass over every segment
 under every perturbed parameter set, which is fast enough (tools/bench_identify.py).
 
+The velocities and rates compared are rebuilt from each log's pose (identify_data.rebuild_velocities): the
+estimator's lag it, and a lag reads as dynamics.
+
 Besides the parameters, each fitted log may have a constant roll and pitch offset (`identify.fit_tilt`): the real
 blimp hangs tilted by a few degrees, differently by day (gt-mab.md section 6), which the model has no term for. The
 offsets are nuisance unknowns (the rigid body's frame as Motive defines it vs the body's): taken out of the log's
@@ -29,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.analysis.identify_data import FlightData
+from groundstation.analysis.identify_data import FlightData, rebuild_velocities
 from groundstation.analysis.identify_params import Component, ParameterMap
 from groundstation.analysis.identify_segments import SegmentBatch, channel_weights, cut_segments, merge_batches, residuals, simulate
 from groundstation.analysis.identify_stats import correlation, covariances, fit_warnings, group_rms, larger, per_log_rms
@@ -168,6 +171,7 @@ class IdentifyResult:
     wall_time_s: float
     # The held-out segments with the tilts out, and their predictions ("before": nominal, "after": fitted): plots.
     held_out: list[SegmentBatch] = field(repr=False, default_factory=list)
+    validation_logs: list[str] = field(default_factory=list)  # the --validate logs (never fitted)
     predictions: dict[str, list[np.ndarray]] = field(repr=False, default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
@@ -187,6 +191,8 @@ def build_problem(config: SystemConfig, components: Sequence[Component], fit_log
     settings = config.identify
     fit, held = [], []
     logs = [*fit_logs, *validate_logs]
+    if settings.derivative_half_window_s > 0:
+        logs = [rebuild_velocities(d, settings.derivative_half_window_s) for d in logs]
     for index, data in enumerate(logs):
         batch = cut_segments(data, settings, config.actuators, index)
         if batch is None:
@@ -250,7 +256,8 @@ def identify(config: SystemConfig, components: Sequence[Component], fit_logs: Se
                   "length_s": config.identify.segment_s},
         solver={"method": "scipy.optimize.least_squares (trf)", "status": sol.message, "evaluations": problem.evaluations,
                 "cost_before": cost_before, "cost_after": float(sol.cost)},
-        wall_time_s=time.perf_counter() - wall0, held_out=held, predictions=predictions)
+        wall_time_s=time.perf_counter() - wall0, held_out=held, predictions=predictions,
+        validation_logs=problem.log_names[problem.fitted_logs:])
 
 
 def _tilts(problem: Problem, offsets: np.ndarray, cov: np.ndarray, n: int, fitted: int) -> dict[str, dict[str, Any]]:
