@@ -52,22 +52,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from firmware_bridge.shared.attitude import euler_to_quat, qmul, qnormalize, qrotate, yaw_quat
+from groundstation.natnet import messages as msg
 from groundstation.natnet.axes import MotiveFrame
 from groundstation.natnet.codec import decode, encode, peek_header
 from groundstation.natnet.frame_data import FrameOfData, LabeledMarker, MarkerSetData, RigidBodyData
-from groundstation.natnet.messages import (
-    Connect,
-    Disconnect,
-    EchoRequest,
-    EchoResponse,
-    KeepAlive,
-    Request,
-    RequestFrameOfData,
-    RequestModelDef,
-    Response,
-    ServerInfo,
-    UnrecognizedRequest,
-)
 from groundstation.natnet.modeldef import MarkerSetDescription, ModelDefinitions, RigidBodyDescription, RigidBodyMarker
 from groundstation.natnet.wire import MessageId, NatNetError, Version, layout_for
 from groundstation.realtime.timerfd import create_timer, read_expirations, set_timer, timerfd_supported
@@ -372,10 +360,10 @@ class MotiveEmulator:
         """Monotonic time of frame 0's mid-exposure (fault times count from here)."""
         return self._t0
 
-    def server_info(self) -> ServerInfo:
+    def server_info(self) -> msg.ServerInfo:
         """The NAT_SERVERINFO this server answers with."""
         v = self.version
-        return ServerInfo("Motive", APP_VERSIONS.get((v.major, v.minor), (3, 1, 0, 0)), (v.major, v.minor, 0, 0),
+        return msg.ServerInfo("Motive", APP_VERSIONS.get((v.major, v.minor), (3, 1, 0, 0)), (v.major, v.minor, 0, 0),
                           self.hpc_frequency, self.data_port, self.multicast, self.settings.multicast_group)
 
     def model_definitions(self) -> ModelDefinitions:
@@ -446,19 +434,19 @@ class MotiveEmulator:
         message = decode(datagram, self.version)
         if addr in self.clients:
             self.clients[addr] = t_received
-        if isinstance(message, EchoRequest):
-            reply = EchoResponse(message.stamp, self.ticks_at(t_received))
+        if isinstance(message, msg.EchoRequest):
+            reply = msg.EchoResponse(message.stamp, self.ticks_at(t_received))
             self._send(self._cmd, encode(reply), addr)
-        elif isinstance(message, RequestModelDef):
+        elif isinstance(message, msg.RequestModelDef):
             self._send(self._cmd, encode(self.model_definitions(), self.version), addr)
-        elif isinstance(message, RequestFrameOfData):
+        elif isinstance(message, msg.RequestFrameOfData):
             if self._last_datagram is not None:
                 self._send(self._cmd, self._last_datagram, addr)
-        elif isinstance(message, Request):
+        elif isinstance(message, msg.Request):
             self._send(self._cmd, encode(self._answer(message.command)), addr)
-        elif isinstance(message, KeepAlive):
+        elif isinstance(message, msg.KeepAlive):
             self._register(addr, t_received)
-        elif isinstance(message, Disconnect):
+        elif isinstance(message, msg.Disconnect):
             self.clients.pop(addr, None)
         else:
             self.stats.bad_requests += 1  # a server-to-client message sent to the server
@@ -467,24 +455,24 @@ class MotiveEmulator:
         if not self.multicast:
             self.clients[addr] = t
 
-    def _answer(self, command: str) -> Response | UnrecognizedRequest:
+    def _answer(self, command: str) -> msg.Response | msg.UnrecognizedRequest:
         name, _, argument = command.partition(",")
         if name == "FrameRate":
-            return Response.of_float(self.rate_hz)
+            return msg.Response.of_float(self.rate_hz)
         if name == "UnitsToMillimeters":
-            return Response.of_float(1000.0)
+            return msg.Response.of_float(1000.0)
         if name == "CurrentMode":
-            return Response.of_int(0)
+            return msg.Response.of_int(0)
         if name == "Bitstream":
             if not argument:
-                return Response.of_text(f"Bitstream,{self.version.major}.{self.version.minor}.0")
+                return msg.Response.of_text(f"Bitstream,{self.version.major}.{self.version.minor}.0")
             try:
                 wanted = Version.parse(argument)
             except ValueError:
-                return Response.of_int(-1)
+                return msg.Response.of_int(-1)
             # Motive changes the bitstream only in unicast (PacketClient: "Requires ... Unicast").
-            return Response.of_int(0 if not self.multicast and self._switch_version(wanted) else -1)
-        return UnrecognizedRequest(Connect("Motive", self.server_info().app_version, (self.version.major,
+            return msg.Response.of_int(0 if not self.multicast and self._switch_version(wanted) else -1)
+        return msg.UnrecognizedRequest(msg.Connect("Motive", self.server_info().app_version, (self.version.major,
                                                                                       self.version.minor, 0, 0)).payload())
 
     def _switch_version(self, wanted: Version) -> bool:

@@ -15,35 +15,12 @@ Decoding never raises anything but `NatNetError`, whatever the bytes (a fuzz tes
 from __future__ import annotations
 
 from groundstation.natnet.frame_data import FrameOfData
-from groundstation.natnet.messages import (
-    Connect,
-    Disconnect,
-    DisconnectByTimeout,
-    Discovery,
-    EchoRequest,
-    EchoResponse,
-    KeepAlive,
-    MessageString,
-    Request,
-    RequestFrameOfData,
-    RequestModelDef,
-    Response,
-    ServerInfo,
-    UnrecognizedRequest,
-)
+from groundstation.natnet.messages import CONTROL_MESSAGES, ControlMessage
 from groundstation.natnet.modeldef import ModelDefinitions
 from groundstation.natnet.wire import HEADER, MAX_PAYLOAD, MessageId, NatNetError, Reader, Version
 
-MESSAGE_TYPES = {
-    cls.message_id: cls
-    for cls in (Connect, ServerInfo, Request, Response, RequestModelDef, ModelDefinitions, RequestFrameOfData,
-                FrameOfData, MessageString, Disconnect, KeepAlive, DisconnectByTimeout, EchoRequest, EchoResponse,
-                Discovery, UnrecognizedRequest)
-}
-
-Message = (Connect | ServerInfo | Request | Response | RequestModelDef | ModelDefinitions | RequestFrameOfData
-           | FrameOfData | MessageString | Disconnect | KeepAlive | DisconnectByTimeout | EchoRequest | EchoResponse
-           | Discovery | UnrecognizedRequest)
+Message = ControlMessage | ModelDefinitions | FrameOfData
+MESSAGE_TYPES: dict[int, type[Message]] = {cls.message_id: cls for cls in (*CONTROL_MESSAGES, ModelDefinitions, FrameOfData)}
 
 
 def peek_header(datagram: bytes) -> tuple[int, int]:

@@ -22,20 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, TypeVar
 
-from groundstation.natnet.wire import (
-    COUNT_SIZE,
-    I32,
-    VEC3,
-    MessageId,
-    NatNetError,
-    Reader,
-    Version,
-    layout_for,
-    pack_cstring,
-)
-
-Vec3 = tuple[float, float, float]
-Vec4 = tuple[float, float, float, float]
+from groundstation.natnet.wire import COUNT_SIZE, I32, VEC3, MessageId, NatNetError, Reader, Vec3, Vec4, Version, layout_for, pack_cstring
 
 RIGID_BODY = struct.Struct("<i3f4ffH")  # id, x y z, qx qy qz qw, mean error, params: 38 bytes
 MARKER = struct.Struct("<i3ffHf")  # id, x y z, size, params, residual: 26 bytes (labeled and asset markers)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import socket
 import struct
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, get_args
 
 from groundstation.natnet.wire import (
     U64,
@@ -362,3 +362,9 @@ class UnrecognizedRequest:
     @classmethod
     def read(cls, r: Reader, version: Version | None = None) -> UnrecognizedRequest:
         return cls(r.rest())
+
+
+# Every control message, once: the codec dispatches over these (with frames and model definitions).
+ControlMessage = (Connect | ServerInfo | Request | Response | RequestModelDef | RequestFrameOfData | MessageString | Disconnect
+                  | KeepAlive | DisconnectByTimeout | EchoRequest | EchoResponse | Discovery | UnrecognizedRequest)
+CONTROL_MESSAGES: tuple[type[ControlMessage], ...] = get_args(ControlMessage)

@@ -24,13 +24,12 @@ from groundstation.natnet.wire import (
     MessageId,
     NatNetError,
     Reader,
+    Vec3,
+    Vec4,
     Version,
     layout_for,
     pack_cstring,
 )
-
-Vec3 = tuple[float, float, float]
-Vec4 = tuple[float, float, float, float]
 
 MARKER_SET, RIGID_BODY, SKELETON, FORCE_PLATE, DEVICE, CAMERA, ASSET = range(7)
 _RB_HEAD = struct.Struct("<ii3f")

@@ -16,6 +16,10 @@ from typing import NamedTuple
 MAX_PAYLOAD = 65503  # MAX_PACKETSIZE in NatNetTypes.h 4.x
 HEADER = struct.Struct("<HH")
 
+# Positions and quaternions exactly as on the wire (Motive frame, wire order).
+Vec3 = tuple[float, float, float]
+Vec4 = tuple[float, float, float, float]
+
 
 class MessageId(IntEnum):
     """NatNet message ids (NatNetTypes.h); UNRECOGNIZED_REQUEST is decimal 100, as the real capture shows."""
