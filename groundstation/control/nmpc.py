@@ -33,11 +33,12 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from groundstation.config import NmpcSettings, SystemConfig
+from groundstation.config import NmpcIpoptSettings, NmpcSettings, SystemConfig
 from groundstation.control.base import Controller, ControllerError, ControlOutput
 from groundstation.control.fbl import tracking_error
 from groundstation.control.hocbf import Envelope
@@ -119,15 +120,15 @@ class _LadderController(Controller):
 
     name = "nmpc"
 
-    def __init__(self, model: BlimpModel, settings: NmpcSettings, config: SystemConfig, rate_hz: float, envelope: Envelope,
-                 horizon_steps: int, step_s: float, budget_s: float) -> None:
+    def __init__(self, model: BlimpModel, settings: NmpcSettings, config: SystemConfig, rate_hz: float, envelope: Envelope) -> None:
         self.model = model
         self.settings = settings
+        self.opts = opts = self._variant_settings(settings)
         self.rate_hz = float(rate_hz)
         self.period = 1.0 / self.rate_hz
-        self.n = int(horizon_steps)
-        self.h = float(step_s)
-        self.budget_s = float(budget_s)
+        self.n = int(opts.horizon_steps)
+        self.h = float(opts.step_s)
+        self.budget_s = float(compute_budget(opts.budget_fraction, opts.budget_s, rate_hz))
         self.envelope = envelope
         self.times = self.h * np.arange(1, self.n + 1)  # the times of nodes x_1..x_N after the tick
         self.u_scale = np.asarray(settings.paper_box, dtype=float)  # solver inputs are u / u_scale
@@ -140,9 +141,22 @@ class _LadderController(Controller):
         self.failures = 0
         self.counters = dict.fromkeys(SolverStatus, 0)
         self.overruns = 0
-        self.build_time_s = 0.0
+        t0 = time.perf_counter()
+        self._build()
+        self._reset_warm_start()
+        self._warm_up()
+        self.build_time_s = time.perf_counter() - t0
 
     # -------------------------------------------------------------------------------------- subclass interface
+    @staticmethod
+    def _variant_settings(settings: NmpcSettings) -> Any:
+        """The variant's own section of `controller.nmpc` (horizon, step, budget and its solver's options)."""
+        raise NotImplementedError
+
+    def _build(self) -> None:
+        """Build the solver once, at construction."""
+        raise NotImplementedError
+
     def _solve(self, x: np.ndarray, refs: np.ndarray) -> SolveResult:
         raise NotImplementedError
 
@@ -225,16 +239,11 @@ class IpoptNmpc(_LadderController):
 
     name = "nmpc"
 
-    def __init__(self, model: BlimpModel, settings: NmpcSettings, config: SystemConfig, rate_hz: float, envelope: Envelope) -> None:
-        s = settings.ipopt
-        super().__init__(model, settings, config, rate_hz, envelope, s.horizon_steps, s.step_s,
-                         compute_budget(s.budget_fraction, s.budget_s, rate_hz))
-        self.opts = s
-        t0 = time.perf_counter()
-        self._build()
-        self._reset_warm_start()
-        self._warm_up()
-        self.build_time_s = time.perf_counter() - t0
+    opts: NmpcIpoptSettings
+
+    @staticmethod
+    def _variant_settings(settings: NmpcSettings) -> NmpcIpoptSettings:
+        return settings.ipopt
 
     # -------------------------------------------------------------------------------------- NLP, built once
     def _build(self) -> None:

@@ -23,17 +23,14 @@ lightly: the 0.51 Hz swing), so the rollout from the measured state does not blo
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from groundstation.config import NmpcSettings, SystemConfig
-from groundstation.control.hocbf import Envelope
-from groundstation.control.nmpc import NR, NU, NX, SolveResult, _LadderController, compute_budget, shift_inputs
+from groundstation.config import NmpcRtiSettings, NmpcSettings
+from groundstation.control.nmpc import NR, NU, NX, SolveResult, _LadderController, shift_inputs
 from groundstation.control.nmpc_model import rk4_function, tracking_residual
-from groundstation.model import BlimpModel
 
 
 class RtiNmpc(_LadderController):
@@ -41,16 +38,11 @@ class RtiNmpc(_LadderController):
 
     name = "nmpc-rti"
 
-    def __init__(self, model: BlimpModel, settings: NmpcSettings, config: SystemConfig, rate_hz: float, envelope: Envelope) -> None:
-        s = settings.rti
-        super().__init__(model, settings, config, rate_hz, envelope, s.horizon_steps, s.step_s,
-                         compute_budget(s.budget_fraction, s.budget_s, rate_hz))
-        self.opts = s
-        t0 = time.perf_counter()
-        self._build()
-        self._reset_warm_start()
-        self._warm_up()
-        self.build_time_s = time.perf_counter() - t0
+    opts: NmpcRtiSettings
+
+    @staticmethod
+    def _variant_settings(settings: NmpcSettings) -> NmpcRtiSettings:
+        return settings.rti
 
     # -------------------------------------------------------------------------------------- built once
     def _build(self) -> None:
