@@ -15,7 +15,7 @@ from rich.text import Text
 from groundstation.dashboard.fields import MISSING, fmt, fmt_age, fmt_vector, item
 from groundstation.dashboard.fleet_model import FleetDashboardState
 from groundstation.dashboard.model import DashboardState
-from groundstation.dashboard.view import NOTICE_STYLES, STATE_STYLES
+from groundstation.dashboard.view import STATE_STYLES, footer
 from groundstation.records import Telemetry
 
 FLEET_KEYS_HELP = "[↑↓/1-9] select  [space] E-STOP ALL  [x] e-stop selected  [a/d/r/l] arm/disarm/reset/land  [q] quit"
@@ -145,12 +145,5 @@ def _detail(state: FleetDashboardState, now: float, rows: int) -> Panel:
 
 
 def _footer(state: FleetDashboardState, now: float) -> RenderableType:
-    notice_line = Text(no_wrap=True, overflow="ellipsis")
-    notices = state.notices(now)
-    if notices:
-        newest = notices[-1]
-        notice_line.append(f" {newest.text} ", style=NOTICE_STYLES.get(newest.level, "bold"))
-    help_text = FLEET_VIEWER_KEYS_HELP if state.viewer else FLEET_KEYS_HELP
-    keys = Text(help_text if state.keyboard else "keys disabled: no terminal to read them from",
-                style="dim", no_wrap=True, overflow="ellipsis")
-    return Group(notice_line, keys)
+    # The fleet's bad-telemetry count is on its header line, not under the notice.
+    return footer(state.notices(now), 0, FLEET_VIEWER_KEYS_HELP if state.viewer else FLEET_KEYS_HELP, state.keyboard)

@@ -9,6 +9,8 @@ tiny one just the plain status line. The header (safety state) and the footer (k
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from rich.console import Group, RenderableType
 from rich.layout import Layout
 from rich.panel import Panel
@@ -16,7 +18,7 @@ from rich.table import Table
 from rich.text import Text
 
 from groundstation.dashboard.fields import MISSING, fmt, fmt_age, fmt_vector, padded, top_counts
-from groundstation.dashboard.model import DashboardState
+from groundstation.dashboard.model import DashboardState, Notice
 from groundstation.dashboard.status import status_line
 from groundstation.records import Telemetry
 
@@ -139,15 +141,18 @@ def _header(state: DashboardState, t: Telemetry, now: float) -> RenderableType:
 
 
 def _footer(state: DashboardState, now: float) -> RenderableType:
+    return footer(state.notices(now), state.bad, VIEWER_KEYS_HELP if state.viewer else KEYS_HELP, state.keyboard)
+
+
+def footer(notices: Sequence[Notice], bad: int, help_text: str, keyboard: bool) -> RenderableType:
+    """The newest notice (and the bad-telemetry count, if any) over the keys' help: one blimp's view and the fleet's."""
     notice_line = Text(no_wrap=True, overflow="ellipsis")
-    notices = state.notices(now)
     if notices:
         newest = notices[-1]
         notice_line.append(f" {newest.text} ", style=NOTICE_STYLES.get(newest.level, "bold"))
-    if state.bad:
-        notice_line.append(f"  bad telemetry {state.bad}", style="yellow")
-    help_text = VIEWER_KEYS_HELP if state.viewer else KEYS_HELP
-    keys = Text(help_text if state.keyboard else "keys disabled: no terminal to read them from",
+    if bad:
+        notice_line.append(f"  bad telemetry {bad}", style="yellow")
+    keys = Text(help_text if keyboard else "keys disabled: no terminal to read them from",
                 style="dim", no_wrap=True, overflow="ellipsis")
     return Group(notice_line, keys)
 
