@@ -168,7 +168,31 @@ def minimum_jerk(tau: float) -> tuple[float, float, float]:
     return 10 * t3 - 15 * t3 * tau + 6 * t3 * t2, 30 * t2 - 60 * t3 + 30 * t2 * t2, 60 * tau - 180 * t2 + 120 * t3
 
 
-class Swap(Trajectory):
+class HeldTrajectory(Trajectory):
+    """A hover of `hold_s` at the start (not sped up), the motion, then a hover at `end` (the settle, not sped up)."""
+
+    hold_s: float
+    end: np.ndarray
+
+    @property
+    def move_duration(self) -> float:
+        """Hover before plus the motion at this speed."""
+        return self.hold_s + self.move_duration_1x / self.speed
+
+    def __call__(self, t: float) -> Reference:
+        k = self.speed
+        zero = np.zeros(4)
+        if t < self.hold_s:
+            return Reference(y=np.array([*self.start, self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase=ReferencePhase.TRACK)
+        if t < self.move_duration:
+            d, dd, ddd = self.offset((t - self.hold_s) * k)
+            return Reference(y=np.array([*(self.start + d), self.yaw0]), y_dot=np.array([*(dd * k), 0.0]),
+                             y_ddot=np.array([*(ddd * k * k), 0.0]), phase=ReferencePhase.TRACK)
+        phase = ReferencePhase.SETTLE if t < self.duration else ReferencePhase.DONE
+        return Reference(y=np.array([*self.end, self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase=phase)
+
+
+class Swap(HeldTrajectory):
     """Hover, then minimum-jerk legs through `waypoints` (equal time each), then hover at the last one.
 
     Rest to rest on every leg (velocity and acceleration zero at each waypoint), so the reference has no steps.
@@ -187,11 +211,7 @@ class Swap(Trajectory):
         else:
             self.waypoints = [self.start, np.asarray(goal, dtype=float).copy()]
         self.leg_s = self.move_duration_1x / (len(self.waypoints) - 1)
-
-    @property
-    def move_duration(self) -> float:
-        """Hover before plus the motion at this speed."""
-        return self.hold_s + self.move_duration_1x / self.speed
+        self.end = self.waypoints[-1]
 
     def offset(self, s: float):
         leg = min(int(s // self.leg_s), len(self.waypoints) - 2)
@@ -200,20 +220,8 @@ class Swap(Trajectory):
         delta = p1 - p0
         return p0 + blend * delta - self.start, delta * (rate / self.leg_s), delta * (accel / self.leg_s**2)
 
-    def __call__(self, t: float) -> Reference:
-        k = self.speed
-        zero = np.zeros(4)
-        if t < self.hold_s:
-            return Reference(y=np.array([*self.start, self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase=ReferencePhase.TRACK)
-        if t < self.move_duration:
-            d, dd, ddd = self.offset((t - self.hold_s) * k)
-            return Reference(y=np.array([*(self.start + d), self.yaw0]), y_dot=np.array([*(dd * k), 0.0]),
-                             y_ddot=np.array([*(ddd * k * k), 0.0]), phase=ReferencePhase.TRACK)
-        phase = ReferencePhase.SETTLE if t < self.duration else ReferencePhase.DONE
-        return Reference(y=np.array([*self.waypoints[-1], self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase=phase)
 
-
-class Swing(Trajectory):
+class Swing(HeldTrajectory):
     """Swing tests at hover: short minimum-jerk steps (+x, back, +y, back), each followed by a hold.
 
     Each step asks the controller for a short force pulse, which tips the gondola; during the hold the roll or pitch
@@ -230,10 +238,7 @@ class Swing(Trajectory):
         self.step_s = float(settings.step_s)
         d = settings.step_m
         self.waypoints = [self.start + np.array(o) for o in ((0, 0, 0), (d, 0, 0), (0, 0, 0), (0, d, 0), (0, 0, 0))]
-
-    @property
-    def move_duration(self) -> float:
-        return self.hold_s + self.move_duration_1x / self.speed
+        self.end = self.start
 
     def offset(self, s: float):
         leg = min(int(s // self.leg_1x), 3)
@@ -241,17 +246,6 @@ class Swing(Trajectory):
         blend, rate, accel = minimum_jerk((s - leg * self.leg_1x) / self.step_s)
         delta = p1 - p0
         return p0 + blend * delta - self.start, delta * (rate / self.step_s), delta * (accel / self.step_s**2)
-
-    def __call__(self, t: float) -> Reference:
-        k, zero = self.speed, np.zeros(4)
-        if t < self.hold_s:
-            return Reference(y=np.array([*self.start, self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase=ReferencePhase.TRACK)
-        if t < self.move_duration:
-            d, dd, ddd = self.offset((t - self.hold_s) * k)
-            return Reference(y=np.array([*(self.start + d), self.yaw0]), y_dot=np.array([*(dd * k), 0.0]),
-                             y_ddot=np.array([*(ddd * k * k), 0.0]), phase=ReferencePhase.TRACK)
-        phase = ReferencePhase.SETTLE if t < self.duration else ReferencePhase.DONE
-        return Reference(y=np.array([*self.start, self.yaw0]), y_dot=zero, y_ddot=zero.copy(), phase=phase)
 
 
 class Sysid(Trajectory):
