@@ -9,6 +9,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
+from typing import TypeVar
+
+T = TypeVar("T")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,15 +38,10 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.analysis.report_plots import write_plots
     from groundstation.analysis.report_text import format_report
 
-    try:
-        report = build_report(args.log, bridge_clock_offset_s=args.bridge_clock_offset)
-    except (FlightLogError, OSError) as exc:
-        print(f"groundstation report: {exc}", file=sys.stderr)
+    report = _built(lambda: build_report(args.log, bridge_clock_offset_s=args.bridge_clock_offset), (FlightLogError, OSError))
+    if report is None:
         return 1
-    if args.json:
-        print(json.dumps(report.as_dict(), indent=2, allow_nan=False))
-    else:
-        print(format_report(report))
+    print(json.dumps(report.as_dict(), indent=2, allow_nan=False) if args.json else format_report(report))
     if args.plots:
         try:
             written = write_plots(report, args.plots)
@@ -63,13 +62,18 @@ def _run_fleet(args: argparse.Namespace) -> int:
         print("groundstation report: --plots draws one blimp's figures: give that member's log without --fleet",
               file=sys.stderr)
         return 2
-    try:
-        report = build_fleet_report(args.log, bridge_clock_offset_s=args.bridge_clock_offset)
-    except (FleetReportError, FlightLogError, OSError) as exc:
-        print(f"groundstation report: {exc}", file=sys.stderr)
+    report = _built(lambda: build_fleet_report(args.log, bridge_clock_offset_s=args.bridge_clock_offset),
+                    (FleetReportError, FlightLogError, OSError))
+    if report is None:
         return 1
-    if args.json:
-        print(json.dumps(report.as_dict(), indent=2, allow_nan=False))
-    else:
-        print(format_fleet_report(report))
+    print(json.dumps(report.as_dict(), indent=2, allow_nan=False) if args.json else format_fleet_report(report))
     return 0
+
+
+def _built(build: Callable[[], T], errors: tuple[type[Exception], ...]) -> T | None:
+    """The report `build()` makes, or None once the reason it could not be made is printed."""
+    try:
+        return build()
+    except errors as exc:
+        print(f"groundstation report: {exc}", file=sys.stderr)
+        return None
