@@ -39,30 +39,21 @@ from firmware_bridge.shared.session import open_session, wait_matching
 from firmware_bridge.shared.settings import LinkSettings
 from firmware_bridge.shared.typed_config import build, with_updates
 from firmware_bridge.shared.wire import CommandAuth, decode_status, encode_command, new_epoch
-from tools.benchlib import cpu_seconds, machine, quantiles
+from tools.benchlib import add_command_options, add_link_options, cpu_seconds, link_kinds, machine, over_links, quantiles, write_results
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=20.0, help="measurement window with commands (default 20)")
+    add_command_options(ap, "measurement window with commands (default 20)", "command rate in Hz (default 100)")
     ap.add_argument("--idle-seconds", type=float, default=5.0, help="window without commands for the idle CPU share")
-    ap.add_argument("--rate", type=float, default=100.0, help="command rate in Hz (default 100)")
     ap.add_argument("--no-imu", action="store_true", help="run the bridge without the BNO055")
     ap.add_argument("--realtime", type=int, metavar="PRIO", help="start the bridge with --realtime PRIO (SCHED_FIFO)")
-    ap.add_argument("--links", default="tls", help="tls, tcp or tcp,tls (default tls)")
-    ap.add_argument("--rounds", type=int, default=1, help="rounds of --links, interleaved (default 1)")
-    ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    add_link_options(ap)
     args = ap.parse_args()
-    kinds = [k.strip() for k in args.links.split(",") if k.strip()]
-    if not kinds or any(k not in ("tls", "tcp") for k in kinds):
-        raise SystemExit("--links: tls, tcp or both, comma-separated")
-    results = []
-    for r in range(args.rounds):
-        for kind in kinds:
-            print(f"--- round {r + 1}/{args.rounds}, link {kind}", flush=True)
-            results.append(run_once(args, kind))
+    kinds = link_kinds(args)
+    results = over_links(args, lambda _round, kind: run_once(args, kind))
     if len(results) > 1:
         print("\nside by side (us; CPU in % of one core)")
         print(f"{'link':<5} {'round':>5} {'rx->written p50':>16} {'p99':>8} {'put->board p50':>15} {'p99':>8} "
@@ -72,8 +63,7 @@ def main() -> int:
             print(f"{res['link']:<5} {i // len(kinds) + 1:>5} {internal.get('p50_us', 0):16.1f} {internal.get('p99_us', 0):8.1f} "
                   f"{e2e.get('p50', 0):15.1f} {e2e.get('p99', 0):8.1f} {res['cpu_share_idle_pct']:9.1f} "
                   f"{res['cpu_share_at_rate_pct']:12.1f} {res['load_average'][0]:5.2f}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(results if len(results) > 1 else results[0], indent=2) + "\n")
+    write_results(args.json, results)
     return 0
 
 

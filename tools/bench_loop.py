@@ -27,7 +27,6 @@ the output.
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
 import os
 import subprocess
@@ -39,7 +38,7 @@ from pathlib import Path
 
 from groundstation.logs.reader import read_records
 from groundstation.records import ACTIVE_STATES, BridgeTimingRecord, DeadlineRecord, TickRecord
-from tools.benchlib import StealSampler, machine, machine_cpu_seconds, quantiles
+from tools.benchlib import StealSampler, add_link_options, link_kinds, machine, machine_cpu_seconds, over_links, quantiles, write_results
 
 STALL_STEAL_S = 0.020  # steal growth within STALL_WINDOW_S of a miss that marks a whole-VM stall
 STALL_WINDOW_S = 0.5
@@ -132,20 +131,17 @@ def main() -> int:
                          "of aborting on the first one; flights use 10)")
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--keep", metavar="DIR", help="keep the flight's files here")
-    ap.add_argument("--links", default="tls", help="tls, tcp or tcp,tls (default tls)")
-    ap.add_argument("--rounds", type=int, default=1, help="rounds of --links, interleaved (default 1)")
+    add_link_options(ap)
     args = ap.parse_args()
-    kinds = [k.strip() for k in args.links.split(",") if k.strip()]
-    if not kinds or any(k not in ("tls", "tcp") for k in kinds):
-        raise SystemExit("--links: tls, tcp or both, comma-separated")
+    kinds = link_kinds(args)
     directory = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench-loop-"))
     directory.mkdir(parents=True, exist_ok=True)
-    results = []
-    for r in range(args.rounds):
-        for kind in kinds:
-            name = "bench" if args.rounds == 1 and len(kinds) == 1 else f"bench-{r + 1}-{kind}"
-            print(f"--- round {r + 1}/{args.rounds}, link {kind}", flush=True)
-            results.append(fly_once(args, directory / f"{name}.mcap", kind))
+
+    def fly(r: int, kind: str) -> dict:
+        name = "bench" if args.rounds == 1 and len(kinds) == 1 else f"bench-{r + 1}-{kind}"
+        return fly_once(args, directory / f"{name}.mcap", kind)
+
+    results = over_links(args, fly)
     if len(results) > 1:
         print("\nside by side (ms)")
         print(f"{'link':<5} {'round':>5} {'arrival->published p50':>23} {'p99':>7} {'published->bridge rx p50':>25} {'p99':>7} "
@@ -156,8 +152,7 @@ def main() -> int:
             print(f"{res['link']:<5} {i // len(kinds) + 1:>5} {a.get('p50_ms', 0):23.3f} {a.get('p99_ms', 0):7.3f} "
                   f"{b.get('p50_ms', 0):25.3f} {b.get('p99_ms', 0):7.3f} {100 * cpu.get('share_of_one_core', 0):13.1f} "
                   f"{res['load_average_end']:5.2f}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(results if len(results) > 1 else results[0], indent=1))
+    write_results(args.json, results)
     return 0
 
 

@@ -36,7 +36,7 @@ from firmware_bridge.shared.session import open_session, wait_matching
 from firmware_bridge.shared.settings import LinkSettings
 from firmware_bridge.shared.typed_config import build, with_updates
 from firmware_bridge.shared.wire import CommandAuth, decode_cmd_timing, decode_status, encode_command, new_epoch
-from tools.benchlib import cpu_seconds, machine, quantiles
+from tools.benchlib import add_command_options, cpu_seconds, machine, quantiles
 
 REPO = Path(__file__).resolve().parent.parent
 PATHS = ("direct", "router")
@@ -45,9 +45,7 @@ PATHS = ("direct", "router")
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=3, help="rounds, each with fresh processes (default 3)")
-    ap.add_argument("--seconds", type=float, default=20.0, help="commands per round, in seconds (default 20)")
-    ap.add_argument("--rate", type=float, default=100.0, help="commands per second on each path (default 100)")
-    ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    add_command_options(ap, "commands per round, in seconds (default 20)", "commands per second on each path (default 100)")
     args = ap.parse_args()
     results = [run_round(args, r) for r in range(args.rounds)]
     print("\nside by side: put -> received by the bridge (us); router CPU in % of one core")

@@ -1,5 +1,5 @@
-"""What every bench script needs: the machine it ran on, a process's CPU seconds, the hypervisor's steal time and
-quantiles of a sample.
+"""What every bench script needs: the machine it ran on, a process's CPU seconds, the hypervisor's steal time,
+quantiles of a sample, and the options and loop of a run that measures links side by side.
 
 Standard library only, besides the CPU model the flight logs record too (groundstation/logs/numerics.py). Linux only:
 CPU times come from /proc.
@@ -7,18 +7,23 @@ CPU times come from /proc.
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
 import os
 import platform
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any, TypeVar
 
 from groundstation.logs.numerics import cpu_model
 
 TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 CPU_FIELDS = ("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal")
+LINK_KINDS = ("tls", "tcp")
+T = TypeVar("T")
 
 
 def machine() -> str:
@@ -92,3 +97,40 @@ def quantiles(values: Iterable[float], *, scale: float = 1.0, suffix: str = "",
         out[f"p{p:g}{suffix}"] = v[min(len(v), rank) - 1]
     out[f"max{suffix}"] = v[-1]
     return out
+
+
+def add_command_options(ap: argparse.ArgumentParser, seconds_help: str, rate_help: str) -> None:
+    """--seconds and --rate of a stream of commands, and --json FILE for the results."""
+    ap.add_argument("--seconds", type=float, default=20.0, help=seconds_help)
+    ap.add_argument("--rate", type=float, default=100.0, help=rate_help)
+    ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+
+
+def add_link_options(ap: argparse.ArgumentParser) -> None:
+    """--links (the link kinds to measure) and --rounds of them, interleaved: compared side by side in one run."""
+    ap.add_argument("--links", default="tls", help="tls, tcp or tcp,tls (default tls)")
+    ap.add_argument("--rounds", type=int, default=1, help="rounds of --links, interleaved (default 1)")
+
+
+def link_kinds(args: argparse.Namespace) -> list[str]:
+    """The link kinds --links names, in its order (exits on a word that is not one)."""
+    kinds = [k.strip() for k in args.links.split(",") if k.strip()]
+    if not kinds or any(k not in LINK_KINDS for k in kinds):
+        raise SystemExit("--links: tls, tcp or both, comma-separated")
+    return kinds
+
+
+def over_links(args: argparse.Namespace, run: Callable[[int, str], T]) -> list[T]:
+    """`run(round, kind)` for every round and, within it, every kind of --links in turn."""
+    results = []
+    for r in range(args.rounds):
+        for kind in link_kinds(args):
+            print(f"--- round {r + 1}/{args.rounds}, link {kind}", flush=True)
+            results.append(run(r, kind))
+    return results
+
+
+def write_results(path: str | None, results: list[Any]) -> None:
+    """The results as JSON in `path` (if given): one run's dict alone, several as a list."""
+    if path:
+        Path(path).write_text(json.dumps(results if len(results) > 1 else results[0], indent=2) + "\n")

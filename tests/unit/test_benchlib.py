@@ -2,18 +2,33 @@
 
 from __future__ import annotations
 
+import argparse
 import ast
+import json
 import math
 import os
 import random
 import time
 from pathlib import Path
 
-from tools.benchlib import StealSampler, cpu_model, cpu_seconds, cpu_split, machine, machine_cpu_seconds, quantiles
+import pytest
+
+from tools.benchlib import (
+    StealSampler,
+    add_link_options,
+    cpu_model,
+    cpu_seconds,
+    cpu_split,
+    machine,
+    machine_cpu_seconds,
+    over_links,
+    quantiles,
+    write_results,
+)
 
 TOOLS = Path(__file__).resolve().parents[2] / "tools"
 SHARED = {"machine", "cpu_seconds", "cpu_split", "quantiles", "percentiles", "steal_seconds", "steal_ticks",
-          "cpu_jiffies", "StealSampler"}
+          "cpu_jiffies", "StealSampler", "over_links", "link_kinds", "write_results"}
 
 
 def test_quantiles_are_nearest_rank_values_of_the_sample():
@@ -70,3 +85,26 @@ def test_the_bench_scripts_import_what_they_share_and_insert_nothing_on_sys_path
         defined = {node.name for node in tree.body if isinstance(node, (ast.FunctionDef, ast.ClassDef))}
         assert not defined & SHARED, f"{path.name} defines its own {sorted(defined & SHARED)}: use tools.benchlib"
         assert "sys.path" not in path.read_text(), f"{path.name}: run it as python -m tools.{path.stem}"
+
+
+def _link_args(*argv: str) -> argparse.Namespace:
+    ap = argparse.ArgumentParser()
+    add_link_options(ap)
+    return ap.parse_args(list(argv))
+
+
+def test_rounds_of_links_interleave_the_kinds_in_the_order_given(capsys):
+    runs = over_links(_link_args("--links", "tcp, tls", "--rounds", "2"), lambda r, kind: (r, kind))
+    assert runs == [(0, "tcp"), (0, "tls"), (1, "tcp"), (1, "tls")]
+    assert capsys.readouterr().out.splitlines()[0] == "--- round 1/2, link tcp"
+    with pytest.raises(SystemExit, match="tls, tcp or both"):
+        over_links(_link_args("--links", "udp"), lambda r, kind: kind)
+
+
+def test_results_are_written_alone_or_as_a_list(tmp_path):
+    write_results(str(tmp_path / "one.json"), [{"a": 1}])
+    write_results(str(tmp_path / "two.json"), [{"a": 1}, {"a": 2}])
+    write_results(None, [{"a": 3}])  # no file asked for: nothing written
+    assert json.loads((tmp_path / "one.json").read_text()) == {"a": 1}
+    assert json.loads((tmp_path / "two.json").read_text()) == [{"a": 1}, {"a": 2}]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["one.json", "two.json"]
