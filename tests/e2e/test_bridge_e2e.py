@@ -7,20 +7,21 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import random
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
+from netlab import Lines
+from recording_gondola import ZERO_BYTES as ZERO
+from recording_gondola import RecordingGondola
+from recording_gondola import packet_bytes as packet_for
 
 from firmware_bridge.shared.keys import blimp_keys
-from firmware_bridge.shared.mixer import Mixer
-from firmware_bridge.shared.motor_packet import PacketEncoder, PacketError, decode
+from firmware_bridge.shared.motor_packet import PacketError, decode
 from firmware_bridge.shared.security import GROUNDSTATION
 from firmware_bridge.shared.session import open_session
 from firmware_bridge.shared.wire import BridgeState, decode_imu, decode_status
@@ -30,48 +31,12 @@ from groundstation.emulator.gondola import Gondola
 pytestmark = pytest.mark.e2e
 REPO = Path(__file__).resolve().parents[2]
 STANDIN = REPO / "tests" / "support" / "gs_standin.py"
-ZERO = bytes(PacketEncoder().zero_packet)
-
-
-def packet_for(wrench) -> bytes:
-    return PacketEncoder().encode(Mixer().duties(wrench))
-
-
-class Lines:
-    """Reads a child's stdout on a thread so a test can wait for a line with a timeout."""
-
-    def __init__(self, proc: subprocess.Popen) -> None:
-        self.q: queue.Queue[str] = queue.Queue()
-        self.all: list[str] = []
-        threading.Thread(target=self._pump, args=(proc,), daemon=True).start()
-
-    def _pump(self, proc) -> None:
-        for line in proc.stdout:
-            self.all.append(line)
-            self.q.put(line)
-
-    def wait_for(self, prefix: str, timeout: float) -> str:
-        deadline = time.monotonic() + timeout
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise AssertionError(f"no line starting with {prefix!r} within {timeout} s; got {self.all!r}")
-            try:
-                line = self.q.get(timeout=left)
-            except queue.Empty:
-                continue
-            if line.startswith(prefix):
-                return line
 
 
 class Lab:
     def __init__(self, tmp: Path, pki) -> None:
         self.pki = pki
-        self.packets: list[tuple[float, bytes]] = []
-        self.lock = threading.Lock()
-        self.gondola = Gondola(SystemConfig(), realism="ideal", link_dir=tmp / "dev", imu_reset_time_s=0.05,
-                               on_packet=self._on_packet)
-        self.gondola.start()
+        self.board = RecordingGondola(tmp / "dev", imu_reset_time_s=0.05)
         self.bridge = subprocess.Popen(self.bridge_command(), cwd=self.bridge_cwd, env=self.bridge_env, stdout=subprocess.PIPE,
                                        text=True)
         self.bridge_out = Lines(self.bridge)
@@ -93,31 +58,11 @@ class Lab:
     def bridge_command(self) -> list[str]:
         """The bridge process (tests/e2e/test_pi_install.py runs the one installed in a Pi venv instead)."""
         return [sys.executable, "-m", "firmware_bridge.main", "--config", str(self.pki.overlay), "--motor-port",
-                self.gondola.motor_path, "--imu-port", self.gondola.imu_path, "--listen", "tls/127.0.0.1:0", "--print-locators",
+                self.board.gondola.motor_path, "--imu-port", self.board.gondola.imu_path, "--listen", "tls/127.0.0.1:0", "--print-locators",
                 "--stats-on-exit", "--set", "bridge.imu_reset_gpio=null", "--log-level", "WARNING"]
-
-    def _on_packet(self, _t, p) -> None:
-        with self.lock:
-            self.packets.append((time.monotonic(), p.to_bytes()))
 
     def _on_status(self, sample) -> None:
         self.status = decode_status(sample.payload.to_bytes())
-
-    def last_packet(self) -> bytes | None:
-        with self.lock:
-            return self.packets[-1][1] if self.packets else None
-
-    def since(self, t: float) -> list[tuple[float, bytes]]:
-        with self.lock:
-            return [x for x in self.packets if x[0] >= t]
-
-    def wait_packet(self, packet: bytes, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.last_packet() == packet:
-                return True
-            time.sleep(0.002)
-        return False
 
     def groundstation(self, wrench, *extra: str) -> subprocess.Popen:
         p = subprocess.Popen(
@@ -144,7 +89,7 @@ class Lab:
                 except subprocess.TimeoutExpired:
                     self.bridge.kill()
                     self.bridge.wait(5)
-            self.gondola.close()
+            self.board.close()
 
 
 @pytest.fixture(scope="module")
@@ -159,21 +104,21 @@ def lab(tmp_path_factory, lab_pki):
 def test_sigkill_of_the_groundstation_zeros_the_fans_and_a_new_one_flies(lab):
     w = (0.01, -0.005, -0.02, 1e-4)
     gs = lab.groundstation(w)
-    assert lab.wait_packet(packet_for(w), 3.0)
+    assert lab.board.wait_packet(packet_for(w), 3.0)
     time.sleep(0.2)
     t_kill = time.monotonic()
     gs.send_signal(signal.SIGKILL)
     gs.wait(5)
-    assert lab.wait_packet(ZERO, 1.0)
-    first_zero = next(t for t, p in lab.since(t_kill) if p == ZERO)
+    assert lab.board.wait_packet(ZERO, 1.0)
+    first_zero = next(t for t, p in lab.board.bytes_since(t_kill) if p == ZERO)
     assert first_zero - t_kill <= 0.3, first_zero - t_kill
-    assert lab.gondolas[0].wrench() == (0.0, 0.0, 0.0, 0.0)
+    assert lab.board.gondola.wrench() == (0.0, 0.0, 0.0, 0.0)
     time.sleep(0.3)
-    assert all(p == ZERO for _, p in lab.since(first_zero))  # zeros until valid commands resume
+    assert all(p == ZERO for _, p in lab.board.bytes_since(first_zero))  # zeros until valid commands resume
     # the bridge is still there: a new ground station (new epoch) flies again
     w2 = (0.0, 0.01, -0.03, 0.0)
     gs2 = lab.groundstation(w2)
-    assert lab.wait_packet(packet_for(w2), 3.0)
+    assert lab.board.wait_packet(packet_for(w2), 3.0)
     deadline = time.monotonic() + 2
     while time.monotonic() < deadline and (lab.status is None or lab.status.state != BridgeState.ACTIVE):
         time.sleep(0.01)
@@ -181,20 +126,20 @@ def test_sigkill_of_the_groundstation_zeros_the_fans_and_a_new_one_flies(lab):
     assert s.state == BridgeState.ACTIVE and s.trips[1] >= 1 and s.epoch_changes >= 1
     gs2.kill()
     gs2.wait(5)
-    assert lab.wait_packet(ZERO, 1.0)
+    assert lab.board.wait_packet(ZERO, 1.0)
 
 
 def test_frozen_groundstation_hits_the_command_watchdog(lab):
     """SIGSTOP: no FIN, the token lives on until the lease (1 s); the 250 ms watchdog must act first."""
     w = (0.0, 0.0, -0.04, 0.0)
     gs = lab.groundstation(w)
-    assert lab.wait_packet(packet_for(w), 3.0)
+    assert lab.board.wait_packet(packet_for(w), 3.0)
     trips_before = lab.status.trips[0] if lab.status else 0
     t_stop = time.monotonic()
     gs.send_signal(signal.SIGSTOP)
     try:
-        assert lab.wait_packet(ZERO, 1.0)
-        first_zero = next(t for t, p in lab.since(t_stop) if p == ZERO)
+        assert lab.board.wait_packet(ZERO, 1.0)
+        first_zero = next(t for t, p in lab.board.bytes_since(t_stop) if p == ZERO)
         # 245 ms after the last command on an idle machine; the bound is generous for a loaded VM but far below
         # the 1 s lease after which the token would vanish
         assert first_zero - t_stop <= 0.5, first_zero - t_stop
@@ -209,9 +154,9 @@ def test_frozen_groundstation_hits_the_command_watchdog(lab):
 def test_random_bytes_on_the_motor_line_never_command_a_new_wrench(lab):
     w = (0.005, 0.01, -0.015, -2e-4)
     gs = lab.groundstation(w)
-    assert lab.wait_packet(packet_for(w), 3.0)
+    assert lab.board.wait_packet(packet_for(w), 3.0)
     rng = random.Random(20261212)
-    fd = os.open(lab.gondolas[0].motor_path, os.O_WRONLY | os.O_NOCTTY)
+    fd = os.open(lab.board.gondola.motor_path, os.O_WRONLY | os.O_NOCTTY)
     bursts = []
     t0 = time.monotonic()
     try:
@@ -223,7 +168,7 @@ def test_random_bytes_on_the_motor_line_never_command_a_new_wrench(lab):
     finally:
         os.close(fd)
     time.sleep(0.1)
-    taken = {p for t, p in lab.since(t0)}
+    taken = {p for t, p in lab.board.bytes_since(t0)}
     spelled = set()
     for burst in bursts:  # packets a burst spells out on its own (the 2-bit checksum lets some through)
         for i in range(len(burst) - 8):
@@ -233,8 +178,8 @@ def test_random_bytes_on_the_motor_line_never_command_a_new_wrench(lab):
             except PacketError:
                 pass
     assert taken <= {packet_for(w), ZERO} | spelled
-    assert lab.last_packet() == packet_for(w)
-    stats = lab.gondolas[0].stats()
+    assert lab.board.last_bytes() == packet_for(w)
+    stats = lab.board.gondola.stats()
     assert stats["packets_bad"] + stats["skipped_bytes"] > 1000
     gs.kill()
     gs.wait(5)
@@ -257,7 +202,7 @@ def test_sigterm_stops_the_bridge_cleanly_with_zeros(lab):
     assert lab.bridge.wait(10) == 0
     stats = json.loads(lab.bridge_out.wait_for("STATS", 5).split(" ", 1)[1])
     assert stats["accepted"] > 100 and stats["latency"]["n"] > 100
-    assert lab.last_packet() == ZERO
+    assert lab.board.last_bytes() == ZERO
     assert time.monotonic() - t < 5
 
 

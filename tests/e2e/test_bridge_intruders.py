@@ -20,10 +20,11 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from recording_gondola import ZERO_BYTES as ZERO
+from recording_gondola import RecordingGondola
+from recording_gondola import packet_bytes as packet_for
 
 from firmware_bridge.shared.keys import blimp_keys
-from firmware_bridge.shared.mixer import Mixer
-from firmware_bridge.shared.motor_packet import PacketEncoder
 from firmware_bridge.shared.security import DASHBOARD, GROUNDSTATION
 from firmware_bridge.shared.session import open_session, wait_matching
 from firmware_bridge.shared.wire import (
@@ -42,12 +43,7 @@ from groundstation.security.pki import _cert_pem, _key_pem, make_ca, make_leaf
 pytestmark = pytest.mark.e2e
 REPO = Path(__file__).resolve().parents[2]
 STANDIN = REPO / "tests" / "support" / "gs_standin.py"
-ZERO = bytes(PacketEncoder().zero_packet)
 W = (0.02, 0.0, -0.05, 0.0)  # the intruder made fx = 0.020 N, fz = -0.050 N
-
-
-def packet_for(wrench) -> bytes:
-    return PacketEncoder().encode(Mixer().duties(wrench))
 
 
 def v1_armed_command(seq: int, epoch: int) -> bytes:
@@ -62,11 +58,7 @@ class SecuredBridge:
 
     def __init__(self, tmp: Path, pki, *extra: str) -> None:
         self.pki, self.tmp = pki, tmp
-        self.packets: list[tuple[float, bytes]] = []
-        self.lock = threading.Lock()
-        self.gondola = Gondola(SystemConfig(), realism="ideal", link_dir=tmp / "dev", imu_reset_time_s=0.05,
-                               on_packet=self._on_packet)
-        self.gondola.start()
+        self.board = RecordingGondola(tmp / "dev", imu_reset_time_s=0.05)
         self.n = 0
         self.proc: subprocess.Popen | None = None
         self.start(*extra)
@@ -77,7 +69,7 @@ class SecuredBridge:
         with open(self.log_path, "w") as err:  # the child keeps its own copy of the descriptor
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "firmware_bridge.main", "--config", str(self.pki.overlay), "--motor-port",
-                 self.gondola.motor_path, "--no-imu", "--listen", "tls/127.0.0.1:0", "--print-locators", "--stats-on-exit",
+                 self.board.gondola.motor_path, "--no-imu", "--listen", "tls/127.0.0.1:0", "--print-locators", "--stats-on-exit",
                  "--log-level", "INFO", *extra],
                 cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True)
         line = self.proc.stdout.readline()
@@ -96,33 +88,13 @@ class SecuredBridge:
     def log(self) -> str:
         return self.log_path.read_text()
 
-    def _on_packet(self, _t, p) -> None:
-        with self.lock:
-            self.packets.append((time.monotonic(), p.to_bytes()))
-
-    def since(self, t: float) -> set[bytes]:
-        with self.lock:
-            return {p for ts, p in self.packets if ts >= t}
-
-    def last_packet(self) -> bytes | None:
-        with self.lock:
-            return self.packets[-1][1] if self.packets else None
-
-    def wait_packet(self, packet: bytes, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.last_packet() == packet:
-                return True
-            time.sleep(0.005)
-        return False
-
     def close(self) -> None:
         try:
             if self.proc is not None and self.proc.poll() is None:
                 self.proc.kill()
                 self.proc.wait(5)
         finally:
-            self.gondola.close()
+            self.board.close()
 
 
 class Observer:
@@ -232,7 +204,7 @@ def test_an_intruder_without_a_lab_certificate_gets_no_link_and_moves_no_fan(rig
     result = attack(conf, keys)
     after = observer.fresh()
     assert not result["link"] and not result["matching"]
-    assert bridge.since(t0) <= {ZERO} and bridge.gondola.wrench() == (0.0, 0.0, 0.0, 0.0)  # no fan moved
+    assert bridge.board.kinds_since(t0) <= {ZERO} and bridge.board.gondola.wrench() == (0.0, 0.0, 0.0, 0.0)  # no fan moved
     assert after.received == before.received and after.links == (0, 1, 0, 0)  # only the observer's link
     assert log_says in bridge.log()  # the refusal, one line per attempt, in the bridge's log
 
@@ -260,7 +232,7 @@ def test_the_labs_dashboard_certificate_cannot_command(rig, lab_pki):
     watcher.join()
     after = observer.fresh()
     assert result["link"] and not result["matching"]  # a link, but nobody to send commands to
-    assert bridge.since(t0) <= {ZERO} and after.received == before.received
+    assert bridge.board.kinds_since(t0) <= {ZERO} and after.received == before.received
     assert not after.groundstation_alive  # its token on alive/groundstation was dropped too
     assert any(s is not None and s.links[1] == 2 for s in seen)  # the observer and the intruding dashboard
 
@@ -288,7 +260,7 @@ def test_the_station_certificate_without_the_command_secret_is_refused_and_count
     finally:
         s.close()
     after = observer.fresh()
-    assert bridge.since(t0) <= {ZERO}
+    assert bridge.board.kinds_since(t0) <= {ZERO}
     assert after.rejected_by(RejectReason.BAD_MAC) - before.rejected_by(RejectReason.BAD_MAC) == 40
     assert after.accepted == before.accepted
     assert "bad or missing MAC" in bridge.log()
@@ -303,12 +275,12 @@ def test_the_station_flies_the_dashboard_estops_and_a_recording_does_not_fly_aft
                           cwd=REPO, stdout=subprocess.PIPE, text=True)
     try:
         assert gs.stdout.readline().startswith("READY")
-        assert bridge.wait_packet(packet_for(W), 5.0)  # the station's certificate and secret fly
+        assert bridge.board.wait_packet(packet_for(W), 5.0)  # the station's certificate and secret fly
         flying = observer.fresh()
         assert flying.state == BridgeState.ACTIVE and flying.links[0] >= 1 and not flying.insecure
         # the dashboard's e-stop (its own certificate, unauthenticated payload): obeyed at once, latched
         observer.session.put(keys.estop, encode_estop(source=2))
-        assert bridge.wait_packet(ZERO, 1.0)
+        assert bridge.board.wait_packet(ZERO, 1.0)
         time.sleep(0.1)
         s = observer.fresh()
         assert s.state == BridgeState.ESTOP and s.estop_latched and s.rejected_by(RejectReason.ESTOP) > 0
@@ -327,7 +299,7 @@ def test_the_station_flies_the_dashboard_estops_and_a_recording_does_not_fly_aft
     t0 = time.monotonic()
     replay()
     after = observer.fresh()
-    assert bridge.since(t0) <= {ZERO} and after.accepted == before.accepted
+    assert bridge.board.kinds_since(t0) <= {ZERO} and after.accepted == before.accepted
     assert after.rejected_by(RejectReason.STALE) > before.rejected_by(RejectReason.STALE)
     # a restarted bridge (a new session nonce): the whole recording is refused as being for another session
     stats = bridge.stop()
@@ -342,7 +314,7 @@ def test_the_station_flies_the_dashboard_estops_and_a_recording_does_not_fly_aft
         t0 = time.monotonic()
         replay()
         last = new_observer.fresh()
-        assert bridge.since(t0) <= {ZERO} and last.accepted == 0
+        assert bridge.board.kinds_since(t0) <= {ZERO} and last.accepted == 0
         assert last.rejected_by(RejectReason.BAD_NONCE) == n and last.rejected_auth == n
         assert "is not this session's" in bridge.log()
     finally:
@@ -378,7 +350,7 @@ def run_standin(bridge: SecuredBridge, pki, *extra: str) -> None:
 def flying_station(bridge: SecuredBridge, pki, wrench=W) -> subprocess.Popen:
     gs = subprocess.Popen(standin(bridge, pki, "--wrench", *map(str, wrench)), cwd=REPO, stdout=subprocess.PIPE, text=True)
     assert gs.stdout is not None and gs.stdout.readline().startswith("READY")
-    assert bridge.wait_packet(packet_for(wrench), 5.0)
+    assert bridge.board.wait_packet(packet_for(wrench), 5.0)
     return gs
 
 
@@ -404,7 +376,7 @@ def test_attack_1_a_stream_refused_as_busy_never_flies_later(fresh, lab_pki, tmp
     t0 = time.monotonic()
     run_standin(bridge, lab_pki, "--replay", str(recording))
     after = observer.fresh()
-    assert bridge.since(t0) <= {ZERO} and packet_for(w2) not in bridge.since(t_start)  # it never flew
+    assert bridge.board.kinds_since(t0) <= {ZERO} and packet_for(w2) not in bridge.board.kinds_since(t_start)  # it never flew
     assert after.accepted == quiet.accepted
     assert after.rejected_by(RejectReason.EPOCH_REUSED) - quiet.rejected_by(RejectReason.EPOCH_REUSED) == n
     assert "was seen earlier in this session" in bridge.log()
@@ -420,11 +392,11 @@ def test_attack_2_a_held_back_tail_released_later_is_refused_as_delayed(fresh, l
                 "--duration", "1.4")
     n = len(tail.read_text().split())
     quiet = observer.fresh()
-    assert n >= 20 and quiet.accepted >= 40 and bridge.last_packet() == ZERO  # it flew, then the watchdog cut it
+    assert n >= 20 and quiet.accepted >= 40 and bridge.board.last_bytes() == ZERO  # it flew, then the watchdog cut it
     t0 = time.monotonic()
     run_standin(bridge, lab_pki, "--replay", str(tail))
     after = observer.fresh()
-    assert bridge.since(t0) <= {ZERO} and after.accepted == quiet.accepted
+    assert bridge.board.kinds_since(t0) <= {ZERO} and after.accepted == quiet.accepted
     assert after.rejected_by(RejectReason.DELAYED) - quiet.rejected_by(RejectReason.DELAYED) == n
     assert "held back on the way" in bridge.log()
 
@@ -457,8 +429,7 @@ def test_attack_4_a_flood_with_a_copied_station_certificate_does_not_crowd_out_t
     assert after.trips == before.trips and after.state == BridgeState.ACTIVE
     window_s = (after.t_pub_ns - before.t_pub_ns) * 1e-9
     assert after.accepted - before.accepted >= 0.9 * 100 * window_s  # the station's commands kept flying
-    with bridge.lock:
-        during = {p for ts, p in bridge.packets if t_end - window_s <= ts <= t_end}
+    during = {p for ts, p in bridge.board.bytes_since(t_end - window_s) if ts <= t_end}
     assert during == {packet_for(W)}  # the fans never stopped
 
 

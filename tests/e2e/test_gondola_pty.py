@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import serial
+from recording_gondola import poll
 
 from firmware_bridge.bno055 import Bno055
 from firmware_bridge.shared import bno055_protocol as reg
@@ -21,15 +22,6 @@ from groundstation.config import SystemConfig
 from groundstation.emulator.gondola import Gondola, GondolaHub
 
 
-def wait(pred, timeout=2.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.002)
-    return pred()
-
-
 def test_motor_board_and_bno055_on_ptys(tmp_path):
     w = (0.01, 0.0, -0.02, 0.0)
     with Gondola(SystemConfig(), realism="lab", imu_reset_time_s=0.05, link_dir=tmp_path) as g:
@@ -37,7 +29,7 @@ def test_motor_board_and_bno055_on_ptys(tmp_path):
         imu = serial.Serial(g.imu_path, 115200, timeout=0.05)
         try:
             motor.write(PacketEncoder().encode(Mixer().duties(w)))
-            assert wait(lambda: g.board.last_packet is not None)
+            assert poll(lambda: g.board.last_packet is not None)
             t = g.now()
             f0 = g.wrench(t)[2]
             f1 = g.wrench(t + 0.05)[2]  # one fan time constant later
@@ -63,7 +55,7 @@ def test_replug_breaks_the_old_line_and_keeps_the_path(tmp_path):
         port = serial.Serial(g.motor_path, 921600, timeout=0, write_timeout=0.05)
         try:
             port.write(PacketEncoder().zero_packet)
-            assert wait(lambda: g.board.counters.good == 1)
+            assert poll(lambda: g.board.counters.good == 1)
             g.replug_motor()
             # the old master goes away once the serving thread leaves select() (at most a few ms; longer on a
             # loaded machine): from then on the old line fails
@@ -77,7 +69,7 @@ def test_replug_breaks_the_old_line_and_keeps_the_path(tmp_path):
         again = serial.Serial(g.motor_path, 921600, timeout=0)
         try:
             again.write(PacketEncoder().zero_packet)
-            assert wait(lambda: g.board.counters.good == 2)
+            assert poll(lambda: g.board.counters.good == 2)
         finally:
             again.close()
 
@@ -91,7 +83,7 @@ def test_imu_silent_fault_from_the_config():
         try:
             port.write(bytes([0xAA, 0x01, 0x00, 1]))
             assert port.read(3) == b""
-            assert wait(lambda: g.stats()["imu_silent_bytes"] == 4)
+            assert poll(lambda: g.stats()["imu_silent_bytes"] == 4)
         finally:
             port.close()
 
@@ -129,7 +121,7 @@ def test_one_hub_serves_each_of_three_gondolas_on_its_own_lines_and_a_replug(tmp
         for g, w in zip(hub.gondolas, wrenches):
             with serial.Serial(g.motor_path, 921600, timeout=0) as motor, serial.Serial(g.imu_path, 115200, timeout=0.05) as imu:
                 motor.write(PacketEncoder().encode(Mixer().duties(w)))
-                assert wait(lambda g=g: g.board.last_packet is not None)
+                assert poll(lambda g=g: g.board.last_packet is not None)
                 drv = Bno055(imu)
                 drv.initialise(reset=True, boot_timeout_s=1.0)
                 assert drv.read_sample().sys_status == 5
@@ -141,7 +133,7 @@ def test_one_hub_serves_each_of_three_gondolas_on_its_own_lines_and_a_replug(tmp
         assert replugged.motor_pty != old
         with serial.Serial(replugged.motor_path, 921600, timeout=0) as motor:
             motor.write(PacketEncoder().zero_packet)
-            assert wait(lambda: replugged.board.counters.good == 2)
+            assert poll(lambda: replugged.board.counters.good == 2)
         assert [g.board.counters.good for g in hub.gondolas] == [1, 2, 1]
     assert len(serving_threads()) == threads_before
     assert open_fds() == before
@@ -155,7 +147,7 @@ def test_a_gondola_on_its_own_is_a_hub_of_one(tmp_path):
         assert len(serving_threads()) == threads_before + 1
         with serial.Serial(g.motor_path, 921600, timeout=0) as motor:
             motor.write(PacketEncoder().zero_packet)
-            assert wait(lambda: g.board.counters.good == 1)
+            assert poll(lambda: g.board.counters.good == 1)
     finally:
         g.close()
     g.close()  # idempotent

@@ -97,7 +97,7 @@ class PiLab(Lab):
     def bridge_command(self) -> list[str]:
         # The lab's config, then its secured-link overlay (`groundstation pki init`'s link.yaml), as on a real Pi.
         return [str(self.venv / "bin" / "firmware-bridge"), "--config", str(self.config), "--config", str(self.pki.overlay),
-                "--motor-port", self.gondola.motor_path, "--imu-port", self.gondola.imu_path, "--listen", "tls/127.0.0.1:0",
+                "--motor-port", self.board.gondola.motor_path, "--imu-port", self.board.gondola.imu_path, "--listen", "tls/127.0.0.1:0",
                 "--print-locators", "--set", "bridge.imu_reset_gpio=null", "--log-level", "WARNING"]
 
     def stop_hook(self) -> subprocess.CompletedProcess:
@@ -106,7 +106,7 @@ class PiLab(Lab):
         argv[0] = str(self.venv / "bin" / Path(argv[0]).name)
         lab_files = {"/etc/blimp/gt-mab.yaml": str(self.config), "/etc/blimp/pki/link.yaml": str(self.pki.overlay)}
         argv = [lab_files.get(a, a) for a in argv]
-        argv += ["--motor-port", self.gondola.motor_path]
+        argv += ["--motor-port", self.board.gondola.motor_path]
         return subprocess.run(argv, capture_output=True, text=True, timeout=30, cwd=self.venv, env=PI_ENV)
 
 
@@ -120,7 +120,7 @@ def test_the_pi_bridge_flies_commands_and_the_stop_hook_zeroes_the_fans_after_si
         flying = PacketEncoder().encode(Mixer().duties(wrench))
         assert flying == bytes([255, 0, 0, 95, 95, 72, 72, 0, 253])  # gt-mab.md section 3, worked example
         gs = lab.groundstation(wrench)
-        assert lab.wait_packet(flying, 5.0), lab.packets[-3:]
+        assert lab.board.wait_packet(flying, 5.0), lab.board.bytes_since(0)[-3:]
         time.sleep(0.3)
         assert lab.status is not None and lab.status.accepted > 10 and lab.status.motor_open
 
@@ -130,16 +130,16 @@ def test_the_pi_bridge_flies_commands_and_the_stop_hook_zeroes_the_fans_after_si
         lab.bridge.wait(5)
         t_reaped = time.monotonic()
         time.sleep(0.5)
-        assert all(p == flying for _, p in lab.since(t_kill)), "the bridge wrote something after SIGKILL"
-        assert lab.last_packet() == flying  # the fans keep going
+        assert all(p == flying for _, p in lab.board.bytes_since(t_kill)), "the bridge wrote something after SIGKILL"
+        assert lab.board.last_bytes() == flying  # the fans keep going
 
         # The unit's stop hook closes it, timed from the hook's start (systemd starts it when the process is reaped).
         t_hook = time.monotonic()
         hook = lab.stop_hook()
         t_done = time.monotonic()
         assert hook.returncode == 0, hook.stderr
-        assert lab.wait_packet(ZERO, 2.0)
-        t_zero = next(t for t, p in lab.since(t_hook) if p == ZERO)
+        assert lab.board.wait_packet(ZERO, 2.0)
+        t_zero = next(t for t, p in lab.board.bytes_since(t_hook) if p == ZERO)
         print(f"\nPI-STOP-HOOK kill->reaped {(t_reaped - t_kill) * 1e3:.1f} ms, hook start->zero packet at the board "
               f"{(t_zero - t_hook) * 1e3:.1f} ms, hook exit {(t_done - t_hook) * 1e3:.0f} ms")
         assert t_zero - t_hook < 2.0

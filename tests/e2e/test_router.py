@@ -20,7 +20,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -28,11 +27,12 @@ import pytest
 import yaml
 import zenoh
 from netlab import Child, NetLab, bridge_argv, fleet_dashboard_argv, ip, router_argv, station_argv
+from recording_gondola import ZERO_BYTES as ZERO
+from recording_gondola import RecordingGondola
+from recording_gondola import packet_bytes as packet_for
 
 from firmware_bridge.shared.acl import router_acl
 from firmware_bridge.shared.keys import blimp_keys, fleet_telemetry
-from firmware_bridge.shared.mixer import Mixer
-from firmware_bridge.shared.motor_packet import PacketEncoder
 from firmware_bridge.shared.security import DASHBOARD, GROUNDSTATION, ROUTER, check_certificate, read_command_secret, tls_files
 from firmware_bridge.shared.session import (
     SessionSecurity,
@@ -54,19 +54,12 @@ from firmware_bridge.shared.wire import (
     encode_estop,
     new_epoch,
 )
-from groundstation.config import SystemConfig
 from groundstation.dashboard.link import DashboardLink
-from groundstation.emulator.gondola import Gondola
 from groundstation.records import OperatorAction, OperatorRequest, Telemetry
 from groundstation.security.pki import _cert_pem, _key_pem, make_ca, make_leaf
 
 pytestmark = pytest.mark.e2e
 REPO = Path(__file__).resolve().parents[2]
-ZERO = bytes(PacketEncoder().zero_packet)
-
-
-def packet_for(wrench) -> bytes:
-    return PacketEncoder().encode(Mixer().duties(wrench))
 
 
 def wait_log(child: Child, text: str, timeout: float = 5.0) -> bool:
@@ -93,40 +86,6 @@ def routed_link(path: Path) -> LinkSettings:
     return build(LinkSettings, yaml.safe_load(path.read_text())["link"])
 
 
-class Board:
-    """An emulated gondola whose motor packets are kept (time, bytes)."""
-
-    def __init__(self, link_dir: Path) -> None:
-        self.packets: list[tuple[float, bytes]] = []
-        self.lock = threading.Lock()
-        self.gondola = Gondola(SystemConfig(), realism="ideal", link_dir=link_dir, imu_reset_time_s=0.05,
-                               on_packet=self._on_packet)
-        self.gondola.start()
-
-    def _on_packet(self, _t, p) -> None:
-        with self.lock:
-            self.packets.append((time.monotonic(), p.to_bytes()))
-
-    def since(self, t: float) -> set[bytes]:
-        with self.lock:
-            return {p for ts, p in self.packets if ts >= t}
-
-    def last(self) -> bytes | None:
-        with self.lock:
-            return self.packets[-1][1] if self.packets else None
-
-    def wait_packet(self, packet: bytes, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.last() == packet:
-                return True
-            time.sleep(0.005)
-        return False
-
-    def close(self) -> None:
-        self.gondola.close()
-
-
 class RoutedLab:
     """On 127.0.0.1: a router for blimps 01 and 02, the bridge of blimp 01 on a gondola (a client of the router),
     and an observer here: a `groundstation` session through the router that reads the bridge's status and IMU."""
@@ -134,13 +93,13 @@ class RoutedLab:
     def __init__(self, tmp: Path, overlay: Path) -> None:
         self.tmp, self.overlay, self.link = tmp, overlay, routed_link(overlay)
         self.children: list[Child] = []
-        self.board: Board | None = None
+        self.board: RecordingGondola | None = None
         self.session: zenoh.Session | None = None
         try:
             self.router = self.child("router", router_argv(overlay, "tls/127.0.0.1:0", ["01", "02"]))
             self.locators = json.loads(self.router.wait_for("LOCATORS", 30).split(" ", 1)[1])
             self.router.wait_for("READY", 10)
-            self.board = Board(tmp / "dev")
+            self.board = RecordingGondola(tmp / "dev", imu_reset_time_s=0.05)
             g = self.board.gondola
             self.bridge = self.child("bridge-01", bridge_argv(overlay, "01", self.locators[0], g.motor_path, g.imu_path))
             self.bridge.wait_for("READY", 30)
@@ -210,7 +169,7 @@ def test_commands_flow_through_the_router_and_the_imu_comes_back(lab):
     t_kill = time.monotonic()
     station.stop(signal.SIGKILL)
     assert lab.board.wait_packet(ZERO, 2.0)  # its token went away through the router: fans off
-    first_zero = next(t for t, p in sorted(lab.board.packets) if t >= t_kill and p == ZERO)
+    first_zero = next(t for t, p in lab.board.bytes_since(t_kill) if p == ZERO)
     assert first_zero - t_kill < 1.0
 
 
@@ -371,7 +330,7 @@ def test_the_zenohd_config_is_the_same_router(tmp_path, routed):
 def test_a_bridge_started_before_the_router_waits_for_it(tmp_path, routed):
     """The bridge is a client of the router: it waits (re-sending zeros) until the router answers, then flies; a
     SIGTERM while it waits ends it at once with status 0."""
-    board = Board(tmp_path / "dev")
+    board = RecordingGondola(tmp_path / "dev", imu_reset_time_s=0.05)
     children: list[Child] = []
     try:
         import socket
@@ -386,7 +345,7 @@ def test_a_bridge_started_before_the_router_waits_for_it(tmp_path, routed):
         time.sleep(3.0)
         assert early.proc.poll() is None and "READY" not in "".join(early.out.all)
         assert "waiting for the router at " + endpoint in early.log()
-        assert board.last() == ZERO  # zeros, re-sent while it waits
+        assert board.last_bytes() == ZERO  # zeros, re-sent while it waits
         t0 = time.monotonic()
         assert early.stop() == 0 and time.monotonic() - t0 < 3.0
         bridge = Child("bridge", bridge_argv(routed, "01", endpoint, g.motor_path, g.imu_path), tmp_path)
@@ -410,7 +369,7 @@ def test_a_bridge_started_before_the_router_waits_for_it(tmp_path, routed):
 def test_a_router_restart_stops_the_fans_and_the_flight_resumes(tmp_path, routed):
     """The router goes (SIGKILL): behind it the bridge loses the station's token and zeroes the fans at once; the
     router comes back on the same endpoint: both clients reconnect by themselves and the same station flies again."""
-    board = Board(tmp_path / "dev")
+    board = RecordingGondola(tmp_path / "dev", imu_reset_time_s=0.05)
     children: list[Child] = []
     try:
         import socket
@@ -434,7 +393,7 @@ def test_a_router_restart_stops_the_fans_and_the_flight_resumes(tmp_path, routed
         t_kill = time.monotonic()
         router.stop(signal.SIGKILL)
         assert board.wait_packet(ZERO, 2.0)
-        first_zero = next(t for t, p in sorted(board.packets) if t >= t_kill and p == ZERO)
+        first_zero = next(t for t, p in board.bytes_since(t_kill) if p == ZERO)
         assert first_zero - t_kill < 1.0  # the link to the router closed: the token went with it
         router2 = Child("router-2", router_argv(routed, endpoint, ["01"]), tmp_path)
         children.append(router2)
@@ -529,7 +488,7 @@ def test_a_dashboard_certificate_cannot_command_through_the_router(lab, lab_pki)
         after = lab.fresh_status()
         assert not cmd.matching_status.matching  # the router never told it of the bridge's subscription
         assert after.received == before.received and not after.groundstation_alive
-        assert lab.board.since(t0) <= {ZERO}
+        assert lab.board.kinds_since(t0) <= {ZERO}
         intruder.put(keys.estop, encode_estop(source=EStopSource.DASHBOARD, reason=0, seq=1))
         deadline = time.monotonic() + 3
         while lab.status.estops == before.estops and time.monotonic() < deadline:
@@ -570,7 +529,7 @@ def test_two_stations_one_router_one_fleet_dashboard(machines, tmp_path, routed)
     sees both. Across namespaces, every byte between two machines crosses the router's veths (counted), and a
     station cannot even reach a bridge's machine."""
     net: NetLab | None = machines
-    boards = {b: Board(tmp_path / f"dev-{b}") for b in ("01", "02")}
+    boards = {b: RecordingGondola(tmp_path / f"dev-{b}", imu_reset_time_s=0.05) for b in ("01", "02")}
     children: list[Child] = []
 
     def start(name: str, machine: str, argv: list[str]) -> Child:

@@ -8,7 +8,8 @@ from pathlib import Path
 from groundstation.logs.reader import read_flight_log
 
 
-def wait_for(predicate, timeout_s: float, what: str):
+def wait_for(predicate, timeout_s: float = 10.0, what: str = "the condition"):
+    """The first true value of `predicate()` within `timeout_s`; an AssertionError naming `what` after it."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         value = predicate()

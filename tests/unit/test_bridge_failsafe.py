@@ -4,11 +4,10 @@ command checks by reason, failsafe timings, e-stop latch, serial replug, IMU str
 from __future__ import annotations
 
 import math
-import threading
 import time
-from dataclasses import dataclass, field
 
 import pytest
+from recording_gondola import RecordingGondola, poll
 
 from firmware_bridge.bridge import Bridge
 from firmware_bridge.config import load_bridge_config
@@ -22,60 +21,30 @@ from firmware_bridge.shared.wire import (
     encode_command,
     encode_estop,
 )
-from groundstation.config import SystemConfig
 from groundstation.emulator.bno055 import ImuTruth
-from groundstation.emulator.gondola import Gondola
 from groundstation.rotations import euler_to_quat
 
 ZERO = (0, 0, 0, 0, 0, 0)
 
 
-@dataclass
-class Rig:
-    gondola: Gondola
-    bridge: Bridge
-    packets: list = field(default_factory=list)  # (monotonic time, MotorPacket) as the board took them
-    lock: threading.Lock = field(default_factory=threading.Lock)
+class Rig(RecordingGondola):
+    """The emulated gondola (its packets kept) and an insecure bridge on its ptys."""
 
-    def last_packet(self):
-        with self.lock:
-            return self.packets[-1][1] if self.packets else None
+    def __init__(self, tmp_path, bridge_overrides=None, truth=None) -> None:
+        super().__init__(tmp_path / "dev", truth=truth, imu_reset_time_s=0.02)
+        # insecure: these tests are about the failsafe; the secured command path is tested in test_bridge_security.py
+        overrides = {"bridge": {"imu_enabled": False, "imu_reset_gpio": None, **(bridge_overrides or {})},
+                     "link": {"security": "insecure"}}
+        self.bridge = Bridge(load_bridge_config([], overrides), motor_port=self.gondola.motor_path,
+                             imu_port=self.gondola.imu_path, listen=[], connect=[])
 
-    def wait_for(self, pred, timeout=2.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if pred():
-                return True
-            time.sleep(0.002)
-        return pred()
-
-    def packets_since(self, t):
-        with self.lock:
-            return [(ts, p) for ts, p in self.packets if ts >= t]
-
-
-def make_rig(tmp_path, bridge_overrides=None, truth=None):
-    # insecure: these tests are about the failsafe; the secured command path is tested in test_bridge_security.py
-    overrides = {"bridge": {"imu_enabled": False, "imu_reset_gpio": None, **(bridge_overrides or {})},
-                 "link": {"security": "insecure"}}
-    cfg = load_bridge_config([], overrides)
-    rig_packets: list = []
-    lock = threading.Lock()
-
-    def on_packet(_t, p):
-        with lock:
-            rig_packets.append((time.monotonic(), p))
-
-    g = Gondola(SystemConfig(), truth=truth, realism="ideal", link_dir=tmp_path / "dev", imu_reset_time_s=0.02,
-                on_packet=on_packet)
-    g.start()
-    b = Bridge(cfg, motor_port=g.motor_path, imu_port=g.imu_path, listen=[], connect=[])
-    return Rig(g, b, rig_packets, lock)
+    wait_for = staticmethod(poll)
+    packets_since = RecordingGondola.since
 
 
 @pytest.fixture
 def rig(tmp_path):
-    r = make_rig(tmp_path)
+    r = Rig(tmp_path)
     try:
         r.bridge.start()
         yield r
@@ -253,7 +222,7 @@ def test_motor_line_replug_is_survived(rig):
 def test_imu_stream_and_an_imu_that_falls_silent(tmp_path):
     q = euler_to_quat(0.1, -0.05, 1.0)
     truth = ImuTruth(tuple(q), (0.05, -0.1, 0.2), (0.0, 0.3, 0.0))
-    r = make_rig(tmp_path, {"imu_enabled": True, "imu_retry_s": 0.2, "imu_max_failures": 3,
+    r = Rig(tmp_path, {"imu_enabled": True, "imu_retry_s": 0.2, "imu_max_failures": 3,
                             "imu_boot_timeout_s": 1.0}, truth=lambda t: truth)
     try:
         r.bridge.start()

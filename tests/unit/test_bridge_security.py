@@ -6,10 +6,10 @@ says so in every status. E-stops need no authentication."""
 
 from __future__ import annotations
 
-import threading
 import time
 
 import pytest
+from recording_gondola import RecordingGondola, poll
 
 from firmware_bridge.bridge import Bridge
 from firmware_bridge.config import load_bridge_config
@@ -27,7 +27,6 @@ from firmware_bridge.shared.wire import (
     new_epoch,
 )
 from groundstation.config import SystemConfig
-from groundstation.emulator.gondola import Gondola
 
 ZERO = (0, 0, 0, 0, 0, 0)
 W = (0.01, 0.0, -0.02, 0.0)
@@ -37,31 +36,18 @@ def expected_packet(wrench):
     return PacketEncoder().packet(Mixer().duties(wrench))
 
 
-class Rig:
+class Rig(RecordingGondola):
+    """The emulated gondola (its packets kept) and a bridge with the given link on its ptys."""
+
     def __init__(self, tmp_path, link: dict, command_timeout_s: float = 0.25, bridge: dict | None = None) -> None:
-        self.packets: list = []
-        self.lock = threading.Lock()
         cfg = load_bridge_config([], {"link": link, "bridge": {"imu_enabled": False, "imu_reset_gpio": None,
                                                                "command_timeout_s": command_timeout_s, **(bridge or {})}})
-        self.gondola = Gondola(SystemConfig(), realism="ideal", link_dir=tmp_path / "dev", on_packet=self._on_packet)
-        self.gondola.start()
+        super().__init__(tmp_path / "dev")
         self.bridge = Bridge(cfg, motor_port=self.gondola.motor_path, imu_port=self.gondola.imu_path, listen=[], connect=[])
 
-    def _on_packet(self, _t, p) -> None:
-        with self.lock:
-            self.packets.append(p)
-
-    def last_packet(self):
-        with self.lock:
-            return self.packets[-1] if self.packets else None
-
-    def wait_for(self, pred, timeout=5.0) -> bool:  # generous: a loaded 2-vCPU VM starves the gondola's thread
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if pred():
-                return True
-            time.sleep(0.002)
-        return pred()
+    @staticmethod
+    def wait_for(pred, timeout=5.0) -> bool:  # generous: a loaded 2-vCPU VM starves the gondola's thread
+        return poll(pred, timeout)
 
     def token(self):
         b = self.bridge
@@ -107,7 +93,7 @@ def test_every_authentication_failure_is_refused_counted_and_moves_no_fan(secure
     assert b.handle_command(encode_command(1, *W, epoch=e1, nonce=nonce ^ 1, auth=station_auth)) is RejectReason.BAD_NONCE
     assert b.handle_command(encode_command(1, *W, epoch=e1, nonce=0, auth=station_auth)) is RejectReason.BAD_NONCE
     time.sleep(0.05)
-    assert all(p.throttles == ZERO for p in secured.packets)  # nothing refused ever reached the fans
+    assert all(p.throttles == ZERO for _, p in secured.packets)  # nothing refused ever reached the fans
     assert b.epoch is None  # and no epoch was taken from them
     # the station's own command flies
     assert b.handle_command(encode_command(1, *W, epoch=e1, nonce=nonce, auth=station_auth)) is None
@@ -196,7 +182,7 @@ def test_a_recorded_stream_does_not_fly_after_the_bridge_restarts(tmp_path, lab_
         tok = rig.token()  # kept alive: a ground station is even present
         assert all(rig.bridge.handle_command(p) is RejectReason.BAD_NONCE for p in recorded)
         time.sleep(0.05)
-        assert all(p.throttles == ZERO for p in rig.packets)
+        assert all(p.throttles == ZERO for _, p in rig.packets)
         s = rig.bridge.snapshot()
         assert s.rejected_by(RejectReason.BAD_NONCE) == 20 and s.accepted == 0 and s.state == BridgeState.STARTING
     finally:

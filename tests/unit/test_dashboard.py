@@ -10,10 +10,10 @@ import io
 import json
 import random
 import re
-import time
 
 import pytest
 from dashboard_standin import Safety, telemetry_at
+from log_waits import wait_for
 from rich.cells import cell_len
 from rich.console import Console
 
@@ -332,16 +332,6 @@ def test_a_fleet_dashboard_discovers_its_blimps_and_prints_a_line_each():
     lines = plain_lines(state, 3.1)
     assert [line.split()[1] for line in lines] == ["01", "02"]
     assert "fleet: 2 blimps" in screen_text(FLEET.draw(state, 3.1, 80, 24))
-
-
-def wait_for(predicate, timeout_s: float = 10.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError("timed out")
 
 
 def test_the_link_of_one_blimp_hears_only_it_and_the_fleets_every_blimp(zenoh_pair, insecure_link):
