@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import closing
 from pathlib import Path
 
 import pytest
@@ -94,11 +95,8 @@ class Lab:
 
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory, lab_pki):
-    lab = Lab(tmp_path_factory.mktemp("lab"), lab_pki)
-    try:
+    with closing(Lab(tmp_path_factory.mktemp("lab"), lab_pki)) as lab:
         yield lab
-    finally:
-        lab.close()
 
 
 def test_sigkill_of_the_groundstation_zeros_the_fans_and_a_new_one_flies(lab):

@@ -27,15 +27,7 @@ from recording_gondola import packet_bytes as packet_for
 from firmware_bridge.shared.keys import blimp_keys
 from firmware_bridge.shared.security import DASHBOARD, GROUNDSTATION
 from firmware_bridge.shared.session import open_session, wait_matching
-from firmware_bridge.shared.wire import (
-    BridgeState,
-    CommandAuth,
-    RejectReason,
-    decode_status,
-    encode_command,
-    encode_estop,
-    new_epoch,
-)
+from firmware_bridge.shared.wire import BridgeState, CommandAuth, RejectReason, decode_status, encode_command, encode_estop, new_epoch
 from groundstation.config import SystemConfig
 from groundstation.emulator.gondola import Gondola
 from groundstation.security.pki import _cert_pem, _key_pem, make_ca, make_leaf

@@ -21,6 +21,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import closing
 from pathlib import Path
 
 import pytest
@@ -145,11 +146,8 @@ class RoutedLab:
 
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory, routed):
-    lab = RoutedLab(tmp_path_factory.mktemp("router-lab"), routed)
-    try:
+    with closing(RoutedLab(tmp_path_factory.mktemp("router-lab"), routed)) as lab:
         yield lab
-    finally:
-        lab.close()
 
 
 def test_commands_flow_through_the_router_and_the_imu_comes_back(lab):

@@ -17,15 +17,7 @@ from firmware_bridge.shared.mixer import Mixer
 from firmware_bridge.shared.motor_packet import PacketEncoder
 from firmware_bridge.shared.security import SecurityError, read_command_secret
 from firmware_bridge.shared.typed_config import to_plain
-from firmware_bridge.shared.wire import (
-    BridgeState,
-    CommandAuth,
-    RejectReason,
-    decode_status,
-    encode_command,
-    encode_estop,
-    new_epoch,
-)
+from firmware_bridge.shared.wire import BridgeState, CommandAuth, RejectReason, decode_status, encode_command, encode_estop, new_epoch
 from groundstation.config import SystemConfig
 
 ZERO = (0, 0, 0, 0, 0, 0)

@@ -418,16 +418,21 @@ def test_a_fleet_waits_to_arm_until_every_blimp_could():
     assert first_armed[0] == first_armed[1] >= 150  # together, at the first tick 02 is seen
 
 
-def test_one_blimps_lost_bridge_aborts_that_blimp_only_and_the_others_land():
-    flight, _clock, links, _logs, world = make_fleet_flight(3, SystemConfig())
+def bridge_lost_once_flown(flight, links, world, i: int):
+    """A `run_frames` stop condition that never stops: it takes blimp i's bridge away once that blimp flies."""
 
-    def lose_bridge():
-        if flight.pilots[1].flown and world.bridges[1]:
-            world.bridges[1] = False
-            links[1].bridge_alive = False
+    def lose_bridge() -> bool:
+        if flight.pilots[i].flown and world.bridges[i]:
+            world.bridges[i] = False
+            links[i].bridge_alive = False
         return False
 
-    outcome = run_frames(flight, world, until=lose_bridge)
+    return lose_bridge
+
+
+def test_one_blimps_lost_bridge_aborts_that_blimp_only_and_the_others_land():
+    flight, _clock, links, _logs, world = make_fleet_flight(3, SystemConfig())
+    outcome = run_frames(flight, world, until=bridge_lost_once_flown(flight, links, world, 1))
     states = {b.id: b.final_state for b in outcome.blimps}
     assert states == {"01": SafetyState.DISARMED, "02": SafetyState.ABORTED, "03": SafetyState.DISARMED}
     assert "bridge lost" in outcome.blimps[1].reason
@@ -439,14 +444,7 @@ def test_fleet_on_abort_fleet_aborts_every_blimp():
     cfg = SystemConfig()
     cfg = dataclasses.replace(cfg, fleet=dataclasses.replace(cfg.fleet, on_abort="fleet"))
     flight, _clock, links, _logs, world = make_fleet_flight(3, cfg)
-
-    def lose_bridge():
-        if flight.pilots[1].flown and world.bridges[1]:
-            world.bridges[1] = False
-            links[1].bridge_alive = False
-        return False
-
-    outcome = run_frames(flight, world, until=lose_bridge)
+    outcome = run_frames(flight, world, until=bridge_lost_once_flown(flight, links, world, 1))
     assert [b.final_state for b in outcome.blimps] == [SafetyState.ABORTED] * 3
     assert "fleet.on_abort: fleet: blimp 02 aborted" in outcome.blimps[0].reason
 

@@ -203,18 +203,14 @@ def test_one_rigid_body_frame_sizes(version):
 
 
 @pytest.mark.parametrize("version", SUPPORTED_VERSIONS, ids=str)
-def test_rich_frame_round_trips(version):
-    frame = rich_frame()
-    data = encode(frame, version)
-    assert decode(data, version) == for_version(frame, version)
-    assert encode(decode(data, version), version) == data
-
-
-@pytest.mark.parametrize("version", SUPPORTED_VERSIONS, ids=str)
-def test_rich_model_definitions_round_trip(version):
-    defs = rich_modeldef()
-    data = encode(defs, version)
-    assert decode(data, version) == modeldef_for_version(defs, version)
+@pytest.mark.parametrize(("make", "as_in_version"), [(rich_frame, for_version), (rich_modeldef, modeldef_for_version)],
+                         ids=["frame", "model definitions"])
+def test_rich_messages_round_trip(make, as_in_version, version):
+    """Every field of a rich frame and of rich model definitions survives encode -> decode (less what the version
+    does not carry), and encodes back to the same bytes."""
+    message = make()
+    data = encode(message, version)
+    assert decode(data, version) == as_in_version(message, version)
     assert encode(decode(data, version), version) == data
 
 

@@ -190,25 +190,17 @@ def aborted_with(rig: Rig, text: str) -> None:
     assert rig.transitions()[-1][0] == SafetyState.ABORTED
 
 
-def test_abort_on_stale_mocap():
+@pytest.mark.parametrize("silence, threshold, extra_ticks, reason", [
+    (lambda rig: setattr(rig, "mocap_on", False), "mocap_stale_s", 1, "mocap stale"),
+    (lambda rig: setattr(rig.lab, "tracking_valid", False), "tracking_lost_s", 2, "tracking lost"),
+    (lambda rig: setattr(rig, "imu_on", False), "imu_stale_s", 1, "IMU stale"),
+    (lambda rig: setattr(rig, "status_on", False), "bridge_lost_s", 1, "no status for"),
+], ids=["stale mocap", "lost tracking", "stale IMU", "bridge status stops"])
+def test_abort_when_an_input_stays_away_past_its_threshold(silence, threshold, extra_ticks, reason):
     rig = flying_rig()
-    rig.mocap_on = False
-    rig.tick(int(rig.config.safety.mocap_stale_s * RATE) + 1)
-    aborted_with(rig, "mocap stale")
-
-
-def test_abort_on_lost_tracking():
-    rig = flying_rig()
-    rig.lab.tracking_valid = False
-    rig.tick(int(rig.config.safety.tracking_lost_s * RATE) + 2)
-    aborted_with(rig, "tracking lost")
-
-
-def test_abort_on_stale_imu():
-    rig = flying_rig()
-    rig.imu_on = False
-    rig.tick(int(rig.config.safety.imu_stale_s * RATE) + 1)
-    aborted_with(rig, "IMU stale")
+    silence(rig)
+    rig.tick(int(getattr(rig.config.safety, threshold) * RATE) + extra_ticks)
+    aborted_with(rig, reason)
 
 
 def test_abort_when_the_bridge_liveliness_goes():
@@ -216,13 +208,6 @@ def test_abort_when_the_bridge_liveliness_goes():
     rig.link.bridge_alive = False
     rig.tick()
     aborted_with(rig, "liveliness token disappeared")
-
-
-def test_abort_when_the_bridge_status_stops():
-    rig = flying_rig()
-    rig.status_on = False
-    rig.tick(int(rig.config.safety.bridge_lost_s * RATE) + 1)
-    aborted_with(rig, "no status for")
 
 
 def test_abort_outside_the_geofence():
