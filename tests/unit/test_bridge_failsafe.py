@@ -41,6 +41,11 @@ class Rig(RecordingGondola):
     wait_for = staticmethod(poll)
     packets_since = RecordingGondola.since
 
+    def fly(self, seq: int, wrench) -> None:
+        """Hand the bridge command `seq` for `wrench` and see its packet reach the board."""
+        self.bridge.handle_command(encode_command(seq, *wrench))
+        assert self.wait_for(lambda: self.last_packet() == expected_packet(wrench))
+
 
 @pytest.fixture
 def rig(tmp_path):
@@ -127,8 +132,7 @@ def test_watchdog_zeros_within_the_timeout_and_keeps_sending_zeros(rig):
     b = rig.bridge
     tok = gs_token(rig)
     w = (0.01, 0.01, -0.01, 0.0)
-    b.handle_command(encode_command(1, *w))
-    assert rig.wait_for(lambda: rig.last_packet() == expected_packet(w))
+    rig.fly(1, w)
     t_cmd = rig.packets_since(0)[-1][0]
     assert rig.wait_for(lambda: rig.last_packet().throttles == ZERO, 1.0)
     first_zero = next(ts for ts, p in rig.packets_since(t_cmd) if p.throttles == ZERO)
@@ -141,8 +145,7 @@ def test_watchdog_zeros_within_the_timeout_and_keeps_sending_zeros(rig):
     assert len(zeros) >= 8  # re-sent at 50 Hz
     assert b.state == BridgeState.TIMEOUT and b.snapshot().trips[0] == 1
     # valid commands resume
-    b.handle_command(encode_command(2, *w))
-    assert rig.wait_for(lambda: rig.last_packet() == expected_packet(w))
+    rig.fly(2, w)
     tok.undeclare()
 
 
@@ -150,8 +153,7 @@ def test_groundstation_token_loss_zeros_at_once(rig):
     b = rig.bridge
     tok = gs_token(rig)
     w = (0.0, 0.0, -0.05, 0.0)
-    b.handle_command(encode_command(1, *w))
-    assert rig.wait_for(lambda: rig.last_packet() == expected_packet(w))
+    rig.fly(1, w)
     t = time.monotonic()
     tok.undeclare()
     assert rig.wait_for(lambda: rig.last_packet().throttles == ZERO, 0.2)
@@ -203,8 +205,7 @@ def test_motor_line_replug_is_survived(rig):
     b = rig.bridge
     tok = gs_token(rig)
     w = (0.0, 0.0, -0.02, 0.0)
-    b.handle_command(encode_command(1, *w))
-    assert rig.wait_for(lambda: rig.last_packet() == expected_packet(w))
+    rig.fly(1, w)
     rig.gondola.replug_motor()
     n_before = len(rig.packets)
     seq = 1
