@@ -1,5 +1,5 @@
-"""The fleet simulator: the swap through the middle of the formation, with and without the separation barrier, and
-`groundstation sim --blimps N`.
+"""The fleet simulator: the swap through the middle of the formation, with and without the separation barrier
+(`groundstation sim --blimps N` as a process: tests/e2e/test_sim_cli.py).
 
 The swap is shortened (1 s hover, 30 s crossing, 12 s hover) and the control runs at 50 Hz so that each run takes
 seconds; the barrier runs are in lab realism (estimator, latency, fan lag, mismatch: what the claims are about).
@@ -8,9 +8,6 @@ seconds; the barrier runs are in lab realism (estimator, latency, fan lag, misma
 from __future__ import annotations
 
 import dataclasses
-import json
-import subprocess
-import sys
 
 import pytest
 
@@ -51,31 +48,3 @@ def test_swap_without_the_barrier_collides(blimps, formation):
     m = result.metrics()
     assert not m["separation"]
     assert m["min_separation_m"] < 0.5 * D, m  # straight through each other (the plants do not touch)
-
-
-def _sim_json(*args: str) -> dict:
-    out = subprocess.run([sys.executable, "-m", "groundstation", "sim", "--json", "--rate", "50", *args],
-                         capture_output=True, text=True, check=True)
-    return json.loads(out.stdout)
-
-
-def test_cli_fleet_json_has_every_blimp_and_the_closest_approach():
-    m = _sim_json("--blimps", "3", "--formation", "line", "--trajectory", "swap", "--duration", "2")
-    assert [b["id"] for b in m["blimps"]] == ["01", "02", "03"]
-    for b in m["blimps"]:
-        for key in ("mean_position_error_m", "rms_position_error_m", "mean_yaw_error_deg", "peak_roll_deg",
-                    "peak_pitch_deg", "final_position_error_m", "slot", "cbf_active_fraction", "compute_p99_us"):
-            assert key in b, key
-    assert m["min_separation_m"] == pytest.approx(CONFIG.fleet.spacing_m, abs=0.01)  # neighbours in the line
-    assert set(m["closest"]) == {"t", "between"} and len(m["closest"]["between"]) == 2
-    assert m["formation"] == "line" and m["separation"] is True
-    off = _sim_json("--blimps", "2", "--no-separation", "--duration", "1")
-    assert off["separation"] is False and len(off["blimps"]) == 2
-
-
-def test_cli_one_blimp_is_the_single_blimp_simulation():
-    timing = {"wall_time_s", "compute_p50_us", "compute_p99_us", "compute_max_us"}
-    plain = _sim_json("--trajectory", "line", "--duration", "3", "--realism", "lab")
-    one = _sim_json("--trajectory", "line", "--duration", "3", "--realism", "lab", "--blimps", "1")
-    assert set(plain) == set(one)
-    assert {k: v for k, v in plain.items() if k not in timing} == {k: v for k, v in one.items() if k not in timing}

@@ -1,6 +1,6 @@
 """The station's own files at start (issue 17 item 6, the station's side): a private key or a command secret that
 others may read refuses to start unless `link.tls.allow_readable_keys` says so; every blimp of a fleet is checked,
-not just the first. (The bridge's side: tests/unit/test_bridge_security.py and the bridge's e2e tests.)"""
+not just the first. (The bridge's side: tests/e2e/test_bridge_security.py and the bridge's e2e tests.)"""
 
 from __future__ import annotations
 

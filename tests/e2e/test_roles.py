@@ -26,6 +26,8 @@ from groundstation.flight.interfaces import OperatorCall
 from groundstation.flight.link import GroundLink
 from groundstation.records import OperatorAction, OperatorRequest
 
+pytestmark = pytest.mark.e2e  # real Zenoh sessions on 127.0.0.1: not a unit test
+
 
 def station_config(link):
     return load_config([], {"link": to_plain(link)})

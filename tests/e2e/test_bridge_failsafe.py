@@ -24,6 +24,8 @@ from firmware_bridge.shared.wire import (
 from groundstation.emulator.bno055 import ImuTruth
 from groundstation.rotations import euler_to_quat
 
+pytestmark = pytest.mark.e2e  # real ptys and Zenoh sessions: not a unit test
+
 ZERO = (0, 0, 0, 0, 0, 0)
 
 

@@ -20,6 +20,8 @@ from firmware_bridge.shared.typed_config import to_plain
 from firmware_bridge.shared.wire import BridgeState, CommandAuth, RejectReason, decode_status, encode_command, encode_estop, new_epoch
 from groundstation.config import SystemConfig
 
+pytestmark = pytest.mark.e2e  # real ptys and Zenoh sessions: not a unit test
+
 ZERO = (0, 0, 0, 0, 0, 0)
 W = (0.01, 0.0, -0.02, 0.0)
 
