@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
-import subprocess
-import sys
 
 import pytest
+from gs_cli import run_here
 
 from firmware_bridge.config import BridgeConfig, BridgeSettings, load_bridge_config
 from firmware_bridge.shared.typed_config import ConfigError, merge, to_plain
@@ -145,10 +144,8 @@ def test_every_option_is_documented_and_docs_are_current(repo_root):
 
 
 def test_config_check_cli_exit_codes(repo_root, tmp_path):
-    good = subprocess.run([sys.executable, "-m", "groundstation", "config", "check", str(repo_root / "config" / "gt-mab.yaml")],
-                          capture_output=True, text=True)
+    good = run_here("config", "check", str(repo_root / "config" / "gt-mab.yaml"))
     assert good.returncode == 0, good.stderr
-    bad = subprocess.run([sys.executable, "-m", "groundstation", "config", "check", str(write(tmp_path, "loop:\n  rate_hz: fast\n"))],
-                         capture_output=True, text=True)
+    bad = run_here("config", "check", str(write(tmp_path, "loop:\n  rate_hz: fast\n")))
     assert bad.returncode == 1
     assert 'loop.rate_hz: expected a number >= 20 and <= 500, got "fast"' in bad.stderr

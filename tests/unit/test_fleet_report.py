@@ -16,11 +16,10 @@ from __future__ import annotations
 import json
 import math
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from gs_cli import run_here
 
 from groundstation.analysis.fleet_report import (
     FleetReport,
@@ -258,8 +257,7 @@ def test_a_log_that_is_not_a_member_is_refused(fleet, tmp_path):
 # ------------------------------------------------------------------------------------------------ the CLI
 def test_cli_prints_the_fleet_report_as_json(fleet):
     manifest, r = fleet
-    done = subprocess.run([sys.executable, "-m", "groundstation", "report", str(manifest), "--json"],
-                          capture_output=True, text=True, timeout=120, check=False)
+    done = run_here("report", str(manifest), "--json")
     assert done.returncode == 0, done.stderr
     d = json.loads(done.stdout)
     assert d["min_separation_m"] == pytest.approx(CLOSEST_M)

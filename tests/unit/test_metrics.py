@@ -5,11 +5,10 @@ from __future__ import annotations
 import csv
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from gs_cli import run_here
 
 from groundstation.logs.paper_csv import PAPER_COLUMNS, paper_csv_metrics
 from groundstation.metrics import TrackingMetrics, mean_metrics, tracking_metrics, wrapped_difference
@@ -131,15 +130,15 @@ def test_the_real_logs_agree_with_an_independent_computation(flightlog_fixtures,
 
 def test_metrics_command_prints_one_row_per_file_and_the_mean(flightlog_fixtures, tmp_path):
     files = [str(flightlog_fixtures / "cbf_helix.csv"), str(flightlog_fixtures / "lqr_line.csv")]
-    done = subprocess.run([sys.executable, "-m", "groundstation", "metrics", "--json", *files], capture_output=True, text=True)
+    done = run_here("metrics", "--json", *files)
     assert done.returncode == 0, done.stderr
     doc = json.loads(done.stdout)
     assert [f["path"] for f in doc["files"]] == files
     runs = [TrackingMetrics(**{k: v for k, v in f.items() if k != "path"}) for f in doc["files"]]
     assert doc["mean"] == pytest.approx(mean_metrics(runs).as_dict())
-    text = subprocess.run([sys.executable, "-m", "groundstation", "metrics", *files], capture_output=True, text=True)
+    text = run_here("metrics", *files)
     assert text.returncode == 0 and len(text.stdout.strip().splitlines()) == 4 and "mean of 2" in text.stdout
     bad = tmp_path / "bad.csv"
     bad.write_text("time,x,y\n0,1,2\n")
-    failed = subprocess.run([sys.executable, "-m", "groundstation", "metrics", files[0], str(bad)], capture_output=True, text=True)
+    failed = run_here("metrics", files[0], str(bad))
     assert failed.returncode == 1 and "bad.csv: missing columns 'z', 'phi'" in failed.stderr

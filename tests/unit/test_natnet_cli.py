@@ -1,5 +1,5 @@
-"""`groundstation natnet decode` and `groundstation emulate mocap`'s refusals, run as a person would (`natnet listen`
-against a running `emulate mocap`: tests/e2e/test_natnet_cli_live.py)."""
+"""`groundstation natnet decode` through the command line in this process, and `groundstation emulate mocap`'s
+refusals run as a person would (`natnet listen` against a running `emulate mocap`: tests/e2e/test_natnet_cli_live.py)."""
 
 from __future__ import annotations
 
@@ -7,14 +7,14 @@ import json
 from pathlib import Path
 
 import pytest
-from gs_cli import run
+from gs_cli import run, run_here
 
 FIXTURES = Path(__file__).resolve().parents[1] / "data" / "natnet"
 
 
 def test_decode_json_prints_one_object_per_file():
     files = sorted(str(p) for p in FIXTURES.glob("*.bin"))
-    out = run("natnet", "decode", "--json", *files)
+    out = run_here("natnet", "decode", "--json", *files)
     assert out.returncode == 0, out.stderr
     objects = [json.loads(line) for line in out.stdout.splitlines()]
     assert [o["file"] for o in objects] == files
@@ -36,11 +36,11 @@ def test_decode_text_and_errors(tmp_path):
     bad = tmp_path / "bad.bin"
     data = (FIXTURES / "mocapframe_packet_v3.bin").read_bytes()
     bad.write_bytes(data[:100])
-    out = run("natnet", "decode", str(FIXTURES / "mocapframe_packet_v3.bin"), str(bad))
+    out = run_here("natnet", "decode", str(FIXTURES / "mocapframe_packet_v3.bin"), str(bad))
     assert out.returncode == 1
     assert "rigid body 2: position (0.17445, 1.44713, -0.73430)" in out.stdout and "tracked" in out.stdout
     assert "bad.bin" in out.stderr and "at byte 2" in out.stderr  # the header declares more than the file holds
-    forced = run("natnet", "decode", "--json", "--natnet", "4.1", str(FIXTURES / "mocapframe_packet_v3.bin"))
+    forced = run_here("natnet", "decode", "--json", "--natnet", "4.1", str(FIXTURES / "mocapframe_packet_v3.bin"))
     assert forced.returncode == 1 and "NatNet 4.1" in json.loads(forced.stdout)["error"]
 
 

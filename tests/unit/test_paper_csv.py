@@ -5,12 +5,11 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
-import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
+from gs_cli import run_here
 
 from firmware_bridge.shared.typed_config import to_plain
 from groundstation.config import SystemConfig
@@ -148,25 +147,23 @@ def test_export_writes_the_paper_columns_with_fixed_semantics(flight, tmp_path):
 def test_export_and_metrics_through_the_command_line(flight, tmp_path):
     path, ticks, _ = flight
     out = tmp_path / "cli.csv"
-    done = subprocess.run([sys.executable, "-m", "groundstation", "log", "export", str(path), "--format", "paper-csv", "-o", str(out)],
-                          capture_output=True, text=True)
+    done = run_here("log", "export", str(path), "--format", "paper-csv", "-o", str(out))
     assert done.returncode == 0, done.stderr
     assert "37 rows" in done.stderr
-    info = subprocess.run([sys.executable, "-m", "groundstation", "log", "info", str(path)], capture_output=True, text=True)
+    info = run_here("log", "info", str(path))
     assert info.returncode == 0, info.stderr
     assert "finalised (closed)" in info.stdout and "tick" in info.stdout and "fbl-cbf / helix at 20.0 Hz" in info.stdout
     flown = [t for t in ticks if t["t_flight"] is not None]
     expected = np.mean([math.dist(t["state"][6:9], t["ref"][:3]) for t in flown])
     import json
 
-    metrics = subprocess.run([sys.executable, "-m", "groundstation", "metrics", "--json", str(out)], capture_output=True, text=True)
+    metrics = run_here("metrics", "--json", str(out))
     assert metrics.returncode == 0, metrics.stderr
     assert json.loads(metrics.stdout)["files"][0]["mean_position_error_m"] == pytest.approx(expected, rel=1e-12)
 
 
 def test_export_of_a_file_that_is_not_a_flight_log_fails_clearly(flightlog_fixtures, tmp_path):
-    done = subprocess.run([sys.executable, "-m", "groundstation", "log", "export", str(flightlog_fixtures / "lqr_line.csv"),
-                           "-o", str(tmp_path / "x.csv")], capture_output=True, text=True)
+    done = run_here("log", "export", str(flightlog_fixtures / "lqr_line.csv"), "-o", str(tmp_path / "x.csv"))
     assert done.returncode == 1 and "not a flight log" in done.stderr
 
 

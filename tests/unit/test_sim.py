@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
+from gs_cli import run_here
 
 from groundstation.analysis.sim import simulate
 from groundstation.config import SystemConfig
@@ -54,9 +53,9 @@ def test_seeded_lab_runs_are_reproducible():
 
 def test_sim_cli_json_and_log(tmp_path):
     log = tmp_path / "run.mcap"
-    out = subprocess.run(
-        [sys.executable, "-m", "groundstation", "sim", "--controller", "lqr", "--trajectory", "line", "--rate", "20",
-         "--duration", "4", "--json", "--log", str(log)], capture_output=True, text=True, check=True)
+    out = run_here("sim", "--controller", "lqr", "--trajectory", "line", "--rate", "20", "--duration", "4", "--json",
+                   "--log", str(log))
+    assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
     for key in ("mean_position_error_m", "mean_yaw_error_deg", "peak_roll_deg", "peak_pitch_deg", "rms_position_error_m"):
         assert isinstance(data[key], float)

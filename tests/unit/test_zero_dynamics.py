@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from gs_cli import run_here
 
 from groundstation.analysis.zero_dynamics import analyze, linearized_zero_dynamics, zero_dynamics_field
 from groundstation.config import VehicleSettings
@@ -64,7 +63,8 @@ def test_zero_dynamics_keep_outputs_still():
 
 
 def test_analyze_cli_json():
-    out = subprocess.run([sys.executable, "-m", "groundstation", "analyze", "--json"], capture_output=True, text=True, check=True)
+    out = run_here("analyze", "--json")
+    assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
     eig = data["zero_dynamics_eigenvalues"]
     assert len(eig) == 4 and all(len(p) == 2 and p[0] < 0 for p in eig)
