@@ -23,6 +23,11 @@ def raw_peer(link: LinkSettings, role: str, connect: list[str]) -> zenoh.Session
     return zenoh.open(session_config([], connect, link, False, SessionSecurity(role, files, check_certificate(files), None)))
 
 
+def listening(link: LinkSettings, role: str) -> zenoh.Session:
+    """Our own session of `role` for blimp 01 (its ACL applied), listening on a free port of 127.0.0.1."""
+    return open_session(listen=["tls/127.0.0.1:0"], link=link, admin=True, role=role, blimps=["01"])
+
+
 def wait_link(session: zenoh.Session, timeout: float = 3.0) -> bool:
     deadline = time.monotonic() + timeout
     while not session.info.peers_zid():
@@ -38,7 +43,7 @@ def test_bridge_acl_by_role(lab_pki):
     link = lab_pki.link
     k = blimp_keys(link, "01")
     got: list[str] = []
-    bridge = open_session(listen=["tls/127.0.0.1:0"], link=link, admin=True, role="bridge-01", blimps=["01"])
+    bridge = listening(link, "bridge-01")
     try:
         loc = own_locators(bridge)
         subs = [bridge.declare_subscriber(k.cmd, lambda s: got.append("cmd")),
@@ -86,7 +91,7 @@ def test_station_acl_by_role(lab_pki):
     link = lab_pki.link
     k = blimp_keys(link, "01")
     got: list[str] = []
-    station = open_session(listen=["tls/127.0.0.1:0"], link=link, admin=True, role="groundstation", blimps=["01"])
+    station = listening(link, "groundstation")
     try:
         loc = own_locators(station)
         names = {"imu": k.imu, "status": k.status, "estop": k.estop, "truth": k.truth,
@@ -138,7 +143,7 @@ def test_viewers_take_telemetry_from_the_station_only_and_still_stop_and_ask(lab
     were heard). Their e-stops (and the operator's requests) still reach the station through their own ACL."""
     link = lab_pki.link
     k = blimp_keys(link, "01")
-    station = open_session(listen=["tls/127.0.0.1:0"], link=link, admin=True, role="groundstation", blimps=["01"])
+    station = listening(link, "groundstation")
     forgers = {role: raw_peer_listening(link, role) for role in ("emulator", "bridge-01", "dashboard", "operator-alice")}
     viewers: dict[str, zenoh.Session] = {}
     try:

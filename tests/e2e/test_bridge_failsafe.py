@@ -66,6 +66,13 @@ def gs_token(rig: Rig):
     return tok
 
 
+def flying(rig: Rig, wrench):
+    """The station's token declared and command 1 for `wrench` on the board; the token, to undeclare."""
+    tok = gs_token(rig)
+    rig.fly(1, wrench)
+    return tok
+
+
 def expected_packet(wrench):
     m, e = Mixer(), PacketEncoder()
     return e.packet(m.duties(wrench))
@@ -132,9 +139,8 @@ def test_commands_over_zenoh_and_the_estop_latch(rig):
 
 def test_watchdog_zeros_within_the_timeout_and_keeps_sending_zeros(rig):
     b = rig.bridge
-    tok = gs_token(rig)
     w = (0.01, 0.01, -0.01, 0.0)
-    rig.fly(1, w)
+    tok = flying(rig, w)
     t_cmd = rig.packets_since(0)[-1][0]
     assert rig.wait_for(lambda: rig.last_packet().throttles == ZERO, 1.0)
     first_zero = next(ts for ts, p in rig.packets_since(t_cmd) if p.throttles == ZERO)
@@ -153,9 +159,8 @@ def test_watchdog_zeros_within_the_timeout_and_keeps_sending_zeros(rig):
 
 def test_groundstation_token_loss_zeros_at_once(rig):
     b = rig.bridge
-    tok = gs_token(rig)
     w = (0.0, 0.0, -0.05, 0.0)
-    rig.fly(1, w)
+    tok = flying(rig, w)
     t = time.monotonic()
     tok.undeclare()
     assert rig.wait_for(lambda: rig.last_packet().throttles == ZERO, 0.2)
@@ -205,9 +210,8 @@ def test_resend_rate_and_status(rig):
 
 def test_motor_line_replug_is_survived(rig):
     b = rig.bridge
-    tok = gs_token(rig)
     w = (0.0, 0.0, -0.02, 0.0)
-    rig.fly(1, w)
+    tok = flying(rig, w)
     rig.gondola.replug_motor()
     n_before = len(rig.packets)
     seq = 1
