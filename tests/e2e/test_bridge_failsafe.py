@@ -4,11 +4,10 @@ command checks by reason, failsafe timings, e-stop latch, serial replug, IMU str
 from __future__ import annotations
 
 import math
-import threading
 import time
-from dataclasses import dataclass, field
 
 import pytest
+from recording_gondola import RecordingGondola, poll
 
 from firmware_bridge.bridge import Bridge
 from firmware_bridge.config import load_bridge_config
@@ -22,60 +21,37 @@ from firmware_bridge.shared.wire import (
     encode_command,
     encode_estop,
 )
-from groundstation.config import SystemConfig
 from groundstation.emulator.bno055 import ImuTruth
-from groundstation.emulator.gondola import Gondola
 from groundstation.rotations import euler_to_quat
+
+pytestmark = pytest.mark.e2e  # real ptys and Zenoh sessions: not a unit test
 
 ZERO = (0, 0, 0, 0, 0, 0)
 
 
-@dataclass
-class Rig:
-    gondola: Gondola
-    bridge: Bridge
-    packets: list = field(default_factory=list)  # (monotonic time, MotorPacket) as the board took them
-    lock: threading.Lock = field(default_factory=threading.Lock)
+class Rig(RecordingGondola):
+    """The emulated gondola (its packets kept) and an insecure bridge on its ptys."""
 
-    def last_packet(self):
-        with self.lock:
-            return self.packets[-1][1] if self.packets else None
+    def __init__(self, tmp_path, bridge_overrides=None, truth=None) -> None:
+        super().__init__(tmp_path / "dev", truth=truth, imu_reset_time_s=0.02)
+        # insecure: these tests are about the failsafe; the secured command path is tested in test_bridge_security.py
+        overrides = {"bridge": {"imu_enabled": False, "imu_reset_gpio": None, **(bridge_overrides or {})},
+                     "link": {"security": "insecure"}}
+        self.bridge = Bridge(load_bridge_config([], overrides), motor_port=self.gondola.motor_path,
+                             imu_port=self.gondola.imu_path, listen=[], connect=[])
 
-    def wait_for(self, pred, timeout=2.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if pred():
-                return True
-            time.sleep(0.002)
-        return pred()
+    wait_for = staticmethod(poll)
+    packets_since = RecordingGondola.since
 
-    def packets_since(self, t):
-        with self.lock:
-            return [(ts, p) for ts, p in self.packets if ts >= t]
-
-
-def make_rig(tmp_path, bridge_overrides=None, truth=None):
-    # insecure: these tests are about the failsafe; the secured command path is tested in test_bridge_security.py
-    overrides = {"bridge": {"imu_enabled": False, "imu_reset_gpio": None, **(bridge_overrides or {})},
-                 "link": {"security": "insecure"}}
-    cfg = load_bridge_config([], overrides)
-    rig_packets: list = []
-    lock = threading.Lock()
-
-    def on_packet(_t, p):
-        with lock:
-            rig_packets.append((time.monotonic(), p))
-
-    g = Gondola(SystemConfig(), truth=truth, realism="ideal", link_dir=tmp_path / "dev", imu_reset_time_s=0.02,
-                on_packet=on_packet)
-    g.start()
-    b = Bridge(cfg, motor_port=g.motor_path, imu_port=g.imu_path, listen=[], connect=[])
-    return Rig(g, b, rig_packets, lock)
+    def fly(self, seq: int, wrench) -> None:
+        """Hand the bridge command `seq` for `wrench` and see its packet reach the board."""
+        self.bridge.handle_command(encode_command(seq, *wrench))
+        assert self.wait_for(lambda: self.last_packet() == expected_packet(wrench))
 
 
 @pytest.fixture
 def rig(tmp_path):
-    r = make_rig(tmp_path)
+    r = Rig(tmp_path)
     try:
         r.bridge.start()
         yield r
@@ -87,6 +63,13 @@ def rig(tmp_path):
 def gs_token(rig: Rig):
     tok = rig.bridge.session.liveliness().declare_token(rig.bridge.keys.alive_groundstation)
     assert rig.wait_for(lambda: rig.bridge.gs_alive)
+    return tok
+
+
+def flying(rig: Rig, wrench):
+    """The station's token declared and command 1 for `wrench` on the board; the token, to undeclare."""
+    tok = gs_token(rig)
+    rig.fly(1, wrench)
     return tok
 
 
@@ -156,10 +139,8 @@ def test_commands_over_zenoh_and_the_estop_latch(rig):
 
 def test_watchdog_zeros_within_the_timeout_and_keeps_sending_zeros(rig):
     b = rig.bridge
-    tok = gs_token(rig)
     w = (0.01, 0.01, -0.01, 0.0)
-    b.handle_command(encode_command(1, *w))
-    assert rig.wait_for(lambda: rig.last_packet() == expected_packet(w))
+    tok = flying(rig, w)
     t_cmd = rig.packets_since(0)[-1][0]
     assert rig.wait_for(lambda: rig.last_packet().throttles == ZERO, 1.0)
     first_zero = next(ts for ts, p in rig.packets_since(t_cmd) if p.throttles == ZERO)
@@ -172,17 +153,14 @@ def test_watchdog_zeros_within_the_timeout_and_keeps_sending_zeros(rig):
     assert len(zeros) >= 8  # re-sent at 50 Hz
     assert b.state == BridgeState.TIMEOUT and b.snapshot().trips[0] == 1
     # valid commands resume
-    b.handle_command(encode_command(2, *w))
-    assert rig.wait_for(lambda: rig.last_packet() == expected_packet(w))
+    rig.fly(2, w)
     tok.undeclare()
 
 
 def test_groundstation_token_loss_zeros_at_once(rig):
     b = rig.bridge
-    tok = gs_token(rig)
     w = (0.0, 0.0, -0.05, 0.0)
-    b.handle_command(encode_command(1, *w))
-    assert rig.wait_for(lambda: rig.last_packet() == expected_packet(w))
+    tok = flying(rig, w)
     t = time.monotonic()
     tok.undeclare()
     assert rig.wait_for(lambda: rig.last_packet().throttles == ZERO, 0.2)
@@ -232,10 +210,8 @@ def test_resend_rate_and_status(rig):
 
 def test_motor_line_replug_is_survived(rig):
     b = rig.bridge
-    tok = gs_token(rig)
     w = (0.0, 0.0, -0.02, 0.0)
-    b.handle_command(encode_command(1, *w))
-    assert rig.wait_for(lambda: rig.last_packet() == expected_packet(w))
+    tok = flying(rig, w)
     rig.gondola.replug_motor()
     n_before = len(rig.packets)
     seq = 1
@@ -253,7 +229,7 @@ def test_motor_line_replug_is_survived(rig):
 def test_imu_stream_and_an_imu_that_falls_silent(tmp_path):
     q = euler_to_quat(0.1, -0.05, 1.0)
     truth = ImuTruth(tuple(q), (0.05, -0.1, 0.2), (0.0, 0.3, 0.0))
-    r = make_rig(tmp_path, {"imu_enabled": True, "imu_retry_s": 0.2, "imu_max_failures": 3,
+    r = Rig(tmp_path, {"imu_enabled": True, "imu_retry_s": 0.2, "imu_max_failures": 3,
                             "imu_boot_timeout_s": 1.0}, truth=lambda t: truth)
     try:
         r.bridge.start()
