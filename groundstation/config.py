@@ -471,6 +471,10 @@ class RtaSettings:
     separation_tolerance_m: float = option(
         0.1, "A fleet: the rollout may come this much nearer a neighbour than fleet.min_separation_m (each neighbour "
         "taken to brake with the same backup from its own velocity).", ge=0, unit="m")
+    actuator_lag_s: float = option(
+        0.05, "How long the nominal command goes on acting after the backup's goes out: the fans' first-order lag "
+        "(identify.fan_time_constant_s, 50 ms) and the command's latency. The rollout starts that far on; 0 (one "
+        "tick only) let plain FBL overshoot the pitch limit by 1.1 deg in lab realism.", ge=0, le=0.5, unit="s")
     mocap_gap_s: float = option(
         0.05, "A mocap gap this long (no new sample) hands over to the backup, which flies on the estimator's coasting "
         "prediction; safety.mocap_stale_s still aborts.", gt=0, unit="s")

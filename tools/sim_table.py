@@ -43,7 +43,9 @@ NMPC = ("nmpc", "nmpc-rti")
 def one(args):
     controller, trajectory, speed, rate, realism, overrides = args
     config = build(SystemConfig, merge(to_plain(SystemConfig()), overrides)) if overrides else SystemConfig()
-    m = simulate(config, controller=controller, trajectory=trajectory, speed=speed, rate_hz=rate, realism=realism).metrics()
+    # rta off: the table reproduces the paper's controllers, not the station's runtime assurance around them
+    m = simulate(config, controller=controller, trajectory=trajectory, speed=speed, rate_hz=rate, realism=realism,
+                 rta=False).metrics()
     return args[:5], m
 
 

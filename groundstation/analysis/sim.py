@@ -370,7 +370,9 @@ class LockstepSimulator:
         if options.faults:
             self.controller = FaultyController(self.controller, options.faults)
         rta_on = config.rta.enabled if options.rta is None else options.rta
-        self.rta = RuntimeAssurance(config, self.rate, actuator_envelope(config)) if rta_on else None
+        # ideal realism: the command reaches the plant at once (no fan lag for the monitor to allow for)
+        self.rta = RuntimeAssurance(config, self.rate, actuator_envelope(config),
+                                    actuator_lag_s=None if self.lab else 0.0) if rta_on else None
         self.supervisor = SafetySupervisor(config.safety, state=SafetyState.FLYING)
         self._streak = 0
 

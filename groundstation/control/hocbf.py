@@ -175,6 +175,8 @@ class HocbfFilter:
         self._soft.setup(P=p_soft, q=np.zeros(4 + n_cbf), A=a_soft, l=l_soft, u=u_soft, **common)
         self._soft_cbf_idx = self._entry_indices(a_soft, n_cbf, 4)
         self._n_rows = n_cbf
+        self._slack_weights = np.array([w] * n_att + [self.room_slack_weight] * self.room_rows
+                                       + [self.separation_slack_weight] * self.separation_rows)
 
     @staticmethod
     def _entry_indices(a: sp.csc_matrix, n_rows: int, n_cols: int) -> np.ndarray:
@@ -286,7 +288,8 @@ class HocbfFilter:
             self._soft.update(q=q, l=l_soft, Ax=lg_n.ravel(), Ax_idx=self._soft_cbf_idx)
             soft = self._soft.solve(raise_error=False)
             iterations += soft.info.iter
-            if soft.info.status in ("solved", "solved inaccurate") and np.all(np.isfinite(soft.x)):
+            if (soft.info.status in ("solved", "solved inaccurate") and np.all(np.isfinite(soft.x))) \
+                    or self._beats_fallback(soft, z_nominal, u_nominal, lg_n, rhs_n):
                 z = np.asarray(soft.x[:4], dtype=float)
                 violation = np.maximum(rhs - lg @ z, 0.0)
                 slack = float(np.max(violation[is_att])) if n_att else 0.0
@@ -300,6 +303,21 @@ class HocbfFilter:
         if not np.all(np.isfinite(u)):
             u = np.zeros(4)
         return u, CbfReport(CbfStatus.SOLVER_FAILED, (), barrier, psi, 0.0, iterations, time.perf_counter() - t0)
+
+    def _beats_fallback(self, soft: object, z_nominal: np.ndarray, u_nominal: np.ndarray, lg: np.ndarray,
+                        rhs: np.ndarray) -> bool:
+        """Whether the relaxed QP's answer at the iteration cap is a better relaxation than the fallback (the nominal
+        command scaled into the envelope): inside the envelope, with a lower relaxed objective. The slack weights'
+        spread (attitude 1e3, room 1e5) makes ADMM slow to reach 1e-8 when rows conflict (sawtooth x8: 4000
+        iterations leave the objective within 1e-6 of the optimum, while the fallback's is four times larger)."""
+        info, x = soft.info, soft.x  # type: ignore[attr-defined]
+        if info.status != "maximum iterations reached" or x is None or not self._acceptable(x[:4], lg[:0], rhs[:0]):
+            return False
+        fallback = (self.envelope.scale_into(u_nominal) if self.envelope is not None else u_nominal) / self._scale
+
+        def cost(z: np.ndarray) -> float:
+            return float(np.sum((z - z_nominal) ** 2) + np.sum(self._slack_weights * np.maximum(rhs - lg @ z, 0.0) ** 2))
+        return bool(np.all(np.isfinite(x[:4]))) and cost(np.asarray(x[:4], dtype=float)) < cost(fallback)
 
     def _hard_lower_env(self) -> np.ndarray:
         return -_INF * np.ones(0 if self.envelope is None else len(self.envelope.b))

@@ -3,7 +3,8 @@
 Pure logic like the SafetySupervisor (no threads, no clock of its own): the tick calls `decide(t, x, u_nominal,
 fault)` once, after the nominal controller, and sends the command it returns. Each tick
 
-1. predicts the state one tick ahead under the nominal command (one Euler step of the model: 10 ms);
+1. predicts the state under the nominal command one tick plus the fans' lag ahead (`rta.actuator_lag_s`: the
+   state at which a backup command sent on the next tick would take hold; one midpoint step of the model);
 2. rolls the backup (brake and hold, groundstation.control.backup) out from there in closed form
    (groundstation.control.rollout: `rta.horizon_s` sampled every `rta.sample_s`, and the rest position);
 3. lets the nominal command out only if along that rollout every room margin stays >= `rta.model_margin_m`, roll
@@ -79,11 +80,13 @@ class RuntimeAssurance:
     """The monitor and the switch of one blimp."""
 
     def __init__(self, config: SystemConfig, rate_hz: float, envelope: Envelope | None,
-                 model: BlimpModel | None = None) -> None:
+                 model: BlimpModel | None = None, actuator_lag_s: float | None = None) -> None:
+        """`actuator_lag_s`: the plant's own (None: `rta.actuator_lag_s`; the ideal sim's plant has none)."""
         s = config.rta
         self.settings = s
         self.model = model or BlimpModel(config.vehicle)
         self.dt = 1.0 / float(rate_hz)
+        self._lead_s = self.dt + (s.actuator_lag_s if actuator_lag_s is None else float(actuator_lag_s))
         self.backup = BrakeAndHold(s.backup, envelope)
         self.rollout = BackupRollout(self.model, s.backup, s.horizon_s, s.sample_s)
         cbf = config.controller.cbf
@@ -111,11 +114,16 @@ class RuntimeAssurance:
 
     # ------------------------------------------------------------------------------------ the monitor
     def predict(self, x: np.ndarray, u: np.ndarray) -> list[float]:
-        """The state one tick on under u (one Euler step of the model: 10 ms at 100 Hz)."""
+        """The state where the backup's thrust would take hold if it went out on the next tick: one tick plus
+        `rta.actuator_lag_s` on under u (the fans' lag keeps the nominal wrench acting that long). One midpoint
+        step of the model (60 ms at 100 Hz: the fastest mode it meets, the 0.51 Hz swing, is slow beside it)."""
         xs = [float(c) for c in x]
-        f = self.model.derivative(xs, [float(c) for c in u])
-        dt = self.dt
-        return [a + dt * b for a, b in zip(xs, f)]
+        us = [float(c) for c in u]
+        h = self._lead_s
+        f = self.model.derivative(xs, us)
+        mid = [a + 0.5 * h * b for a, b in zip(xs, f)]
+        f = self.model.derivative(mid, us)
+        return [a + h * b for a, b in zip(xs, f)]
 
     def check(self, x: np.ndarray | list[float], z_hold: float, psi_hold: float) -> RolloutCheck:
         """Roll the backup out from x (holding z_hold, psi_hold) and check every barrier along it."""

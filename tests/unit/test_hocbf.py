@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ import quadprog
 
 from groundstation.config import CbfSettings, SystemConfig, YawBarrierSettings
 from groundstation.control import actuator_envelope, make_controller
-from groundstation.control.hocbf import HocbfFilter
+from groundstation.control.hocbf import BarrierRow, HocbfFilter
 from groundstation.model import BlimpModel
 from groundstation.rotations import wrap_pi
 from groundstation.trajectory import Reference
@@ -140,17 +141,54 @@ def test_infeasible_qp_falls_back_and_is_counted():
 
 
 def test_solver_failure_has_a_defined_fallback():
-    settings = dataclasses.replace(CONFIG.controller.cbf, qp=dataclasses.replace(CONFIG.controller.cbf.qp, max_iter=10))
-    filt = HocbfFilter(settings, ENVELOPE)
+    filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE)
     x = np.zeros(12)
     x[10] = math.radians(4.9)
     x[4] = 0.05
     a, b, eta_dot = MODEL.output_dynamics(x)
     u_nom = np.array([0.2, 0.0, 0.0, 0.0])
-    u, report = filt.filter(u_nom, filt.rows(x, a, b, eta_dot[3:6], Reference(np.zeros(4), np.zeros(4), np.zeros(4))))
+    rows = filt.rows(x, a, b, eta_dot[3:6], Reference(np.zeros(4), np.zeros(4), np.zeros(4)))
+    failed = SimpleNamespace(info=SimpleNamespace(status="problem non convex", iter=0), x=None)
+    filt._hard.solve = filt._soft.solve = lambda **_: failed  # both solvers fail (OSQP gives no answer)
+    u, report = filt.filter(u_nom, rows)
     assert report.status == "solver_failed" and filt.counters["solver_failed"] == 1
     assert ENVELOPE.contains(u, 1e-9)
     assert np.allclose(u / np.linalg.norm(u), u_nom / np.linalg.norm(u_nom))  # nominal direction, scaled into the envelope
+
+
+# The rows of a sawtooth x8 tick (lab, 100 Hz, t = 11.74 s): zero pitch at a large pitch rate asks for more than the
+# fans give, and the x_max wall's row, 2.1 m away but approached fast, is active: the relaxed QP reached OSQP's
+# iteration cap, and the fallback (the nominal command, unfiltered) used to go out.
+CONFLICT_U = [-0.0114914, -0.0271911, -0.197652, 9.03674e-05]
+CONFLICT_ROWS = [
+    ("cbf_phi", [4.09105e-05, 1.07913, -0.0, 0.00651072], -0.0119785),
+    ("cbf_theta", [0.0438086, 0.0, 0.0, -0.00651274], 0.0675991),
+    ("room_x_min", [4.54479, -0.0128548, -0.00643862, 0.0], -0.494728),
+    ("room_x_max", [-4.54479, 0.0128548, 0.00643862, -0.0], -0.337272),
+    ("room_y_min", [0.0126884, 4.54267, -0.170305, 0.0], -0.529286),
+    ("room_y_max", [-0.0126884, -4.54267, 0.170305, -0.0], -0.302714),
+    ("room_ceiling", [0.00563994, 0.138841, 5.57153, 0.0], -3.53406),
+    ("room_floor", [-0.00563994, -0.138841, -5.57153, -0.0], -1.41594),
+]
+
+
+def test_a_relaxed_answer_at_the_iteration_cap_is_used_when_it_beats_the_fallback():
+    filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE, room_rows=6, room_slack_weight=CONFIG.room.slack_weight)
+    rows = [BarrierRow(name, np.array(lg), rhs, 0.0, 0.0) for name, lg, rhs in CONFLICT_ROWS]
+    u_nom = np.array(CONFLICT_U)
+    u, report = filt.filter(u_nom, rows)
+    assert report.status == "infeasible_relaxed" and report.iterations >= CONFIG.controller.cbf.qp.max_iter
+    assert ENVELOPE.contains(u, 1e-5)  # the filter's tolerance for an inexact answer
+    lg, rhs = np.array([r.lg for r in rows]), np.array([r.rhs for r in rows])
+    weights = np.array([CONFIG.controller.cbf.qp.slack_weight] * 2 + [CONFIG.room.slack_weight] * 6)
+
+    def cost(w):  # the relaxed objective in the filter's own units (rows normalised, inputs scaled by W^(1/2), margins
+        scale = 1.0 / np.sqrt(CONFIG.controller.cbf.qp.input_weights)  # clipped to what the envelope can reach)
+        norms = np.linalg.norm(lg * scale, axis=1)
+        target = np.minimum(rhs / norms, filt._reach)
+        return np.sum(((w - u_nom) / scale) ** 2) + np.sum(weights * np.maximum(target - (lg @ w) / norms, 0) ** 2)
+    assert cost(u) < 0.5 * cost(ENVELOPE.scale_into(u_nom))
+    assert u[0] > 0.05  # pitches back as the theta row asks, where the nominal command pushed on (fx < 0)
 
 
 def test_controller_kinds_share_one_interface():

@@ -202,7 +202,7 @@ def test_rti_state_constraints_hold_roll_and_pitch_where_fbl_does_not():
     runs = {}
     for kind in ("fbl", "nmpc-rti"):
         runs[kind] = simulate(SystemConfig(), controller=kind, trajectory="line", speed=3.0, rate_hz=100.0, realism="ideal",
-                              duration_s=16.0).metrics()
+                              duration_s=16.0, rta=False).metrics()  # the paper's controllers, without the station's RTA
     assert runs["fbl"]["peak_pitch_deg"] > limit + 1.0  # measured 7.8 deg: the case needs the limits
     rti = runs["nmpc-rti"]
     assert rti["peak_pitch_deg"] <= limit + 0.25 and rti["peak_roll_deg"] <= limit + 0.25  # measured 5.03 deg

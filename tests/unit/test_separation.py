@@ -140,7 +140,8 @@ def test_fixed_capacity_rows_turn_active_and_inactive_across_ticks():
         assert out.cbf.status == "solved"
         # the same QP solved exactly, in the filter's scaled input z = W^(1/2) mu
         u_nom, _e, a, b, eta_dot, sep_rows = ctl._fleet_nominal(x, ref)
-        rows = ctl.filter.rows(x, a, b, eta_dot[3:6], ref) + sep_rows
+        room = ctl.room.rows(x[6:9], eta_dot[:3], a[:3], b[:3]) if ctl.room is not None else []
+        rows = ctl.filter.rows(x, a, b, eta_dot[3:6], ref) + room + sep_rows  # the controller's order
         scale = ctl.filter._scale
         lg = np.array([r.lg for r in rows]) * scale
         steer = np.linalg.norm(lg, axis=1) > 1e-6
@@ -163,7 +164,9 @@ def test_more_rows_than_the_capacity_is_an_error():
     ref = Reference(np.array([0.5, 0.0, -1.0, 0.0]), np.zeros(4), np.zeros(4))
     sep = barrier(capacity=2)
     sep.set_neighbours([("a", [0.5, 0.0, -1.0], [-0.3, 0.0, 0.0]), ("b", [0.0, 0.5, -1.0], [0.0, -0.3, 0.0])])
-    rows = ctl.filter.rows(x, a, b, eta_dot[3:6], ref) + sep.rows(x[6:9], eta_dot[:3], a[:3], b[:3])
+    assert isinstance(ctl, FblCbfController) and ctl.room is not None
+    room = ctl.room.rows(x[6:9], eta_dot[:3], a[:3], b[:3])
+    rows = ctl.filter.rows(x, a, b, eta_dot[3:6], ref) + room + sep.rows(x[6:9], eta_dot[:3], a[:3], b[:3])
     with pytest.raises(ValueError, match="separation rows"):
         ctl.filter.filter(np.array([0.05, 0.0, 0.0, 0.0]), rows)
 

@@ -1,4 +1,7 @@
-"""The lock-step simulator: the paper's claims reproduced in lab realism (targets of the model issue)."""
+"""The lock-step simulator: the paper's claims reproduced in lab realism (targets of the model issue).
+
+The paper's controllers are reproduced with the runtime assurance off (`rta=False`): it is the station's layer around
+them, and its backup cuts plain FBL's excursions (tested here too, and in tests/unit/test_rta.py)."""
 
 from __future__ import annotations
 
@@ -21,8 +24,8 @@ def peak(m):
 
 @pytest.mark.parametrize("trajectory", ["line", "helix", "sawtooth"])
 def test_lab_20hz_fbl_cbf_keeps_the_limit_and_beats_lqr(trajectory):
-    cbf = simulate(CONFIG, controller="fbl-cbf", trajectory=trajectory, rate_hz=20, realism="lab").metrics()
-    lqr = simulate(CONFIG, controller="lqr", trajectory=trajectory, rate_hz=20, realism="lab").metrics()
+    cbf = simulate(CONFIG, controller="fbl-cbf", trajectory=trajectory, rate_hz=20, realism="lab", rta=False).metrics()
+    lqr = simulate(CONFIG, controller="lqr", trajectory=trajectory, rate_hz=20, realism="lab", rta=False).metrics()
     assert peak(cbf) <= LIMIT_DEG + 0.25, cbf
     assert cbf["mean_position_error_m"] < lqr["mean_position_error_m"], (cbf, lqr)
     assert cbf["controller_errors"] == 0 and cbf["cbf_solver_failed"] == 0
@@ -30,17 +33,28 @@ def test_lab_20hz_fbl_cbf_keeps_the_limit_and_beats_lqr(trajectory):
 
 @pytest.mark.parametrize("trajectory, speed", [("line", 3.0), ("sawtooth", 8.0)])
 def test_lab_100hz_aggressive_runs_fbl_exceeds_the_limit_cbf_does_not(trajectory, speed):
-    fbl = simulate(CONFIG, controller="fbl", trajectory=trajectory, speed=speed, rate_hz=100, realism="lab").metrics()
-    cbf = simulate(CONFIG, controller="fbl-cbf", trajectory=trajectory, speed=speed, rate_hz=100, realism="lab").metrics()
+    fbl = simulate(CONFIG, controller="fbl", trajectory=trajectory, speed=speed, rate_hz=100, realism="lab",
+                   rta=False).metrics()
+    cbf = simulate(CONFIG, controller="fbl-cbf", trajectory=trajectory, speed=speed, rate_hz=100, realism="lab",
+                   rta=False).metrics()
     assert peak(fbl) > LIMIT_DEG + 1.5, fbl        # "clearly"
     assert peak(cbf) <= LIMIT_DEG + 0.5, cbf
     assert cbf["cbf_active_fraction"] > 0.01
 
 
+@pytest.mark.parametrize("trajectory, speed", [("line", 3.0), ("sawtooth", 8.0)])
+def test_with_the_runtime_assurance_plain_fbl_keeps_the_limit(trajectory, speed):
+    """The station's layer: the monitor sees plain FBL's commands lead past the attitude limit and hands over."""
+    result = simulate(CONFIG, controller="fbl", trajectory=trajectory, speed=speed, rate_hz=100, realism="lab", rta=True)
+    m = {**result.metrics(), **result.rta_metrics(CONFIG.room)}
+    assert peak(m) <= LIMIT_DEG + 0.5, m
+    assert m["rta_switches"] >= 1 and not m["aborted"] and m["room_min_margin_m"] >= 0.0
+
+
 def test_ideal_helix_matches_the_independent_reference():
     """Issue reference (an independent ideal-model simulation): helix at 20 Hz, FBL 6.0 deg, FBL + HOCBF 4.9 deg."""
-    fbl = simulate(CONFIG, controller="fbl", trajectory="helix", rate_hz=20, realism="ideal").metrics()
-    cbf = simulate(CONFIG, controller="fbl-cbf", trajectory="helix", rate_hz=20, realism="ideal").metrics()
+    fbl = simulate(CONFIG, controller="fbl", trajectory="helix", rate_hz=20, realism="ideal", rta=False).metrics()
+    cbf = simulate(CONFIG, controller="fbl-cbf", trajectory="helix", rate_hz=20, realism="ideal", rta=False).metrics()
     assert peak(fbl) == pytest.approx(6.0, abs=0.3)
     assert peak(cbf) == pytest.approx(4.9, abs=0.2)
 
