@@ -541,6 +541,8 @@ class TickRecord(LogRecordBase):
     coasting: bool | None = None
     valid: bool | None = None  # False: a placeholder state before the first mocap sample
     solver: SolverReport | None = None  # optimisation-based controllers only
+    rta_mode: RtaMode | None = None  # the runtime assurance's choice (None: off, or the fans did not run)
+    rta_margin_m: float | None = None  # the nominal command's rollout room margin (None: no command to check)
 
 
 @dataclass(frozen=True, slots=True)

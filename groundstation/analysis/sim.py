@@ -29,7 +29,7 @@ from groundstation.config import Realism, RoomSettings, SystemConfig, VehicleSet
 from groundstation.control import Controller, ControllerError, actuator_envelope, make_controller
 from groundstation.control.fbl import tracking_error
 from groundstation.control.room import room_margins
-from groundstation.control.rta import RuntimeAssurance
+from groundstation.control.rta import RuntimeAssurance, recoverable_fault
 from groundstation.emulator.plant import Plant
 from groundstation.estimator import ImuMeasurement, MocapMeasurement, StateEstimator
 from groundstation.metrics import tracking_metrics
@@ -43,6 +43,7 @@ from groundstation.records import (
     TickRecord,
     TrajectoryKind,
     TruthRecord,
+    finite_or_none,
 )
 from groundstation.rotations import quat_from_rotation_vector, quat_multiply
 from groundstation.safety import Health, SafetySupervisor
@@ -163,7 +164,9 @@ class SimResult:
                 ref_dot=tuple(ref.y_dot.tolist()), ref_ddot=tuple(ref.y_ddot.tolist()), error=tuple(self.errors[k].tolist()),
                 compute_s=float(self.compute_s[k]), cbf_status=self.cbf_status[k], cbf_active=self.cbf_active[k],
                 safety=SafetyState.FLYING, controller=str(self.options.controller), dt=dt,
-                solver=self.solver[k] if self.solver else None)))
+                solver=self.solver[k] if self.solver else None,
+                rta_mode=self.rta_mode[k] if self.rta_mode else None,
+                rta_margin_m=finite_or_none(self.rta_margin[k]) if self.rta_margin else None)))
         return out
 
     def truth_records(self, t0: float) -> list[tuple[float, TruthRecord]]:
@@ -376,19 +379,10 @@ class LockstepSimulator:
         self.supervisor = SafetySupervisor(config.safety, state=SafetyState.FLYING)
         self._streak = 0
 
-    def _fault(self, t: float, status: CbfStatus, u: np.ndarray) -> str:
+    def _fault(self, t: float, status: CbfStatus, solver: SolverReport | None) -> str:
         """The recoverable fault of this tick, if any ('' when none)."""
-        if status == CbfStatus.CONTROLLER_ERROR:
-            return "controller failure"
-        if status == CbfStatus.SOLVER_FAILED:
-            return "QP failure"
-        if not np.all(np.isfinite(u)):
-            return "non-finite nominal command"
-        if t - self.blimp.last_mocap_t >= self.config.rta.mocap_gap_s:
-            return f"mocap gap of {1e3 * (t - self.blimp.last_mocap_t):.0f} ms"
-        if self._streak >= self.config.safety.missed_deadline_streak:
-            return f"{self._streak} missed deadlines in a row"
-        return ""
+        failure = "injected or raised ControllerError" if status == CbfStatus.CONTROLLER_ERROR else ""
+        return recoverable_fault(self.config, failure, status, solver, t - self.blimp.last_mocap_t, self._streak)
 
     def _supervise(self, t: float, x_seen: np.ndarray, status: CbfStatus, u: np.ndarray) -> None:
         """The supervisor's checks of this tick (with the runtime assurance, a streak aborts only at rta.abort_streak)."""
@@ -407,7 +401,7 @@ class LockstepSimulator:
         u = recorder.step(self.controller, t, x_seen, self.trajectory(t), self.plant.state)
         status = recorder.status[-1]
         if self.rta is not None and self.supervisor.fans_may_run:
-            fault = self._fault(t, status, u)
+            fault = self._fault(t, status, recorder.solver[-1])
             decision = self.rta.decide(t, x_seen, None if fault else u, fault)
             u = decision.u
             recorder.note_rta(decision.mode, decision.margin_m, u)

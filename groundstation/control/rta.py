@@ -32,7 +32,29 @@ from groundstation.control.rollout import BackupRollout, Rollout
 from groundstation.control.room import walls
 from groundstation.control.separation import NeighbourLike, neighbour_floats
 from groundstation.model import BlimpModel
-from groundstation.records import RtaMode
+from groundstation.records import CbfStatus, RtaMode, SolverReport, SolverStatus
+
+NMPC_NO_PLAN = frozenset({SolverStatus.OVERRUN_HOLD, SolverStatus.FAILED_HOLD})
+"""The NMPC ladder's rungs with no usable plan left (its shifted-plan rungs send a recent plan's input, which the
+monitor judges like any other command)."""
+
+
+def recoverable_fault(config: SystemConfig, failure: str, status: CbfStatus, solver: SolverReport | None,
+                      mocap_age_s: float, missed_streak: int) -> str:
+    """The tick's recoverable fault, which hands over to the backup at once ('' when none): the controller raised
+    (`failure`), the QP failed, the NMPC had no plan, a mocap gap of `rta.mocap_gap_s` (the estimator coasts), or
+    `safety.missed_deadline_streak` missed releases in a row. The same in the lock-step sim and in flight."""
+    if failure:
+        return f"controller failure: {failure}"
+    if status == CbfStatus.SOLVER_FAILED:
+        return "QP failure"
+    if solver is not None and solver.status in NMPC_NO_PLAN:
+        return f"NMPC {solver.status}"
+    if mocap_age_s >= config.rta.mocap_gap_s:
+        return f"mocap gap of {1e3 * mocap_age_s:.0f} ms"
+    if missed_streak >= config.safety.missed_deadline_streak:
+        return f"{missed_streak} missed deadlines in a row"
+    return ""
 
 
 @dataclass(frozen=True)
@@ -102,6 +124,12 @@ class RuntimeAssurance:
         self._recovered_since = math.nan
         self._neighbours: list[tuple[str, tuple[float, ...], tuple[float, ...]]] = []
         self.last_check: RolloutCheck | None = None
+
+    def reset(self) -> None:
+        """Back to the nominal controller with nothing held (a new flight of the same session: at arming)."""
+        self.mode, self.reason = RtaMode.NOMINAL, ""
+        self._recovered_since = math.nan
+        self.backup.z_hold = self.backup.psi_hold = math.nan
 
     def set_neighbours(self, neighbours: Iterable[NeighbourLike]) -> None:
         """The other blimps for the next decisions (as the controller's set_neighbours takes them)."""

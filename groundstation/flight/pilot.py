@@ -28,7 +28,8 @@ import numpy as np
 
 from firmware_bridge.shared.wire import BridgeStatus
 from groundstation.config import SystemConfig
-from groundstation.control import ControllerError, make_controller
+from groundstation.control import ControllerError, actuator_envelope, make_controller
+from groundstation.control.rta import RuntimeAssurance, recoverable_fault
 from groundstation.estimator import Estimate, ImuMeasurement, MocapMeasurement, StateEstimator
 from groundstation.flight.interfaces import Clock, LinkInputs, RecordSink, StationLink
 from groundstation.natnet.samples import MocapSample
@@ -46,6 +47,7 @@ from groundstation.records import (
     OperatorAction,
     RatesSource,
     ReferencePhase,
+    RtaMode,
     SafetyState,
     SolverReport,
     TickRecord,
@@ -100,6 +102,8 @@ class LastTick:
     status: CbfStatus = CbfStatus.NONE
     active: tuple[str, ...] = ()
     t_flight: float = math.nan
+    rta_mode: RtaMode | None = None
+    rta_margin_m: float = math.nan
 
 
 @dataclass(slots=True)
@@ -114,6 +118,8 @@ class TickCommand:
     status: CbfStatus = CbfStatus.NONE
     active: tuple[str, ...] = ()
     solver: SolverReport | None = None
+    rta_mode: RtaMode | None = None  # which controller the runtime assurance let through (None: it is off or idle)
+    rta_margin_m: float = math.nan  # the nominal command's rollout room margin
 
 
 @dataclass(slots=True)
@@ -155,6 +161,7 @@ class ActedTick:
             imu_age_s=health.imu_age_s if math.isfinite(health.imu_age_s) else None,
             mocap_age_s=health.mocap_age_s if math.isfinite(health.mocap_age_s) else None,
             rates_source=RatesSource(est.rates_source), coasting=est.coasting, valid=est.valid, solver=c.solver,
+            rta_mode=c.rta_mode, rta_margin_m=c.rta_margin_m if math.isfinite(c.rta_margin_m) else None,
         )
 
 
@@ -183,6 +190,8 @@ class Pilot:
         self.controller = make_controller(plan.controller, config, plan.rate_hz, gamma=self._gamma,
                                           fleet_size=fleet_size)
         self._controller_rate = plan.rate_hz
+        self.rta = RuntimeAssurance(config, plan.rate_hz, actuator_envelope(config)) if config.rta.enabled else None
+        self._rta_logged = 0  # switches logged as events so far
         self.trajectory: Trajectory | None = None
         self.hold_reference: Reference | None = None
         self.t_trajectory = math.nan
@@ -212,6 +221,8 @@ class Pilot:
             self.controller = make_controller(self.plan.controller, self.config, rate_hz, gamma=self._gamma,
                                               fleet_size=self.fleet_size)
             self._controller_rate = rate_hz
+            if self.rta is not None:  # its prediction step is one tick
+                self.rta = RuntimeAssurance(self.config, rate_hz, actuator_envelope(self.config))
 
     # ============================================================================================ inputs
     def on_mocap(self, sample: MocapSample) -> None:
@@ -322,6 +333,8 @@ class Pilot:
         tuples (groundstation.control.separation), for the controller's separation barrier; controllers without one
         ignore them."""
         self.controller.set_neighbours(neighbours)
+        if self.rta is not None:
+            self.rta.set_neighbours(neighbours)
 
     def _armed(self, now: float) -> None:
         """Capture the start pose; hold it for arm_hold_s, then the trajectory starts."""
@@ -334,6 +347,8 @@ class Pilot:
                                               self.plan.speed)
         self.hold_reference = Reference(np.array([*start, x[11]]), np.zeros(4), np.zeros(4), phase=ReferencePhase.HOLD)
         self.t_trajectory = now + self.config.safety.arm_hold_s
+        if self.rta is not None:
+            self.rta.reset()
 
     def prepare(self, t_next: float) -> None:
         """Before the next frame (frame-triggered ticks): take what the link brought, predict the state to `t_next`
@@ -399,7 +414,7 @@ class Pilot:
         (t_start, t_estimate), self._sensed = self._sensed, None
         health = self._supervise(t_start, may_arm)
         t_flight = t_start - self.t_trajectory if self.trajectory is not None else math.nan
-        command = self._command(t_start, t_flight)
+        command = self._command(t_start, t_flight, health)
         clock = self.clock
         t_control = clock()
         seq = self.link.send_command(command.u, self.supervisor.fans_may_run, t_control)
@@ -412,7 +427,7 @@ class Pilot:
         """The supervisor's checks at the tick's start, then auto-arming and the end of the hold."""
         sup = self.supervisor
         health = self.health(t_start)
-        sup.check(health)
+        sup.check(health, None if self.rta is None else self.config.rta.abort_streak)  # shorter streaks: the backup
         if (sup.state == SafetyState.DISARMED and self.config.safety.auto_arm and not self.flown and may_arm
                 and sup.arm(t_start, health)):
             self._armed(t_start)
@@ -423,9 +438,10 @@ class Pilot:
                 self.on_flight_start(self.t_trajectory)
         return health
 
-    def _command(self, t_start: float, t_flight: float) -> TickCommand:
-        """The controller's command for this tick when the fans may run (zeros otherwise), scaled by the landing
-        ramp, with the supervisor's verdict on it (a failure or a non-finite command aborts)."""
+    def _command(self, t_start: float, t_flight: float, health: Health) -> TickCommand:
+        """The controller's command for this tick when the fans may run (zeros otherwise), or the backup's when the
+        runtime assurance takes over (a recoverable fault or a predicted breach), scaled by the landing ramp, with
+        the supervisor's verdict on it (without the runtime assurance a failure or a non-finite command aborts)."""
         sup = self.supervisor
         command = TickCommand()
         if sup.fans_may_run:
@@ -441,12 +457,16 @@ class Pilot:
             failure = ""
             try:
                 out = self.controller.step(t_flight, self.estimate.x, ref)
-                command.u, command.u_nominal, command.error = out.u * sup.command_scale(t_start), out.u_nominal, out.error
+                command.u, command.u_nominal, command.error = out.u, out.u_nominal, out.error
                 command.solver = out.solver  # optimisation-based controllers: ladder rung and solver statistics
                 if out.cbf is not None:
                     command.status, command.active = out.cbf.status, out.cbf.active
             except ControllerError as exc:
                 failure = str(exc)
+            if self.rta is not None:
+                self._assure(t_start, command, failure, health)
+                failure = ""  # handed over to the backup
+            command.u = command.u * sup.command_scale(t_start)
             sup.command_ok(t_start, command.u, failure)
             if sup.state == SafetyState.LANDING and sup.command_scale(t_start) <= 0.0:
                 sup.landed(t_start)
@@ -454,6 +474,15 @@ class Pilot:
                 command.u = ZERO
         self.cbf_counts[command.status] = self.cbf_counts.get(command.status, 0) + 1
         return command
+
+    def _assure(self, t: float, command: TickCommand, failure: str, health: Health) -> None:
+        """The runtime assurance's choice for this tick, into `command` (docs/safety.md): a recoverable fault (the
+        controller's `failure` among them) or a command the monitor rejects hands over to the backup."""
+        assert self.rta is not None
+        fault = recoverable_fault(self.config, failure, command.status, command.solver, health.mocap_age_s,
+                                  health.missed_streak)
+        decision = self.rta.decide(t, self.estimate.x, None if fault else command.u, fault)
+        command.u, command.rta_mode, command.rta_margin_m = decision.u, decision.mode, decision.margin_m
 
     def _report_timing(self, t_estimate: float, t_control: float, t_publish: float) -> None:
         """The command's time (its deadline is judged by it), the sample's age, and the stages up to it."""
@@ -474,16 +503,27 @@ class Pilot:
         acted, self._acted = self._acted, None
         self.flush_records()
         self.log_supervisor_events()
+        self._log_rta_switches()
         record = acted.record(self.supervisor.state, self.controller.name, 1.0 / self.plan.rate_hz)
         self.log.write_record(record, acted.t_start)
         c, est = acted.command, acted.estimate
         self.last = LastTick(acted.t_start, est.x, est.valid, est.rates_source, c.u, c.u_nominal, c.ref, c.error, c.status,
-                             tuple(c.active), acted.t_flight)
+                             tuple(c.active), acted.t_flight, c.rta_mode, c.rta_margin_m)
         return record
 
     # ============================================================================================ events
     def event(self, t: float, kind: EventKind, reason: str) -> None:
         self.log.write_record(EventRecord(kind, self.supervisor.state, reason), t)
+
+    def _log_rta_switches(self) -> None:
+        """Every runtime-assurance switch not logged yet, as an rta event (after the command is out)."""
+        if self.rta is None:
+            return
+        switches = self.rta.switches
+        while self._rta_logged < len(switches):
+            sw = switches[self._rta_logged]
+            self._rta_logged += 1
+            self.log.write_record(EventRecord(EventKind.RTA, self.supervisor.state, f"{sw.mode}: {sw.reason}"), sw.t)
 
     def log_supervisor_events(self) -> None:
         """Every supervisor transition not logged yet, as a transition event."""

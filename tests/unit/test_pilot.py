@@ -22,6 +22,7 @@ from groundstation.records import (
     ImuRecord,
     MocapRecord,
     OperatorAction,
+    RtaMode,
     SafetyState,
     TickRecord,
     TrajectoryKind,
@@ -31,9 +32,10 @@ RATE = 50.0
 DT = 1.0 / RATE
 
 
-def config(**safety) -> SystemConfig:
+def config(rta: bool = True, **safety) -> SystemConfig:
     c = SystemConfig()
-    return dataclasses.replace(c, safety=dataclasses.replace(c.safety, **safety))
+    return dataclasses.replace(c, safety=dataclasses.replace(c.safety, **safety),
+                               rta=dataclasses.replace(c.rta, enabled=rta))
 
 
 class Rig:
@@ -81,8 +83,8 @@ class Rig:
         raise AssertionError(f"never reached {state}; transitions {self.transitions()}")
 
 
-def flying_rig(**safety) -> Rig:
-    rig = Rig(config(**safety))
+def flying_rig(rta: bool = True, **safety) -> Rig:
+    rig = Rig(config(rta, **safety))
     rig.fly_until(SafetyState.FLYING)
     return rig
 
@@ -241,14 +243,14 @@ def test_abort_beyond_the_hard_attitude_limit():
 
 
 def test_abort_on_a_streak_of_missed_deadlines():
-    rig = flying_rig(missed_deadline_streak=5)
+    rig = flying_rig(rta=False, missed_deadline_streak=5)
     rig.monitor.streak = 5
     rig.tick()
     aborted_with(rig, "5 missed deadlines in a row")
 
 
 def test_abort_on_a_controller_failure():
-    rig = flying_rig()
+    rig = flying_rig(rta=False)
 
     class Failing(Controller):
         name = "failing"
@@ -262,7 +264,7 @@ def test_abort_on_a_controller_failure():
 
 
 def test_abort_on_a_non_finite_command():
-    rig = flying_rig()
+    rig = flying_rig(rta=False)
     real = rig.pilot.controller
 
     class Broken(Controller):
@@ -336,3 +338,78 @@ def test_an_exception_in_each_step_of_the_tick_is_guarded_alike(step):
     assert not pilot.guard(getattr(pilot, step), *calls[step])
     aborted_with(rig, f"internal error in the control tick: RuntimeError('{step} bug')")
     assert pilot.internal_errors == 1 and pilot._acted is None
+
+
+# ---------------------------------------------------------------------------------------------- runtime assurance
+class Failing(Controller):
+    name = "failing"
+
+    def step(self, t, x, ref):
+        raise ControllerError("singular B")
+
+
+def rta_events(rig: Rig) -> list[str]:
+    return [e.reason for e in rig.log.of(EventRecord) if e.kind == EventKind.RTA]
+
+
+def test_with_the_runtime_assurance_a_nominal_flight_records_its_mode_and_margin():
+    rig = flying_rig()
+    record = rig.tick()
+    assert record.rta_mode == RtaMode.NOMINAL and record.rta_margin_m is not None and record.rta_margin_m > 0.5
+    assert rig.pilot.last.rta_mode == RtaMode.NOMINAL and rta_events(rig) == []
+
+
+def test_a_controller_failure_hands_over_to_the_backup_on_its_tick_instead_of_aborting():
+    rig = flying_rig()
+    rig.tick(5)
+    rig.pilot.controller = Failing()
+    record = rig.tick()
+    assert rig.state == SafetyState.FLYING and record.rta_mode == RtaMode.BACKUP
+    sent = rig.link.commands[-1]
+    backup = rig.pilot.rta.backup.command(np.asarray(record.state))  # the backup's law at the tick's estimate
+    assert sent.armed and np.allclose(sent.u, backup, atol=1e-12) and record.u == sent.u
+    assert rta_events(rig) == ["backup: fault: controller failure: singular B"]
+    rig.tick(int(RATE))  # the controller never recovers: the backup flies on, nothing aborts
+    assert rig.state == SafetyState.FLYING and rig.tick().rta_mode == RtaMode.BACKUP
+
+
+def test_a_non_finite_command_hands_over_and_the_nominal_controller_returns_after_the_hysteresis():
+    rig = flying_rig()
+    real = rig.pilot.controller
+
+    class Broken(Controller):
+        name = "broken"
+
+        def step(self, t, x, ref):
+            out = real.step(t, x, ref)
+            return dataclasses.replace(out, u=np.array([math.nan, 0.0, 0.0, 0.0]))
+
+    rig.pilot.controller = Broken()
+    assert rig.tick().rta_mode == RtaMode.BACKUP and all(math.isfinite(v) for v in rig.link.commands[-1].u)
+    rig.pilot.controller = real
+    recover = round(rig.config.rta.recover_s * RATE)
+    modes = [rig.tick().rta_mode for _ in range(recover + 2)]
+    assert modes[recover - 2] == RtaMode.BACKUP and modes[-1] == RtaMode.NOMINAL
+    assert rig.state == SafetyState.FLYING
+    assert rta_events(rig)[0].startswith("backup: fault: non-finite") and rta_events(rig)[1].startswith("nominal: ")
+
+
+def test_a_deadline_streak_hands_over_and_only_the_longer_streak_aborts():
+    rig = flying_rig(missed_deadline_streak=5)
+    rig.monitor.streak = 5
+    assert rig.tick().rta_mode == RtaMode.BACKUP and rig.state == SafetyState.FLYING
+    assert rta_events(rig) == ["backup: fault: 5 missed deadlines in a row"]
+    rig.monitor.streak = rig.config.rta.abort_streak
+    rig.tick()
+    aborted_with(rig, f"{rig.config.rta.abort_streak} missed deadlines in a row")
+
+
+def test_a_short_mocap_gap_coasts_on_the_backup_and_a_long_one_still_aborts():
+    rig = flying_rig()
+    rig.mocap_on = False
+    gap_ticks = math.ceil(rig.config.rta.mocap_gap_s * RATE)
+    modes = [rig.tick().rta_mode for _ in range(gap_ticks + 1)]
+    assert modes[gap_ticks - 2] == RtaMode.NOMINAL and modes[-1] == RtaMode.BACKUP
+    assert rig.state == SafetyState.FLYING and rta_events(rig)[0].startswith("backup: fault: mocap gap of")
+    rig.tick(round(rig.config.safety.mocap_stale_s * RATE))
+    aborted_with(rig, "mocap stale")
