@@ -575,20 +575,29 @@ class RealismSettings:
     command_latency_s: float = option(0.002, "Command computed to motor packet written (lock-step sim).", ge=0, unit="s")
 
 
+STATION_FAULTS = ("controller_fail", "controller_garbage")
+"""Fault kinds that act in the station (its pilots' controllers), not in the emulator."""
+
+
 @dataclass(frozen=True)
 class FaultSettings:
-    kind: Literal["tracking_lost", "drop_frames", "freeze", "imu_silent", "garbage"] = option(
+    kind: Literal["tracking_lost", "drop_frames", "freeze", "imu_silent", "garbage", "controller_fail",
+                  "controller_garbage"] = option(
         "tracking_lost", "tracking_lost: tracking_valid = 0; drop_frames: frames not sent; freeze: the same frame re-sent; "
-        "imu_silent: the BNO055 stops answering; garbage: random datagrams to the client's data port."
+        "imu_silent: the BNO055 stops answering; garbage: random datagrams to the client's data port; "
+        "controller_fail / controller_garbage: the station's controller raises / returns a non-finite command (an "
+        "emulated flight's pilots only: tests of the runtime assurance)."
     )
-    start_s: float = option(0.0, "Start, in seconds after the emulator's start.", ge=0, unit="s")
+    start_s: float = option(
+        0.0, "Start, in seconds after the emulator's start (controller faults: after the trajectory's start).", ge=0,
+        unit="s")
     duration_s: float = option(1.0, "How long it lasts.", gt=0, unit="s")
     blimp: str | None = option(
-        None, "The blimp it hits (its id) when the emulator flies several; null: every blimp. Only tracking_lost and "
-        "imu_silent can hit one blimp (the frames are shared by all).")
+        None, "The blimp it hits (its id) when the emulator flies several; null: every blimp. Only tracking_lost, "
+        "imu_silent and the controller faults can hit one blimp (the frames are shared by all).")
 
     def validate(self) -> None:
-        if self.blimp is not None and self.kind not in ("tracking_lost", "imu_silent"):
+        if self.blimp is not None and self.kind not in ("tracking_lost", "imu_silent", *STATION_FAULTS):
             raise ConfigError("blimp", f"expected null for a {self.kind} fault (every blimp shares the frames), "
                                        f'got "{self.blimp}"')
 

@@ -61,7 +61,7 @@ class CbfStatus(StrEnum):
     SOLVED = "solved"
     INFEASIBLE_RELAXED = "infeasible_relaxed"
     SOLVER_FAILED = "solver_failed"
-    CONTROLLER_ERROR = "controller_error"  # the controller raised (sim only; a flight aborts)
+    CONTROLLER_ERROR = "controller_error"  # the controller raised (the runtime assurance's backup flies on, or it aborts)
 
 
 ENGAGED_STATUSES = frozenset({CbfStatus.SOLVED, CbfStatus.INFEASIBLE_RELAXED, CbfStatus.SOLVER_FAILED})

@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.analysis.sim_faults import FaultyController, SimFault, active
 from groundstation.config import Realism, RoomSettings, SystemConfig, VehicleSettings
 from groundstation.control import Controller, ControllerError, actuator_envelope, make_controller
+from groundstation.control.faults import FaultyController, SimFault, active
 from groundstation.control.fbl import tracking_error
 from groundstation.control.room import room_margins
 from groundstation.control.rta import RuntimeAssurance, recoverable_fault
@@ -63,7 +63,7 @@ class SimOptions:
     # the controller gets the overlay, the plant stays the blimp that was flown (lab realism still applies its mismatch).
     plant_vehicle: VehicleSettings | None = None
     rta: bool | None = None           # runtime assurance (None: config.rta.enabled)
-    faults: tuple[SimFault, ...] = ()  # injected faults (groundstation.analysis.sim_faults)
+    faults: tuple[SimFault, ...] = ()  # injected faults (groundstation.control.faults)
 
 
 @dataclass

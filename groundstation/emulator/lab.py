@@ -44,7 +44,7 @@ import numpy as np
 from firmware_bridge.shared.attitude import euler_to_quat
 from firmware_bridge.shared.motor_packet import MotorPacket
 from firmware_bridge.shared.scheduling import apply_scheduling
-from groundstation.config import MotiveEmulatorSettings, SystemConfig
+from groundstation.config import STATION_FAULTS, MotiveEmulatorSettings, SystemConfig
 from groundstation.emulator.bno055 import ImuTruth
 from groundstation.emulator.gondola import Gondola, GondolaHub
 from groundstation.emulator.lab_info import LabBlimp, LabInfo, LabThreads, NatNetEndpoint
@@ -232,7 +232,8 @@ class LabEmulator:
         """Start the scripted faults counting from monotonic time t0 (the flight's start)."""
         faults = self.config.emulator.faults
         shift = t0 - self.motive.t0
-        self.motive.faults = tuple(dataclasses.replace(f, start_s=f.start_s + shift) for f in faults if f.kind != "imu_silent")
+        self.motive.faults = tuple(dataclasses.replace(f, start_s=f.start_s + shift) for f in faults
+                                   if f.kind not in ("imu_silent", *STATION_FAULTS))
         for m, g in zip(self.members, self.gondolas):
             g0 = t0 - (time.monotonic() - g.now())
             for f in faults:

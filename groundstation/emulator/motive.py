@@ -52,6 +52,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from firmware_bridge.shared.attitude import euler_to_quat, qmul, qnormalize, qrotate, yaw_quat
+from groundstation.config import STATION_FAULTS
 from groundstation.natnet.axes import MotiveFrame
 from groundstation.natnet.codec import decode, encode, peek_header
 from groundstation.natnet.frame_data import FrameOfData, LabeledMarker, MarkerSetData, RigidBodyData
@@ -296,7 +297,7 @@ class MotiveEmulator:
         """
         kwargs = {k: overrides.pop(k) for k in ("rate_hz", "faults", "history", "on_frame") if k in overrides}
         settings = replace(config.emulator.motive, **overrides)
-        kwargs.setdefault("faults", [f for f in config.emulator.faults if f.kind != "imu_silent"])
+        kwargs.setdefault("faults", [f for f in config.emulator.faults if f.kind not in ("imu_silent", *STATION_FAULTS)])
         return cls(settings, source, realism=config.realism, frame=config.natnet.frame, seed=config.emulator.seed,
                    ideal=config.emulator.realism == "ideal", **kwargs)
 

@@ -33,6 +33,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from groundstation.config import SystemConfig
+from groundstation.control.faults import SimFault
 from groundstation.control.separation import plain_neighbour
 from groundstation.fleet import ClosestApproach
 from groundstation.flight.interfaces import Clock, MocapSource, RecordSink, StationLink, StatusOutput
@@ -92,6 +93,7 @@ class Seat:
     link: StationLink
     log: RecordSink
     trajectory_factory: TrajectoryFactory | None = None
+    controller_faults: tuple[SimFault, ...] = ()  # an emulated flight's injected controller faults
 
     @property
     def id(self) -> str:
@@ -118,7 +120,7 @@ class Flight:
         self._on_flight_start = on_flight_start
         self.pilots = [Pilot(seat.config, plan, seat.link, seat.log, new_monitor(config, plan.rate_hz), clock=clock,
                              on_flight_start=self._flight_started, trajectory_factory=seat.trajectory_factory,
-                             fleet_size=len(self.seats))
+                             fleet_size=len(self.seats), controller_faults=seat.controller_faults)
                        for seat in self.seats]
         self._share_neighbours = config.fleet.separation and len(self.pilots) > 1  # one blimp has no neighbours
         self.separation = SeparationMonitor(config.fleet.breach_m)

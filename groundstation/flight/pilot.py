@@ -28,7 +28,8 @@ import numpy as np
 
 from firmware_bridge.shared.wire import BridgeStatus
 from groundstation.config import SystemConfig
-from groundstation.control import ControllerError, actuator_envelope, make_controller
+from groundstation.control import Controller, ControllerError, actuator_envelope, make_controller
+from groundstation.control.faults import FaultyController, SimFault
 from groundstation.control.rta import RuntimeAssurance, recoverable_fault
 from groundstation.estimator import Estimate, ImuMeasurement, MocapMeasurement, StateEstimator
 from groundstation.flight.interfaces import Clock, LinkInputs, RecordSink, StationLink
@@ -170,10 +171,12 @@ class Pilot:
 
     def __init__(self, config: SystemConfig, plan: FlightPlan, link: StationLink, log: RecordSink,
                  monitor: DeadlineMonitor, *, clock: Clock, on_flight_start: Callable[[float], None] | None = None,
-                 trajectory_factory: TrajectoryFactory | None = None, fleet_size: int = 1) -> None:
+                 trajectory_factory: TrajectoryFactory | None = None, fleet_size: int = 1,
+                 controller_faults: tuple[SimFault, ...] = ()) -> None:
         """`trajectory_factory(start NED, yaw)` builds the trajectory at arming (a fleet member's own, e.g. the
         swap's); by default the plan's trajectory from the start pose. `fleet_size`: how many blimps fly together
-        (the controller's separation rows, `make_controller`)."""
+        (the controller's separation rows, `make_controller`). `controller_faults`: injected into the controller
+        (an emulated flight's `emulator.faults`: tests of the runtime assurance)."""
         self.config = config
         self.id = config.blimp.id
         self.trajectory_factory = trajectory_factory
@@ -187,8 +190,8 @@ class Pilot:
         self.supervisor = SafetySupervisor(config.safety)
         self._gamma = plan.gamma if plan.gamma is not None else cbf_gamma_override(plan.trajectory, config.trajectories)
         self.fleet_size = fleet_size
-        self.controller = make_controller(plan.controller, config, plan.rate_hz, gamma=self._gamma,
-                                          fleet_size=fleet_size)
+        self.controller_faults = controller_faults
+        self.controller = self._new_controller(plan.rate_hz)
         self._controller_rate = plan.rate_hz
         self.rta = RuntimeAssurance(config, plan.rate_hz, actuator_envelope(config)) if config.rta.enabled else None
         self._rta_logged = 0  # switches logged as events so far
@@ -218,11 +221,15 @@ class Pilot:
         NMPC's plan step)."""
         self.plan = dataclasses.replace(self.plan, rate_hz=rate_hz)
         if abs(rate_hz - self._controller_rate) > 0.01 * rate_hz and self.trajectory is None:
-            self.controller = make_controller(self.plan.controller, self.config, rate_hz, gamma=self._gamma,
-                                              fleet_size=self.fleet_size)
+            self.controller = self._new_controller(rate_hz)
             self._controller_rate = rate_hz
             if self.rta is not None:  # its prediction step is one tick
                 self.rta = RuntimeAssurance(self.config, rate_hz, actuator_envelope(self.config))
+
+    def _new_controller(self, rate_hz: float) -> Controller:
+        controller = make_controller(self.plan.controller, self.config, rate_hz, gamma=self._gamma,
+                                     fleet_size=self.fleet_size)
+        return FaultyController(controller, self.controller_faults) if self.controller_faults else controller
 
     # ============================================================================================ inputs
     def on_mocap(self, sample: MocapSample) -> None:
@@ -462,7 +469,7 @@ class Pilot:
                 if out.cbf is not None:
                     command.status, command.active = out.cbf.status, out.cbf.active
             except ControllerError as exc:
-                failure = str(exc)
+                failure, command.status = str(exc), CbfStatus.CONTROLLER_ERROR
             if self.rta is not None:
                 self._assure(t_start, command, failure, health)
                 failure = ""  # handed over to the backup

@@ -26,7 +26,8 @@ from types import TracebackType
 from typing import Any
 
 from firmware_bridge.shared.scheduling import SchedulingResult, apply_scheduling
-from groundstation.config import SystemConfig
+from groundstation.config import STATION_FAULTS, SystemConfig
+from groundstation.control.faults import SimFault
 from groundstation.fleet import FleetMember, member_config, member_trajectory
 from groundstation.flight.children import Children
 from groundstation.flight.flight import Flight, Seat
@@ -254,11 +255,19 @@ class Station:
         """The flight of every blimp, on the station's links and logs and one mocap client for all rigid bodies."""
         from groundstation.natnet.client import NatNetClient
 
-        seats = [Seat(self.member_config(m), link, log, trajectory_factory(self.config, self.plan, m, self.members))
+        seats = [Seat(self.member_config(m), link, log, trajectory_factory(self.config, self.plan, m, self.members),
+                      self._controller_faults(m.id))
                  for m, link, log in zip(self.members, self.links, self.logs)]
         mocap = NatNetClient(self.natnet, rigid_bodies=[m.rigid_body for m in self.members])
         on_start = self.children.flight_started if self.children is not None else None
         return Flight(self.config, self.plan, mocap=mocap, seats=seats, status=status, on_flight_start=on_start)
+
+    def _controller_faults(self, blimp: str) -> tuple[SimFault, ...]:
+        """An emulated flight's controller faults (`emulator.faults`) that hit this blimp."""
+        if not self.options.emulator:
+            return ()
+        return tuple(SimFault(f.kind, f.start_s, f.duration_s) for f in self.config.emulator.faults  # type: ignore[arg-type]
+                     if f.kind in STATION_FAULTS and f.blimp in (None, blimp))
 
     # ------------------------------------------------------------------------------------------- closing
     async def _close(self) -> None:

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from groundstation.analysis.sim import simulate
-from groundstation.analysis.sim_faults import SimFault
 from groundstation.config import load_config
 from groundstation.control import actuator_envelope
 from groundstation.control.backup import BrakeAndHold, hover_eigenvalues
+from groundstation.control.faults import SimFault
 from groundstation.control.rollout import BackupRollout
 from groundstation.control.room import RoomBarrier, room_margins
 from groundstation.control.rta import RuntimeAssurance

@@ -1,4 +1,7 @@
-"""Faults the lock-step simulator can inject (tests of the runtime assurance, `SimOptions.faults`).
+"""Injected controller and timing faults: tests of the runtime assurance (docs/safety.md).
+
+The lock-step simulator takes them as `SimOptions.faults`; an emulated flight (`fly --emulator`) takes the controller
+faults of `emulator.faults` (their times from the trajectory's start), its pilots wrapping their controllers.
 
 - `controller_fail`: from `t_s` on (for `duration_s`, inf: for good) the controller raises ControllerError;
 - `controller_garbage`: ... it returns a non-finite command;
@@ -46,6 +49,9 @@ class FaultyController(Controller):
 
     def set_neighbours(self, neighbours: Iterable[Any]) -> None:
         self.inner.set_neighbours(neighbours)
+
+    def prepare(self, t: float, x: np.ndarray, reference: Reference) -> None:
+        self.inner.prepare(t, x, reference)
 
     def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         if active(self.faults, "controller_fail", t):

@@ -1,0 +1,69 @@
+"""The runtime assurance in real flights against the emulator (`fly --emulator`, real processes): the breakout
+reference is stopped before the wall by the monitor alone (the room rows off), and flies through it without the
+monitor; a controller that fails mid-flight hands over to the backup on the tick it fails (docs/safety.md)."""
+
+from __future__ import annotations
+
+import pytest
+from flight_harness import fly
+
+from groundstation.config import SystemConfig
+from groundstation.control.room import room_margins
+from groundstation.records import CbfStatus, EventKind, RtaMode, SafetyState, TruthRecord
+
+pytestmark = pytest.mark.e2e
+
+ROOM = SystemConfig().room
+BREAKOUT = ["--trajectory", "breakout", "--rate", "100"]
+
+
+def breakout_overlay(rta: bool) -> dict:
+    """At 0.3 m/s from 1.4 m before the x_max wall's barrier to 1 m past it (8 s), the room rows off: the monitor
+    and its backup alone keep the blimp inside."""
+    return {"room": {"barriers": False}, "rta": {"enabled": rta}, "emulator": {"start_ned": [1.2, 0.0, -1.0]},
+            "trajectories": {"breakout": {"settle_s": 1.0, "distance_m": 2.4}}}
+
+
+def closest_approach(run) -> float:
+    """The blimp's surface nearest any wall over the flight, from the emulator's true states."""
+    truth = run.records(TruthRecord)
+    assert len(truth) > 300, len(truth)
+    return min(min(room_margins(ROOM, r.state[6:9]).values()) for r in truth)
+
+
+def test_breakout_with_the_runtime_assurance_stops_before_the_wall_and_lands(tmp_path):
+    run = fly(tmp_path, *BREAKOUT, overlay=breakout_overlay(True))
+    assert run.returncode == 0, run.stdout[-3000:]
+    assert closest_approach(run) >= 0.0
+    rta = [e.reason for e in run.events() if e.kind == EventKind.RTA]
+    assert any(r.startswith("backup: predicted breach") for r in rta), rta
+    assert not [e for e in run.transitions() if e.state == SafetyState.ABORTED]
+    assert run.transitions()[-1].reason == "landed (commands ramped to zero)"
+    flying = [t for t in run.ticks() if t.safety == SafetyState.FLYING]
+    assert all(t.rta_mode is not None for t in flying)
+    assert sum(t.rta_mode == RtaMode.BACKUP for t in flying) > 50  # on the backup for more than half a second
+
+
+def test_breakout_without_it_leaves_the_room(tmp_path):
+    run = fly(tmp_path, *BREAKOUT, overlay=breakout_overlay(False))
+    aborted = [e for e in run.transitions() if e.state == SafetyState.ABORTED]
+    assert closest_approach(run) < 0.0 or aborted, run.stdout[-3000:]
+    assert all(t.rta_mode is None for t in run.ticks())
+
+
+def test_a_controller_failing_mid_flight_hands_over_on_its_tick_and_the_flight_lands(tmp_path):
+    fault = {"kind": "controller_fail", "start_s": 1.0, "duration_s": 0.5}  # from the trajectory's start
+    overlay = {"trajectories": {"line": {"settle_s": 2.0}}, "emulator": {"faults": [fault]}}
+    run = fly(tmp_path, "--trajectory", "line", "--speed", "4", "--rate", "100", overlay=overlay)
+    assert run.returncode == 0, run.stdout[-3000:]
+    ticks = [t for t in run.ticks() if t.safety == SafetyState.FLYING]
+    failed = [i for i, t in enumerate(ticks) if t.cbf_status == CbfStatus.CONTROLLER_ERROR]
+    assert failed, "the fault never hit"
+    first = failed[0]
+    assert ticks[first - 1].rta_mode == RtaMode.NOMINAL and ticks[first].rta_mode == RtaMode.BACKUP  # the same tick
+    assert all(ticks[i].rta_mode == RtaMode.BACKUP for i in failed)
+    assert ticks[first].t_flight is not None and 1.0 <= ticks[first].t_flight < 1.05
+    assert ticks[-1].rta_mode == RtaMode.NOMINAL  # back after the fault and the hysteresis
+    rta = [e.reason for e in run.events() if e.kind == EventKind.RTA]
+    assert rta[0] == "backup: fault: controller failure: injected controller failure", rta
+    assert not [e for e in run.transitions() if e.state == SafetyState.ABORTED]
