@@ -744,6 +744,18 @@ class CbfTelemetry:
 
 
 @dataclass(frozen=True, slots=True)
+class RtaTelemetry:
+    """The runtime assurance (docs/safety.md): which controller flies, the nominal command's rollout room margin,
+    why the mode last changed, how often it switched to the backup and how long it has been on it."""
+
+    mode: RtaMode | None = None
+    margin_m: float | None = None
+    reason: str | None = None
+    switches: int | None = None
+    backup_s: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class MocapLinkTelemetry:
     rate_hz: float | None = None
     latency_ms: float | None = None
@@ -820,6 +832,7 @@ class Telemetry:
     error: ErrorTelemetry | None = None
     command: CommandTelemetry | None = None
     cbf: CbfTelemetry | None = None
+    rta: RtaTelemetry | None = None  # None: the runtime assurance is off
     link: LinkTelemetry = LinkTelemetry()
     timing: TimingTelemetry = TimingTelemetry()
 

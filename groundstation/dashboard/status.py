@@ -52,7 +52,8 @@ def _attitude(t: Telemetry) -> str:
     active = t.cbf.active_fraction if t.cbf else None
     return (f"roll {fmt(item(euler, 0), '+.1f')}/{fmt(item(limits, 0), '.1f')} "
             f"pitch {fmt(item(euler, 1), '+.1f')}/{fmt(item(limits, 1), '.1f')}deg"
-            f" cbf {fmt(None if active is None else 100 * active, '.0f', '%')}")
+            f" cbf {fmt(None if active is None else 100 * active, '.0f', '%')}"
+            + (f" rta {t.rta.mode}" if t.rta is not None and t.rta.mode is not None else ""))
 
 
 def _link(t: Telemetry) -> str:

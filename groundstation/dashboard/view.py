@@ -114,6 +114,10 @@ def _header(state: DashboardState, t: Telemetry, now: float) -> RenderableType:
         left.append("  armed" if armed else "  not armed", style="yellow" if armed else "dim")
     if t.safety.estop_latched:
         left.append("  E-STOP LATCHED", style="bold white on red")
+    if t.rta is not None and t.rta.mode is not None:
+        backup = t.rta.mode == "backup"
+        left.append(f"  RTA {t.rta.mode.upper() if backup else t.rta.mode} {fmt(t.rta.margin_m, '.2f', ' m')}",
+                    style="bold black on yellow" if backup else "dim")
     right = Text(justify="right")
     age = state.age_s(now) or 0.0
     if state.is_stale(now):

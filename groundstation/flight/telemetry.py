@@ -27,6 +27,7 @@ from groundstation.records import (
     RatesSource,
     ReferencePhase,
     ReferenceTelemetry,
+    RtaTelemetry,
     SafetyEventTelemetry,
     SafetyTelemetry,
     StateTelemetry,
@@ -78,6 +79,7 @@ def build_telemetry(pilot: Pilot, now: float, seq: int, flight: str, mocap_stats
         state=state, reference=reference, error=error, command=command,
         cbf=CbfTelemetry(last.status, last.active, (limits.phi_limit_deg, limits.theta_limit_deg), engaged / total,
                          dict(counts)),
+        rta=_rta(pilot),
         link=LinkTelemetry(
             mocap=MocapLinkTelemetry(pilot.mocap_rate.rate(now), mocap_stats.total_latency_s * 1e3,
                                      (now - mocap.t_arrival) * 1e3 if mocap else None,
@@ -92,6 +94,14 @@ def build_telemetry(pilot: Pilot, now: float, seq: int, flight: str, mocap_stats
         timing=TimingTelemetry(pilot.plan.rate_hz, snapshot["ticks"], snapshot["deadline_misses"], snapshot["streak"],
                                stat("lateness"), stat("compute"), stat("sample_age")),
     )
+
+
+def _rta(pilot: Pilot) -> RtaTelemetry | None:
+    rta, last = pilot.rta, pilot.last
+    if rta is None:
+        return None
+    return RtaTelemetry(last.rta_mode, last.rta_margin_m if math.isfinite(last.rta_margin_m) else None, rta.reason or None,
+                        rta.counters.engagements, rta.counters.backup_ticks / pilot.plan.rate_hz)
 
 
 def _ms(us: float | None) -> float | None:

@@ -8,7 +8,8 @@ telemetry it publishes anyway (20 Hz).
 Channels (docs/foxglove.md): `/tf` (foxglove.FrameTransforms), `/blimp/<id>/pose`, `/blimp/<id>/reference`
 (foxglove.PoseInFrame), `/blimp/<id>/scene` (foxglove.SceneUpdate: planned path, path flown, geofence; 2 Hz), and
 JSON for the plots: `/blimp/<id>/attitude` (roll and pitch against the barrier's limits), `/blimp/<id>/cbf`
-(activity), `/blimp/<id>/timing` (latencies), `/blimp/<id>/status` (safety state, links).
+(activity), `/blimp/<id>/rta` (the runtime assurance's mode and margin), `/blimp/<id>/timing` (latencies),
+`/blimp/<id>/status` (safety state, links).
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ CBF_SCHEMA = {"type": "object", "title": "gt_mab.Cbf", "properties": {
 TIMING_FIELDS = ("lateness_p99_ms", "lateness_max_ms", "compute_p50_ms", "compute_p99_ms", "sample_age_p99_ms",
                  "mocap_latency_ms", "mocap_age_ms", "mocap_rate_hz", "imu_age_ms", "bridge_cmd_age_ms", "missed")
 TIMING_SCHEMA = {"type": "object", "title": "gt_mab.Timing", "properties": dict.fromkeys(TIMING_FIELDS, _NUMBER)}
+RTA_SCHEMA = {"type": "object", "title": "gt_mab.Rta", "properties": {
+    "mode": {"type": ["string", "null"]}, "backup": {"type": "integer"}, "margin_m": _NUMBER,
+    "reason": {"type": ["string", "null"]}, "switches": _NUMBER, "backup_s": _NUMBER}}
 STATUS_SCHEMA = {"type": "object", "title": "gt_mab.Status", "properties": {
     "state": {"type": ["string", "null"]}, "reason": {"type": ["string", "null"]}, "phase": {"type": ["string", "null"]},
     "t_flight": _NUMBER, "error_m": _NUMBER, "bridge_alive": {"type": ["boolean", "null"]},
@@ -99,6 +103,11 @@ class LiveView:
                               "active_rows": list(cbf.active), "active_fraction": cbf.active_fraction,
                               "u": list(cmd.u) if cmd is not None and cmd.u is not None else [],
                               "u_nominal": list(cmd.u_nominal) if cmd is not None and cmd.u_nominal is not None else []}, ns)
+        if tm.rta is not None:
+            rta = tm.rta
+            self._log("rta", {"mode": None if rta.mode is None else str(rta.mode), "backup": int(rta.mode == "backup"),
+                              "margin_m": rta.margin_m, "reason": rta.reason, "switches": rta.switches,
+                              "backup_s": rta.backup_s}, ns)
         tim, link = tm.timing, tm.link
         self._log("timing", {
             "lateness_p99_ms": tim.lateness_ms.p99, "lateness_max_ms": tim.lateness_ms.max,
@@ -129,6 +138,7 @@ def make_channels(blimp_id: str, context: Any) -> dict[str, Any]:
         "scene": SceneUpdateChannel(top["scene"], context=context),
         "attitude": foxglove.Channel(f"{base}/attitude", schema=ATTITUDE_SCHEMA, context=context),
         "cbf": foxglove.Channel(f"{base}/cbf", schema=CBF_SCHEMA, context=context),
+        "rta": foxglove.Channel(f"{base}/rta", schema=RTA_SCHEMA, context=context),
         "timing": foxglove.Channel(f"{base}/timing", schema=TIMING_SCHEMA, context=context),
         "status": foxglove.Channel(f"{base}/status", schema=STATUS_SCHEMA, context=context),
     }

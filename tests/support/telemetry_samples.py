@@ -8,6 +8,8 @@ from groundstation.records import (
     CommandTelemetry,
     PlanTelemetry,
     ReferenceTelemetry,
+    RtaMode,
+    RtaTelemetry,
     SafetyState,
     SafetyTelemetry,
     StateTelemetry,
@@ -21,4 +23,5 @@ def telemetry(seq: int, t: float, x: float = 0.1) -> Telemetry:
                      state=StateTelemetry((x, 0.2, -1.0), (1.5, -3.0, 30.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None, True),
                      reference=ReferenceTelemetry((0.1, 0.0, -1.0), 0.0),
                      cbf=CbfTelemetry(CbfStatus.SOLVED, ("theta",), (5.0, 5.0), 0.4, {}),
-                     command=CommandTelemetry((0.01, 0.0, -0.02, 0.0), (0.02, 0.0, -0.02, 0.0)))
+                     command=CommandTelemetry((0.01, 0.0, -0.02, 0.0), (0.02, 0.0, -0.02, 0.0)),
+                     rta=RtaTelemetry(RtaMode.BACKUP, 0.12, "predicted breach: 0.070 m from the x_max wall", 1, 0.5))

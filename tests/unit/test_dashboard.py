@@ -111,6 +111,19 @@ def test_full_view_fits_80x24_and_shows_every_panel():
     assert "[space] E-STOP" in screen and "[q] quit view" in screen
 
 
+def test_the_runtime_assurance_is_a_line_of_the_header_and_of_the_status_line():
+    t = flying_telemetry()
+    t["rta"] = {"mode": "backup", "margin_m": 0.123, "reason": "predicted breach", "switches": 1, "backup_s": 0.4}
+    state = state_with([t])
+    screen = "\n".join(render(state, now=state.last_rx + 0.1))
+    assert "RTA BACKUP 0.12 m" in screen
+    assert "rta backup" in status_line(typed(t))
+    t["rta"] = {"mode": "nominal", "margin_m": 1.5}
+    assert "RTA nominal 1.50 m" in "\n".join(render(state_with([t]), now=t["t"] + 0.1))
+    del t["rta"]  # the runtime assurance off (or an older station): nothing shown
+    assert "RTA" not in "\n".join(render(state_with([t]), now=t["t"] + 0.1))
+
+
 def test_view_with_missing_or_null_parts():
     bare = {"v": 1, "seq": 1, "t": 3.0, "safety": {"state": "disarmed"}, "link": {}, "timing": {},
             "state": None, "reference": None, "error": None, "command": None, "cbf": None}

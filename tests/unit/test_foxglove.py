@@ -63,7 +63,7 @@ def test_live_view_turns_telemetry_into_its_channels():
         def log(self, message, log_time=None) -> None:
             logged.setdefault(self.role, []).append(message)
 
-    roles = ("tf", "pose", "reference", "scene", "attitude", "cbf", "timing", "status")
+    roles = ("tf", "pose", "reference", "scene", "attitude", "cbf", "rta", "timing", "status")
     view = LiveView(CONFIG, "01", {r: Sink(r) for r in roles})
     for i in range(10):
         view.feed(telemetry(i, 100.0 + 0.05 * i))
@@ -73,6 +73,7 @@ def test_live_view_turns_telemetry_into_its_channels():
     assert att["roll_limit_deg"] == 5.0 and att["pitch_margin_deg"] == pytest.approx(2.0)
     assert logged["cbf"][-1]["active"] == 1 and logged["cbf"][-1]["active_rows"] == ["theta"]
     assert logged["status"][-1]["state"] == "flying"
+    assert logged["rta"][-1]["backup"] == 1 and logged["rta"][-1]["margin_m"] == 0.12
     assert len(view.scene.path) > 100 and len(view.scene.trail) == 10
 
 
