@@ -31,6 +31,7 @@ from groundstation.analysis.report_latency import (
     deadlines_from_ticks,
     stage_latencies,
 )
+from groundstation.analysis.report_rta import RtaReport, rta_report
 from groundstation.logs.format import END_CHANNEL, METADATA_CHANNEL, FlightLogError
 from groundstation.logs.reader import FlightLogReader, metadata_of, no_records
 from groundstation.metrics import TrackingMetrics, tracking_metrics, wrapped_difference
@@ -192,6 +193,7 @@ class FlightReport:
     deadlines: DeadlineReport | None
     series: FlightSeries = field(repr=False, compare=False)
     solver: SolverActivity | None = None  # NMPC ticks (None for other controllers)
+    rta: RtaReport | None = None  # the runtime assurance and the room (None: no ticks)
 
     def as_dict(self) -> dict[str, Any]:
         """Plain, strict-JSON dict (non-finite numbers become null); the plot series are left out."""
@@ -203,6 +205,7 @@ class FlightReport:
             "latency": [stage.as_dict() for stage in self.latency],
             "deadlines": None if self.deadlines is None else self.deadlines.as_dict(),
             "solver": None if self.solver is None else asdict(self.solver),
+            "rta": None if self.rta is None else asdict(self.rta),
         }
         return finite_or_none(out)
 
@@ -306,7 +309,27 @@ def build_report(path: str | Path, *, bridge_clock_offset_s: float | None = None
         cbf_rows={name: np.array([name in tick.cbf_active for tick in ticks], dtype=bool) for name in cbf.constraints},
         flying=flying, position_truth=None if truth is None else truth[0][:, 6:9], latency_ms=samples,
     )
-    return FlightReport(log, tracking, cbf, safety, latency, deadlines, series, _solver_activity(ticks))
+    return FlightReport(log, tracking, cbf, safety, latency, deadlines, series, _solver_activity(ticks),
+                        _rta(ticks, raw, state, truth, rate_hz))
+
+
+def _rta(ticks: list[TickRecord], raw: _RawLog, state: np.ndarray, truth: tuple[np.ndarray, np.ndarray] | None,
+         rate_hz: float | None) -> RtaReport | None:
+    """The runtime assurance's section, in the flight's own room (the logged config's; the defaults if unreadable)."""
+    if not ticks:
+        return None
+    from firmware_bridge.shared.typed_config import build
+    from groundstation.config import RoomSettings
+
+    try:
+        room = build(RoomSettings, (raw.metadata.config or {}).get("room") or {})
+    except Exception:  # a config of another version: the default room
+        room = RoomSettings()
+    positions = state[:, 6:9]
+    if truth is not None:
+        positions = np.where(truth[1][:, None], truth[0][:, 6:9], math.nan)
+    dt = 1.0 / rate_hz if rate_hz else (ticks[0].dt or 0.0)
+    return rta_report(ticks, raw.events, positions, truth is not None, room, dt)
 
 
 def _deadlines(raw: _RawLog, times: TickTimes, rate_hz: float | None, simulated: bool) -> DeadlineReport | None:

@@ -19,7 +19,7 @@ _MAX_EVENTS = 16  # more than this: the first and last half, and how many were l
 def format_report(report: FlightReport) -> str:
     """The terminal report (fits 100 columns): all sections, joined by newlines."""
     lines: list[str] = []
-    for section in (_header, _tracking, _cbf, _solver, _safety, _latency, _deadlines):
+    for section in (_header, _tracking, _cbf, _solver, _rta, _safety, _latency, _deadlines):
         lines.extend(section(report))
     return "\n".join(wrapped for line in lines for wrapped in _fit(line))
 
@@ -102,6 +102,21 @@ def _solver(r: FlightReport) -> list[str]:
              else "no solve times")
     return [f"NMPC solver ({s.ticks} ticks, budget {s.budget_ms:.1f} ms)", f"  ladder: {ladder}",
             f"  {times}; mean iterations {s.iterations_mean:.1f}"]
+
+
+def _rta(r: FlightReport) -> list[str]:
+    a = r.rta
+    if a is None:
+        return []
+    closest = "no positions"
+    if a.room_min_margin_m is not None:
+        wall = min(a.room_margins_m, key=lambda name: a.room_margins_m[name])
+        closest = f"closest approach {a.room_min_margin_m:.3f} m ({wall}, {a.margin_source})"
+    if not a.rta:
+        return [f"Runtime assurance: off; {closest}"]
+    why = ", ".join(f"{reason} x{count}" for reason, count in a.reasons.items())
+    return [f"Runtime assurance: {a.rta_switches} switches to the backup{f' ({why})' if why else ''}, "
+            f"{a.rta_backup_s:.2f} s on it ({100 * a.rta_backup_fraction:.1f} %); {closest}"]
 
 
 def _safety(r: FlightReport) -> list[str]:

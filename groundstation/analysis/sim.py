@@ -37,6 +37,8 @@ from groundstation.records import (
     ENGAGED_STATUSES,
     CbfStatus,
     ControllerKind,
+    EventKind,
+    EventRecord,
     RtaMode,
     SafetyState,
     SolverReport,
@@ -168,6 +170,14 @@ class SimResult:
                 rta_mode=self.rta_mode[k] if self.rta_mode else None,
                 rta_margin_m=finite_or_none(self.rta_margin[k]) if self.rta_margin else None)))
         return out
+
+    def event_records(self, t0: float) -> list[tuple[float, EventRecord]]:
+        """The runtime assurance's switches and the abort (if any), as the flight's event records."""
+        out = [(t0 + t, EventRecord(EventKind.RTA, SafetyState.FLYING, f"{mode}: {reason}"))
+               for t, mode, reason in self.rta_switches]
+        if self.abort_reason:
+            out.append((t0 + self.abort_t, EventRecord(EventKind.TRANSITION, SafetyState.ABORTED, self.abort_reason)))
+        return sorted(out, key=lambda item: item[0])
 
     def truth_records(self, t0: float) -> list[tuple[float, TruthRecord]]:
         """The true state at each tick, as flight-log records."""

@@ -165,3 +165,5 @@ def write_sim_log(path: str, config, result, sim) -> None:
         for (t, tick), (_, truth) in zip(result.tick_records(t0), result.truth_records(t0)):
             log.write_record(tick, t)
             log.write_record(truth, t)
+        for t, record in result.event_records(t0):
+            log.write_record(record, t)

@@ -62,6 +62,8 @@ def test_a_log_written_before_the_records_module_reports_the_same(name):
     got = build_report(V1 / f"{name}.mcap").as_dict()
     got["log"].pop("path")
     assert got.pop("solver") is None  # a section added since (NMPC ladder): these flights had no NMPC
+    rta = got.pop("rta")  # ... and since (runtime assurance): off in these flights, the room's closest approach known
+    assert rta["rta"] is False and rta["rta_switches"] == 0 and rta["room_min_margin_m"] is not None
     got = json.loads(json.dumps(got, sort_keys=True))
     assert differences(got, expected, rel=CROSS_MACHINE_TOLERANCE, abs_=CROSS_MACHINE_TOLERANCE) == []
 

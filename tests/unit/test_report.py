@@ -451,3 +451,37 @@ def test_sim_log_without_mocap_bridge_or_deadline_channels(sim_log, tmp_path):
     written = write_plots(path, tmp_path)
     assert len(written) == 3 and all(p.stat().st_size > 10_000 for p in written)
     assert np.isfinite(r.series.position).all()
+
+
+# ------------------------------------------------------------------------------------------------ runtime assurance
+def test_the_rta_section_has_the_simulators_figures(tmp_path, capsys):
+    """`sim --log` of the breakout with the room rows off (the monitor alone keeps the blimp in): the report's rta
+    section from the log matches the simulator's own figures; `report --json` carries it, the text a line."""
+    from groundstation.analysis.sim import LockstepSimulator, SimOptions
+    from groundstation.commands.sim_cmd import write_sim_log
+    from groundstation.config import load_config
+
+    config = load_config(overrides={"room": {"barriers": False}})
+    sim = LockstepSimulator(config, SimOptions(trajectory="breakout", rate_hz=100.0, duration_s=20.0, rta=True))
+    result = sim.run()
+    expected = result.rta_metrics(config.room)
+    log = tmp_path / "breakout.mcap"
+    write_sim_log(str(log), config, result, sim)
+    rta = build_report(log).rta
+    assert rta is not None and rta.rta and rta.margin_source == "truth"
+    assert rta.rta_switches == expected["rta_switches"] >= 1
+    assert rta.rta_backup_fraction == pytest.approx(expected["rta_backup_fraction"])
+    assert rta.rta_backup_s == pytest.approx(expected["rta_backup_fraction"] * len(result.t) / 100.0)
+    assert rta.room_min_margin_m == pytest.approx(expected["room_min_margin_m"]) and rta.room_min_margin_m >= 0.0
+    assert rta.room_margins_m == pytest.approx(expected["room_margins_m"])
+    assert "predicted breach: # m from the x_max wall" in rta.reasons and not rta.aborted
+    assert main(["report", str(log), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["rta"]["rta_switches"] == expected["rta_switches"]
+    text = format_report(build_report(log))
+    assert f"Runtime assurance: {expected['rta_switches']} switches to the backup" in text and "x_max, truth" in text
+
+
+def test_an_old_log_without_rta_fields_reports_the_assurance_off(synthetic):
+    _path, report = synthetic
+    assert report.rta is not None and not report.rta.rta and report.rta.rta_switches == 0
+    assert report.rta.room_min_margin_m is not None  # the room's closest approach is reported regardless
