@@ -201,7 +201,7 @@ rta:
   sample_s: 0.1
   model_margin_m: 0.08
   attitude_tolerance_deg: 0.5
-  separation_tolerance_m: 0.1
+  separation_tolerance_m: 0.2
   actuator_lag_s: 0.05
   mocap_gap_s: 0.05
   abort_streak: 50

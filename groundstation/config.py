@@ -469,8 +469,10 @@ class RtaSettings:
     attitude_tolerance_deg: float = option(
         0.5, "Roll and pitch along the rollout may exceed the CBF limits by this much.", ge=0, le=10, unit="deg")
     separation_tolerance_m: float = option(
-        0.1, "A fleet: the rollout may come this much nearer a neighbour than fleet.min_separation_m (each neighbour "
-        "taken to brake with the same backup from its own velocity).", ge=0, unit="m")
+        0.2, "A fleet: the rollout may come this much nearer a neighbour than fleet.min_separation_m (each neighbour "
+        "taken to brake with the same backup from its own velocity): 0.6 m, above fleet.breach_m. Braking is weaker "
+        "than the barrier's active avoidance: at 0.1 the monitor stopped a two-blimp swap the barrier held at 0.80 m, "
+        "at 0.69 m, where both stayed on the backup (it does not steer apart).", ge=0, unit="m")
     actuator_lag_s: float = option(
         0.05, "How long the nominal command goes on acting after the backup's goes out: the fans' first-order lag "
         "(identify.fan_time_constant_s, 50 ms) and the command's latency. The rollout starts that far on; 0 (one "

@@ -25,10 +25,12 @@ from groundstation.analysis.sim import (
     SimResult,
     SimulatedBlimp,
     TickRecorder,
+    assured_command,
+    new_assurance,
     resolved_options,
     tick_count,
 )
-from groundstation.config import SystemConfig
+from groundstation.config import RoomSettings, SystemConfig
 from groundstation.control import Controller, make_controller, neighbour_from_state
 from groundstation.fleet import ClosestApproach, FleetMember, closest_approach, fleet_members, member_trajectory
 from groundstation.trajectory import Trajectory, cbf_gamma_override
@@ -45,6 +47,7 @@ class FleetSimResult:
     results: list[SimResult]
     closest: ClosestApproach | None
     wall_time_s: float
+    room: RoomSettings = RoomSettings()
 
     def metrics(self) -> dict[str, Any]:
         """{"blimps": [per blimp: id, slot, goal error and the single-blimp metrics], "min_separation_m",
@@ -54,7 +57,7 @@ class FleetSimResult:
             m = result.metrics()
             final = result.state[-1, 6:9] - result.reference[-1, :3] if len(result.t) else np.full(3, np.nan)
             blimps.append({"id": member.id, "slot": list(member.slot), "final_position_error_m": float(np.linalg.norm(final)),
-                           **m})
+                           **m, **result.rta_metrics(self.room)})
         closest = self.closest
         return {
             "blimps": blimps,
@@ -97,6 +100,7 @@ class FleetSimulator:
             self.blimps.append(SimulatedBlimp(config, self.lab, start, 0.0, np.random.default_rng(config.sim.seed + m.index)))
             self.controllers.append(make_controller(options.controller, config, self.rate, gamma=gamma,
                                                     fleet_size=len(self.members)))
+        self.assurances = [new_assurance(config, self.options, self.rate, self.lab) for _ in self.members]
 
     def run(self) -> FleetSimResult:
         n_ticks = tick_count(self.options, self.rate, max(tr.duration for tr in self.trajectories))
@@ -117,6 +121,10 @@ class FleetSimulator:
                         controller.set_neighbours(others)
 
                 u = recorder.step(controller, t, seen[i], self.trajectories[i](t), blimp.plant.state, before)
+                rta = self.assurances[i]
+                if rta is not None:  # each blimp's monitor sees the others brake with the same backup
+                    rta.set_neighbours(others)
+                    u = assured_command(rta, self.config, recorder, t, seen[i], u, t - blimp.last_mocap_t, 0)
                 blimp.command(t, u)
             if k == n_ticks - 1:
                 break
@@ -127,9 +135,13 @@ class FleetSimulator:
                 step += 1
         wall = time.perf_counter() - wall0
         results = [rec.result(self.options, self.rate, wall, b.extra()) for rec, b in zip(recorders, self.blimps)]
+        for result, rta in zip(results, self.assurances):
+            if rta is not None:
+                result.rta_switches = [(sw.t, sw.mode, sw.reason) for sw in rta.switches]
         positions = np.stack([r.state[:, 6:9] for r in results], axis=1)  # (T, N, 3), the true positions
         closest = closest_approach(results[0].t, positions, ids)
-        return FleetSimResult(self.options, self.formation, separation, self.members, results, closest, wall)
+        return FleetSimResult(self.options, self.formation, separation, self.members, results, closest, wall,
+                              self.config.room)
 
 
 def simulate_fleet(config: SystemConfig, blimps: int, formation: str | None = None, separation: bool | None = None,

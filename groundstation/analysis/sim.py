@@ -345,6 +345,25 @@ class TickRecorder:
                          self.errors, self.active, self.solver, self.rta_mode, self.rta_margin)
 
 
+def assured_command(rta: RuntimeAssurance, config: SystemConfig, recorder: TickRecorder, t: float, x_seen: np.ndarray,
+                    u: np.ndarray, mocap_age_s: float, missed_streak: int) -> np.ndarray:
+    """The runtime assurance's command for the tick `recorder` just recorded (noted there): the nominal `u` if the
+    monitor accepts it, else the backup's (a recoverable fault of the tick hands over at once)."""
+    status = recorder.status[-1]
+    failure = "ControllerError" if status == CbfStatus.CONTROLLER_ERROR else ""
+    fault = recoverable_fault(config, failure, status, recorder.solver[-1], mocap_age_s, missed_streak)
+    decision = rta.decide(t, x_seen, None if fault else u, fault)
+    recorder.note_rta(decision.mode, decision.margin_m, decision.u)
+    return decision.u
+
+
+def new_assurance(config: SystemConfig, options: SimOptions, rate_hz: float, lab: bool) -> RuntimeAssurance | None:
+    """A blimp's runtime assurance when it is on (`options.rta`, default `rta.enabled`); the ideal plant has no fan
+    lag for the monitor to allow for."""
+    on = config.rta.enabled if options.rta is None else options.rta
+    return RuntimeAssurance(config, rate_hz, actuator_envelope(config), actuator_lag_s=None if lab else 0.0) if on else None
+
+
 def resolved_options(config: SystemConfig, options: SimOptions) -> tuple[SimOptions, float, int, float]:
     """(options with the realism filled in, control rate, physics steps per tick, physics step) of a simulation."""
     realism = options.realism or config.sim.realism
@@ -382,17 +401,9 @@ class LockstepSimulator:
         self.controller: Controller = make_controller(options.controller, config, self.rate, gamma=gamma)
         if options.faults:
             self.controller = FaultyController(self.controller, options.faults)
-        rta_on = config.rta.enabled if options.rta is None else options.rta
-        # ideal realism: the command reaches the plant at once (no fan lag for the monitor to allow for)
-        self.rta = RuntimeAssurance(config, self.rate, actuator_envelope(config),
-                                    actuator_lag_s=None if self.lab else 0.0) if rta_on else None
+        self.rta = new_assurance(config, self.options, self.rate, self.lab)
         self.supervisor = SafetySupervisor(config.safety, state=SafetyState.FLYING)
         self._streak = 0
-
-    def _fault(self, t: float, status: CbfStatus, solver: SolverReport | None) -> str:
-        """The recoverable fault of this tick, if any ('' when none)."""
-        failure = "injected or raised ControllerError" if status == CbfStatus.CONTROLLER_ERROR else ""
-        return recoverable_fault(self.config, failure, status, solver, t - self.blimp.last_mocap_t, self._streak)
 
     def _supervise(self, t: float, x_seen: np.ndarray, status: CbfStatus, u: np.ndarray) -> None:
         """The supervisor's checks of this tick (with the runtime assurance, a streak aborts only at rta.abort_streak)."""
@@ -411,10 +422,7 @@ class LockstepSimulator:
         u = recorder.step(self.controller, t, x_seen, self.trajectory(t), self.plant.state)
         status = recorder.status[-1]
         if self.rta is not None and self.supervisor.fans_may_run:
-            fault = self._fault(t, status, recorder.solver[-1])
-            decision = self.rta.decide(t, x_seen, None if fault else u, fault)
-            u = decision.u
-            recorder.note_rta(decision.mode, decision.margin_m, u)
+            u = assured_command(self.rta, self.config, recorder, t, x_seen, u, t - blimp.last_mocap_t, self._streak)
         self._supervise(t, x_seen, status, u)
         if not self.supervisor.fans_may_run:
             u = np.zeros(4)

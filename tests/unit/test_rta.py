@@ -197,3 +197,28 @@ def test_rta_stays_out_of_the_way_of_the_aggressive_runs(trajectory, speed):
     assert change < 0.02, (on["mean_position_error_m"], off["mean_position_error_m"])
     assert on["room_min_margin_m"] >= 0.0 and not on["aborted"]
     assert max(on["peak_roll_deg"], on["peak_pitch_deg"]) <= ATTITUDE_LIMIT_DEG
+
+
+def test_a_two_blimp_swap_with_the_runtime_assurance():
+    """Ideal: it stays out of the way (the separation barrier holds the pair at fleet.min_separation_m, the monitor's
+    limit is rta.separation_tolerance_m nearer); lab: attitude and the room kept; without the barrier the monitor
+    stops the pair short of fleet.breach_m (and holds them there: the backup does not steer round)."""
+    from groundstation.analysis.fleet_sim import simulate_fleet
+
+    def swap(realism, rta):
+        return simulate_fleet(CONFIG, 2, "line", trajectory="swap", rate_hz=RATE, realism=realism, rta=rta).metrics()
+
+    off, on = swap("ideal", False), swap("ideal", True)
+    for a, b in zip(off["blimps"], on["blimps"]):
+        assert abs(b["mean_position_error_m"] - a["mean_position_error_m"]) / a["mean_position_error_m"] < 0.02
+        assert b["room_min_margin_m"] >= 0.0
+    assert on["min_separation_m"] >= CONFIG.fleet.min_separation_m - 0.01
+    lab = swap("lab", True)
+    assert lab["min_separation_m"] >= CONFIG.fleet.min_separation_m - CONFIG.rta.separation_tolerance_m
+    for b in lab["blimps"]:
+        assert b["room_min_margin_m"] >= 0.0 and max(b["peak_roll_deg"], b["peak_pitch_deg"]) <= ATTITUDE_LIMIT_DEG
+        assert b["rta_backup_fraction"] < 0.1  # a few attitude hand-overs, never stuck on the backup
+    alone = simulate_fleet(CONFIG, 2, "line", separation=False, trajectory="swap", rate_hz=RATE, realism="lab",
+                           rta=True).metrics()  # without the separation barrier: the monitor alone stops them
+    assert alone["min_separation_m"] > CONFIG.fleet.breach_m
+    assert all(b["rta_switches"] >= 1 and "predicted separation" in b["rta_events"][0]["reason"] for b in alone["blimps"])

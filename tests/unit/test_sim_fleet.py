@@ -47,7 +47,7 @@ def test_swap_with_the_barrier_keeps_them_apart_and_level_and_gets_them_home(bli
 def test_swap_without_the_barrier_collides(blimps, formation):
     swap = CONFIG.trajectories.swap
     result = simulate_fleet(CONFIG, blimps, formation, separation=False, trajectory="swap", rate_hz=50.0,
-                            realism="ideal", duration_s=swap.hold_s + swap.move_s / 2 + 2.0)
+                            realism="ideal", duration_s=swap.hold_s + swap.move_s / 2 + 2.0, rta=False)  # the barrier's test
     m = result.metrics()
     assert not m["separation"]
     assert m["min_separation_m"] < 0.5 * D, m  # straight through each other (the plants do not touch)
