@@ -3,7 +3,9 @@
 closed-form backup rollout over rta.horizon_s and its barrier checks), per blimp at 100 Hz.
 
 The states and nominal commands are replayed from lock-step flights (line x3, helix x2, breakout), in order; each
-decision is timed with time.perf_counter_ns (wall clock). The issue's budget: p99 <= 0.3 ms per blimp.
+decision is timed with time.perf_counter_ns (wall clock) and time.thread_time_ns (this thread's CPU time: on a shared
+machine the wall clock's tail is the other processes' time slices, the CPU time's is the code's own). The issue's
+budget: p99 <= 0.3 ms per blimp.
 
     python -m tools.bench_rta [--repeat N] [--neighbours K] [--json]
 """
@@ -13,6 +15,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import os
 import time
 
 import numpy as np
@@ -42,20 +45,25 @@ def run(repeat: int, neighbours: int) -> dict:
     rta = RuntimeAssurance(config, RATE_HZ, actuator_envelope(config))
     ring = [(f"n{i}", (1.0 * np.cos(i), 1.0 * np.sin(i), -1.0), (0.0, 0.0, 0.0)) for i in range(neighbours)]
     times: list[float] = []
+    cpu: list[float] = []
     gc.disable()
     try:
         for _ in range(repeat):
             for k, (x, u) in enumerate(ticks):
                 if ring:
                     rta.set_neighbours(ring)
-                t0 = time.perf_counter_ns()
+                t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
                 rta.decide(k / RATE_HZ, x, u)
-                times.append((time.perf_counter_ns() - t0) * 1e-6)
+                c1, t1 = time.thread_time_ns(), time.perf_counter_ns()
+                times.append((t1 - t0) * 1e-6)
+                cpu.append((c1 - c0) * 1e-6)
     finally:
         gc.enable()
     q = quantiles(times, suffix="_ms")
-    return {"machine": machine(), "ticks": len(times), "neighbours": neighbours, "samples": rta.rollout.samples,
-            "budget_p99_ms": BUDGET_MS, **q, "within_budget": bool(q.get("p99_ms", 1e9) <= BUDGET_MS)}
+    load = os.getloadavg()[0]
+    return {"machine": machine(), "load_1min": load, "ticks": len(times), "neighbours": neighbours,
+            "samples": rta.rollout.samples, "budget_p99_ms": BUDGET_MS, **q,
+            "cpu": quantiles(cpu, suffix="_ms"), "within_budget": bool(q.get("p99_ms", 1e9) <= BUDGET_MS)}
 
 
 def main() -> int:
@@ -70,8 +78,10 @@ def main() -> int:
     else:
         print(f"{result['machine']}: {result['ticks']} decisions, {result['samples']} rollout samples, "
               f"{args.neighbours} neighbours")
-        print(f"  p50 {result['p50_ms']:.3f} ms, p99 {result['p99_ms']:.3f} ms, max {result['max_ms']:.3f} ms "
-              f"(budget p99 {BUDGET_MS} ms: {'met' if result['within_budget'] else 'NOT met'})")
+        cpu = result["cpu"]
+        print(f"  wall p50 {result['p50_ms']:.3f} ms, p99 {result['p99_ms']:.3f} ms, max {result['max_ms']:.3f} ms "
+              f"(budget p99 {BUDGET_MS} ms: {'met' if result['within_budget'] else 'NOT met'}); load {result['load_1min']:.2f}")
+        print(f"  CPU  p50 {cpu['p50_ms']:.3f} ms, p99 {cpu['p99_ms']:.3f} ms, max {cpu['max_ms']:.3f} ms")
     return 0
 
 
