@@ -9,6 +9,9 @@ liveliness token disappears; this supervisor cuts them from the ground station o
     a non-finite state or command                          a controller failure
     `missed_deadline_streak` missed releases in a row      an e-stop (signal, key, Zenoh message)
 
+With the runtime assurance on (groundstation.control.rta) the pilot hands a controller failure, a non-finite
+command and a shorter deadline streak over to its backup instead, and passes `rta.abort_streak` to `check()`.
+
 An abort is latched: the state stays "aborted" (fans off, the bridge told "disarmed") until an operator reset,
 which returns to "disarmed"; arming again needs every precondition fresh. "Fans off" is the safe state of a
 blimp: it floats. Every transition is an event with a human-readable reason; the flight logs each one.
