@@ -249,15 +249,27 @@ def test_abort_on_a_streak_of_missed_deadlines():
     aborted_with(rig, "5 missed deadlines in a row")
 
 
+class Failing(Controller):
+    name = "failing"
+
+    def step(self, t, x, ref):
+        raise ControllerError("singular B")
+
+
+class NonFinite(Controller):
+    """The real controller's output with a NaN in the command."""
+
+    name = "broken"
+
+    def __init__(self, real: Controller) -> None:
+        self.real = real
+
+    def step(self, t, x, ref):
+        return dataclasses.replace(self.real.step(t, x, ref), u=np.array([math.nan, 0.0, 0.0, 0.0]))
+
+
 def test_abort_on_a_controller_failure():
     rig = flying_rig(rta=False)
-
-    class Failing(Controller):
-        name = "failing"
-
-        def step(self, t, x, ref):
-            raise ControllerError("singular B")
-
     rig.pilot.controller = Failing()
     rig.tick()
     aborted_with(rig, "controller failure: singular B")
@@ -265,16 +277,7 @@ def test_abort_on_a_controller_failure():
 
 def test_abort_on_a_non_finite_command():
     rig = flying_rig(rta=False)
-    real = rig.pilot.controller
-
-    class Broken(Controller):
-        name = "broken"
-
-        def step(self, t, x, ref):
-            out = real.step(t, x, ref)
-            return dataclasses.replace(out, u=np.array([math.nan, 0.0, 0.0, 0.0]))
-
-    rig.pilot.controller = Broken()
+    rig.pilot.controller = NonFinite(rig.pilot.controller)
     rig.tick()
     aborted_with(rig, "non-finite command")
 
@@ -341,13 +344,6 @@ def test_an_exception_in_each_step_of_the_tick_is_guarded_alike(step):
 
 
 # ---------------------------------------------------------------------------------------------- runtime assurance
-class Failing(Controller):
-    name = "failing"
-
-    def step(self, t, x, ref):
-        raise ControllerError("singular B")
-
-
 def rta_events(rig: Rig) -> list[str]:
     return [e.reason for e in rig.log.of(EventRecord) if e.kind == EventKind.RTA]
 
@@ -376,15 +372,7 @@ def test_a_controller_failure_hands_over_to_the_backup_on_its_tick_instead_of_ab
 def test_a_non_finite_command_hands_over_and_the_nominal_controller_returns_after_the_hysteresis():
     rig = flying_rig()
     real = rig.pilot.controller
-
-    class Broken(Controller):
-        name = "broken"
-
-        def step(self, t, x, ref):
-            out = real.step(t, x, ref)
-            return dataclasses.replace(out, u=np.array([math.nan, 0.0, 0.0, 0.0]))
-
-    rig.pilot.controller = Broken()
+    rig.pilot.controller = NonFinite(real)
     assert rig.tick().rta_mode == RtaMode.BACKUP and all(math.isfinite(v) for v in rig.link.commands[-1].u)
     rig.pilot.controller = real
     recover = round(rig.config.rta.recover_s * RATE)
