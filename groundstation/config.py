@@ -474,8 +474,14 @@ class RtaSettings:
     attitude_tolerance_deg: float = option(
         0.5, "Roll and pitch along the rollout may exceed the CBF limits by this much.", ge=0, le=10, unit="deg")
     separation_tolerance_m: float = option(
-        0.1, "A fleet: the rollout may come this much nearer a neighbour than fleet.min_separation_m (each neighbour "
-        "taken to brake with the same backup from its own velocity).", ge=0, unit="m")
+        0.2, "A fleet: the rollout may come this much nearer a neighbour than fleet.min_separation_m (each neighbour "
+        "taken to brake with the same backup from its own velocity): 0.6 m, above fleet.breach_m. Braking is weaker "
+        "than the barrier's active avoidance: at 0.1 the monitor stopped a two-blimp swap the barrier held at 0.80 m, "
+        "at 0.69 m, where both stayed on the backup (it does not steer apart).", ge=0, unit="m")
+    actuator_lag_s: float = option(
+        0.05, "How long the nominal command goes on acting after the backup's goes out: the fans' first-order lag "
+        "(identify.fan_time_constant_s, 50 ms) and the command's latency. The rollout starts that far on; 0 (one "
+        "tick only) let plain FBL overshoot the pitch limit by 1.1 deg in lab realism.", ge=0, le=0.5, unit="s")
     mocap_gap_s: float = option(
         0.05, "A mocap gap this long (no new sample) hands over to the backup, which flies on the estimator's coasting "
         "prediction; safety.mocap_stale_s still aborts.", gt=0, unit="s")
@@ -576,20 +582,29 @@ class RealismSettings:
     command_latency_s: float = option(0.002, "Command computed to motor packet written (lock-step sim).", ge=0, unit="s")
 
 
+STATION_FAULTS = ("controller_fail", "controller_garbage")
+"""Fault kinds that act in the station (its pilots' controllers), not in the emulator."""
+
+
 @dataclass(frozen=True)
 class FaultSettings:
-    kind: Literal["tracking_lost", "drop_frames", "freeze", "imu_silent", "garbage"] = option(
+    kind: Literal["tracking_lost", "drop_frames", "freeze", "imu_silent", "garbage", "controller_fail",
+                  "controller_garbage"] = option(
         "tracking_lost", "tracking_lost: tracking_valid = 0; drop_frames: frames not sent; freeze: the same frame re-sent; "
-        "imu_silent: the BNO055 stops answering; garbage: random datagrams to the client's data port."
+        "imu_silent: the BNO055 stops answering; garbage: random datagrams to the client's data port; "
+        "controller_fail / controller_garbage: the station's controller raises / returns a non-finite command (an "
+        "emulated flight's pilots only: tests of the runtime assurance)."
     )
-    start_s: float = option(0.0, "Start, in seconds after the emulator's start.", ge=0, unit="s")
+    start_s: float = option(
+        0.0, "Start, in seconds after the emulator's start (controller faults: after the trajectory's start).", ge=0,
+        unit="s")
     duration_s: float = option(1.0, "How long it lasts.", gt=0, unit="s")
     blimp: str | None = option(
-        None, "The blimp it hits (its id) when the emulator flies several; null: every blimp. Only tracking_lost and "
-        "imu_silent can hit one blimp (the frames are shared by all).")
+        None, "The blimp it hits (its id) when the emulator flies several; null: every blimp. Only tracking_lost, "
+        "imu_silent and the controller faults can hit one blimp (the frames are shared by all).")
 
     def validate(self) -> None:
-        if self.blimp is not None and self.kind not in ("tracking_lost", "imu_silent"):
+        if self.blimp is not None and self.kind not in ("tracking_lost", "imu_silent", *STATION_FAULTS):
             raise ConfigError("blimp", f"expected null for a {self.kind} fault (every blimp shares the frames), "
                                        f'got "{self.blimp}"')
 

@@ -61,7 +61,7 @@ class CbfStatus(StrEnum):
     SOLVED = "solved"
     INFEASIBLE_RELAXED = "infeasible_relaxed"
     SOLVER_FAILED = "solver_failed"
-    CONTROLLER_ERROR = "controller_error"  # the controller raised (sim only; a flight aborts)
+    CONTROLLER_ERROR = "controller_error"  # the controller raised (the runtime assurance's backup flies on, or it aborts)
 
 
 ENGAGED_STATUSES = frozenset({CbfStatus.SOLVED, CbfStatus.INFEASIBLE_RELAXED, CbfStatus.SOLVER_FAILED})
@@ -541,6 +541,8 @@ class TickRecord(LogRecordBase):
     coasting: bool | None = None
     valid: bool | None = None  # False: a placeholder state before the first mocap sample
     solver: SolverReport | None = None  # optimisation-based controllers only
+    rta_mode: RtaMode | None = None  # the runtime assurance's choice (None: off, or the fans did not run)
+    rta_margin_m: float | None = None  # the nominal command's rollout room margin (None: no command to check)
 
 
 @dataclass(frozen=True, slots=True)
@@ -742,6 +744,18 @@ class CbfTelemetry:
 
 
 @dataclass(frozen=True, slots=True)
+class RtaTelemetry:
+    """The runtime assurance (docs/safety.md): which controller flies, the nominal command's rollout room margin,
+    why the mode last changed, how often it switched to the backup and how long it has been on it."""
+
+    mode: RtaMode | None = None
+    margin_m: float | None = None
+    reason: str | None = None
+    switches: int | None = None
+    backup_s: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class MocapLinkTelemetry:
     rate_hz: float | None = None
     latency_ms: float | None = None
@@ -818,6 +832,7 @@ class Telemetry:
     error: ErrorTelemetry | None = None
     command: CommandTelemetry | None = None
     cbf: CbfTelemetry | None = None
+    rta: RtaTelemetry | None = None  # None: the runtime assurance is off
     link: LinkTelemetry = LinkTelemetry()
     timing: TimingTelemetry = TimingTelemetry()
 

@@ -24,12 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.analysis.sim_faults import FaultyController, SimFault, active
 from groundstation.config import Realism, RoomSettings, SystemConfig, VehicleSettings
 from groundstation.control import Controller, ControllerError, actuator_envelope, make_controller
+from groundstation.control.faults import FaultyController, SimFault, active
 from groundstation.control.fbl import tracking_error
 from groundstation.control.room import room_margins
-from groundstation.control.rta import RuntimeAssurance
+from groundstation.control.rta import RuntimeAssurance, recoverable_fault
 from groundstation.emulator.plant import Plant
 from groundstation.estimator import ImuMeasurement, MocapMeasurement, StateEstimator
 from groundstation.metrics import tracking_metrics
@@ -37,12 +37,15 @@ from groundstation.records import (
     ENGAGED_STATUSES,
     CbfStatus,
     ControllerKind,
+    EventKind,
+    EventRecord,
     RtaMode,
     SafetyState,
     SolverReport,
     TickRecord,
     TrajectoryKind,
     TruthRecord,
+    finite_or_none,
 )
 from groundstation.rotations import quat_from_rotation_vector, quat_multiply
 from groundstation.safety import Health, SafetySupervisor
@@ -62,7 +65,7 @@ class SimOptions:
     # the controller gets the overlay, the plant stays the blimp that was flown (lab realism still applies its mismatch).
     plant_vehicle: VehicleSettings | None = None
     rta: bool | None = None           # runtime assurance (None: config.rta.enabled)
-    faults: tuple[SimFault, ...] = ()  # injected faults (groundstation.analysis.sim_faults)
+    faults: tuple[SimFault, ...] = ()  # injected faults (groundstation.control.faults)
 
 
 @dataclass
@@ -163,8 +166,18 @@ class SimResult:
                 ref_dot=tuple(ref.y_dot.tolist()), ref_ddot=tuple(ref.y_ddot.tolist()), error=tuple(self.errors[k].tolist()),
                 compute_s=float(self.compute_s[k]), cbf_status=self.cbf_status[k], cbf_active=self.cbf_active[k],
                 safety=SafetyState.FLYING, controller=str(self.options.controller), dt=dt,
-                solver=self.solver[k] if self.solver else None)))
+                solver=self.solver[k] if self.solver else None,
+                rta_mode=self.rta_mode[k] if self.rta_mode else None,
+                rta_margin_m=finite_or_none(self.rta_margin[k]) if self.rta_margin else None)))
         return out
+
+    def event_records(self, t0: float) -> list[tuple[float, EventRecord]]:
+        """The runtime assurance's switches and the abort (if any), as the flight's event records."""
+        out = [(t0 + t, EventRecord(EventKind.RTA, SafetyState.FLYING, f"{mode}: {reason}"))
+               for t, mode, reason in self.rta_switches]
+        if self.abort_reason:
+            out.append((t0 + self.abort_t, EventRecord(EventKind.TRANSITION, SafetyState.ABORTED, self.abort_reason)))
+        return sorted(out, key=lambda item: item[0])
 
     def truth_records(self, t0: float) -> list[tuple[float, TruthRecord]]:
         """The true state at each tick, as flight-log records."""
@@ -332,6 +345,25 @@ class TickRecorder:
                          self.errors, self.active, self.solver, self.rta_mode, self.rta_margin)
 
 
+def assured_command(rta: RuntimeAssurance, config: SystemConfig, recorder: TickRecorder, t: float, x_seen: np.ndarray,
+                    u: np.ndarray, mocap_age_s: float, missed_streak: int) -> np.ndarray:
+    """The runtime assurance's command for the tick `recorder` just recorded (noted there): the nominal `u` if the
+    monitor accepts it, else the backup's (a recoverable fault of the tick hands over at once)."""
+    status = recorder.status[-1]
+    failure = "ControllerError" if status == CbfStatus.CONTROLLER_ERROR else ""
+    fault = recoverable_fault(config, failure, status, recorder.solver[-1], mocap_age_s, missed_streak)
+    decision = rta.decide(t, x_seen, None if fault else u, fault)
+    recorder.note_rta(decision.mode, decision.margin_m, decision.u)
+    return decision.u
+
+
+def new_assurance(config: SystemConfig, options: SimOptions, rate_hz: float, lab: bool) -> RuntimeAssurance | None:
+    """A blimp's runtime assurance when it is on (`options.rta`, default `rta.enabled`); the ideal plant has no fan
+    lag for the monitor to allow for."""
+    on = config.rta.enabled if options.rta is None else options.rta
+    return RuntimeAssurance(config, rate_hz, actuator_envelope(config), actuator_lag_s=None if lab else 0.0) if on else None
+
+
 def resolved_options(config: SystemConfig, options: SimOptions) -> tuple[SimOptions, float, int, float]:
     """(options with the realism filled in, control rate, physics steps per tick, physics step) of a simulation."""
     realism = options.realism or config.sim.realism
@@ -369,24 +401,9 @@ class LockstepSimulator:
         self.controller: Controller = make_controller(options.controller, config, self.rate, gamma=gamma)
         if options.faults:
             self.controller = FaultyController(self.controller, options.faults)
-        rta_on = config.rta.enabled if options.rta is None else options.rta
-        self.rta = RuntimeAssurance(config, self.rate, actuator_envelope(config)) if rta_on else None
+        self.rta = new_assurance(config, self.options, self.rate, self.lab)
         self.supervisor = SafetySupervisor(config.safety, state=SafetyState.FLYING)
         self._streak = 0
-
-    def _fault(self, t: float, status: CbfStatus, u: np.ndarray) -> str:
-        """The recoverable fault of this tick, if any ('' when none)."""
-        if status == CbfStatus.CONTROLLER_ERROR:
-            return "controller failure"
-        if status == CbfStatus.SOLVER_FAILED:
-            return "QP failure"
-        if not np.all(np.isfinite(u)):
-            return "non-finite nominal command"
-        if t - self.blimp.last_mocap_t >= self.config.rta.mocap_gap_s:
-            return f"mocap gap of {1e3 * (t - self.blimp.last_mocap_t):.0f} ms"
-        if self._streak >= self.config.safety.missed_deadline_streak:
-            return f"{self._streak} missed deadlines in a row"
-        return ""
 
     def _supervise(self, t: float, x_seen: np.ndarray, status: CbfStatus, u: np.ndarray) -> None:
         """The supervisor's checks of this tick (with the runtime assurance, a streak aborts only at rta.abort_streak)."""
@@ -405,10 +422,7 @@ class LockstepSimulator:
         u = recorder.step(self.controller, t, x_seen, self.trajectory(t), self.plant.state)
         status = recorder.status[-1]
         if self.rta is not None and self.supervisor.fans_may_run:
-            fault = self._fault(t, status, u)
-            decision = self.rta.decide(t, x_seen, None if fault else u, fault)
-            u = decision.u
-            recorder.note_rta(decision.mode, decision.margin_m, u)
+            u = assured_command(self.rta, self.config, recorder, t, x_seen, u, t - blimp.last_mocap_t, self._streak)
         self._supervise(t, x_seen, status, u)
         if not self.supervisor.fans_may_run:
             u = np.zeros(4)
