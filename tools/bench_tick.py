@@ -1,0 +1,403 @@
+#!/usr/bin/env python3
+"""Benchmark: where a control tick's time goes, stage by stage, for one blimp and for a fleet.
+
+A real `Flight` (its `_tick`, as a release calls it) with real pieces around it: every blimp has a real
+`GroundLink` on one station Zenoh session (TCP on 127.0.0.1), a stand-in bridge session in the same process
+publishes each blimp's IMU packet every tick and a status at 10 Hz and holds its liveliness token, commands are
+signed (a throw-away command secret, as on a secured link) and put, and every blimp logs into a real `FlightLog`
+(its writer process). The blimps replay a simulated flight (the line, by default x8: the barrier binds on most
+ticks) shifted onto a grid 2 m apart: mocap samples and gyro are the simulated truth, so the controller meets the
+states, references and active sets of a flight. Ticks are `1 / rate` apart in real time (caches go cold between
+them, as in a flight).
+
+Each stage is timed by wrapping the function that does it (wall: perf_counter_ns, CPU: thread_time_ns):
+link inputs (`Pilot._take_link_inputs`), estimate (`StateEstimator.estimate`), supervisor (`Pilot._supervise`),
+neighbours (`set_neighbours`, a fleet), controller (`controller.step`), sign (`wire.encode_command`), put (the
+command publisher's `put`), records (`Pilot.finish_tick`); "other" is the rest of `Flight._tick` (the schedule, the
+separation monitor, the deadline monitors, the pilot's own bookkeeping). The wrappers cost ~1 us a stage
+(measured and printed). Figures are per tick (summed over the fleet) and per blimp; arrival -> published is the
+frame's arrival to the end of each blimp's put (the worst blimp for a fleet).
+
+`--compare DIR` runs the same benchmark on the code in DIR (an export of the pre-round commit: this venv, DIR first
+on PYTHONPATH) and on this checkout, alternately, `--rounds` times each, and prints them side by side.
+
+    python -m tools.bench_tick --blimps 1 --blimps 8 --seconds 20
+    python -m tools.bench_tick --blimps 1 --blimps 8 --seconds 15 --rounds 2 --compare /tmp/before
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+STAGES = ("link_inputs", "estimate", "supervisor", "neighbours", "controller", "sign", "put", "records", "other")
+
+
+class StageClock:
+    """Per-stage wall and CPU nanoseconds of the current tick, then one row per tick."""
+
+    def __init__(self) -> None:
+        self.current = {s: [0, 0] for s in STAGES}
+        self.rows: list[dict[str, tuple[int, int]]] = []
+        self.published: list[int] = []  # perf_counter_ns at the end of each put of this tick
+
+    def wrap(self, stage: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        acc = self.current[stage]
+        wall, cpu = time.perf_counter_ns, time.thread_time_ns
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            w0, c0 = wall(), cpu()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                acc[0] += wall() - w0
+                acc[1] += cpu() - c0
+        return timed
+
+    def end_tick(self, wall_ns: int, cpu_ns: int) -> dict[str, tuple[int, int]]:
+        inner_wall = sum(v[0] for s, v in self.current.items() if s != "other")
+        inner_cpu = sum(v[1] for s, v in self.current.items() if s != "other")
+        row = {s: (v[0], v[1]) for s, v in self.current.items() if s != "other"}
+        row["other"] = (wall_ns - inner_wall, cpu_ns - inner_cpu)
+        row["tick"] = (wall_ns, cpu_ns)
+        for v in self.current.values():
+            v[0] = v[1] = 0
+        return row
+
+
+class PutTimer:
+    """Stands in for a publisher: times its `put` and notes when each command left."""
+
+    def __init__(self, publisher: Any, clock: StageClock) -> None:
+        self._put = clock.wrap("put", publisher.put)
+        self._clock = clock
+        self.publisher = publisher
+
+    def put(self, payload: bytes) -> None:
+        self._put(payload)
+        self._clock.published.append(time.perf_counter_ns())
+
+    def undeclare(self) -> None:
+        self.publisher.undeclare()
+
+
+class ReplayMocap:
+    """A MocapSource whose samples the benchmark hands over itself."""
+
+    def __init__(self) -> None:
+        from groundstation.natnet.samples import NatNetStats
+
+        self.on_sample: Any = None
+        self.on_frame_end: Any = None
+        self.stats = NatNetStats()
+
+    async def start(self) -> None:
+        return None
+
+    async def stop(self) -> None:
+        return None
+
+    def poll(self) -> None:
+        return None
+
+    def warm(self) -> None:
+        return None
+
+
+def simulated_flight(config: Any, trajectory: str, speed: float, rate: float) -> tuple[np.ndarray, float]:
+    """The true states of a lock-step simulated flight (lab realism) and its rate."""
+    from groundstation.analysis.sim import LockstepSimulator, SimOptions
+
+    res = LockstepSimulator(config, SimOptions("fbl-cbf", trajectory, speed, rate, "lab")).run()
+    return np.asarray(res.state), rate
+
+
+def bench_config(blimps: int) -> Any:
+    from groundstation.config import SystemConfig
+
+    c = SystemConfig()
+    return dataclasses.replace(
+        c, link=dataclasses.replace(c.link, security="insecure"),
+        loop=dataclasses.replace(c.loop, trigger="timer"),
+        safety=dataclasses.replace(c.safety, missed_deadline_streak=100000),
+        log=dataclasses.replace(c.log, directory=tempfile.mkdtemp(prefix="bench-tick-")))
+
+
+def grid_offsets(n: int, spacing: float = 1.0) -> list[np.ndarray]:
+    """n horizontal offsets on a square grid `spacing` apart, centred on 0."""
+    side = int(np.ceil(np.sqrt(n)))
+    grid = np.array([[spacing * (i // side), spacing * (i % side), 0.0] for i in range(n)])
+    return list(grid - grid.mean(axis=0))
+
+
+class Rig:
+    """N pilots in a real Flight, a station session, a stand-in bridge session, N logs."""
+
+    def __init__(self, blimps: int, states: np.ndarray, rate: float, port: int) -> None:
+        from firmware_bridge.shared import wire
+        from firmware_bridge.shared.keys import blimp_keys
+        from groundstation.fleet import FleetMember, member_config
+        from groundstation.flight.flight import Flight, FlightPlan, Seat
+        from groundstation.flight.link import GroundLink, open_station_session
+        from groundstation.logs.flightlog import FlightLog
+        from groundstation.records import ControllerKind, TrajectoryKind
+
+        self.wire = wire
+        config = bench_config(blimps)
+        self.config, self.states, self.rate = config, states, rate
+        middle = (states[:, 6:8].max(axis=0) + states[:, 6:8].min(axis=0)) / 2  # the flight centred in the room
+        self.offsets = [o - np.array([*middle, 0.0]) for o in grid_offsets(blimps)]
+        ids = [f"{i + 1:02d}" for i in range(blimps)]
+        members = [FleetMember(j, i, str(j + 1), tuple(o)) for j, (i, o) in enumerate(zip(ids, self.offsets))]
+        self.configs = [member_config(config, m) for m in members]
+        endpoint = f"tcp/127.0.0.1:{port}"
+        self.session = open_station_session(config, ids, [endpoint], [])
+        import zenoh
+
+        self.bridge = zenoh.open(self._bridge_config(endpoint))
+        self.keys = [blimp_keys(config.link, i) for i in ids]
+        self.imu_pubs = [self.bridge.declare_publisher(k.imu) for k in self.keys]
+        self.status_pubs = [self.bridge.declare_publisher(k.status) for k in self.keys]
+        self.tokens = [self.bridge.liveliness().declare_token(k.alive_bridge) for k in self.keys]
+        self.links = [GroundLink(c, session=self.session).open() for c in self.configs]
+        self.logs = [FlightLog.open(config.log, {"bench": "tick"}, label=f"bench-{i}") for i in ids]
+        self.clock = StageClock()
+        for link, blimp in zip(self.links, ids):
+            link.auth = wire.CommandAuth(os.urandom(32), blimp)  # signed as on a secured link
+            link._cmd = PutTimer(link._cmd, self.clock)
+        self.mocap = ReplayMocap()
+        plan = FlightPlan(ControllerKind.FBL_CBF, TrajectoryKind(self.trajectory), self.speed, rate)
+        self.flight = Flight(config, plan, mocap=self.mocap, clock=time.monotonic,
+                             seats=[Seat(c, link, log) for c, link, log in zip(self.configs, self.links, self.logs)])
+        self._instrument()
+
+    trajectory = "line"
+    speed = 8.0
+
+    @staticmethod
+    def _bridge_config(endpoint: str) -> Any:
+        import zenoh
+
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", '"peer"')
+        cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        return cfg
+
+    def _instrument(self) -> None:
+        c = self.clock
+        for pilot in self.flight.pilots:
+            pilot._take_link_inputs = c.wrap("link_inputs", pilot._take_link_inputs)
+            pilot.estimator.estimate = c.wrap("estimate", pilot.estimator.estimate)
+            pilot._supervise = c.wrap("supervisor", pilot._supervise)
+            pilot.set_neighbours = c.wrap("neighbours", pilot.set_neighbours)
+            pilot.finish_tick = c.wrap("records", pilot.finish_tick)
+            self._wrap_controller(pilot)
+        self.wire.encode_command = c.wrap("sign", self.wire.encode_command)
+
+    def _wrap_controller(self, pilot: Any) -> None:
+        """Times `controller.step` of whatever controller the pilot holds (it may be rebuilt: retime)."""
+        controller = pilot.controller
+        controller.step = self.clock.wrap("controller", controller.step)
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+        for log in self.logs:
+            log.close()
+        for t in self.tokens:
+            t.undeclare()
+        self.bridge.close()
+        self.session.close()
+
+    # ------------------------------------------------------------------------------------------------- replay
+    def _state(self, index: int) -> np.ndarray:
+        """The replayed true state of blimp `index` now (its start pose until its trajectory runs)."""
+        pilot = self.flight.pilots[index]
+        k = 0
+        if pilot.flown and pilot.trajectory is not None:
+            k = min(len(self.states) - 1, max(0, int((time.monotonic() - pilot.t_trajectory) * self.rate)))
+        x = self.states[k].copy()
+        x[6:9] += self.offsets[index]
+        return x
+
+    def publish_bridge(self, k: int, xs: list[np.ndarray]) -> None:
+        """What each blimp's bridge sends before the frame: its IMU packet every tick, its status at 10 Hz."""
+        from firmware_bridge.shared.attitude import euler_to_quat
+
+        wire, now_ns = self.wire, time.monotonic_ns()
+        for i, x in enumerate(xs):
+            packet = wire.ImuPacket(k, now_ns - 2_000_000, now_ns, tuple(float(v) for v in x[3:6]),
+                                    tuple(euler_to_quat(*map(float, x[9:12]))), (0.0, 0.0, 0.0))
+            self.imu_pubs[i].put(wire.encode_imu(packet))
+            if k % max(1, round(self.rate / 10)) == 0:
+                status = wire.BridgeStatus(seq=k, t_pub_ns=now_ns, state=wire.BridgeState.ACTIVE)
+                self.status_pubs[i].put(wire.encode_status(status))
+
+    def deliver_frame(self, k: int, xs: list[np.ndarray]) -> None:
+        """Frame k's samples, as the NatNet reader hands them to the flight."""
+        from firmware_bridge.shared.attitude import euler_to_quat
+        from groundstation.natnet.samples import MocapSample
+
+        now = time.monotonic()
+        for i, x in enumerate(xs):
+            euler = (float(x[9]), float(x[10]), float(x[11]))
+            self.mocap.on_sample(MocapSample(k, i + 1, now - 0.004, now, now - 0.001, tuple(map(float, x[6:9])),
+                                             tuple(euler_to_quat(*euler)), euler, True, 0.0001, clock_synced=True, body=i))
+
+    async def run(self, seconds: float) -> dict[str, Any]:
+        """Tick for `seconds` (after a second of warm-up, left out), one frame every 1 / rate."""
+        period, n = 1.0 / self.rate, len(self.flight.pilots)
+        c = self.clock
+        rows, arrival_to_put, mocap_ns = [], [], []
+        t_next = time.monotonic() + period
+        warm = int(self.rate)
+        for k in range(1, int((seconds + 1.0) * self.rate) + 1):
+            await asyncio.sleep(max(0.0, t_next - time.monotonic()))
+            xs = [self._state(i) for i in range(n)]
+            self.publish_bridge(k, xs)
+            await asyncio.sleep(0.002)  # the IMU packets cross the link before the frame
+            c.published.clear()
+            a0 = time.perf_counter_ns()
+            self.deliver_frame(k, xs)
+            w0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+            self.flight._tick(time.monotonic(), k, 0)
+            row = c.end_tick(time.perf_counter_ns() - w0, time.thread_time_ns() - c0)
+            if k > warm:
+                rows.append(row)
+                mocap_ns.append(w0 - a0)
+                if c.published:
+                    arrival_to_put.append(max(c.published) - a0)
+            t_next += period
+        return summarise(rows, arrival_to_put, mocap_ns, self.flight, n)
+
+
+def summarise(rows: list[dict[str, tuple[int, int]]], arrival_to_put: list[int], mocap_ns: list[int], flight: Any,
+              n: int) -> dict[str, Any]:
+    """Medians and p99s (us) per stage, per tick and per blimp; the CBF's statuses; the pilots' states."""
+    out: dict[str, Any] = {"blimps": n, "ticks": len(rows), "stages": {}}
+    for stage in (*STAGES, "tick"):
+        wall = np.array([r[stage][0] for r in rows]) / 1e3
+        cpu = np.array([r[stage][1] for r in rows]) / 1e3
+        out["stages"][stage] = {"wall_p50": float(np.median(wall)), "wall_p99": float(np.percentile(wall, 99)),
+                                "cpu_p50": float(np.median(cpu)), "cpu_mean": float(np.mean(cpu))}
+    out["mocap_in_p50_us"] = float(np.median(mocap_ns)) / 1e3
+    a = np.array(arrival_to_put) / 1e3
+    out["arrival_to_last_put_us"] = {"p50": float(np.median(a)), "p99": float(np.percentile(a, 99))} if len(a) else {}
+    counts: dict[str, int] = {}
+    for p in flight.pilots:
+        for status, count in p.cbf_counts.items():
+            counts[str(status)] = counts.get(str(status), 0) + count
+    out["cbf"] = counts
+    out["states"] = [str(p.supervisor.state) for p in flight.pilots]
+    out["aborts"] = sorted({e.reason for p in flight.pilots for e in p.supervisor.events if e.state == "aborted"})
+    beyond = out["stages"]["tick"]["wall_p50"] - out["stages"]["controller"]["wall_p50"]
+    out["beyond_controller_per_blimp_p50_us"] = beyond / n
+    return out
+
+
+def wrapper_cost_us() -> float:
+    """What one timed call costs beyond the call itself (median of many)."""
+    c = StageClock()
+    f = c.wrap("other", lambda: None)
+    samples = []
+    for _ in range(2000):
+        t0 = time.perf_counter_ns()
+        f()
+        samples.append(time.perf_counter_ns() - t0)
+    return float(np.median(samples)) / 1e3
+
+
+async def measure(blimps: int, seconds: float, port: int) -> dict[str, Any]:
+    config = bench_config(blimps)
+    states, rate = simulated_flight(config, Rig.trajectory, Rig.speed, 100.0)
+    rig = Rig(blimps, states, rate, port)
+    try:
+        await asyncio.sleep(0.5)  # the bridge session's declarations reach the station
+        result = await rig.run(seconds)
+    finally:
+        rig.close()
+    result["wrapper_us"] = wrapper_cost_us()
+    result["load_average"] = os.getloadavg()[0]
+    import groundstation
+
+    result["code_path"] = str(Path(groundstation.__file__).parent)
+    return result
+
+
+def print_table(results: list[dict[str, Any]]) -> None:
+    print(f"{'code':<7} {'N':>2} " + " ".join(f"{s[:10]:>10}" for s in (*STAGES, "tick"))
+          + f" {'beyond/N':>8} {'arr->put p50':>12} {'p99':>7} {'load':>5}")
+    for r in results:
+        st = r["stages"]
+        cells = " ".join(f"{st[s]['wall_p50']:5.0f}/{st[s]['cpu_p50']:<4.0f}" for s in (*STAGES, "tick"))
+        a = r.get("arrival_to_last_put_us") or {}
+        print(f"{r.get('code', 'this'):<7} {r['blimps']:>2} {cells} {r['beyond_controller_per_blimp_p50_us']:8.0f} "
+              f"{a.get('p50', 0):12.0f} {a.get('p99', 0):7.0f} {r['load_average']:5.2f}")
+    print("cells: wall p50 / CPU p50 in us per tick (a fleet: summed over its blimps); beyond/N: tick - controller, "
+          "per blimp; arr->put: the frame's arrival to the last blimp's command put")
+
+
+def run_child(code_dir: Path | None, blimps: int, seconds: float, port: int) -> dict[str, Any]:
+    """One measurement in a fresh process, on the code in `code_dir` (None: this checkout)."""
+    env = dict(os.environ)
+    here = Path(__file__).resolve().parent.parent
+    root = code_dir if code_dir is not None else here
+    env["PYTHONPATH"] = f"{root}{os.pathsep}{env.get('PYTHONPATH', '')}"
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", "--blimps", str(blimps), "--seconds",
+           str(seconds), "--port", str(port)]
+    proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"child on {root} failed:\n{proc.stderr[-3000:]}")
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    result["code"] = "before" if code_dir is not None else "after"
+    return result
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--blimps", type=int, action="append", help="fleet sizes (repeatable; default 1 and 8)")
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--compare", type=Path, metavar="DIR", help="the code to compare with, alternately")
+    ap.add_argument("--port", type=int, default=17447)
+    ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    sizes = args.blimps or [1, 8]
+    if args.child:
+        print(json.dumps(asyncio.run(measure(sizes[0], args.seconds, args.port))))
+        return 0
+    from tools.benchlib import machine
+
+    print(machine())
+    results = []
+    for _ in range(args.rounds):
+        for n in sizes:
+            for code in ([args.compare] if args.compare else []) + [None]:
+                results.append(run_child(code, n, args.seconds, args.port))
+                print_table(results[-1:])
+    print()
+    print_table(results)
+    for r in results:
+        print(f"{r['code']:<7} N={r['blimps']}: CBF {r['cbf']}, states {sorted(set(r['states']))}, "
+              f"wrappers {r['wrapper_us']:.2f} us each, code {r['code_path']}, aborts {r['aborts']}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
