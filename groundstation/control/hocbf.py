@@ -38,11 +38,11 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import osqp
 import scipy.sparse as sp
 
 from groundstation.config import CbfSettings
 from groundstation.control.base import CbfReport
+from groundstation.control.qp_solver import OsqpProblem
 from groundstation.records import CbfStatus
 from groundstation.rotations import wrap_pi
 from groundstation.trajectory import Reference
@@ -155,11 +155,11 @@ class HocbfFilter:
         a_cbf = np.ones((n_cbf, 4))  # placeholder values fix a dense sparsity pattern
         rows = [a_cbf] + ([env.A] if env is not None else [])
         a_hard = sp.csc_matrix(np.vstack(rows))
-        self._hard = osqp.OSQP()
         l_hard = np.concatenate([np.zeros(n_cbf), -_INF * np.ones(n_env)])
         u_hard = np.concatenate([_INF * np.ones(n_cbf), env.b if env is not None and n_env else np.zeros(0)])
-        self._hard.setup(P=sp.csc_matrix(2.0 * np.eye(4)), q=np.zeros(4), A=a_hard, l=l_hard, u=u_hard, **common)
+        self._hard = OsqpProblem(sp.csc_matrix(2.0 * np.eye(4)), np.zeros(4), a_hard, l_hard, u_hard, **common)
         self._hard_cbf_idx = self._entry_indices(a_hard, n_cbf, 4)
+        self._l_hard = l_hard  # the envelope's part stays -inf; the cbf part is written every tick
         self._u_hard = u_hard
         # Relaxed QP: variables (z, s), s >= 0 one per cbf row; objective ||z - z_nominal||^2 + w ||s||^2.
         w = qp.slack_weight
@@ -169,12 +169,17 @@ class HocbfFilter:
         a_slack = np.hstack([np.zeros((n_cbf, 4)), np.eye(n_cbf)])
         blocks = [a_cbf_soft, a_slack] + ([np.hstack([env.A, np.zeros((n_env, n_cbf))])] if env is not None and n_env else [])
         a_soft = sp.csc_matrix(np.vstack(blocks))
-        self._soft = osqp.OSQP()
         l_soft = np.concatenate([np.zeros(n_cbf), np.zeros(n_cbf), -_INF * np.ones(n_env)])
         u_soft = np.concatenate([_INF * np.ones(2 * n_cbf), env.b if env is not None and n_env else np.zeros(0)])
-        self._soft.setup(P=p_soft, q=np.zeros(4 + n_cbf), A=a_soft, l=l_soft, u=u_soft, **common)
+        self._soft = OsqpProblem(p_soft, np.zeros(4 + n_cbf), a_soft, l_soft, u_soft, **common)
         self._soft_cbf_idx = self._entry_indices(a_soft, n_cbf, 4)
+        self._l_soft = l_soft  # slack and envelope parts constant; the cbf part is written on a relaxed tick
+        self._q_soft = np.zeros(4 + n_cbf)
         self._n_rows = n_cbf
+        # Buffers of the padded rows: a tick with fewer separation rows than the QP has leaves zero rows, -inf bounds.
+        self._lg_padded = np.zeros((n_cbf, 4))
+        self._rhs_padded = np.full(n_cbf, -_INF)
+        self._soft_iterations = 0  # of the newest relaxed QP
 
     @staticmethod
     def _entry_indices(a: sp.csc_matrix, n_rows: int, n_cols: int) -> np.ndarray:
@@ -230,79 +235,91 @@ class HocbfFilter:
         rhs = np.array([r.rhs for r in rows])
         barrier = {r.name: r.h for r in rows}
         psi = {r.name: r.psi for r in rows}
-        names = [r.name for r in rows]
         env = self.envelope
         feasible = bool(np.all(lg @ u_nominal >= rhs)) and (env is None or env.contains(u_nominal))
         if feasible:
             self.counters[CbfStatus.INACTIVE] += 1
             return u_nominal.copy(), CbfReport(CbfStatus.INACTIVE, (), barrier, psi, solve_time_s=time.perf_counter() - t0)
-        n_att = len(self.names)
-        n_fixed = n_att + self.room_rows
-        if len(rows) > self._n_rows:
-            raise ValueError(f"{len(rows) - n_fixed} separation rows given, the QP has {self.separation_rows}")
-        if len(rows) < self._n_rows:  # unused separation rows: zero rows without a lower bound (the pattern stays)
-            pad = self._n_rows - len(rows)
-            lg = np.vstack([lg, np.zeros((pad, 4))])
-            rhs = np.concatenate([rhs, np.full(pad, -_INF)])
-            names += [""] * pad
-
-        # In z = W^(1/2) mu, normalise each row to unit length: the QP is then a Euclidean projection (well
-        # conditioned for OSQP) and a slack is a distance in (scaled) newtons. A row with L_g Psi ~ 0 cannot be
-        # steered by the input (at a zero angle): it is left out, and if it is violated the hard QP counts as
-        # infeasible.
-        # A row whose normalised margin lies beyond the envelope's reach cannot be met by any admissible input: the
-        # hard QP is skipped, and the relaxed QP gets the row with its margin clipped to that reach (it then pushes as
-        # hard as the fans allow in the barrier's direction, and stays well conditioned).
-        lg = lg * self._scale  # rows on z
+        given = len(rows)
+        if given > self._n_rows:
+            raise ValueError(f"{given - len(self.names) - self.room_rows} separation rows given, the QP has "
+                             f"{self.separation_rows}")
+        if given < self._n_rows:  # unused separation rows: zero rows without a lower bound (the pattern stays)
+            self._lg_padded[:given] = lg
+            self._lg_padded[given:] = 0.0
+            self._rhs_padded[:given] = rhs
+            self._rhs_padded[given:] = -_INF
+            lg, rhs = self._lg_padded, self._rhs_padded
+        names = [r.name for r in rows] + [""] * (self._n_rows - given)
+        lg_n, rhs_n, unsteerable_violated = self._normalised(lg, rhs)
         z_nominal = u_nominal / self._scale
-        norms = np.linalg.norm(lg, axis=1)
-        steerable = norms > _MIN_ROW_NORM
-        safe_norms = np.where(steerable, norms, 1.0)
-        rhs_scaled = rhs / safe_norms
-        lg_n = np.where(steerable[:, None], lg / safe_norms[:, None], 0.0)
-        index = np.arange(len(names))
-        is_sep = index >= n_fixed
-        is_att = index < n_att
-        rhs_n = np.where(steerable, np.minimum(rhs_scaled, self._reach), -_INF)
-        unsteerable_violated = bool(np.any(~steerable & (rhs > 0.0)) or np.any(steerable & (rhs_scaled > self._reach)))
-
-        status = "unsolved"
-        iterations = 0
+        status, iterations = "unsolved", 0
         if not unsteerable_violated:  # else the hard QP is infeasible for sure
-            self._hard.update(q=-2.0 * z_nominal, l=np.concatenate([rhs_n, self._hard_lower_env()]), Ax=lg_n.ravel(),
-                              Ax_idx=self._hard_cbf_idx)
-            res = self._hard.solve(raise_error=False)
-            status, iterations = res.info.status, res.info.iter
-            if status == "solved" or (status == "solved inaccurate" and self._acceptable(res.x, lg_n, rhs_n)):
-                z = np.asarray(res.x, dtype=float)
+            l_hard = self._l_hard
+            l_hard[:len(rhs_n)] = rhs_n
+            self._hard.update(-2.0 * z_nominal, l_hard, lg_n.ravel(), self._hard_cbf_idx)
+            status, iterations, z = self._hard.solve()
+            if status == "solved" or (status == "solved inaccurate" and self._acceptable(z, lg_n, rhs_n)):
                 if np.all(np.isfinite(z)):
                     self.counters[CbfStatus.SOLVED] += 1
                     return z * self._scale, CbfReport(CbfStatus.SOLVED, self._active(names, z, lg_n, rhs_n), barrier, psi,
                                                       0.0, iterations, time.perf_counter() - t0)
         if unsteerable_violated or "primal infeasible" in status or status == "maximum iterations reached":
-            n = len(names)
-            q = np.concatenate([-2.0 * z_nominal, np.zeros(n)])
-            l_soft = np.concatenate([np.where(steerable, rhs_n, -_INF), np.zeros(n), self._hard_lower_env()])
-            self._soft.update(q=q, l=l_soft, Ax=lg_n.ravel(), Ax_idx=self._soft_cbf_idx)
-            soft = self._soft.solve(raise_error=False)
-            iterations += soft.info.iter
-            if soft.info.status in ("solved", "solved inaccurate") and np.all(np.isfinite(soft.x)):
-                z = np.asarray(soft.x[:4], dtype=float)
-                violation = np.maximum(rhs - lg @ z, 0.0)
-                slack = float(np.max(violation[is_att])) if n_att else 0.0
-                sep_slack = float(np.max(violation[is_sep])) if self.separation_rows else 0.0
-                room_slack = float(np.max(violation[~is_att & ~is_sep])) if self.room_rows else 0.0
-                self.counters[CbfStatus.INFEASIBLE_RELAXED] += 1
-                return z * self._scale, CbfReport(CbfStatus.INFEASIBLE_RELAXED, self._active(names, z, lg_n, rhs_n), barrier,
-                                                  psi, slack, iterations, time.perf_counter() - t0, sep_slack, room_slack)
+            relaxed = self._relaxed(z_nominal, lg, rhs, lg_n, rhs_n, names)
+            if relaxed is not None:
+                z, slacks, soft_iterations = relaxed
+                return z * self._scale, CbfReport(CbfStatus.INFEASIBLE_RELAXED, self._active(names, z, lg_n, rhs_n),
+                                                  barrier, psi, slacks[0], iterations + soft_iterations,
+                                                  time.perf_counter() - t0, slacks[1], slacks[2])
+            iterations += self._soft_iterations
         self.counters[CbfStatus.SOLVER_FAILED] += 1
         u = env.scale_into(u_nominal) if env is not None else u_nominal.copy()
         if not np.all(np.isfinite(u)):
             u = np.zeros(4)
         return u, CbfReport(CbfStatus.SOLVER_FAILED, (), barrier, psi, 0.0, iterations, time.perf_counter() - t0)
 
-    def _hard_lower_env(self) -> np.ndarray:
-        return -_INF * np.ones(0 if self.envelope is None else len(self.envelope.b))
+    def _normalised(self, lg: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """(rows on z normalised, their bounds, whether a row no admissible input can meet is violated).
+
+        In z = W^(1/2) mu, each row is normalised to unit length: the QP is then a Euclidean projection (well
+        conditioned for OSQP) and a slack is a distance in (scaled) newtons. A row with L_g Psi ~ 0 cannot be
+        steered by the input (at a zero angle): it is left out (bound -inf), and if it is violated the hard QP counts
+        as infeasible. A row whose normalised margin lies beyond the envelope's reach cannot be met by any admissible
+        input: the hard QP is skipped, and the relaxed QP gets the row with its margin clipped to that reach (it then
+        pushes as hard as the fans allow in the barrier's direction, and stays well conditioned)."""
+        lg = lg * self._scale  # rows on z
+        norms = np.sqrt((lg * lg).sum(axis=1))  # np.linalg.norm's own arithmetic, without its dispatch
+        steerable = norms > _MIN_ROW_NORM
+        safe_norms = np.where(steerable, norms, 1.0)
+        rhs_scaled = rhs / safe_norms
+        lg_n = np.where(steerable[:, None], lg / safe_norms[:, None], 0.0)
+        rhs_n = np.where(steerable, np.minimum(rhs_scaled, self._reach), -_INF)
+        violated = bool(np.any(np.where(steerable, rhs_scaled > self._reach, rhs > 0.0)))
+        return lg_n, rhs_n, violated
+
+    def _relaxed(self, z_nominal: np.ndarray, lg: np.ndarray, rhs: np.ndarray, lg_n: np.ndarray, rhs_n: np.ndarray,
+                 names: list[str]) -> tuple[np.ndarray, tuple[float, float, float], int] | None:
+        """The relaxed QP (a slack per cbf row, the envelope hard): (z, (attitude, separation, room) slack, its
+        iterations), counted; None when OSQP does not solve it either (its iterations in `_soft_iterations`)."""
+        n = len(names)
+        q = self._q_soft
+        q[:4] = -2.0 * z_nominal
+        l_soft = self._l_soft
+        l_soft[:n] = rhs_n
+        self._soft.update(q, l_soft, lg_n.ravel(), self._soft_cbf_idx)
+        status, iterations, x = self._soft.solve()
+        self._soft_iterations = iterations
+        if status not in ("solved", "solved inaccurate") or not np.all(np.isfinite(x)):
+            return None
+        z = x[:4]
+        violation = np.maximum(rhs - lg @ (z * self._scale), 0.0)
+        n_att = len(self.names)
+        n_fixed = n_att + self.room_rows
+        slack = float(np.max(violation[:n_att])) if n_att else 0.0
+        sep_slack = float(np.max(violation[n_fixed:])) if self.separation_rows else 0.0
+        room_slack = float(np.max(violation[n_att:n_fixed])) if self.room_rows else 0.0
+        self.counters[CbfStatus.INFEASIBLE_RELAXED] += 1
+        return z, (slack, sep_slack, room_slack), iterations
 
     def _acceptable(self, z: np.ndarray, lg: np.ndarray, rhs: np.ndarray, tol: float = 1e-5) -> bool:
         """Rows and envelope hold for the scaled input z (rows on z, normalised)."""
@@ -313,7 +330,8 @@ class HocbfFilter:
 
     def _active(self, row_names: list[str], z: np.ndarray, lg: np.ndarray, rhs: np.ndarray, tol: float = 1e-6) -> tuple[str, ...]:
         """Names of the rows (and "actuators" for the envelope) that hold with equality at the scaled input z."""
-        names = [n for n, row, r in zip(row_names, lg, rhs) if n and row @ z - r <= tol * (1 + abs(r))]
+        tight = (lg @ z - rhs <= tol * (1 + np.abs(rhs))).tolist()  # one product for all rows, not one per row
+        names = [n for n, hit in zip(row_names, tight) if n and hit]
         env = self._qp_envelope
         if env is not None and np.any(env.A @ z >= env.b - tol * (1 + np.abs(env.b))):
             names.append("actuators")

@@ -10,7 +10,6 @@ from tools.long_functions import long_functions
 ALLOWED: dict[str, str] = {
     "groundstation/control/nmpc_rti.py::RtiNmpc._build": "one CasADi graph: splitting it scatters the formulation",
     "groundstation/control/nmpc.py::IpoptNmpc._build": "one CasADi NLP: splitting it scatters the formulation",
-    "groundstation/control/hocbf.py::HocbfFilter.filter": "the tick's QP assembly, kept in one place for timing",
     "groundstation/records.py::_build_decoder": "generates every record's decoder at import (one code path)",
 }
 LIMIT = len(ALLOWED)
