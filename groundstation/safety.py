@@ -143,14 +143,16 @@ class SafetySupervisor:
 
     def _state_problem(self, x: np.ndarray) -> str:
         s = self.settings
-        if not np.all(np.isfinite(x)):
+        # Plain floats: twelve numpy scalar reads and a numpy check cost more than the checks themselves.
+        values = x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
+        if not all(map(math.isfinite, values)):
             return "non-finite state estimate"
-        p = x[6:9]
+        p = values[6:9]
         lo, hi = s.geofence.min_ned, s.geofence.max_ned
         for i, axis in enumerate("xyz"):
             if not lo[i] <= p[i] <= hi[i]:
                 return f"outside the geofence ({axis} = {p[i]:.2f} m, allowed {lo[i]:g}..{hi[i]:g})"
-        roll, pitch = math.degrees(x[9]), math.degrees(x[10])
+        roll, pitch = math.degrees(values[9]), math.degrees(values[10])
         if abs(roll) > s.max_roll_deg:
             return f"roll {roll:.1f} deg beyond the hard limit {s.max_roll_deg:g} deg"
         if abs(pitch) > s.max_pitch_deg:

@@ -145,7 +145,7 @@ def grid_offsets(n: int, spacing: float = 1.0) -> list[np.ndarray]:
 class Rig:
     """N pilots in a real Flight, a station session, a stand-in bridge session, N logs."""
 
-    def __init__(self, blimps: int, states: np.ndarray, rate: float, port: int) -> None:
+    def __init__(self, blimps: int, states: np.ndarray, rate: float, port: int, stages: bool = True) -> None:
         from firmware_bridge.shared import wire
         from firmware_bridge.shared.keys import blimp_keys
         from groundstation.fleet import FleetMember, member_config
@@ -181,7 +181,11 @@ class Rig:
         plan = FlightPlan(ControllerKind.FBL_CBF, TrajectoryKind(self.trajectory), self.speed, rate)
         self.flight = Flight(config, plan, mocap=self.mocap, clock=time.monotonic,
                              seats=[Seat(c, link, log) for c, link, log in zip(self.configs, self.links, self.logs)])
-        self._instrument()
+        if stages:
+            self._instrument()
+        else:  # bare: only the controller and the put are timed (two wrappers a blimp), the rest is "other"
+            for pilot in self.flight.pilots:
+                self._wrap_controller(pilot)
 
     trajectory = "line"
     speed = 8.0
@@ -320,16 +324,17 @@ def wrapper_cost_us() -> float:
     return float(np.median(samples)) / 1e3
 
 
-async def measure(blimps: int, seconds: float, port: int) -> dict[str, Any]:
+async def measure(blimps: int, seconds: float, port: int, stages: bool = True) -> dict[str, Any]:
     config = bench_config(blimps)
     states, rate = simulated_flight(config, Rig.trajectory, Rig.speed, 100.0)
-    rig = Rig(blimps, states, rate, port)
+    rig = Rig(blimps, states, rate, port, stages)
     try:
         await asyncio.sleep(0.5)  # the bridge session's declarations reach the station
         result = await rig.run(seconds)
     finally:
         rig.close()
     result["wrapper_us"] = wrapper_cost_us()
+    result["mode"] = "stages" if stages else "bare"
     result["load_average"] = os.getloadavg()[0]
     import groundstation
 
@@ -338,26 +343,26 @@ async def measure(blimps: int, seconds: float, port: int) -> dict[str, Any]:
 
 
 def print_table(results: list[dict[str, Any]]) -> None:
-    print(f"{'code':<7} {'N':>2} " + " ".join(f"{s[:10]:>10}" for s in (*STAGES, "tick"))
+    print(f"{'code':<7} {'N':>2} {'mode':<6} " + " ".join(f"{s[:10]:>10}" for s in (*STAGES, "tick"))
           + f" {'beyond/N':>8} {'arr->put p50':>12} {'p99':>7} {'load':>5}")
     for r in results:
         st = r["stages"]
         cells = " ".join(f"{st[s]['wall_p50']:5.0f}/{st[s]['cpu_p50']:<4.0f}" for s in (*STAGES, "tick"))
         a = r.get("arrival_to_last_put_us") or {}
-        print(f"{r.get('code', 'this'):<7} {r['blimps']:>2} {cells} {r['beyond_controller_per_blimp_p50_us']:8.0f} "
+        print(f"{r.get('code', 'this'):<7} {r['blimps']:>2} {r['mode']:<6} {cells} {r['beyond_controller_per_blimp_p50_us']:8.0f} "
               f"{a.get('p50', 0):12.0f} {a.get('p99', 0):7.0f} {r['load_average']:5.2f}")
     print("cells: wall p50 / CPU p50 in us per tick (a fleet: summed over its blimps); beyond/N: tick - controller, "
           "per blimp; arr->put: the frame's arrival to the last blimp's command put")
 
 
-def run_child(code_dir: Path | None, blimps: int, seconds: float, port: int) -> dict[str, Any]:
+def run_child(code_dir: Path | None, blimps: int, seconds: float, port: int, bare: bool) -> dict[str, Any]:
     """One measurement in a fresh process, on the code in `code_dir` (None: this checkout)."""
     env = dict(os.environ)
     here = Path(__file__).resolve().parent.parent
     root = code_dir if code_dir is not None else here
     env["PYTHONPATH"] = f"{root}{os.pathsep}{env.get('PYTHONPATH', '')}"
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", "--blimps", str(blimps), "--seconds",
-           str(seconds), "--port", str(port)]
+           str(seconds), "--port", str(port)] + (["--bare"] if bare else [])
     proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise SystemExit(f"child on {root} failed:\n{proc.stderr[-3000:]}")
@@ -374,11 +379,13 @@ def main() -> int:
     ap.add_argument("--compare", type=Path, metavar="DIR", help="the code to compare with, alternately")
     ap.add_argument("--port", type=int, default=17447)
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--bare", action="store_true",
+                    help="time only the controller and the put (the stage wrappers' own cost left out of the tick)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     sizes = args.blimps or [1, 8]
     if args.child:
-        print(json.dumps(asyncio.run(measure(sizes[0], args.seconds, args.port))))
+        print(json.dumps(asyncio.run(measure(sizes[0], args.seconds, args.port, not args.bare))))
         return 0
     from tools.benchlib import machine
 
@@ -387,7 +394,7 @@ def main() -> int:
     for _ in range(args.rounds):
         for n in sizes:
             for code in ([args.compare] if args.compare else []) + [None]:
-                results.append(run_child(code, n, args.seconds, args.port))
+                results.append(run_child(code, n, args.seconds, args.port, args.bare))
                 print_table(results[-1:])
     print()
     print_table(results)

@@ -79,7 +79,7 @@ class Envelope:
         return w * max(alpha, 0.0)
 
     def contains(self, w: np.ndarray, tol: float = 0.0) -> bool:
-        return bool(np.all(self.A @ w <= self.b + tol))
+        return bool((self.A @ w <= self.b + tol).all())
 
 
 class HocbfFilter:
@@ -228,7 +228,8 @@ class HocbfFilter:
         """u* = argmin (mu - u_nominal)' W (mu - u_nominal) subject to the rows and the envelope (fallbacks above).
 
         `rows`: the attitude rows of `rows()` (in that order), the `room_rows` room rows, then at most
-        `separation_rows` separation rows.
+        `separation_rows` separation rows. (Array methods `.all()`, `.any()` here, not `np.all`: numpy's Python
+        wrapper costs ~1 us a call, a tenth of this whole path when the barrier is inactive.)
         """
         t0 = time.perf_counter()
         lg = np.array([r.lg for r in rows])
@@ -236,7 +237,7 @@ class HocbfFilter:
         barrier = {r.name: r.h for r in rows}
         psi = {r.name: r.psi for r in rows}
         env = self.envelope
-        feasible = bool(np.all(lg @ u_nominal >= rhs)) and (env is None or env.contains(u_nominal))
+        feasible = bool((lg @ u_nominal >= rhs).all()) and (env is None or env.contains(u_nominal))
         if feasible:
             self.counters[CbfStatus.INACTIVE] += 1
             return u_nominal.copy(), CbfReport(CbfStatus.INACTIVE, (), barrier, psi, solve_time_s=time.perf_counter() - t0)
@@ -260,7 +261,7 @@ class HocbfFilter:
             self._hard.update(-2.0 * z_nominal, l_hard, lg_n.ravel(), self._hard_cbf_idx)
             status, iterations, z = self._hard.solve()
             if status == "solved" or (status == "solved inaccurate" and self._acceptable(z, lg_n, rhs_n)):
-                if np.all(np.isfinite(z)):
+                if np.isfinite(z).all():
                     self.counters[CbfStatus.SOLVED] += 1
                     return z * self._scale, CbfReport(CbfStatus.SOLVED, self._active(names, z, lg_n, rhs_n), barrier, psi,
                                                       0.0, iterations, time.perf_counter() - t0)
@@ -294,7 +295,7 @@ class HocbfFilter:
         rhs_scaled = rhs / safe_norms
         lg_n = np.where(steerable[:, None], lg / safe_norms[:, None], 0.0)
         rhs_n = np.where(steerable, np.minimum(rhs_scaled, self._reach), -_INF)
-        violated = bool(np.any(np.where(steerable, rhs_scaled > self._reach, rhs > 0.0)))
+        violated = bool(np.where(steerable, rhs_scaled > self._reach, rhs > 0.0).any())
         return lg_n, rhs_n, violated
 
     def _relaxed(self, z_nominal: np.ndarray, lg: np.ndarray, rhs: np.ndarray, lg_n: np.ndarray, rhs_n: np.ndarray,
@@ -309,7 +310,7 @@ class HocbfFilter:
         self._soft.update(q, l_soft, lg_n.ravel(), self._soft_cbf_idx)
         status, iterations, x = self._soft.solve()
         self._soft_iterations = iterations
-        if status not in ("solved", "solved inaccurate") or not np.all(np.isfinite(x)):
+        if status not in ("solved", "solved inaccurate") or not np.isfinite(x).all():
             return None
         z = x[:4]
         violation = np.maximum(rhs - lg @ (z * self._scale), 0.0)
@@ -333,6 +334,6 @@ class HocbfFilter:
         tight = (lg @ z - rhs <= tol * (1 + np.abs(rhs))).tolist()  # one product for all rows, not one per row
         names = [n for n, hit in zip(row_names, tight) if n and hit]
         env = self._qp_envelope
-        if env is not None and np.any(env.A @ z >= env.b - tol * (1 + np.abs(env.b))):
+        if env is not None and (env.A @ z >= env.b - tol * (1 + np.abs(env.b))).any():
             names.append("actuators")
         return tuple(names)

@@ -22,6 +22,7 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import zenoh
 from zenoh.handlers import RingChannel
 
@@ -255,7 +256,8 @@ class GroundLink:
         if self.auth is not None and self.bridge_nonce is None:
             self.counters.commands_held += 1
             return self._seq
-        payload = wire.encode_command(self._seq, float(u[0]), float(u[1]), float(u[2]), float(u[3]), armed=armed,
+        fx, fy, fz, tau_z = u.tolist() if isinstance(u, np.ndarray) else map(float, u)  # plain floats in one call
+        payload = wire.encode_command(self._seq, fx, fy, fz, tau_z, armed=armed,
                                       sender_time_ns=int(t_send * 1e9), epoch=self.epoch, nonce=self.bridge_nonce or 0,
                                       auth=self.auth)
         self._cmd.put(payload)

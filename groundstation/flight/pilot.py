@@ -139,11 +139,13 @@ class ActedTick:
         """The tick's log record (`safety`: the supervisor's state once the tick's events are logged)."""
         c, est, health, last = self.command, self.estimate, self.health, self.mocap
         ref, error = c.ref, c.error
+        # tolist(): one call per array for the plain floats a record holds (a generator of float() calls costs ~5x)
         return TickRecord(
             k=self.k, seq=self.seq, t_release=self.release, t_start=self.t_start, t_estimate=self.t_estimate,
             t_control=self.t_control, t_publish=self.t_publish, lateness_s=self.t_start - self.release,
             missed=self.missed, t_flight=self.t_flight if math.isfinite(self.t_flight) else None,
-            state=tuple(est.x.tolist()), u=tuple(float(v) for v in c.u), u_nominal=tuple(float(v) for v in c.u_nominal),
+            state=tuple(est.x.tolist()), u=tuple(np.asarray(c.u, dtype=float).tolist()),
+            u_nominal=tuple(np.asarray(c.u_nominal, dtype=float).tolist()),
             ref=tuple(ref.y.tolist()) if ref is not None else None,
             ref_dot=tuple(ref.y_dot.tolist()) if ref is not None else None,
             ref_ddot=tuple(ref.y_ddot.tolist()) if ref is not None else None,
