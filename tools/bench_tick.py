@@ -18,6 +18,9 @@ separation monitor, the deadline monitors, the pilot's own bookkeeping). The wra
 (measured and printed). Figures are per tick (summed over the fleet) and per blimp; arrival -> published is the
 frame's arrival to the end of each blimp's put (the worst blimp for a fleet).
 
+`--knob JSON` adds a run of this checkout with OS knobs set (GIL switch interval, CPU affinity, a
+/dev/cpu_dma_latency request held for the run), alternating with the plain run.
+
 `--compare DIR` runs the same benchmark on the code in DIR (an export of the pre-round commit: this venv, DIR first
 on PYTHONPATH) and on this checkout, alternately, `--rounds` times each, and prints them side by side.
 
@@ -324,7 +327,34 @@ def wrapper_cost_us() -> float:
     return float(np.median(samples)) / 1e3
 
 
-async def measure(blimps: int, seconds: float, port: int, stages: bool = True) -> dict[str, Any]:
+def apply_knobs(knobs: dict[str, Any]) -> Any:
+    """The OS knobs of a run: the GIL switch interval, CPU affinity, and a /dev/cpu_dma_latency request (held while
+    the returned file is open; None when not asked for)."""
+    if knobs.get("switch_interval") is not None:
+        sys.setswitchinterval(knobs["switch_interval"])
+    if knobs.get("cpus"):
+        os.sched_setaffinity(0, set(knobs["cpus"]))
+    if knobs.get("dma_latency_us") is None:
+        return None
+    holder = open("/dev/cpu_dma_latency", "wb", buffering=0)  # held for the run: the caller closes it
+    holder.write(int(knobs["dma_latency_us"]).to_bytes(4, "little"))
+    return holder
+
+
+async def measure(blimps: int, seconds: float, port: int, stages: bool = True,
+                  knobs: dict[str, Any] | None = None) -> dict[str, Any]:
+    knobs = knobs or {}
+    holder = apply_knobs(knobs)
+    try:
+        result = await _measure(blimps, seconds, port, stages)
+    finally:
+        if holder is not None:
+            holder.close()
+    result["knobs"] = knobs
+    return result
+
+
+async def _measure(blimps: int, seconds: float, port: int, stages: bool) -> dict[str, Any]:
     config = bench_config(blimps)
     states, rate = simulated_flight(config, Rig.trajectory, Rig.speed, 100.0)
     rig = Rig(blimps, states, rate, port, stages)
@@ -343,31 +373,32 @@ async def measure(blimps: int, seconds: float, port: int, stages: bool = True) -
 
 
 def print_table(results: list[dict[str, Any]]) -> None:
-    print(f"{'code':<7} {'N':>2} {'mode':<6} " + " ".join(f"{s[:10]:>10}" for s in (*STAGES, "tick"))
+    print(f"{'code':<14} {'N':>2} {'mode':<6} " + " ".join(f"{s[:10]:>10}" for s in (*STAGES, "tick"))
           + f" {'beyond/N':>8} {'arr->put p50':>12} {'p99':>7} {'load':>5}")
     for r in results:
         st = r["stages"]
         cells = " ".join(f"{st[s]['wall_p50']:5.0f}/{st[s]['cpu_p50']:<4.0f}" for s in (*STAGES, "tick"))
         a = r.get("arrival_to_last_put_us") or {}
-        print(f"{r.get('code', 'this'):<7} {r['blimps']:>2} {r['mode']:<6} {cells} {r['beyond_controller_per_blimp_p50_us']:8.0f} "
+        print(f"{r.get('code', 'this'):<14} {r['blimps']:>2} {r['mode']:<6} {cells} {r['beyond_controller_per_blimp_p50_us']:8.0f} "
               f"{a.get('p50', 0):12.0f} {a.get('p99', 0):7.0f} {r['load_average']:5.2f}")
     print("cells: wall p50 / CPU p50 in us per tick (a fleet: summed over its blimps); beyond/N: tick - controller, "
           "per blimp; arr->put: the frame's arrival to the last blimp's command put")
 
 
-def run_child(code_dir: Path | None, blimps: int, seconds: float, port: int, bare: bool) -> dict[str, Any]:
+def run_child(code_dir: Path | None, blimps: int, seconds: float, port: int, bare: bool,
+              knobs: dict[str, Any] | None = None) -> dict[str, Any]:
     """One measurement in a fresh process, on the code in `code_dir` (None: this checkout)."""
     env = dict(os.environ)
     here = Path(__file__).resolve().parent.parent
     root = code_dir if code_dir is not None else here
     env["PYTHONPATH"] = f"{root}{os.pathsep}{env.get('PYTHONPATH', '')}"
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", "--blimps", str(blimps), "--seconds",
-           str(seconds), "--port", str(port)] + (["--bare"] if bare else [])
+           str(seconds), "--port", str(port), "--knobs", json.dumps(knobs or {})] + (["--bare"] if bare else [])
     proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise SystemExit(f"child on {root} failed:\n{proc.stderr[-3000:]}")
     result = json.loads(proc.stdout.strip().splitlines()[-1])
-    result["code"] = "before" if code_dir is not None else "after"
+    result["code"] = ("before" if code_dir is not None else "after") + ("+" + ",".join(sorted(knobs)) if knobs else "")
     return result
 
 
@@ -381,11 +412,15 @@ def main() -> int:
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--bare", action="store_true",
                     help="time only the controller and the put (the stage wrappers' own cost left out of the tick)")
+    ap.add_argument("--knob", action="append", default=[], metavar="JSON",
+                    help='OS knobs of an extra run beside the plain one, alternately, e.g. \'{"dma_latency_us": 0}\', '
+                         '\'{"switch_interval": 0.0005}\', \'{"cpus": [1]}\' (repeatable: one run each)')
+    ap.add_argument("--knobs", default="{}", help=argparse.SUPPRESS)
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     sizes = args.blimps or [1, 8]
     if args.child:
-        print(json.dumps(asyncio.run(measure(sizes[0], args.seconds, args.port, not args.bare))))
+        print(json.dumps(asyncio.run(measure(sizes[0], args.seconds, args.port, not args.bare, json.loads(args.knobs)))))
         return 0
     from tools.benchlib import machine
 
@@ -396,10 +431,13 @@ def main() -> int:
             for code in ([args.compare] if args.compare else []) + [None]:
                 results.append(run_child(code, n, args.seconds, args.port, args.bare))
                 print_table(results[-1:])
+            for knob in args.knob:
+                results.append(run_child(None, n, args.seconds, args.port, args.bare, json.loads(knob)))
+                print_table(results[-1:])
     print()
     print_table(results)
     for r in results:
-        print(f"{r['code']:<7} N={r['blimps']}: CBF {r['cbf']}, states {sorted(set(r['states']))}, "
+        print(f"{r['code']:<14} N={r['blimps']}: CBF {r['cbf']}, states {sorted(set(r['states']))}, "
               f"wrappers {r['wrapper_us']:.2f} us each, code {r['code_path']}, aborts {r['aborts']}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
