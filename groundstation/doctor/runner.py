@@ -17,7 +17,7 @@ from groundstation.doctor.link_checks import BridgeCheck, CertificatesCheck, End
 from groundstation.doctor.natnet_checks import NATNET_CHECKS, NATNET_QUICK
 from groundstation.doctor.probes import probe_natnet, probe_zenoh
 from groundstation.doctor.result import CheckResult, fail
-from groundstation.doctor.system_checks import GovernorCheck, LoadCheck, RealtimeCheck
+from groundstation.doctor.system_checks import GovernorCheck, LoadCheck, RealtimeCheck, SchedulingCheck, WakeupCheck
 
 DEFAULT_BUDGET_S = 3.0
 
@@ -57,6 +57,8 @@ async def run_checks(config: Any, *, quick: bool = False, natnet: Any = None, se
         results.append(RealtimeCheck(config.loop.realtime_priority).run())
         results.append(LoadCheck().run())
         results.append(GovernorCheck().run())
+        results.append(WakeupCheck().run())
+        results.append(SchedulingCheck().run())
     return results
 
 

@@ -1,4 +1,5 @@
-"""The doctor's host checks: real-time permissions, load, CPU frequency governor. One small class per check with
+"""The doctor's host checks: real-time permissions, load, CPU frequency governor, idle-state wake-up latency, the
+process's scheduling (affinity, GIL switch interval, threads). One small class per check with
 one method; each reads the host itself (the /proc and /sys paths are parameters, so tests can hand in their own)."""
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from groundstation.doctor.result import CheckResult, fail, ok, skip, warn
 
 CAP_SYS_NICE = 23
 LOAD_WARN_PER_CORE = 0.8
+DEEP_IDLE_US = 50  # an idle state slower than this to leave is worth holding /dev/cpu_dma_latency against
 
 
 def effective_capabilities(status_path: str | Path = "/proc/self/status") -> int | None:
@@ -102,4 +104,54 @@ class GovernorCheck:
         if kinds != ["performance"]:
             return warn(self.name, detail, "sudo cpupower frequency-set -g performance (or echo performance > "
                                            f"{self.cpu_root}/cpu*/cpufreq/scaling_governor)")
+        return ok(self.name, detail)
+
+
+class WakeupCheck:
+    """How long an idle CPU takes to wake (cpuidle states' exit latencies), and whether the station could hold
+    /dev/cpu_dma_latency to keep the CPUs out of the deep ones during a flight (docs/timing.md: OS knobs)."""
+
+    name = "system.wakeup"
+
+    def __init__(self, cpu_root: str | Path = "/sys/devices/system/cpu", dma_path: str | Path = "/dev/cpu_dma_latency",
+                 deep_us: int = DEEP_IDLE_US) -> None:
+        self.cpu_root, self.dma_path, self.deep_us = Path(cpu_root), Path(dma_path), deep_us
+
+    def run(self) -> CheckResult:
+        states = []
+        for state in sorted((self.cpu_root / "cpu0" / "cpuidle").glob("state[0-9]*")):
+            try:
+                states.append(((state / "name").read_text().strip(), int((state / "latency").read_text())))
+            except (OSError, ValueError):
+                continue
+        try:
+            driver = (self.cpu_root / "cpuidle" / "current_driver").read_text().strip()
+        except OSError:
+            driver = "none"
+        holdable = self.dma_path.exists() and os.access(self.dma_path, os.W_OK)
+        listed = ", ".join(f"{n} {lat} us" for n, lat in states) or "no idle states exposed"
+        detail = (f"cpuidle {driver}: {listed}; {self.dma_path} "
+                  f"{'writable (the station may hold it)' if holdable else 'not writable'}")
+        deepest = max((lat for _, lat in states), default=0)
+        if deepest > self.deep_us and not holdable:
+            return warn(self.name, detail, f"idle states up to {deepest} us delay the tick's wake-up: run the station "
+                                           f"with write access to {self.dma_path} (root, or a udev rule for its group)")
+        return ok(self.name, detail)
+
+
+class SchedulingCheck:
+    """What the station's process runs with: CPUs it may use, the GIL switch interval, its Python threads (every
+    thread besides the loop's can hold the GIL up to one switch interval while the tick waits)."""
+
+    name = "system.scheduling"
+
+    def run(self) -> CheckResult:
+        import sys
+        import threading
+
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        threads = [t.name for t in threading.enumerate() if t is not threading.main_thread()]
+        detail = (f"CPUs {','.join(map(str, cpus)) or 'unknown'} of {os.cpu_count()}; GIL switch interval "
+                  f"{sys.getswitchinterval() * 1e3:g} ms; Python threads besides the loop: "
+                  f"{', '.join(threads) if threads else 'none'}")
         return ok(self.name, detail)

@@ -199,3 +199,40 @@ def test_json_form():
     out = json.loads(to_json([CheckResult("a", Level.OK, "fine"), CheckResult("b", Level.FAIL, "broken", "mend it")]))
     assert out["ok"] is False
     assert out["checks"][1] == {"name": "b", "ok": False, "level": "fail", "detail": "broken", "fix": "mend it"}
+
+
+def test_wakeup_check_lists_idle_states_and_warns_on_deep_ones_it_cannot_hold_off(tmp_path):
+    from groundstation.doctor.system_checks import WakeupCheck
+
+    for i, (name, latency) in enumerate((("POLL", 0), ("C6", 400))):
+        state = tmp_path / "cpu0" / "cpuidle" / f"state{i}"
+        state.mkdir(parents=True)
+        (state / "name").write_text(name + "\n")
+        (state / "latency").write_text(f"{latency}\n")
+    (tmp_path / "cpuidle").mkdir()
+    (tmp_path / "cpuidle" / "current_driver").write_text("intel_idle\n")
+    missing = tmp_path / "no_dma_latency"
+    r = WakeupCheck(tmp_path, missing).run()
+    assert r.level == Level.WARN and "C6 400 us" in r.detail and "intel_idle" in r.detail and str(missing) in r.fix
+    writable = tmp_path / "dma"
+    writable.write_bytes(b"")
+    assert WakeupCheck(tmp_path, writable).run().level == Level.OK  # the station can hold the deep state off
+    assert WakeupCheck(tmp_path, missing, deep_us=500).run().level == Level.OK  # shallow enough
+
+
+def test_scheduling_check_reports_cpus_switch_interval_and_threads():
+    import sys
+    import threading
+
+    from groundstation.doctor.system_checks import SchedulingCheck
+
+    stop = threading.Event()
+    worker = threading.Thread(target=stop.wait, name="a-worker", daemon=True)
+    worker.start()
+    try:
+        r = SchedulingCheck().run()
+    finally:
+        stop.set()
+        worker.join()
+    assert r.level == Level.OK and "a-worker" in r.detail
+    assert f"{sys.getswitchinterval() * 1e3:g} ms" in r.detail
