@@ -157,10 +157,9 @@ class StateEstimator:
     # ---------------------------------------------------------------------------------------- output
     def estimate(self, t: float) -> Estimate:
         """The 12-state at time t (predicted forward from the newest samples)."""
-        x = np.zeros(12)
         imu_age = t - self.imu[-1].t if self.imu else math.inf
         if self.t_pos is None or self.q_mocap is None:
-            return Estimate(x, False, "imu" if imu_age < self.s.imu_timeout_s else "mocap", math.inf, imu_age, True)
+            return Estimate(np.zeros(12), False, "imu" if imu_age < self.s.imu_timeout_s else "mocap", math.inf, imu_age, True)
         dt = t - self.t_pos
         pos, vel = [], []
         for ax in self.axes:
@@ -178,12 +177,8 @@ class StateEstimator:
             h = max(t - self.t_mocap, 0.0)
             q = qmul(q, qexp(rates[0] * h, rates[1] * h, rates[2] * h))
         phi, theta, psi = qeuler(q)
-        x[0:3] = qrotate_inverse(q, vel)
-        x[3:6] = rates
-        x[6:9] = pos
-        x[9] = phi
-        x[10] = theta
-        x[11] = unwrap(self.yaw, psi)
+        # One array from twelve floats: six slice assignments into np.zeros(12) cost ~4x as much (numpy dispatch).
+        x = np.array([*qrotate_inverse(q, vel), *rates, *pos, phi, theta, unwrap(self.yaw, psi)])
         coasting = not self.last_sample_valid
         return Estimate(x, True, "imu" if use_imu else "mocap", t - self.t_mocap, imu_age, coasting)
 
