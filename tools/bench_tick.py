@@ -8,7 +8,8 @@ signed (a throw-away command secret, as on a secured link) and put, and every bl
 (its writer process). The blimps replay a simulated flight (the line, by default x8: the barrier binds on most
 ticks) shifted onto a grid 2 m apart: mocap samples and gyro are the simulated truth, so the controller meets the
 states, references and active sets of a flight. Ticks are `1 / rate` apart in real time (caches go cold between
-them, as in a flight).
+them, as in a flight); each frame is preceded, `loop.prepare_lead_s` before it, by the flight's preparation (link
+inputs, predicted state, the controller's model terms), as the frame-triggered loop does; it is timed apart.
 
 Each stage is timed by wrapping the function that does it (wall: perf_counter_ns, CPU: thread_time_ns):
 link inputs (`Pilot._take_link_inputs`), estimate (`StateEstimator.estimate`), supervisor (`Pilot._supervise`),
@@ -68,6 +69,11 @@ class StageClock:
                 acc[0] += wall() - w0
                 acc[1] += cpu() - c0
         return timed
+
+    def discard(self) -> None:
+        """Forget what the stages accumulated (the preparation before the frame is not the tick)."""
+        for v in self.current.values():
+            v[0] = v[1] = 0
 
     def end_tick(self, wall_ns: int, cpu_ns: int) -> dict[str, tuple[int, int]]:
         inner_wall = sum(v[0] for s, v in self.current.items() if s != "other")
@@ -268,14 +274,19 @@ class Rig:
         """Tick for `seconds` (after a second of warm-up, left out), one frame every 1 / rate."""
         period, n = 1.0 / self.rate, len(self.flight.pilots)
         c = self.clock
-        rows, arrival_to_put, mocap_ns = [], [], []
+        rows, arrival_to_put, mocap_ns, prepare_ns = [], [], [], []
         t_next = time.monotonic() + period
         warm = int(self.rate)
         for k in range(1, int((seconds + 1.0) * self.rate) + 1):
             await asyncio.sleep(max(0.0, t_next - time.monotonic()))
             xs = [self._state(i) for i in range(n)]
             self.publish_bridge(k, xs)
-            await asyncio.sleep(0.002)  # the IMU packets cross the link before the frame
+            await asyncio.sleep(0.0005)  # the IMU packets cross the link
+            p0 = time.perf_counter_ns()
+            self.flight._prepare()  # as the frame-triggered loop does loop.prepare_lead_s before the frame
+            prepare_ns.append(time.perf_counter_ns() - p0)
+            c.discard()
+            await asyncio.sleep(self.config.loop.prepare_lead_s)
             c.published.clear()
             a0 = time.perf_counter_ns()
             self.deliver_frame(k, xs)
@@ -288,7 +299,9 @@ class Rig:
                 if c.published:
                     arrival_to_put.append(max(c.published) - a0)
             t_next += period
-        return summarise(rows, arrival_to_put, mocap_ns, self.flight, n)
+        out = summarise(rows, arrival_to_put, mocap_ns, self.flight, n)
+        out["prepare_p50_us"] = float(np.median(prepare_ns[warm:])) / 1e3
+        return out
 
 
 def summarise(rows: list[dict[str, tuple[int, int]]], arrival_to_put: list[int], mocap_ns: list[int], flight: Any,
@@ -438,7 +451,8 @@ def main() -> int:
     print_table(results)
     for r in results:
         print(f"{r['code']:<14} N={r['blimps']}: CBF {r['cbf']}, states {sorted(set(r['states']))}, "
-              f"wrappers {r['wrapper_us']:.2f} us each, code {r['code_path']}, aborts {r['aborts']}")
+              f"wrappers {r['wrapper_us']:.2f} us each, preparation p50 {r.get('prepare_p50_us', 0):.0f} us, "
+              f"code {r['code_path']}, aborts {r['aborts']}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     return 0
