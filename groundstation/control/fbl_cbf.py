@@ -79,13 +79,19 @@ class FblCbfController(Controller):
         return self.fbl.command(x, q, a, b), e, a, b, eta_dot, sep_rows
 
     def prepare(self, t: float, x: np.ndarray, reference: Reference) -> None:
-        """The model terms and barrier rows for a predicted state, discarded: warms the code the next step runs
-        (no solve: the QP's warm start stays the flight's own)."""
+        """The model terms, the barrier rows and the QP for a predicted state, discarded: warms the code and data the
+        next step runs. The QP is solved on twins of the flight's OSQP problems (`HocbfFilter.warm`), so the flight's
+        warm start and counters stay its own. In a replayed line x8 (tools/bench_tick.py, 4 rounds interleaved) the
+        step after it took 207 us at the median against 235 us without the solve (docs/timing.md)."""
         if self.separation is None:
-            _u, _e, a, b, eta_dot = self.fbl.nominal(x, reference)
+            u_nom, _e, a, b, eta_dot = self.fbl.nominal(x, reference)
+            sep_rows: list[BarrierRow] = []
         else:
-            _u, _e, a, b, eta_dot, _rows = self._fleet_nominal(x, reference)
-        self.filter.rows(x, a, b, eta_dot[3:6], reference)
+            u_nom, _e, a, b, eta_dot, sep_rows = self._fleet_nominal(x, reference)
+        rows = self.filter.rows(x, a, b, eta_dot[3:6], reference)
+        if self.room is not None:
+            rows += self.room.rows(x[6:9], eta_dot[:3], a[:3], b[:3])
+        self.filter.warm(u_nom, rows + sep_rows)
 
     def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         if self.separation is None:  # one blimp: the paper's controller (and the room), nothing else on its path

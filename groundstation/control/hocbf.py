@@ -158,6 +158,7 @@ class HocbfFilter:
         l_hard = np.concatenate([np.zeros(n_cbf), -_INF * np.ones(n_env)])
         u_hard = np.concatenate([_INF * np.ones(n_cbf), env.b if env is not None and n_env else np.zeros(0)])
         self._hard = OsqpProblem(sp.csc_matrix(2.0 * np.eye(4)), np.zeros(4), a_hard, l_hard, u_hard, **common)
+        self._twin_hard = OsqpProblem(sp.csc_matrix(2.0 * np.eye(4)), np.zeros(4), a_hard, l_hard, u_hard, **common)
         self._hard_cbf_idx = self._entry_indices(a_hard, n_cbf, 4)
         self._l_hard = l_hard  # the envelope's part stays -inf; the cbf part is written every tick
         self._u_hard = u_hard
@@ -172,6 +173,7 @@ class HocbfFilter:
         l_soft = np.concatenate([np.zeros(n_cbf), np.zeros(n_cbf), -_INF * np.ones(n_env)])
         u_soft = np.concatenate([_INF * np.ones(2 * n_cbf), env.b if env is not None and n_env else np.zeros(0)])
         self._soft = OsqpProblem(p_soft, np.zeros(4 + n_cbf), a_soft, l_soft, u_soft, **common)
+        self._twin_soft = OsqpProblem(p_soft, np.zeros(4 + n_cbf), a_soft, l_soft, u_soft, **common)
         self._soft_cbf_idx = self._entry_indices(a_soft, n_cbf, 4)
         self._l_soft = l_soft  # slack and envelope parts constant; the cbf part is written on a relaxed tick
         self._q_soft = np.zeros(4 + n_cbf)
@@ -278,6 +280,17 @@ class HocbfFilter:
         if not np.all(np.isfinite(u)):
             u = np.zeros(4)
         return u, CbfReport(CbfStatus.SOLVER_FAILED, (), barrier, psi, 0.0, iterations, time.perf_counter() - t0)
+
+    def warm(self, u_nominal: np.ndarray, rows: list[BarrierRow]) -> None:
+        """`filter` for a predicted state, discarded, on twins of the flight's OSQP problems (set up alike): the next
+        tick finds the solver's code and data warm, and the flight's own warm start and counters stay untouched."""
+        hard, soft, soft_iterations, counters = self._hard, self._soft, self._soft_iterations, dict(self.counters)
+        self._hard, self._soft = self._twin_hard, self._twin_soft
+        try:
+            self.filter(u_nominal, rows)
+        finally:
+            self._hard, self._soft, self._soft_iterations = hard, soft, soft_iterations
+            self.counters.update(counters)
 
     def _normalised(self, lg: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         """(rows on z normalised, their bounds, whether a row no admissible input can meet is violated).

@@ -214,3 +214,25 @@ def test_weighted_objective_keeps_roll_corrections_out_of_the_yaw_torque():
             force_change[name].append(np.linalg.norm(u[:3] - u_nom[:3]))
     assert np.mean(torque_change["default"]) < 0.1 * np.mean(torque_change["paper"]), torque_change
     assert np.mean(force_change["default"]) > np.mean(force_change["paper"])  # the correction moves to the forces
+
+
+def test_preparing_between_steps_solves_on_twins_and_changes_no_command_or_counter():
+    """fbl-cbf's prepare (before each frame) runs the QP for a predicted state on twin OSQP problems: the flight's
+    warm start, its commands, statuses and counters are exactly those of a controller that never prepared."""
+    from groundstation.analysis.sim import LockstepSimulator, SimOptions
+
+    sim = LockstepSimulator(CONFIG, SimOptions("fbl-cbf", "line", 8.0, 100.0, "lab", duration_s=6.0))
+    res = sim.run()
+    refs = [sim.trajectory(float(t)) for t in res.t]
+    plain, prepared = (make_controller("fbl-cbf", CONFIG, 100.0) for _ in range(2))
+    rng = np.random.default_rng(5)
+    statuses = set()
+    for k, (x, ref) in enumerate(zip(res.estimate, refs)):
+        predicted = x + rng.normal(scale=0.02, size=12)  # a prediction is never the state the tick then sees
+        prepared.prepare(k / 100.0, predicted, ref)
+        a, b = plain.step(k / 100.0, x, ref), prepared.step(k / 100.0, x, ref)
+        np.testing.assert_array_equal(a.u, b.u)
+        assert a.cbf.status == b.cbf.status and a.cbf.active == b.cbf.active and a.cbf.iterations == b.cbf.iterations
+        statuses.add(a.cbf.status)
+    assert plain.filter.counters == prepared.filter.counters
+    assert {"solved", "inactive"} <= statuses  # the QP ran, so the twins did too
