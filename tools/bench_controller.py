@@ -7,7 +7,8 @@ measures every controller in its own closed loop).
 
 Ticks are replayed from simulated lab flights (the states and references the controller really meets), in order,
 so OSQP's warm start behaves as in flight. Reported separately: every tick, and the ticks where the QP had to run
-(the nominal FBL command violated a barrier or the fans' envelope). Wall clock (time.perf_counter_ns), not CPU time.
+(the nominal FBL command violated a barrier or the fans' envelope), and the ticks where it did not (the nominal
+command is the answer, no QP). Wall clock (time.perf_counter_ns), not CPU time.
 
 `--neighbours K` times fbl-cbf as one blimp of a fleet: K other blimps on a 1 m ring around it (d = 0.8 m), passed
 with `set_neighbours` before every step (inside the timing), so every tick computes K separation rows and the QP
@@ -57,7 +58,7 @@ def ring(x, count, radius=NEIGHBOUR_RING_M):
 
 
 def time_ticks(config, flights, repeat, kind="fbl-cbf", neighbours=0):
-    all_ns, qp_ns, statuses = [], [], {}
+    all_ns, qp_ns, inactive_ns, statuses = [], [], [], {}
     for _, states, refs, rate, gamma in flights:
         for _ in range(repeat):
             controller = make_controller(kind, config, rate, gamma=gamma, fleet_size=neighbours + 1)
@@ -71,9 +72,9 @@ def time_ticks(config, flights, repeat, kind="fbl-cbf", neighbours=0):
                 all_ns.append(dt)
                 status = out.cbf.status if out.cbf else (out.solver.status if out.solver else "none")
                 statuses[status] = statuses.get(status, 0) + 1
-                if out.cbf is not None and status != "inactive":
-                    qp_ns.append(dt)
-    return np.array(all_ns) / 1e3, np.array(qp_ns) / 1e3, statuses
+                if out.cbf is not None:
+                    (inactive_ns if status == "inactive" else qp_ns).append(dt)
+    return np.array(all_ns) / 1e3, np.array(qp_ns) / 1e3, np.array(inactive_ns) / 1e3, statuses
 
 
 def sim_speed(config):
@@ -103,7 +104,7 @@ def main() -> None:
     # of them lands inside some ticks), not on the controller.
     gc.collect()
     gc.freeze()
-    all_us, qp_us, statuses = time_ticks(config, flights, args.repeat, args.controller, args.neighbours)
+    all_us, qp_us, inactive_us, statuses = time_ticks(config, flights, args.repeat, args.controller, args.neighbours)
     result = {
         "machine": machine(),
         "controller": args.controller,
@@ -111,6 +112,7 @@ def main() -> None:
         "flights": [f[0] for f in flights],
         "tick_all": quantiles(all_us, suffix="_us", levels=(50, 99)),
         "tick_qp_ran": quantiles(qp_us, suffix="_us", levels=(50, 99)),
+        "tick_barrier_inactive": quantiles(inactive_us, suffix="_us", levels=(50, 99)),
         "statuses": statuses,
         "paper_median_ms": PAPER_MEDIAN_MS,
         "speedup_vs_paper_median": PAPER_MEDIAN_MS * 1e3 / float(np.median(all_us)),
@@ -120,7 +122,8 @@ def main() -> None:
         print(json.dumps(result, indent=1))
         return
     print(f"machine: {result['machine']}")
-    for key, label in (("tick_all", "every tick"), ("tick_qp_ran", "ticks where the QP ran")):
+    for key, label in (("tick_all", "every tick"), ("tick_qp_ran", "ticks where the QP ran"),
+                       ("tick_barrier_inactive", "ticks the barrier let be")):
         p = result[key]
         if not p["n"]:
             print(f"{args.controller} tick, {label:<24} none")
