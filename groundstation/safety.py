@@ -191,7 +191,7 @@ class SafetySupervisor:
             return None
         if failure:
             return self.abort(t, f"controller failure: {failure}")
-        if u is None or not np.all(np.isfinite(u)):
+        if u is None or not np.isfinite(u).all():  # the array's method: np.all's wrapper costs ~1 us a call
             return self.abort(t, f"non-finite command {None if u is None else list(u)}")
         return None
 
