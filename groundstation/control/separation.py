@@ -194,7 +194,11 @@ class SeparationBarrier:
             found = found[: self.capacity]
         elif len(found) > 1:
             found.sort(key=lambda f: f[0])
-        rows = [BarrierRow(ROW_PREFIX + nid, 2.0 * (rx * b_p[0] + ry * b_p[1] + rz * b_p[2]), rhs, h, psi)
+        # lg = 2 r' b_p on plain floats, the same arithmetic in the same order as numpy's elementwise form (so the
+        # same bits), one array a row: six numpy operations a neighbour cost ~4 us, most of a fleet member's rows.
+        b0, b1, b2 = np.asarray(b_p, dtype=float).tolist()
+        rows = [BarrierRow(ROW_PREFIX + nid, np.array([2.0 * (rx * x0 + ry * x1 + rz * x2) for x0, x1, x2 in zip(b0, b1, b2)]),
+                           rhs, h, psi)
                 for h, nid, rx, ry, rz, rhs, psi in found]
         return rows, (np.array([sx, sy, 0.0]) if swerved else None)
 
