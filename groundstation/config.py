@@ -611,6 +611,26 @@ class MotiveEmulatorSettings:
 
 
 @dataclass(frozen=True)
+class EmulatorLinkSettings:
+    """The emulated Wi-Fi between the station and the emulated bridges (docs/link.md)."""
+
+    impairment: str | None = option(
+        None, "null: loopback, as before. Else the bridges run in their own network namespace behind a veth pair with "
+        "this impairment: a profile (wifi-good, wifi-busy, wifi-bad, blackout-200ms, blackout-1s) or terms such as "
+        "loss=5%,delay=20ms,jitter=10ms,burst=50ms/2s,blackout=200ms@5s (needs root or CAP_NET_ADMIN and nft).")
+    seed: int = option(0, "Seed of the random bursts' schedule (the kernel's random loss has its own).", ge=0)
+
+    def validate(self) -> None:
+        from groundstation.impairment import ImpairmentError, parse_impairment
+
+        if self.impairment is not None:
+            try:
+                parse_impairment(self.impairment)
+            except ImpairmentError as exc:
+                raise ConfigError("impairment", f"{exc} (got \"{self.impairment}\")") from None
+
+
+@dataclass(frozen=True)
 class EmulatorSettings:
     physics_rate_hz: float = option(1000.0, "Plant integration rate (RK4).", ge=200, unit="Hz")
     start_ned: tuple[float, ...] = option([0.0, 0.0, -1.0], "Start position of the blimp (NED).", length=3, unit="m")
@@ -627,6 +647,7 @@ class EmulatorSettings:
     )
     realtime_priority: int = option(60, "SCHED_FIFO priority of the emulator (above the station's: it is the hardware).", ge=1, le=99)
     cpu_affinity: tuple[int, ...] | None = option(None, "Pin the emulator to these CPUs (null: all).", ge=0)
+    link: EmulatorLinkSettings = option(EmulatorLinkSettings(), "The emulated Wi-Fi to the bridges (docs/link.md).")
 
 
 @dataclass(frozen=True)
