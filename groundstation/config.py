@@ -803,6 +803,28 @@ class FleetSettings:
                                           f"got {self.breach_m:g}")
 
 
+@dataclass(frozen=True)
+class LinkHealthSettings:
+    """When the station warns about its link to a bridge (Crazyswarm2's thresholds: unicast latency 10 ms, ack and
+    receive rates 0.9, mocap 80-120 Hz; docs/link.md)."""
+
+    window_s: float = option(2.0, "The window the live figures are taken over.", gt=0, le=60, unit="s")
+    grace_s: float = option(
+        0.25, "A command the bridge has not applied this long after it was sent counts as not delivered (the bridge "
+        "refuses it after bridge.max_command_delay_s).", gt=0, le=5, unit="s")
+    max_delay_ms: float = option(10.0, "Warn when the commands' one-way delay p99 exceeds this.", gt=0, unit="ms")
+    min_delivery_ratio: float = option(0.9, "Warn when fewer armed commands than this share were applied.", ge=0, le=1)
+    max_gap_ms: float = option(
+        150.0, "Warn when two commands applied at the bridge were this far apart (its timeout is 250 ms).", gt=0, unit="ms")
+    min_receive_ratio: float = option(0.9, "Warn when IMU samples or bridge status arrive at less than this share of "
+                                      "the bridge's rates.", ge=0, le=1)
+    mocap_min_hz: float = option(80.0, "Warn when the mocap rate falls below this.", ge=0, unit="Hz")
+    mocap_max_hz: float = option(
+        130.0, "Warn above this (Crazyswarm2 says 120 for a 100 Hz camera; the 120 Hz camera here counts 119-121 a "
+        "second).", gt=0, unit="Hz")
+    period_s: float = option(1.0, "How often the figures are logged (`link_health` records).", gt=0, le=60, unit="s")
+
+
 # --------------------------------------------------------------------------------------------- the whole file
 @dataclass(frozen=True)
 class SystemConfig:
@@ -818,6 +840,7 @@ class SystemConfig:
     estimator: EstimatorSettings = option(EstimatorSettings(), "Mocap + IMU state estimator.")
     natnet: NatNetSettings = option(NatNetSettings(), "OptiTrack Motive connection.")
     link: LinkSettings = option(LinkSettings(), "Zenoh link.")
+    link_health: LinkHealthSettings = option(LinkHealthSettings(), "When the station warns about its link to a bridge.")
     bridge: BridgeSettings = option(BridgeSettings(), "Bridge on the Pi.")
     realism: RealismSettings = option(RealismSettings(), "Unmodelled effects of the real lab (lab realism).")
     emulator: EmulatorSettings = option(EmulatorSettings(), "The lab emulator.")

@@ -455,6 +455,22 @@ class BridgeTimingRecord(LogRecordBase):
     t_written: float = math.nan
 
 
+@dataclass(frozen=True, slots=True)
+class LinkHealthRecord(LogRecordBase):
+    """The link's health over the last `link_health.window_s` (groundstation/flight/link_health.py), once per
+    `link_health.period_s`; `warnings` say which figure is past its threshold. None: nothing to judge yet."""
+
+    CHANNEL: ClassVar[str] = "link_health"
+    delivery_ratio: float | None = None
+    delay_p50_ms: float | None = None
+    delay_p99_ms: float | None = None
+    longest_gap_ms: float | None = None
+    imu_ratio: float | None = None
+    status_ratio: float | None = None
+    mocap_rate_hz: float | None = None
+    warnings: tuple[str, ...] = ()
+
+
 TRUTH_WIRE = struct.Struct("<Bd12d")  # version, monotonic time, the 12-state
 
 
@@ -612,6 +628,15 @@ class LogEnd(LogRecordBase):
 
 # =============================================================================================== the fleet manifest
 @dataclass(frozen=True, slots=True)
+class ManifestLink:
+    """A blimp's link over its whole flight (groundstation/flight/link_health.py `LinkSummary`)."""
+
+    delivery_ratio: float | None = None
+    delay_p99_ms: float | None = None
+    longest_gap_ms: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class ManifestBlimp:
     """One blimp of a fleet's manifest: how its flight ended (the station's view) and its report's metrics."""
 
@@ -626,6 +651,7 @@ class ManifestBlimp:
     peak_roll_deg: float | None = None
     peak_pitch_deg: float | None = None
     report_error: str | None = None  # why its report could not be built (then the metrics are None)
+    link: ManifestLink | None = None  # the whole flight's link health (the station's measure)
 
 
 @dataclass(frozen=True, slots=True)
@@ -662,7 +688,7 @@ class FleetManifest:
 
 LOG_RECORDS: dict[str, type[LogRecordBase]] = {
     cls.CHANNEL: cls for cls in (FlightMetadata, MocapRecord, ImuRecord, BridgeStatusRecord, BridgeTimingRecord,
-                                 TruthRecord, EventRecord, TickRecord, DeadlineRecord, LogEnd)
+                                 LinkHealthRecord, TruthRecord, EventRecord, TickRecord, DeadlineRecord, LogEnd)
 }
 """Every log record type by its channel name."""
 
@@ -773,10 +799,21 @@ class BridgeLinkTelemetry:
 
 
 @dataclass(frozen=True, slots=True)
+class LinkHealthTelemetry:
+    """The newest `LinkHealthRecord`'s figures, and its warnings joined (None: none)."""
+
+    delivery_ratio: float | None = None
+    delay_p99_ms: float | None = None
+    longest_gap_ms: float | None = None
+    warning: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class LinkTelemetry:
     mocap: MocapLinkTelemetry = MocapLinkTelemetry()
     imu: ImuLinkTelemetry = ImuLinkTelemetry()
     bridge: BridgeLinkTelemetry = BridgeLinkTelemetry()
+    health: LinkHealthTelemetry = LinkHealthTelemetry()
 
 
 @dataclass(frozen=True, slots=True)

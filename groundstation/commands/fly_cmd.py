@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 from firmware_bridge.shared.scheduling import SchedulingError
 from groundstation.cli import add_config_arguments, config_from_args
 from groundstation.commands.sim_cmd import add_flight_arguments
-from groundstation.records import FleetManifest, ManifestBlimp, ManifestClosest, SafetyState, to_plain
+from groundstation.records import FleetManifest, ManifestBlimp, ManifestClosest, ManifestLink, SafetyState, to_plain
 
 if TYPE_CHECKING:  # the flight stack is imported when fly runs, not by `groundstation --help`
     from groundstation.flight.flight import FlightOutcome
@@ -82,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
         print("groundstation fly: --rate must be within 20..500 Hz", file=sys.stderr)
         return 2
     from firmware_bridge.shared.security import SecurityError
+    from groundstation.emulator.link_net import LinkUnavailable
     from groundstation.logs.format import FlightLogError
 
     if config.link.security == "insecure":
@@ -89,9 +90,10 @@ def run(args: argparse.Namespace) -> int:
               "anyone on the network can fly this blimp (docs/security.md)", file=sys.stderr)
     try:
         return asyncio.run(_fly(args, config, options))
-    except (FlightLogError, SchedulingError, SecurityError) as exc:
+    except (FlightLogError, SchedulingError, SecurityError, LinkUnavailable) as exc:
         # the --log file exists or its directory is not writable; loop.realtime: require, and the kernel said no;
-        # no keys, an expired certificate, a plain endpoint on a secured link
+        # no keys, an expired certificate, a plain endpoint on a secured link; an impaired link this machine cannot
+        # make (not root, no nft)
         print(f"groundstation fly: {exc}", file=sys.stderr)
         return 2
 
@@ -207,8 +209,9 @@ def _manifest(outcome: FlightOutcome, log_path: Path, fleet_report) -> FleetMani
     blimps = []
     for b in outcome.blimps:
         metrics, error = _metrics(b.log_path, reports.get(b.id), single=len(outcome.blimps) == 1)
+        link = None if b.link is None else ManifestLink(b.link.delivery_ratio, b.link.delay_p99_ms, b.link.longest_gap_ms)
         blimps.append(ManifestBlimp(b.id, b.final_state, b.reason, b.flown, b.log_path, b.deadline.deadline_misses,
-                                    b.deadline.releases, *metrics, report_error=error))
+                                    b.deadline.releases, *metrics, report_error=error, link=link))
     c = outcome.closest
     closest = None if c is None else ManifestClosest(c.t if math.isfinite(c.t) else None, c.ids)
     return FleetManifest(tuple(blimps), None if c is None else c.distance_m, closest, outcome.final_state, str(log_path))

@@ -103,12 +103,16 @@ class Relay:
         pumps = [asyncio.ensure_future(self._pump(down_reader, up_writer, up=True)),
                  asyncio.ensure_future(self._pump(up_reader, down_writer, up=False))]
         self.tasks.update(pumps)
-        await asyncio.wait(pumps, return_when=asyncio.FIRST_COMPLETED)
-        for task in pumps:
-            task.cancel()
-            self.tasks.discard(task)
-        for w in (up_writer, down_writer):
-            w.close()
+        try:
+            await asyncio.wait(pumps, return_when=asyncio.FIRST_COMPLETED)
+        except asyncio.CancelledError:  # the process is stopping: not an error of the connection
+            pass
+        finally:
+            for task in pumps:
+                task.cancel()
+                self.tasks.discard(task)
+            for w in (up_writer, down_writer):
+                w.close()
 
     async def _pump(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, up: bool) -> None:
         queue: asyncio.Queue[tuple[float, bytes]] = asyncio.Queue()

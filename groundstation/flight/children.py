@@ -65,8 +65,12 @@ def _exit_with_parent() -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def _bridge_entry(argv: list[str], output: str | None) -> None:
+def _bridge_entry(argv: list[str], output: str | None, netns: str | None = None) -> None:
     _redirect_output(output)
+    if netns is not None:  # the emulated Wi-Fi (emulator.link.impairment): the bridge sits behind its veth
+        from groundstation.emulator.link_net import enter_namespace
+
+        enter_namespace(netns)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group; fly stops the bridge itself
     # In the emulated lab the bridge belongs to this flight: orphaned (fly was killed), it still zeroes the fans on
     # its own (the ground station's liveliness token is gone) and then exits instead of running on forever.
@@ -88,6 +92,8 @@ class Children:
     emulator_stats: dict = field(default_factory=dict)  # what the emulator said when it stopped
     bridges: dict[str, Any] = field(default_factory=dict)  # process name ("bridge-<id>") -> process
     dashboard: Any = None
+    link: Any = None  # the emulated Wi-Fi (emulator/link_proc.EmulatedLink), when emulator.link.impairment is set
+    link_stats: dict = field(default_factory=dict)  # what the link process said when it stopped
 
     def _output(self, name: str) -> str:
         return str(self.output_dir / f"{self.label}.{name}.log")
@@ -115,6 +121,12 @@ class Children:
                 break
         raise RuntimeError(f"the lab emulator did not start (see {self._output('emulator')})")
 
+    def start_link(self, scheme: str, station_port: int) -> str:
+        """The emulated Wi-Fi's process for a `link` made (its namespace created) by the caller and adopted here, so
+        that it stops after the bridges; returns the endpoint the bridges connect to."""
+        assert self.link is not None, "adopt the EmulatedLink first (children.link = ...)"
+        return str(self.link.start(scheme, station_port, output=self._output("link")))
+
     def start_bridge(self, config_path: Path, motor_port: str, imu_port: str, connect: list[str], *,
                      blimp_id: str | None = None, name: str | None = None) -> Any:
         """`firmware-bridge` attached to the emulator's pseudo-terminals, connecting to the ground station (with the
@@ -133,7 +145,8 @@ class Children:
             argv += ["--connect", endpoint]
         scheme = connect[0].split("/", 1)[0] if connect else "tcp"
         argv += ["--listen", f"{scheme}/127.0.0.1:0"]  # nothing connects to it; it keeps the bridge off the LAN
-        proc = SPAWN.Process(target=_bridge_entry, name=name, daemon=False, args=(argv, self._output(name)))
+        netns = self.link.network.path if self.link is not None else None
+        proc = SPAWN.Process(target=_bridge_entry, name=name, daemon=False, args=(argv, self._output(name), netns))
         proc.start()
         self.bridges[name] = proc
         return proc
@@ -164,11 +177,15 @@ class Children:
                 self.emulator_control.send({"flight_start": t0})
             except (OSError, EOFError):
                 pass
+        if self.link is not None:  # its bursts and blackouts count from there too
+            self.link.flight_started(t0)
 
     def pids(self) -> dict[str, int | None]:
         """Process name -> pid: "emulator", "dashboard", and each bridge by its name ("bridge-<id>")."""
         out: dict[str, int | None] = {"emulator": self.emulator.pid if self.emulator is not None else None}
         out.update({name: p.pid for name, p in self.bridges.items()})
+        if self.link is not None and self.link.process is not None:
+            out["link"] = self.link.process.pid
         out["dashboard"] = self.dashboard.pid if self.dashboard is not None else None
         return out
 
@@ -187,6 +204,8 @@ class Children:
         for name, proc in bridges:
             codes[name] = self._finish(proc, timeout_s)
         self.bridges = {}
+        if self.link is not None:  # after the bridges (their last zeros crossed it), before the emulator
+            self.link_stats = self.link.stop(timeout_s)
         if self.emulator is not None:
             proc = self.emulator
             if proc.is_alive() and self.emulator_control is not None:

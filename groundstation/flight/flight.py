@@ -36,6 +36,7 @@ from groundstation.config import SystemConfig
 from groundstation.control.separation import plain_neighbour
 from groundstation.fleet import ClosestApproach
 from groundstation.flight.interfaces import Clock, MocapSource, RecordSink, StationLink, StatusOutput
+from groundstation.flight.link_health import LinkSummary
 from groundstation.flight.pilot import ZERO, FlightPlan, Pilot, TrajectoryFactory
 from groundstation.flight.schedule import (
     FrameSchedule,
@@ -69,6 +70,7 @@ class BlimpOutcome:
     events: list[SafetyEvent]
     deadline: DeadlineSummary
     flown: bool
+    link: LinkSummary | None = None  # the whole flight's link health (flight/link_health.py)
 
 
 @dataclass
@@ -402,8 +404,9 @@ class Flight:
         return summaries
 
     def _outcome(self, summaries: list[DeadlineSummary]) -> FlightOutcome:
+        now = self.clock()
         blimps = [BlimpOutcome(p.id, p.supervisor.state, p.supervisor.reason, str(p.log.path), list(p.supervisor.events),
-                               summary, p.flown) for p, summary in zip(self.pilots, summaries)]
+                               summary, p.flown, p.link_health.summary(now)) for p, summary in zip(self.pilots, summaries)]
         sep = self.separation
         closest = None
         if math.isfinite(sep.closest_m):  # two or more blimps airborne together

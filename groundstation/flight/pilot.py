@@ -31,6 +31,7 @@ from groundstation.config import SystemConfig
 from groundstation.control import ControllerError, make_controller
 from groundstation.estimator import Estimate, ImuMeasurement, MocapMeasurement, StateEstimator
 from groundstation.flight.interfaces import Clock, LinkInputs, RecordSink, StationLink
+from groundstation.flight.link_health import LinkFigures, LinkHealth
 from groundstation.natnet.samples import MocapSample
 from groundstation.realtime.loop import DeadlineMonitor
 from groundstation.records import (
@@ -41,6 +42,7 @@ from groundstation.records import (
     EventKind,
     EventRecord,
     ImuRecord,
+    LinkHealthRecord,
     LogRecordBase,
     MocapRecord,
     OperatorAction,
@@ -202,6 +204,10 @@ class Pilot:
         self._fresh_sample = False
         self._sensed: tuple[float, float] | None = None  # (t_start, t_estimate) of a `sense` the tick has not used
         self._acted: ActedTick | None = None  # what `act` leaves for `finish_tick`
+        self.link_health = LinkHealth(config.link_health, config.bridge.imu_rate_hz, config.bridge.status_rate_hz)
+        self.link_figures = LinkFigures()  # the newest, for the telemetry
+        self._link_inputs: list[LinkInputs] = []  # polled, for the link health once the command is out
+        self._next_link_health = -math.inf
 
     def retime(self, rate_hz: float) -> None:
         """The ticks run at `rate_hz` (frame-triggered: the camera's measured rate / divisor). Before the flight only:
@@ -235,6 +241,7 @@ class Pilot:
         """Everything the link brought since the last tick. Its records wait in `_deferred` until the command is
         out: serialising them is not on the path from datagram to command."""
         inputs = self.link.poll(now)
+        self._link_inputs.append(inputs)
         deferred = self._deferred
         for imu in inputs.imu:
             p = imu.packet
@@ -473,6 +480,7 @@ class Pilot:
         assert self._acted is not None, "finish_tick without act"
         acted, self._acted = self._acted, None
         self.flush_records()
+        self._measure_link(acted.seq, acted.t_control, self.supervisor.fans_may_run)
         self.log_supervisor_events()
         record = acted.record(self.supervisor.state, self.controller.name, 1.0 / self.plan.rate_hz)
         self.log.write_record(record, acted.t_start)
@@ -480,6 +488,19 @@ class Pilot:
         self.last = LastTick(acted.t_start, est.x, est.valid, est.rates_source, c.u, c.u_nominal, c.ref, c.error, c.status,
                              tuple(c.active), acted.t_flight)
         return record
+
+    def _measure_link(self, seq: int, t_sent: float, armed: bool) -> None:
+        """The link's health from what the ticks polled and this command (after it is out); logged once a period."""
+        health = self.link_health
+        for inputs in self._link_inputs:
+            health.observe(inputs)
+        self._link_inputs.clear()
+        health.command_sent(seq, t_sent, armed)
+        if t_sent >= self._next_link_health:
+            self._next_link_health = t_sent + self.config.link_health.period_s
+            f = self.link_figures = health.figures(t_sent, self.mocap_rate.rate(t_sent))
+            self.log.write_record(LinkHealthRecord(f.delivery_ratio, f.delay_p50_ms, f.delay_p99_ms, f.longest_gap_ms,
+                                                   f.imu_ratio, f.status_ratio, f.mocap_rate_hz, f.warnings), t_sent)
 
     # ============================================================================================ events
     def event(self, t: float, kind: EventKind, reason: str) -> None:

@@ -128,6 +128,8 @@ class Station:
         self.log_paths: dict[str, Path] = {}
         self.children: Children | None = None
         self.natnet = config.natnet
+        self.wifi: Any = None  # the emulated Wi-Fi to the bridges (emulator.link.impairment), an EmulatedLink
+        self.wifi_locator = ""  # the station's listener on the Wi-Fi's veth
 
     # ------------------------------------------------------------------------------------------- building
     async def __aenter__(self) -> Station:
@@ -184,6 +186,9 @@ class Station:
         if self.options.emulator:
             scheme = "tls" if config.link.security == "tls" else "tcp"
             listen, connect = [f"{scheme}/127.0.0.1:0"], []
+            if config.emulator.link.impairment is not None:
+                self.wifi = self._make_wifi()
+                listen.append(f"{scheme}/{self.wifi.network.host_address}:0")
         else:
             listen = list(config.link.groundstation.listen)
             connect = list(dict.fromkeys([*config.link.groundstation.connect, *(e for m in members for e in m.connect)]))
@@ -191,6 +196,19 @@ class Station:
         for m in members:
             self.links.append(GroundLink(member_config(config, m), session=self.session).open())
         self.endpoints = own_locators(self.session)
+        if self.wifi is not None:  # the bridges' way in; everyone else stays on 127.0.0.1
+            host = f"/{self.wifi.network.host_address}:"
+            self.wifi_locator = next(e for e in self.endpoints if host in e)
+            self.endpoints = [e for e in self.endpoints if host not in e]
+
+    def _make_wifi(self) -> Any:
+        """The bridges' namespace with the impairment (raises LinkUnavailable naming what this machine lacks)."""
+        from groundstation.emulator.link_proc import EmulatedLink
+        from groundstation.impairment import parse_impairment
+
+        settings = self.config.emulator.link
+        assert settings.impairment is not None
+        return EmulatedLink(parse_impairment(settings.impairment), settings.seed).create()
 
     def _open_logs(self) -> None:
         """Opened before any child starts: FlightLog refuses an existing path (a log is never overwritten), and a
@@ -224,7 +242,12 @@ class Station:
         self.natnet = dataclasses.replace(self.natnet, server_address="127.0.0.1", local_address="127.0.0.1",
                                           command_port=n.command_port, data_port=n.data_port, transport=n.transport,
                                           multicast_group=n.multicast_group)
-        self.children.start_bridges(config_path, self.endpoints)
+        bridge_endpoints = self.endpoints
+        if self.wifi is not None:
+            self.children.link = self.wifi
+            scheme, _, port = self.wifi_locator.partition("/")
+            bridge_endpoints = [self.children.start_link(scheme, int(port.rsplit(":", 1)[1]))]
+        self.children.start_bridges(config_path, bridge_endpoints)
 
     def _start_viewers(self) -> None:
         assert self.children is not None
@@ -276,6 +299,8 @@ class Station:
             for viewer in self.viewers:
                 viewer.terminate()
                 viewer.join(5)
+            if self.wifi is not None:
+                self.wifi.close()  # its process stopped with the children; now the namespace
         finally:
             self.logs, self.links, self.session, self.viewers = [], [], None, []
             self._pki.close()

@@ -21,6 +21,7 @@ from groundstation.records import (
     ErrorTelemetry,
     ImuLinkTelemetry,
     LatencyTelemetry,
+    LinkHealthTelemetry,
     LinkTelemetry,
     MocapLinkTelemetry,
     PlanTelemetry,
@@ -67,6 +68,7 @@ def build_telemetry(pilot: Pilot, now: float, seq: int, flight: str, mocap_stats
     total = sum(counts.values()) or 1
     engaged = sum(n for s, n in counts.items() if s in ENGAGED_STATUSES)
     limits = pilot.config.controller.cbf
+    health = pilot.link_figures
     return Telemetry(
         seq=seq, t=now, blimp=pilot.config.blimp.id, flight=flight,
         safety=SafetyTelemetry(sup.state, sup.reason, sup.fans_may_run, sup.estop_latched,
@@ -88,6 +90,8 @@ def build_telemetry(pilot: Pilot, now: float, seq: int, flight: str, mocap_stats
                 pilot.link.bridge_alive, bs.state.name.lower() if bs else "unknown",
                 bs.last_cmd_age_s * 1e3 if bs is not None and bs.last_cmd_age_s is not None else None,
                 dict(zip(REJECT_REASONS, bs.rejected)) if bs else {}, bs.trips_total if bs else 0),
+            health=LinkHealthTelemetry(health.delivery_ratio, health.delay_p99_ms, health.longest_gap_ms,
+                                       "; ".join(health.warnings) or None),
         ),
         timing=TimingTelemetry(pilot.plan.rate_hz, snapshot["ticks"], snapshot["deadline_misses"], snapshot["streak"],
                                stat("lateness"), stat("compute"), stat("sample_age")),
