@@ -31,6 +31,7 @@ from groundstation.analysis.report_latency import (
     deadlines_from_ticks,
     stage_latencies,
 )
+from groundstation.analysis.report_link import LinkReport, link_report
 from groundstation.logs.format import END_CHANNEL, METADATA_CHANNEL, FlightLogError
 from groundstation.logs.reader import FlightLogReader, metadata_of, no_records
 from groundstation.metrics import TrackingMetrics, tracking_metrics, wrapped_difference
@@ -42,6 +43,7 @@ from groundstation.records import (
     DeadlineRecord,
     EventRecord,
     FlightMetadata,
+    LinkHealthRecord,
     LogEnd,
     SafetyState,
     TickRecord,
@@ -54,7 +56,7 @@ from groundstation.records import (
 __all__ = ["FlightLogError", "FlightReport", "ReportError", "build_report"]
 
 # Channels the report decodes; the others (mocap, imu, ...) are only counted.
-_DECODED = ("tick", "truth", "event", "bridge_status", "bridge_timing", "deadline", END_CHANNEL)
+_DECODED = ("tick", "truth", "event", "bridge_status", "bridge_timing", "link_health", "deadline", END_CHANNEL)
 # Truth samples further apart than this are not interpolated between (the emulator writes them at 100 Hz).
 _TRUTH_MAX_GAP_S = 0.05
 
@@ -192,6 +194,7 @@ class FlightReport:
     deadlines: DeadlineReport | None
     series: FlightSeries = field(repr=False, compare=False)
     solver: SolverActivity | None = None  # NMPC ticks (None for other controllers)
+    link: LinkReport | None = None  # the command link (analysis/report_link.py); None without armed ticks
 
     def as_dict(self) -> dict[str, Any]:
         """Plain, strict-JSON dict (non-finite numbers become null); the plot series are left out."""
@@ -203,6 +206,7 @@ class FlightReport:
             "latency": [stage.as_dict() for stage in self.latency],
             "deadlines": None if self.deadlines is None else self.deadlines.as_dict(),
             "solver": None if self.solver is None else asdict(self.solver),
+            "link": None if self.link is None else asdict(self.link),
         }
         return finite_or_none(out)
 
@@ -216,6 +220,7 @@ class _RawLog:
     events: list[tuple[float, EventRecord]]
     bridge_status: list[BridgeStatusRecord]
     bridge_timing: list[BridgeTimingRecord]
+    link_health: list[LinkHealthRecord]
     deadline: DeadlineRecord | None
     end: LogEnd | None
     counts: dict[str, int]
@@ -229,7 +234,7 @@ def _read(path: Path) -> _RawLog:
     """One pass over the file (logs/reader.py): every channel counted, the report's channels decoded into typed
     records. The metadata must come first (the reader's rule for a flight log)."""
     reader = FlightLogReader(path)
-    raw = _RawLog(FlightMetadata(), [], [], [], [], [], None, None, {}, False, None, None, None)
+    raw = _RawLog(FlightMetadata(), [], [], [], [], [], [], None, None, {}, False, None, None, None)
     records = reader.records([METADATA_CHANNEL, *_DECODED])
     first = next(records, None)
     if first is None:
@@ -253,6 +258,8 @@ def _keep(raw: _RawLog, channel: str, t: float, record: Any) -> None:
         raw.bridge_status.append(record)
     elif isinstance(record, BridgeTimingRecord):
         raw.bridge_timing.append(record)
+    elif isinstance(record, LinkHealthRecord):
+        raw.link_health.append(record)
     elif isinstance(record, DeadlineRecord):
         raw.deadline = record
     elif isinstance(record, LogEnd):
@@ -306,7 +313,8 @@ def build_report(path: str | Path, *, bridge_clock_offset_s: float | None = None
         cbf_rows={name: np.array([name in tick.cbf_active for tick in ticks], dtype=bool) for name in cbf.constraints},
         flying=flying, position_truth=None if truth is None else truth[0][:, 6:9], latency_ms=samples,
     )
-    return FlightReport(log, tracking, cbf, safety, latency, deadlines, series, _solver_activity(ticks))
+    return FlightReport(log, tracking, cbf, safety, latency, deadlines, series, _solver_activity(ticks),
+                        link_report(ticks, raw.bridge_timing, raw.link_health, offset))
 
 
 def _deadlines(raw: _RawLog, times: TickTimes, rate_hz: float | None, simulated: bool) -> DeadlineReport | None:

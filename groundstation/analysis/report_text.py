@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 from groundstation.analysis.report_latency import LatencyStats, StageLatency
+from groundstation.analysis.report_link import format_link
 
 if TYPE_CHECKING:
     from groundstation.analysis.report import FlightReport, SafetyEventEntry
@@ -21,6 +22,7 @@ def format_report(report: FlightReport) -> str:
     lines: list[str] = []
     for section in (_header, _tracking, _cbf, _solver, _safety, _latency, _deadlines):
         lines.extend(section(report))
+    lines.extend(format_link(report.link))
     return "\n".join(wrapped for line in lines for wrapped in _fit(line))
 
 

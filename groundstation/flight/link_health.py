@@ -76,6 +76,7 @@ class LinkHealth:
         self._gaps: deque[tuple[float, float]] = deque()  # (t_received local, gap before it s)
         self._imu: deque[float] = deque()
         self._status: deque[float] = deque()
+        self._first: dict[str, float] = {}  # the first IMU sample's and status's arrival: rates count from there
         self._last_rx_bridge: float | None = None
         self._last_rx_local = math.nan
         self.sent_total = self.applied_total = self.warned = 0
@@ -92,8 +93,10 @@ class LinkHealth:
         for imu in inputs.imu:
             self.clock.observe(imu.packet.t_pub_ns * 1e-9, imu.t_arrival)
             self._imu.append(imu.t_arrival)
+            self._first.setdefault("imu", imu.t_arrival)
         if inputs.status is not None:
             self._status.append(inputs.status_arrival)
+            self._first.setdefault("status", inputs.status_arrival)
         for timing in inputs.timing:
             self._applied_one(timing.seq, timing.sender_time_ns * 1e-9, timing.received_ns * 1e-9)
 
@@ -142,10 +145,20 @@ class LinkHealth:
             gaps.append(max(0.0, now - self._last_rx_local))
         figures = LinkFigures(
             delivery, _ms(_quantile(delays, 0.5)), _ms(_quantile(delays, 0.99)), _ms(max(gaps) if gaps else None),
-            len(self._imu) / (w * self.imu_rate_hz), len(self._status) / (w * self.status_rate_hz), mocap_rate_hz)
+            self._ratio("imu", self._imu, self.imu_rate_hz, now), self._ratio("status", self._status, self.status_rate_hz, now),
+            mocap_rate_hz)
         warnings = self._warnings(figures)
         self.warned += bool(warnings)
         return dataclasses.replace(figures, warnings=warnings)
+
+    def _ratio(self, name: str, times: deque[float], rate_hz: float, now: float) -> float | None:
+        """Arrivals in the window / expected, counted from the first arrival (None before it: nothing came yet,
+        which the supervisor's staleness checks say). One period's slack: a window holds a partial count."""
+        first = self._first.get(name)
+        if first is None:
+            return None
+        span = min(self.settings.window_s, now - first)
+        return min(1.0, (len(times) + 1) / (span * rate_hz + 1))
 
     def _warnings(self, f: LinkFigures) -> tuple[str, ...]:
         s = self.settings

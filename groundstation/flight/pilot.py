@@ -498,7 +498,8 @@ class Pilot:
         health.command_sent(seq, t_sent, armed)
         if t_sent >= self._next_link_health:
             self._next_link_health = t_sent + self.config.link_health.period_s
-            f = self.link_figures = health.figures(t_sent, self.mocap_rate.rate(t_sent))
+            mocap = self.mocap_rate.rate(t_sent) if self.last_mocap is not None else None
+            f = self.link_figures = health.figures(t_sent, mocap)
             self.log.write_record(LinkHealthRecord(f.delivery_ratio, f.delay_p50_ms, f.delay_p99_ms, f.longest_gap_ms,
                                                    f.imu_ratio, f.status_ratio, f.mocap_rate_hz, f.warnings), t_sent)
 
