@@ -621,7 +621,7 @@ class EmulatorLinkSettings:
     seed: int = option(0, "Seed of the random bursts' schedule (the kernel's random loss has its own).", ge=0)
 
     def validate(self) -> None:
-        from groundstation.impairment import ImpairmentError, parse_impairment
+        from groundstation.impairment.spec import ImpairmentError, parse_impairment
 
         if self.impairment is not None:
             try:

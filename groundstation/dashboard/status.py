@@ -12,15 +12,14 @@ from groundstation.records import Telemetry
 
 
 def status_line(telemetry: Telemetry) -> str:
-    """One line: safety state, plan, position and errors, attitude vs CBF limits, link health, deadlines."""
-    return " | ".join([
-        _safety(telemetry),
-        _plan(telemetry),
-        _tracking(telemetry),
-        _attitude(telemetry),
-        _link(telemetry),
-        _timing(telemetry),
-    ])
+    """One line: safety state, plan, position and errors, attitude vs CBF limits, link health, deadlines, and the
+    station's link-health warning when it has one."""
+    parts = [_safety(telemetry), _plan(telemetry), _tracking(telemetry), _attitude(telemetry), _link(telemetry),
+             _timing(telemetry)]
+    warning = telemetry.link.health.warning
+    if warning:
+        parts.append(f"LINK: {warning}")
+    return " | ".join(parts)
 
 
 def _safety(t: Telemetry) -> str:

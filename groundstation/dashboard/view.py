@@ -134,7 +134,8 @@ def _header(state: DashboardState, t: Telemetry, now: float) -> RenderableType:
     grid.add_column(ratio=1, no_wrap=True, overflow="ellipsis")
     grid.add_column(justify="right", no_wrap=True)
     grid.add_row(left, right)
-    grid.add_row(plan, "")
+    warning = t.link.health.warning  # the station's link-health warnings (flight/link_health.py), or None
+    grid.add_row(plan, Text(f" link: {warning} ", style="bold black on yellow") if warning else "")
     return grid
 
 

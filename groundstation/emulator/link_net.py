@@ -24,7 +24,7 @@ import shutil
 import subprocess
 from dataclasses import dataclass
 
-from groundstation.impairment import Impairment
+from groundstation.impairment.spec import Impairment
 
 PREFIX = "gtlink-"
 TABLE = "gtlink"

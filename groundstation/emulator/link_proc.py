@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from groundstation.emulator.link_net import TABLE, enter_namespace, libnftables_path
-from groundstation.impairment import Impairment
+from groundstation.impairment.spec import Impairment
 
 SCHEDULE_HORIZON_S = 3600.0  # outages drawn for the first hour of a flight
 CHUNK = 65536
@@ -220,7 +220,7 @@ class LinkProcess:
 def link_process_main(netns_path: str, spec: str, control: Any, upstream: tuple[str, int] | None, relay: bool,
                       seed: int) -> None:
     """The spawned process's entry: into the namespace, then the loop until {"stop": true} (or the pipe closes)."""
-    from groundstation.impairment import parse_impairment
+    from groundstation.impairment.spec import parse_impairment
 
     enter_namespace(netns_path)
     proc = LinkProcess(parse_impairment(spec), control, upstream, relay, seed)

@@ -204,7 +204,7 @@ class Station:
     def _make_wifi(self) -> Any:
         """The bridges' namespace with the impairment (raises LinkUnavailable naming what this machine lacks)."""
         from groundstation.emulator.link_proc import EmulatedLink
-        from groundstation.impairment import parse_impairment
+        from groundstation.impairment.spec import parse_impairment
 
         settings = self.config.emulator.link
         assert settings.impairment is not None

@@ -379,3 +379,16 @@ def test_the_link_of_one_blimp_hears_only_it_and_the_fleets_every_blimp(zenoh_pa
     assert decode_estop(estops[-1]).source == EStopSource.DASHBOARD
     assert OperatorRequest.from_wire(requests[-1]).action == OperatorAction.ARM
     keep.clear()
+
+
+def test_a_link_health_warning_is_a_line_of_the_view_and_ends_the_status_line():
+    t = flying_telemetry()
+    t["link"]["health"] = {"delivery_ratio": 0.71, "delay_p99_ms": 48.0, "longest_gap_ms": 420.0,
+                           "warning": "commands applied 71% < 90%; command gap 420 ms > 150 ms"}
+    assert status_line(typed(t)).endswith("| LINK: commands applied 71% < 90%; command gap 420 ms > 150 ms")
+    state = state_with([telemetry_at(i, 10 + i * 0.05, safety=t["safety"]) for i in range(1, 40)] + [t | {"seq": 41, "t": 12.0}])
+    screen = "\n".join(render(state, now=12.1, width=120, height=30))
+    assert "link: commands applied 71% < 90%" in screen
+    quiet = flying_telemetry()
+    assert "LINK" not in status_line(typed(quiet))
+    assert "link: " not in "\n".join(render(state_with([quiet]), now=quiet["t"] + 0.1, width=120, height=30))

@@ -62,6 +62,9 @@ def test_a_log_written_before_the_records_module_reports_the_same(name):
     got = build_report(V1 / f"{name}.mcap").as_dict()
     got["log"].pop("path")
     assert got.pop("solver") is None  # a section added since (NMPC ladder): these flights had no NMPC
+    link = got.pop("link")  # added since (issue 19): recomputed from the ticks and bridge timing these logs have
+    if link is not None:
+        assert link["live_records"] == 0 and 0 < link["commands_applied"] <= link["commands_sent"]
     got = json.loads(json.dumps(got, sort_keys=True))
     assert differences(got, expected, rel=CROSS_MACHINE_TOLERANCE, abs_=CROSS_MACHINE_TOLERANCE) == []
 
@@ -144,7 +147,7 @@ def test_every_channel_of_an_old_log_decodes_into_its_record_with_every_field_it
                 assert math.isnan(plain[key])
             else:
                 assert plain[key] == value, (record.channel, key)
-    assert seen == set(LOG_RECORDS)
+    assert seen == set(LOG_RECORDS) - {"link_health"}  # link_health was added since (issue 19)
     meta = read_flight_metadata(V1 / "flight-v1.mcap")
     assert meta.source == "emulator" and meta.same_clock is True and meta.controller == "fbl-cbf"
     ticks = [tick for _, tick in read_records(V1 / "flight-v1.mcap", [TickRecord])]

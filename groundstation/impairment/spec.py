@@ -9,7 +9,7 @@ the emulator plays it)::
     burst=50ms/2s            outages of 50 ms at random (Poisson), one per 2 s on average (every packet dropped)
     blackout=200ms@5s        one outage of 200 ms, 5 s after the flight starts (the term may be repeated)
 
-Pure and numpy-free: the config (config.py) validates a spec with it, the emulator's link (emulator/link_net.py)
+Pure and numpy-free: the config (groundstation/config.py) validates a spec with it, the emulator's link (emulator/link_net.py)
 plays it, the tests and tools/bench_link.py name the profiles.
 """
 
