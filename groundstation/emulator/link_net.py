@@ -191,13 +191,18 @@ class LinkNetwork:
 
     def counters(self) -> dict[str, int]:
         """Packets the kernel dropped at random, each way ({"in": n, "out": n}; station -> bridge is in)."""
-        out = {}
-        listing = _run("ip", "netns", "exec", self.name, "nft", "list", "table", "netdev", TABLE, check=False).stdout
-        chain = ""
-        for raw in listing.splitlines():
-            text = raw.strip()
-            if text.startswith("chain "):
-                chain = text.split()[1]
-            elif "counter packets" in text and chain.startswith("loss_"):
-                out[chain[5:]] = int(text.split("counter packets")[1].split()[0])
-        return out
+        return parse_counters(_run("ip", "netns", "exec", self.name, "nft", "list", "table", "netdev", TABLE,
+                                   check=False).stdout)
+
+
+def parse_counters(listing: str) -> dict[str, int]:
+    """The random-loss chains' drop counters from `nft list table netdev gtlink` ({"in": n, "out": n})."""
+    out = {}
+    chain = ""
+    for raw in listing.splitlines():
+        text = raw.strip()
+        if text.startswith("chain "):
+            chain = text.split()[1]
+        elif "counter packets" in text and chain.startswith("loss_"):
+            out[chain[5:]] = int(text.split("counter packets")[1].split()[0])
+    return out

@@ -22,12 +22,14 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import ctypes
+import json
 import random
+import subprocess
 import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from groundstation.emulator.link_net import TABLE, enter_namespace, libnftables_path
+from groundstation.emulator.link_net import TABLE, enter_namespace, libnftables_path, parse_counters
 from groundstation.impairment.spec import Impairment
 
 SCHEDULE_HORIZON_S = 3600.0  # outages drawn for the first hour of a flight
@@ -172,7 +174,7 @@ class LinkProcess:
         self.handles: list[asyncio.TimerHandle] = []
         self.done = asyncio.Event()
 
-    async def run(self) -> None:
+    async def run(self) -> dict[str, Any]:
         port = await self.relay.start() if self.relay is not None else None
         self.control.send({"ready": {"relay_port": port}})
         loop = asyncio.get_running_loop()
@@ -185,10 +187,9 @@ class LinkProcess:
             self._outage(False)
         if self.relay is not None:
             self.relay.close()
-        stats = {"outages": [tuple(a) for a in self.applied],
-                 "relay": self.relay.summary() if self.relay is not None else None}
         self.nft.close()
-        self.control.send({"stopped": stats})
+        return {"outages": [tuple(a) for a in self.applied],
+                "relay": self.relay.summary() if self.relay is not None else None}
 
     def _on_message(self) -> None:
         try:
@@ -211,6 +212,7 @@ class LinkProcess:
     def _outage(self, on: bool) -> None:
         self.nft.outage(on)
         t = time.monotonic()
+        print(f"outage {'on' if on else 'off'} {t:.6f}", flush=True)  # monotonic s: the flight log's clock
         if on:
             self.applied.append([t])
         elif self.applied and len(self.applied[-1]) == 1:
@@ -224,8 +226,15 @@ def link_process_main(netns_path: str, spec: str, control: Any, upstream: tuple[
 
     enter_namespace(netns_path)
     proc = LinkProcess(parse_impairment(spec), control, upstream, relay, seed)
+    stats: dict[str, Any] = {}
     with contextlib.suppress(KeyboardInterrupt):
-        asyncio.run(proc.run())
+        stats = asyncio.run(proc.run())
+    listing = subprocess.run(["nft", "list", "table", "netdev", TABLE], capture_output=True, text=True, timeout=10,
+                             check=False)
+    stats["dropped"] = parse_counters(listing.stdout)  # the kernel's random drops, each way
+    print("stopped " + json.dumps(stats), flush=True)  # the flight's <stem>.link.log
+    with contextlib.suppress(OSError, EOFError):
+        control.send({"stopped": stats})
 
 
 class EmulatedLink:
@@ -290,8 +299,6 @@ class EmulatedLink:
                 self.process.join(2.0)
             self.control.close()
             self.process = self.control = None
-        if self.network.created:
-            self.stats["dropped"] = self.network.counters()
         return self.stats
 
     def close(self) -> None:

@@ -1,0 +1,138 @@
+"""`fly --emulator` over the emulated Wi-Fi (`emulator.link.impairment`, docs/link.md): the bridge in its own network
+namespace behind a veth pair, the kernel dropping packets (nftables), blackouts scheduled from the flight's start.
+
+Each case is one short flight: random loss and jitter are flown through with no command older than the bridge's
+delay bound applied; a 200 ms blackout (shorter than the bridge's 0.25 s command timeout) is ridden through; a 1 s
+blackout makes the bridge zero the fans on its own (the station cannot reach it) and the station abort saying why;
+no flight log loses a record. Without root or nft the flight stops before anything starts, naming what is missing.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from flight_harness import FlightRun, fly
+
+from groundstation.emulator.link_net import missing
+from groundstation.records import BridgeStatusRecord, BridgeTimingRecord, LinkHealthRecord, LogEnd, SafetyState
+
+pytestmark = pytest.mark.e2e
+needs_netns = pytest.mark.skipif(bool(missing()), reason="the emulated Wi-Fi needs " + "; ".join(missing()))
+
+SHORT_LINE = ["--trajectory", "line", "--speed", "4", "--rate", "100", "--skip-doctor", "--json"]
+MAX_DELAY_S = 0.1  # bridge.max_command_delay_s, the default
+TIMEOUT_S = 0.25  # bridge.command_timeout_s
+
+
+def overlay(impairment: str) -> dict:
+    return {"trajectories": {"line": {"settle_s": 1.0}}, "emulator": {"link": {"impairment": impairment}}}
+
+
+def outages(run: FlightRun) -> list[tuple[float, float]]:
+    """(on, off) of each outage the link process applied (monotonic s, as the log)."""
+    lines = (run.directory / f"{run.log.stem}.link.log").read_text().splitlines()
+    on = [float(line.split()[2]) for line in lines if line.startswith("outage on")]
+    off = [float(line.split()[2]) for line in lines if line.startswith("outage off")]
+    return list(zip(on, off))
+
+
+def assert_log_complete(run: FlightRun) -> None:
+    end = run.records(LogEnd)
+    assert end, "the log was not finalised"
+    assert end[-1].records_rejected == 0
+    assert (end[-1].ground_station or {}).get("records_dropped", 0) == 0
+
+
+def assert_no_late_command_applied(run: FlightRun) -> None:
+    """Every command the bridge applied arrived within its delay bound (one clock here: arrival - sent is the delay,
+    over the fastest of the epoch, which is ~0.1 ms on the veth)."""
+    timing = run.records(BridgeTimingRecord)
+    assert len(timing) > 300
+    fastest = min(r.t_received - r.t_sent for r in timing)
+    assert max(r.t_received - r.t_sent for r in timing) - fastest <= MAX_DELAY_S + 0.002
+
+
+@needs_netns
+def test_5pct_loss_and_jitter_are_flown_through_with_no_late_command(tmp_path):
+    run = fly(tmp_path, *SHORT_LINE, overlay=overlay("loss=5%,delay=5ms,jitter=5ms"))
+    assert run.returncode == 0, run.stdout[-3000:]
+    assert not [e for e in run.transitions() if e.state == SafetyState.ABORTED]
+    assert_no_late_command_applied(run)
+    assert_log_complete(run)
+    stopped = (run.directory / f"{run.log.stem}.link.log").read_text()
+    assert '"dropped": {"in": ' in stopped  # the kernel dropped packets each way
+    link = run.printed_manifest().blimps[0].link
+    assert link is not None and link.delay_p99_ms is not None and link.delivery_ratio is not None
+    assert link.delay_p99_ms > 5.0  # the relay's 5 +- 5 ms each way, and TCP's retransmissions
+    assert link.delivery_ratio > 0.8
+    health = run.records(LinkHealthRecord)
+    assert health and any(h.delay_p50_ms is not None and h.delay_p50_ms > 2.0 for h in health)
+
+
+@needs_netns
+def test_20pct_loss_over_tcp_is_warned_of_and_ends_safe(tmp_path):
+    """TLS over TCP at 20 % loss: retransmission back-off stalls the stream for hundreds of ms (measured: half the
+    commands applied, gaps of 0.6-0.9 s), so the bridge times out and the station warns, then aborts when the
+    bridge's liveliness (or status) is lost. Defined: warned before any abort, the abort names the bridge, the fans
+    end at zero, no late command was applied, the log is whole."""
+    run = fly(tmp_path, *SHORT_LINE, overlay=overlay("loss=20%"))
+    assert run.returncode in (0, 3), run.stdout[-3000:]
+    link = run.printed_manifest().blimps[0].link
+    assert link is not None and link.delivery_ratio is not None and link.delivery_ratio < 0.9
+    warned = [h for h in run.records(LinkHealthRecord) if any("commands applied" in w for w in h.warnings)]
+    assert warned
+    aborts = [e for e in run.transitions() if e.state == SafetyState.ABORTED]
+    if aborts:
+        assert "bridge lost" in aborts[0].reason
+        assert run.motor_packets()[-1][1]  # the fans ended at zero
+    assert_no_late_command_applied(run)
+    assert_log_complete(run)
+
+
+@needs_netns
+def test_a_200ms_blackout_is_ridden_through(tmp_path):
+    run = fly(tmp_path, *SHORT_LINE, overlay=overlay("blackout=200ms@3s"))
+    assert run.returncode == 0, run.stdout[-3000:]
+    (on, off), = outages(run)
+    assert 0.19 <= off - on <= 0.22
+    assert not [e for e in run.transitions() if e.state == SafetyState.ABORTED]
+    status = run.records(BridgeStatusRecord)
+    assert status[-1].trips[0] == 0  # no command timeout at the bridge
+    assert_no_late_command_applied(run)
+    assert_log_complete(run)
+    link = run.printed_manifest().blimps[0].link
+    assert link is not None and link.longest_gap_ms is not None
+    assert 180 <= link.longest_gap_ms < TIMEOUT_S * 1e3  # the blackout, seen at the bridge, under its timeout
+
+
+@needs_netns
+def test_a_1s_blackout_zeroes_the_fans_at_the_bridge_and_the_station_says_why(tmp_path):
+    run = fly(tmp_path, *SHORT_LINE, overlay=overlay("blackout=1s@3s"))
+    assert run.returncode == 3, run.stdout[-3000:]
+    (on, _off), = outages(run)  # the flight ends (aborted) before the outage does
+    aborts = [e for e in run.transitions() if e.state == SafetyState.ABORTED]
+    assert aborts and "bridge lost" in aborts[0].reason
+    assert on + 0.25 < aborts[0].t < on + 0.6  # 0.5 s without a status; the last came up to 0.2 s before it
+    fans_off = [t for t, off in run.motor_packets() if off and t > on]
+    # Nothing from the station crosses the blackout: the zeros are the bridge's own, at its command timeout.
+    assert fans_off and on + TIMEOUT_S - 0.06 <= fans_off[0] <= on + TIMEOUT_S + 0.1
+    assert_no_late_command_applied(run)
+    assert_log_complete(run)
+
+
+def test_without_what_it_needs_the_flight_stops_before_anything_starts_and_says_what(tmp_path):
+    """No `ip` and no `nft` on the PATH (as on a machine without iproute2 and nftables): exit 2, the missing pieces
+    named, no log made."""
+    env = dict(os.environ, PATH=str(Path(sys.executable).parent))
+    log = tmp_path / "f.mcap"
+    out = subprocess.run([sys.executable, "-m", "groundstation", "fly", "--emulator", "--dashboard", "off", "--log",
+                          str(log), "--set", "emulator.link.impairment=wifi-good"], capture_output=True, text=True,
+                         timeout=60, env=env)
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert "emulator.link.impairment needs" in out.stderr
+    assert "the `ip` command (iproute2)" in out.stderr and "apt-get install nftables" in out.stderr
+    assert not log.exists()
