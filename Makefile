@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint bench clean venv docs
+.PHONY: demo test test-fast lint bench clean venv docs system-deps
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -18,7 +18,14 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/groundstation demo
 
-test: $(STAMP)
+# What the emulated Wi-Fi needs from the system (docs/link.md): nft (nftables) and ip (iproute2), installed with apt
+# when missing and allowed; otherwise its tests are skipped and say what is missing.
+system-deps:
+	@command -v nft >/dev/null 2>&1 && command -v ip >/dev/null 2>&1 || \
+	  { (apt-get update -qq && apt-get install -y -qq nftables iproute2) >/dev/null 2>&1 && echo "installed nftables, iproute2"; } || \
+	  echo "note: nftables/iproute2 not installed (no apt or not root): the emulated Wi-Fi tests will be skipped"
+
+test: $(STAMP) system-deps
 	$(BIN)/ruff check groundstation firmware_bridge tools tests
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
