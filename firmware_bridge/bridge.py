@@ -75,6 +75,7 @@ from firmware_bridge.shared.wire import (
     CommandTiming,
     ImuPacket,
     RejectReason,
+    StopReason,
     encode_cmd_timing,
     encode_imu,
     encode_status,
@@ -216,6 +217,7 @@ class Bridge:
         self.links = (0, 0, 0, 0)  # by role: groundstation, dashboard, other, router
         self._link_names: tuple[str, ...] = ()
         self.last = _LastCommand()
+        self.stop_reason = StopReason.NONE  # why the station stopped the fans on purpose (NONE while they fly)
         self.latencies_ns: collections.deque[int] = collections.deque(maxlen=200_000)
         self.imu_ok = False
         self._motor: serial.Serial | None = None
@@ -378,11 +380,21 @@ class Bridge:
         """Zeros to the motor board now, and a trip counted if the fans were flying."""
         if self.state == BridgeState.ACTIVE and state in _TRIP_INDEX:
             self.trips[_TRIP_INDEX[state]] += 1
-            log.warning("failsafe: %s (fans to zero)", state.name.lower())
+            if state != BridgeState.DISARMED:  # a disarm is the station's deliberate stop, said as one by the caller
+                log.warning("failsafe: %s (fans to zero)", state.name.lower())
         if self.state != BridgeState.STOPPING:
             self.state = state
         self.packet = self.zero_packet
         self._write_locked(self.zero_packet)
+
+    def _stopped_on_purpose_locked(self, stop: StopReason) -> None:
+        """A disarmed command: zeros now, and the station's reason kept (the status says it) and said once, so that a
+        deliberate stop never reads as a lost link (those are `failsafe: timeout` / `ground station lost`)."""
+        if stop != self.stop_reason or self.state == BridgeState.ACTIVE:
+            level = logging.WARNING if self.state == BridgeState.ACTIVE else logging.INFO
+            log.log(level, "fans stopped on purpose by the station: %s", stop.name.lower())
+        self.stop_reason = stop
+        self._failsafe_locked(BridgeState.DISARMED)
 
     def _motor_loop(self) -> None:
         next_resend = time.monotonic()
@@ -452,7 +464,7 @@ class Bridge:
             if verdict.accepted:
                 timing = self._apply_locked(screened, t_rx)
             elif verdict.cut_fans:
-                self._failsafe_locked(BridgeState.DISARMED)
+                self._stopped_on_purpose_locked(screened.stop)
         if verdict.epoch_taken:
             log.info("command epoch %08x taken: sequence restarts", screened.epoch)
         if verdict.estop_released:
@@ -467,6 +479,7 @@ class Bridge:
         packet = self.encoder.encode(mix.duties)
         self.packet = packet
         self.state = BridgeState.ACTIVE
+        self.stop_reason = StopReason.NONE  # flying: no stop to report
         self.last.valid_ns = t_rx
         self.last.seq = cmd.seq
         self.last.sender_ns = cmd.sender_time_ns
@@ -548,7 +561,7 @@ class Bridge:
                 epoch_changes=self.gate.epoch_changes, estops=c.estops, last_cmd_seq=self.last.seq, last_cmd_age_us=age,
                 last_cmd_latency_us=self.last.latency_us, last_cmd_sender_time_ns=self.last.sender_ns,
                 saturation_scale=self.last.saturation_scale, uptime_ms=(now - self._t0_ns) // 1_000_000,
-                session_nonce=self.session_nonce, links=self.links,
+                session_nonce=self.session_nonce, links=self.links, stop_reason=self.stop_reason,
             )
 
     def _count_links(self) -> None:

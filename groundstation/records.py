@@ -434,6 +434,8 @@ class BridgeStatusRecord(LogRecordBase):
     # status version 2 (docs/security.md); absent from older logs: None / ()
     session_nonce: int | None = None  # the bridge process's nonce (a restart of the bridge changes it)
     links: tuple[int, ...] = ()  # the bridge's Zenoh links by peer role: groundstation, dashboard, other
+    # status version 4: why the station's last disarmed command stopped the fans (wire.StopReason, lower case)
+    stop_reason: str | None = None
 
     @classmethod
     def from_status(cls, status: Any) -> BridgeStatusRecord:
@@ -441,7 +443,8 @@ class BridgeStatusRecord(LogRecordBase):
         return cls(status.state.name.lower(), status.flags, status.received, status.accepted, tuple(status.rejected),
                    tuple(status.trips), status.serial_errors, status.imu_errors, status.last_cmd_seq,
                    status.last_cmd_age_us, status.last_cmd_latency_us, status.last_cmd_sender_time_ns,
-                   status.t_pub_ns, status.saturation_scale, status.estops, status.session_nonce, tuple(status.links))
+                   status.t_pub_ns, status.saturation_scale, status.estops, status.session_nonce, tuple(status.links),
+                   status.stop_reason.name.lower())
 
 
 @dataclass(frozen=True, slots=True)

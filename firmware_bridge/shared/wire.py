@@ -35,8 +35,9 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 
 VERSION = 1  # IMU, e-stop, command timing
-COMMAND_VERSION = 2  # 2: + the bridge's session nonce and a MAC
-STATUS_VERSION = 3  # 2: + authentication reject reasons, session nonce, links by role, insecure flag; 3: + delayed, rate limited
+COMMAND_VERSION = 3  # 2: + the bridge's session nonce and a MAC; 3: + why a disarmed command stops the fans
+STATUS_VERSION = 4  # 2: + authentication reject reasons, session nonce, links by role, insecure flag; 3: + delayed,
+# rate limited; 4: + the stop reason of the last disarmed command
 
 
 class WireError(ValueError):
@@ -90,7 +91,22 @@ def _f32(value: float, name: str, allow_non_finite: bool = False) -> float:
 CMD_FLAG_ARMED = 0x01
 CMD_FLAGS_KNOWN = CMD_FLAG_ARMED
 
-# version u8, flags u8, reserved u16, epoch u32, seq u32, reserved u32, sender_time_ns u64, fx fy fz tau_z f32,
+
+class StopReason(IntEnum):
+    """Why a disarmed command stops the fans: the station says it on purpose, so that a bridge (and whoever reads
+    its status) tells a deliberate stop from a lost link (a timeout, the station's token gone). 0 on an armed
+    command."""
+
+    NONE = 0  # an armed command; or a station that does not say
+    IDLE = 1  # not armed yet (before the flight)
+    LANDED = 2  # the landing ramp reached zero
+    DISARMED = 3  # an operator's disarm (or a reset after an abort)
+    ABORTED = 4  # the station's supervisor aborted (its reason is in the flight log)
+    ESTOP = 5  # an e-stop (latched at the station)
+
+
+# version u8, flags u8, stop u16 (StopReason of a disarmed command, 0 when armed), epoch u32, seq u32, reserved u32,
+# sender_time_ns u64, fx fy fz tau_z f32,
 # nonce u64 (the bridge's session nonce, from its status), mac 16 bytes (HMAC-SHA256 of bytes 0..47, truncated)
 COMMAND = struct.Struct("<BBHIIIQ4fQ16s")
 assert COMMAND.size == 64
@@ -113,6 +129,7 @@ class Command:
     epoch: int = 0  # chosen at random by each ground-station process; a new epoch restarts the sequence
     nonce: int = 0  # the bridge session this command is meant for (0: not known; an insecure link)
     mac: bytes = NO_MAC
+    stop: StopReason = StopReason.NONE  # why a disarmed command stops the fans
 
     @property
     def wrench(self) -> tuple[float, float, float, float]:
@@ -180,18 +197,21 @@ def encode_command(
     nonce: int = 0,
     auth: CommandAuth | None = None,
     allow_non_finite: bool = False,
+    stop: StopReason = StopReason.NONE,
 ) -> bytes:
     """64 bytes for blimp/<id>/cmd. `sender_time_ns` defaults to `time.monotonic_ns()` now.
 
     `nonce`: the bridge's session nonce (its status); `auth`: signs the command (without it the MAC is zero, which
     only a bridge on an insecure link accepts). Non-finite values raise `WireValueError` unless `allow_non_finite`
-    (tests of the bridge's rejection).
+    (tests of the bridge's rejection). `stop`: why a disarmed command stops the fans (an armed one has none).
     """
     t = time.monotonic_ns() if sender_time_ns is None else sender_time_ns
+    if armed and stop != StopReason.NONE:
+        raise WireValueError(f"command: an armed command has no stop reason, got {StopReason(stop).name}")
     payload = COMMAND.pack(
         COMMAND_VERSION,
         CMD_FLAG_ARMED if armed else 0,
-        0,
+        int(stop),
         _u32(epoch, "epoch"),
         _u32(seq, "seq"),
         0,
@@ -210,11 +230,17 @@ def decode_command(data: bytes | bytearray | memoryview) -> Command:
     """Decode a command (values are not judged here, nor the MAC: the bridge checks both)."""
     raw = bytes(data)
     _check_size(raw, COMMAND, "command", COMMAND_VERSION)
-    _v, flags, res0, epoch, seq, res1, t, fx, fy, fz, tz, nonce, mac = COMMAND.unpack(raw)
-    if flags & ~CMD_FLAGS_KNOWN or res0 or res1:
+    _v, flags, stop, epoch, seq, res1, t, fx, fy, fz, tz, nonce, mac = COMMAND.unpack(raw)
+    if flags & ~CMD_FLAGS_KNOWN or res1:
         raise WireValueError(f"command: unknown flag bits 0x{flags & ~CMD_FLAGS_KNOWN:02X} or reserved fields not zero")
-    return Command(seq=seq, fx=fx, fy=fy, fz=fz, tau_z=tz, armed=bool(flags & CMD_FLAG_ARMED), sender_time_ns=t, epoch=epoch,
-                   nonce=nonce, mac=mac)
+    armed = bool(flags & CMD_FLAG_ARMED)
+    if stop not in _STOP_REASONS or (armed and stop):
+        raise WireValueError(f"command: stop reason {stop} unknown, or on an armed command")
+    return Command(seq=seq, fx=fx, fy=fy, fz=fz, tau_z=tz, armed=armed, sender_time_ns=t, epoch=epoch,
+                   nonce=nonce, mac=mac, stop=StopReason(stop))
+
+
+_STOP_REASONS = frozenset(int(r) for r in StopReason)
 
 
 # --------------------------------------------------------------------------------------------- IMU
@@ -339,7 +365,7 @@ STATUS_FLAG_INSECURE = 0x20  # link.security is insecure: no TLS, no access cont
 STATUS_FLAG_UNEXPECTED_PEER = 0x40  # a link to a peer that is neither the ground station nor a dashboard (nor its router)
 NEVER_US = 0xFFFFFFFF
 
-# version u8, state u8, flags u8, reserved u8, seq u32, t_pub_ns u64,
+# version u8, state u8, flags u8, stop u8 (StopReason of the last disarmed command taken), seq u32, t_pub_ns u64,
 # received u32, accepted u32, rejected[13] u32, trips[4] u32 (timeout, gs lost, disarm, estop),
 # serial_errors u32, serial_reopens u32, imu_errors u32, imu_reinits u32, imu_samples u32, packets_written u32,
 # epoch_changes u32, estops u32, last_cmd_seq u32, last_cmd_age_us u32, last_cmd_latency_us u32,
@@ -384,6 +410,8 @@ class BridgeStatus:
     uptime_ms: int = 0
     session_nonce: int = 0  # this bridge process's nonce: commands must carry it (a secured link)
     links: tuple[int, int, int, int] = (0, 0, 0, 0)  # Zenoh links now, by the peer's role: LINK_ROLES
+    stop_reason: StopReason = StopReason.NONE  # why the station stopped the fans (its last disarmed command's; NONE
+    # while an armed command flies)
 
     def rejected_by(self, reason: RejectReason) -> int:
         return self.rejected[int(reason)]
@@ -443,7 +471,7 @@ def encode_status(s: BridgeStatus) -> bytes:
     if len(s.rejected) != N_REASONS or len(s.trips) != 4 or len(s.links) != len(LINK_ROLES):
         raise WireValueError(f"status: expected {N_REASONS} reject counters, 4 trip counters and {len(LINK_ROLES)} link counts")
     return STATUS.pack(
-        STATUS_VERSION, int(s.state), s.flags & 0xFF, 0, _sat32(s.seq), _u64(s.t_pub_ns, "t_pub_ns"),
+        STATUS_VERSION, int(s.state), s.flags & 0xFF, int(s.stop_reason), _sat32(s.seq), _u64(s.t_pub_ns, "t_pub_ns"),
         _sat32(s.received), _sat32(s.accepted), *(_sat32(v) for v in s.rejected), *(_sat32(v) for v in s.trips),
         _sat32(s.serial_errors), _sat32(s.serial_reopens), _sat32(s.imu_errors), _sat32(s.imu_reinits),
         _sat32(s.imu_samples), _sat32(s.packets_written), _sat32(s.epoch_changes),
@@ -457,9 +485,9 @@ def decode_status(data: bytes | bytearray | memoryview) -> BridgeStatus:
     raw = bytes(data)
     _check_size(raw, STATUS, "status", STATUS_VERSION)
     v = STATUS.unpack(raw)
-    _ver, state, flags, res0, seq, t_pub = v[:6]
-    if res0:
-        raise WireValueError("status: reserved field not zero")
+    _ver, state, flags, stop, seq, t_pub = v[:6]
+    if stop not in _STOP_REASONS:
+        raise WireValueError(f"status: unknown stop reason {stop}")
     try:
         st = BridgeState(state)
     except ValueError:
@@ -486,7 +514,7 @@ def decode_status(data: bytes | bytearray | memoryview) -> BridgeStatus:
         imu_reinits=imu_reinits, imu_samples=imu_samples, packets_written=packets_written, epoch_changes=epoch_changes,
         estops=estops, last_cmd_seq=last_seq, last_cmd_age_us=age_us, last_cmd_latency_us=lat_us,
         last_cmd_sender_time_ns=sender_t, saturation_scale=scale, uptime_ms=uptime, session_nonce=nonce,
-        links=links,
+        links=links, stop_reason=StopReason(stop),
     )
 
 

@@ -371,7 +371,7 @@ class Flight:
             for _ in range(DISARMED_TAIL_TICKS):  # say "disarmed" explicitly: the bridge zeroes at once
                 for pilot in self.pilots:
                     try:
-                        pilot.link.send_command(ZERO, armed=False, t_send=self.clock())
+                        pilot.link.send_command(ZERO, armed=False, t_send=self.clock(), stop=pilot.stop_reason())
                     except Exception:
                         pass
                 await asyncio.sleep(0.002)

@@ -89,8 +89,8 @@ class StationLink(Protocol):
 
     def poll(self, now: float) -> LinkInputs: ...
 
-    def send_command(self, u: Any, armed: bool, t_send: float) -> int:
-        """Publish one command; returns its sequence number."""
+    def send_command(self, u: Any, armed: bool, t_send: float, stop: wire.StopReason = wire.StopReason.NONE) -> int:
+        """Publish one command; returns its sequence number. `stop`: why a disarmed command stops the fans."""
         ...
 
     def send_estop(self, reason: int = 0) -> None: ...

@@ -246,8 +246,9 @@ class GroundLink:
         asker = operator_role(name) if secured else f"{operator_role(name)} (not authenticated: link.security insecure)"
         return OperatorCall(action, asker)
 
-    def send_command(self, u, armed: bool, t_send: float) -> int:
-        """Publish one command (signed, on a secured link); returns its sequence number.
+    def send_command(self, u, armed: bool, t_send: float, stop: wire.StopReason = wire.StopReason.NONE) -> int:
+        """Publish one command (signed, on a secured link); returns its sequence number. `stop`: why a disarmed
+        command stops the fans (the bridge keeps and reports it: a deliberate stop is not a lost link).
 
         On a secured link a command is held back (counted, not sent) while the bridge's session nonce is unknown.
         """
@@ -257,7 +258,7 @@ class GroundLink:
             return self._seq
         payload = wire.encode_command(self._seq, float(u[0]), float(u[1]), float(u[2]), float(u[3]), armed=armed,
                                       sender_time_ns=int(t_send * 1e9), epoch=self.epoch, nonce=self.bridge_nonce or 0,
-                                      auth=self.auth)
+                                      auth=self.auth, stop=wire.StopReason.NONE if armed else stop)
         self._cmd.put(payload)
         self.counters.commands += 1
         return self._seq

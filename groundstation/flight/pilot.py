@@ -26,7 +26,7 @@ from typing import Any, ParamSpec
 
 import numpy as np
 
-from firmware_bridge.shared.wire import BridgeStatus
+from firmware_bridge.shared.wire import BridgeStatus, StopReason
 from groundstation.config import SystemConfig
 from groundstation.control import ControllerError, make_controller
 from groundstation.estimator import Estimate, ImuMeasurement, MocapMeasurement, StateEstimator
@@ -375,7 +375,7 @@ class Pilot:
             now = self.clock()
             self.abort(now, f"internal error in the control tick: {exc!r}")
             try:
-                self.link.send_command(ZERO, armed=False, t_send=now)
+                self.link.send_command(ZERO, armed=False, t_send=now, stop=StopReason.ABORTED)
             except Exception:
                 pass
             return False
@@ -409,7 +409,7 @@ class Pilot:
         command = self._command(t_start, t_flight)
         clock = self.clock
         t_control = clock()
-        seq = self.link.send_command(command.u, self.supervisor.fans_may_run, t_control)
+        seq = self.link.send_command(command.u, self.supervisor.fans_may_run, t_control, self.stop_reason())
         t_publish = clock()
         self._report_timing(t_estimate, t_control, t_publish)
         self._acted = ActedTick(release, k, missed, seq, t_start, t_estimate, t_control, t_publish, t_flight,
@@ -488,6 +488,18 @@ class Pilot:
         self.last = LastTick(acted.t_start, est.x, est.valid, est.rates_source, c.u, c.u_nominal, c.ref, c.error, c.status,
                              tuple(c.active), acted.t_flight)
         return record
+
+    def stop_reason(self) -> StopReason:
+        """Why this blimp's fans are stopped, for its disarmed commands (NONE while they may run): the bridge tells a
+        deliberate stop from a lost link by it."""
+        sup = self.supervisor
+        if sup.fans_may_run:
+            return StopReason.NONE
+        if sup.state == SafetyState.ABORTED:
+            return StopReason.ESTOP if sup.estop_latched else StopReason.ABORTED
+        if sup.reason.startswith("landed"):
+            return StopReason.LANDED
+        return StopReason.DISARMED if self.flown or "operator" in sup.reason else StopReason.IDLE
 
     def _measure_link(self, seq: int, t_sent: float, armed: bool) -> None:
         """The link's health from what the ticks polled and this command (after it is out); logged once a period."""

@@ -102,6 +102,10 @@ def test_a_200ms_blackout_is_ridden_through(tmp_path):
     assert not [e for e in run.transitions() if e.state == SafetyState.ABORTED]
     status = run.records(BridgeStatusRecord)
     assert status[-1].trips[0] == 0  # no command timeout at the bridge
+    assert {st.stop_reason for st in status if st.state == "active"} == {"none"}
+    bridge_log = (run.directory / f"{run.log.stem}.bridge-01.log").read_text()
+    assert "fans stopped on purpose by the station: landed" in bridge_log  # the end: a deliberate stop, said as one
+    assert "failsafe: timeout" not in bridge_log
     assert_no_late_command_applied(run)
     assert_log_complete(run)
     link = run.printed_manifest().blimps[0].link
@@ -120,6 +124,9 @@ def test_a_1s_blackout_zeroes_the_fans_at_the_bridge_and_the_station_says_why(tm
     fans_off = [t for t, off in run.motor_packets() if off and t > on]
     # Nothing from the station crosses the blackout: the zeros are the bridge's own, at its command timeout.
     assert fans_off and on + TIMEOUT_S - 0.06 <= fans_off[0] <= on + TIMEOUT_S + 0.1
+    bridge_log = (run.directory / f"{run.log.stem}.bridge-01.log").read_text()
+    assert "failsafe: timeout (fans to zero)" in bridge_log  # the bridge's own words: a lost link, not a stop
+    assert "stopped on purpose" not in bridge_log.split("failsafe: timeout")[0]
     assert_no_late_command_applied(run)
     assert_log_complete(run)
 

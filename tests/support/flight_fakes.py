@@ -40,6 +40,7 @@ class SentCommand:
     u: tuple[float, ...]
     armed: bool
     t: float
+    stop: Any = 0  # the StopReason of a disarmed command
 
 
 @dataclass
@@ -58,8 +59,8 @@ class FakeLink:
         out, self.pending = self.pending, LinkInputs()
         return out
 
-    def send_command(self, u: Any, armed: bool, t_send: float) -> int:
-        self.commands.append(SentCommand(len(self.commands) + 1, tuple(float(v) for v in u), armed, t_send))
+    def send_command(self, u: Any, armed: bool, t_send: float, stop: Any = 0) -> int:
+        self.commands.append(SentCommand(len(self.commands) + 1, tuple(float(v) for v in u), armed, t_send, stop))
         return len(self.commands)
 
     def send_estop(self, reason: int = 0) -> None:

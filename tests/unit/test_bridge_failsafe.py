@@ -288,3 +288,27 @@ def test_imu_stream_and_an_imu_that_falls_silent(tmp_path):
     finally:
         r.bridge.close()
         r.gondola.close()
+
+
+def test_a_deliberate_stop_is_kept_and_said_apart_from_a_timeout(rig, caplog):
+    """The station's disarmed command says why (landed): the bridge keeps it in its status and logs it as a stop on
+    purpose; a later silence while flying is a timeout trip, with no stop reason of its own."""
+    import logging
+
+    from firmware_bridge.shared.wire import StopReason
+
+    b = rig.bridge
+    w = (0.01, 0.0, -0.02, 0.0)
+    tok = gs_token(rig)
+    with caplog.at_level(logging.INFO, logger="firmware_bridge.bridge"):
+        assert b.handle_command(encode_command(1, *w)) is None
+        assert b.handle_command(encode_command(2, *w, armed=False, stop=StopReason.LANDED)) is RejectReason.DISARMED
+    assert rig.wait_for(lambda: rig.last_packet().throttles == ZERO, 0.1)
+    s = b.snapshot()
+    assert s.state == BridgeState.DISARMED and s.stop_reason == StopReason.LANDED and s.trips == (0, 0, 1, 0)
+    assert "fans stopped on purpose by the station: landed" in caplog.text
+    assert b.handle_command(encode_command(3, *w)) is None  # flying again: no stop to report; then silence
+    assert b.snapshot().stop_reason == StopReason.NONE
+    assert rig.wait_for(lambda: b.snapshot().state == BridgeState.TIMEOUT, 2.0)
+    assert b.snapshot().trips == (1, 0, 1, 0) and b.snapshot().stop_reason == StopReason.NONE
+    tok.undeclare()

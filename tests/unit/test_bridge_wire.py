@@ -40,7 +40,7 @@ def test_sizes():
 def test_command_layout_is_little_endian_at_documented_offsets():
     raw = encode_command(0x01020304, 0.5, -0.25, 1.0, 2e-3, armed=True, sender_time_ns=0x1122334455667788, epoch=0xA0B0C0D0,
                          nonce=0x0102030405060708)
-    assert raw[0] == 2 and raw[1] == 0x01 and raw[2:4] == b"\0\0"
+    assert raw[0] == 3 and raw[1] == 0x01 and raw[2:4] == b"\0\0"  # an armed command has no stop reason
     assert raw[4:8] == bytes([0xD0, 0xC0, 0xB0, 0xA0])  # epoch
     assert raw[8:12] == bytes([4, 3, 2, 1])  # seq
     assert raw[12:16] == b"\0\0\0\0"
@@ -132,7 +132,8 @@ def test_status_round_trip_and_saturation():
     assert s.rejected_by(RejectReason.DELAYED) == 9 and s.rejected_by(RejectReason.RATE_LIMITED) == 10
     assert not s.insecure and not s.unexpected_peer
     raw = encode_status(s)
-    assert raw[0] == 3 and raw[152:160] == (0xFEDCBA9876543210).to_bytes(8, "little") and raw[160:164] == bytes([1, 2, 255, 1])
+    assert raw[0] == 4 and raw[3] == 0 and raw[152:160] == (0xFEDCBA9876543210).to_bytes(8, "little")
+    assert raw[160:164] == bytes([1, 2, 255, 1])
     assert struct.unpack_from("<13I", raw, 24) == s.rejected
     flagged = BridgeStatus(flags=wire.STATUS_FLAG_INSECURE | wire.STATUS_FLAG_UNEXPECTED_PEER)
     assert decode_status(encode_status(flagged)).insecure and flagged.unexpected_peer
@@ -175,3 +176,21 @@ def test_command_timing_round_trips_and_rejects_bad_payloads():
         wire.decode_cmd_timing(data[:-1])
     with pytest.raises(wire.WireValueError):
         wire.decode_cmd_timing(data[:1] + b"\x01" + data[2:])
+
+
+def test_a_disarmed_command_says_why_it_stops_and_the_status_keeps_it():
+    """Command version 3: the u16 at offset 2 is the StopReason of a disarmed command (a deliberate stop, told apart
+    from a lost link); status version 4: the u8 at offset 3 is the last one the bridge took."""
+    raw = encode_command(9, 0.0, 0.0, 0.0, 0.0, armed=False, stop=wire.StopReason.LANDED)
+    assert raw[2:4] == bytes([2, 0])
+    decoded = wire.decode_command(raw)
+    assert decoded.stop == wire.StopReason.LANDED and not decoded.armed
+    with pytest.raises(wire.WireValueError, match="armed command has no stop reason"):
+        encode_command(9, 0.0, 0.0, 0.0, 0.0, armed=True, stop=wire.StopReason.LANDED)
+    for bad in (bytes([3, 1, 2, 0]) + raw[4:], raw[:2] + bytes([99, 0]) + raw[4:]):  # armed with a reason; unknown
+        with pytest.raises(wire.WireValueError, match="stop reason"):
+            wire.decode_command(bad)
+    status = encode_status(BridgeStatus(stop_reason=wire.StopReason.ABORTED))
+    assert status[3] == 4 and decode_status(status).stop_reason == wire.StopReason.ABORTED
+    with pytest.raises(wire.WireValueError, match="stop reason"):
+        decode_status(status[:3] + bytes([77]) + status[4:])

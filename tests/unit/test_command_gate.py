@@ -167,7 +167,7 @@ def test_looks_current_only_the_shape_of_the_flying_epochs_next_command():
     assert at(g, cmd(1, 0.0), 1.0).accepted
     assert g.looks_current(cmd(2, 10.0)) and g.looks_current(cmd(2, 10.0, auth=None))  # shape only
     for raw in (cmd(1, 10.0), cmd(2, 10.0, epoch=E2), cmd(2, 10.0, nonce=NONCE + 1), cmd(2, 10.0)[:63], b"\x02" * 64,
-                bytes([3]) + cmd(2, 10.0)[1:]):
+                bytes([2]) + cmd(2, 10.0)[1:]):  # version 2: before the stop reason
         assert not g.looks_current(raw)
     insecure = CommandGate(LIMITS, auth=None, session_nonce=NONCE)
     assert at(insecure, cmd(1, 0.0, auth=None, nonce=0), 1.0).accepted and insecure.looks_current(cmd(2, 1.0, nonce=0))

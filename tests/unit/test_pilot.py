@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from flight_fakes import FakeClock, FakeLab, FakeLink, FakeLog
 
+from firmware_bridge.shared.wire import StopReason
 from groundstation.config import SystemConfig
 from groundstation.control import Controller, ControllerError, make_controller
 from groundstation.flight.pilot import FlightPlan, Pilot
@@ -104,6 +105,8 @@ def test_arms_holds_the_start_pose_then_flies_the_trajectory_and_lands():
     rig.fly_until(SafetyState.DISARMED, limit_s=5.0)
     assert rig.transitions()[-1][1] == "landed (commands ramped to zero)"
     assert not rig.link.commands[-1].armed and rig.link.commands[-1].u == (0.0, 0.0, 0.0, 0.0)
+    assert rig.link.commands[-1].stop == StopReason.LANDED  # a deliberate stop, said to the bridge
+    assert {c.stop for c in rig.link.commands if c.armed} == {StopReason.NONE}
 
 
 def test_the_command_is_the_controllers_for_the_estimate_and_reference_of_the_tick():
@@ -301,6 +304,18 @@ def test_operator_land_and_disarm():
     rig.lab.operator(OperatorAction.DISARM)
     rig.tick()
     assert rig.state == SafetyState.DISARMED and not rig.link.commands[-1].armed
+    assert rig.link.commands[-1].stop == StopReason.DISARMED
+
+
+def test_an_abort_and_an_estop_say_so_in_the_disarmed_command():
+    rig = flying_rig()
+    rig.mocap_on = False
+    rig.tick(int(rig.config.safety.mocap_stale_s * RATE) + 1)
+    assert rig.link.commands[-1].stop == StopReason.ABORTED
+    rig = flying_rig()
+    rig.lab.estop("dashboard")
+    rig.tick()
+    assert rig.link.commands[-1].stop == StopReason.ESTOP
 
 
 def test_an_exception_in_the_tick_aborts_and_sends_a_disarmed_zero():
