@@ -171,6 +171,8 @@ class _Counters:
 class Bridge:
     """One bridge: `start()`, then `close()` (always; safe to call after a failed start, and twice)."""
 
+    stop_reason = StopReason.NONE  # why the station stopped the fans on purpose (NONE while they fly): the status says it
+
     def __init__(
         self,
         config: BridgeConfig,
@@ -217,7 +219,6 @@ class Bridge:
         self.links = (0, 0, 0, 0)  # by role: groundstation, dashboard, other, router
         self._link_names: tuple[str, ...] = ()
         self.last = _LastCommand()
-        self.stop_reason = StopReason.NONE  # why the station stopped the fans on purpose (NONE while they fly)
         self.latencies_ns: collections.deque[int] = collections.deque(maxlen=200_000)
         self.imu_ok = False
         self._motor: serial.Serial | None = None
