@@ -308,14 +308,7 @@ class EmulatedLink:
 
 def _link_entry(netns_path: str, spec: str, control: Any, upstream: tuple[str, int], relay: bool, seed: int,
                 output: str | None) -> None:
-    if output is not None:
-        import os
-        import sys
+    from groundstation.realtime.child_output import redirect_output
 
-        fd = os.open(output, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
-        os.dup2(fd, 1)
-        os.dup2(fd, 2)
-        os.close(fd)
-        sys.stdout = os.fdopen(1, "w", buffering=1, closefd=False)
-        sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
+    redirect_output(output)
     link_process_main(netns_path, spec, control, upstream, relay, seed)

@@ -21,7 +21,6 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -29,23 +28,13 @@ from pathlib import Path
 from typing import Any
 
 from groundstation.emulator.lab_info import LabBlimp, LabInfo
+from groundstation.realtime.child_output import redirect_output
 
 SPAWN = multiprocessing.get_context("spawn")
 
 
-def _redirect_output(path: str | None) -> None:
-    if path is None:
-        return
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
-    os.dup2(fd, 1)
-    os.dup2(fd, 2)
-    os.close(fd)
-    sys.stdout = os.fdopen(1, "w", buffering=1, closefd=False)
-    sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
-
-
 def _emulator_entry(config, control, zenoh_connect, output: str | None, packets: str | None, members=None) -> None:
-    _redirect_output(output)
+    redirect_output(output)
     from groundstation.emulator.lab import lab_process_main
 
     lab_process_main(config, control, zenoh_connect, packets, members)
@@ -66,7 +55,7 @@ def _exit_with_parent() -> None:
 
 
 def _bridge_entry(argv: list[str], output: str | None, netns: str | None = None) -> None:
-    _redirect_output(output)
+    redirect_output(output)
     if netns is not None:  # the emulated Wi-Fi (emulator.link.impairment): the bridge sits behind its veth
         from groundstation.emulator.link_net import enter_namespace
 

@@ -26,20 +26,10 @@ from dataclasses import dataclass
 from groundstation.config import LinkHealthSettings
 from groundstation.flight.interfaces import LinkInputs
 from groundstation.flight.link import OneWayClock
+from groundstation.records import LinkHealthRecord
 
-
-@dataclass(frozen=True, slots=True)
-class LinkFigures:
-    """The link over the last `window_s` (None: nothing to judge yet)."""
-
-    delivery_ratio: float | None = None
-    delay_p50_ms: float | None = None
-    delay_p99_ms: float | None = None
-    longest_gap_ms: float | None = None  # in the window, the gap still open included
-    imu_ratio: float | None = None  # IMU samples received / expected
-    status_ratio: float | None = None
-    mocap_rate_hz: float | None = None
-    warnings: tuple[str, ...] = ()
+LinkFigures = LinkHealthRecord
+"""The link over the last `window_s` (None: nothing to judge yet): what the log's `link_health` record holds."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -42,7 +42,6 @@ from groundstation.records import (
     EventKind,
     EventRecord,
     ImuRecord,
-    LinkHealthRecord,
     LogRecordBase,
     MocapRecord,
     OperatorAction,
@@ -511,9 +510,8 @@ class Pilot:
         if t_sent >= self._next_link_health:
             self._next_link_health = t_sent + self.config.link_health.period_s
             mocap = self.mocap_rate.rate(t_sent) if self.last_mocap is not None else None
-            f = self.link_figures = health.figures(t_sent, mocap)
-            self.log.write_record(LinkHealthRecord(f.delivery_ratio, f.delay_p50_ms, f.delay_p99_ms, f.longest_gap_ms,
-                                                   f.imu_ratio, f.status_ratio, f.mocap_rate_hz, f.warnings), t_sent)
+            self.link_figures = health.figures(t_sent, mocap)
+            self.log.write_record(self.link_figures, t_sent)
 
     # ============================================================================================ events
     def event(self, t: float, kind: EventKind, reason: str) -> None:
