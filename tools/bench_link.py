@@ -6,7 +6,8 @@ to its tick), armed commands applied / sent, the longest gap between two applied
 refused as late (`delayed`), the failsafe's timeout trips, and how the flight ended.
 
     python -m tools.bench_link                                   # the default matrix, one round
-    python -m tools.bench_link --impairments none,loss=5%,blackout-1s --rounds 2 --seconds 30
+    python -m tools.bench_link --impairments "none;loss=5%;blackout-1s" --rounds 2 --seconds 30
+    python -m tools.bench_link --impairments "loss=5%;loss=20%;blackout-200ms" --transports tls,quic   # interleaved
 
 With --rounds > 1 the impairments are interleaved (round 1: all of them, then round 2), so that a busier stretch of
 the shared machine does not fall on one impairment; the load average is printed with every row. Needs root and
@@ -25,6 +26,7 @@ import time
 from pathlib import Path
 
 from groundstation.analysis.report_link import link_report
+from groundstation.impairment.spec import parse_impairment
 from groundstation.logs.reader import read_records
 from groundstation.records import BridgeStatusRecord, BridgeTimingRecord, LinkHealthRecord, SafetyState, TickRecord
 from tools.bench_loop import ms_quantiles
@@ -60,17 +62,17 @@ def analyse(log: Path) -> dict:
             "timeouts": status.trips[0] if status is not None and status.trips else None}
 
 
-def fly(impairment: str, seconds: float, log: Path) -> dict:
+def fly(impairment: str, seconds: float, log: Path, transport: str = "tls") -> dict:
     cmd = [sys.executable, "-m", "groundstation", "fly", "--emulator", "--dashboard", "off", "--skip-doctor", "--json",
            "--trajectory", "line", "--speed", "4", "--log", str(log), "--set", f"trajectories.line.settle_s={seconds}",
-           "--set", "safety.missed_deadline_streak=30"]
+           "--set", "safety.missed_deadline_streak=30", "--set", f"emulator.link.transport={transport}"]
     if impairment != "none":
         cmd += ["--set", f"emulator.link.impairment={impairment}"]
     t0 = time.monotonic()
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)  # the exit status goes in the row
     manifests = [line for line in proc.stdout.splitlines() if line.startswith("{")]
     blimp = json.loads(manifests[-1])["blimps"][0] if manifests else {}
-    row = {"impairment": impairment, "exit": proc.returncode, "wall_s": time.monotonic() - t0,
+    row = {"impairment": impairment, "transport": transport, "exit": proc.returncode, "wall_s": time.monotonic() - t0,
            "load": os.getloadavg()[0], "ended": blimp.get("reason") or proc.stderr.strip()[-200:]}
     if log.exists():
         row.update(analyse(log))
@@ -85,7 +87,7 @@ def line(row: dict) -> str:
         return "-" if v is None else format(v, fmt)
 
     ratio = "-" if link.get("delivery_ratio") is None else f"{100 * link['delivery_ratio']:.1f} %"
-    return (f"| {row['impairment']} | {num(e.get('p50_ms'))} / {num(e.get('p99_ms'))} / {num(e.get('max_ms'))} | "
+    return (f"| {row['impairment']} | {row['transport']} | {num(e.get('p50_ms'))} / {num(e.get('p99_ms'))} / {num(e.get('max_ms'))} | "
             f"{ratio} | {num(link.get('longest_gap_ms'), '.0f')} | {num(row.get('delayed'), 'd')} | "
             f"{num(row.get('timeouts'), 'd')} | {row['ended']} | {row['load']:.2f} |")
 
@@ -96,20 +98,26 @@ def main() -> int:
                    help="';'-separated specs or profiles ('none': loopback); default: " + "; ".join(MATRIX))
     p.add_argument("--seconds", type=float, default=20.0, help="the line's settle: how long each flight holds")
     p.add_argument("--rounds", type=int, default=1)
+    p.add_argument("--transports", default="tls", help="comma-separated: tls (TLS over TCP), quic (TLS over UDP); "
+                   "interleaved per impairment. Delay and jitter are not flown over quic without netem")
     p.add_argument("--json", metavar="FILE", help="write every row here")
     args = p.parse_args()
     impairments = list(MATRIX) if args.impairments is None else args.impairments.split(";")
-    print(f"{machine()}; each flight: the line at x4, {args.seconds:g} s of hold, 120 Hz camera, TLS link")
-    print("| impairment | exposure -> written p50 / p99 / max (ms) | applied | longest gap (ms) | delayed | "
+    transports = args.transports.split(",")
+    print(f"{machine()}; each flight: the line at x4, {args.seconds:g} s of hold, 120 Hz camera, mutual TLS")
+    print("| impairment | transport | exposure -> written p50 / p99 / max (ms) | applied | longest gap (ms) | delayed | "
           "timeouts | ended | load |")
-    print("|---|---|---:|---:|---:|---:|---|---:|")
+    print("|---|---|---|---:|---:|---:|---:|---|---:|")
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-link-") as tmp:
         for r in range(args.rounds):
             for i, impairment in enumerate(impairments):
-                row = fly(impairment, args.seconds, Path(tmp) / f"r{r}-{i}.mcap")
-                rows.append(row)
-                print(line(row), flush=True)
+                for transport in transports:
+                    if transport == "quic" and impairment != "none" and parse_impairment(impairment).needs_relay:
+                        continue  # the relay carries TCP only (and this kernel has no netem)
+                    row = fly(impairment, args.seconds, Path(tmp) / f"r{r}-{i}-{transport}.mcap", transport)
+                    rows.append(row)
+                    print(line(row), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0

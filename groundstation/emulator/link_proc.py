@@ -255,8 +255,17 @@ class EmulatedLink:
         self.control: Any = None
         self.stats: dict[str, Any] = {}
 
-    def create(self) -> EmulatedLink:
+    def create(self, transport: str = "tls") -> EmulatedLink:
+        """The namespace; LinkUnavailable (naming what is missing) when it cannot be made, or when delay or jitter
+        would need the relay over quic (UDP: the relay carries TCP only)."""
+        from groundstation.emulator.link_net import LinkUnavailable
+
         self.network.create()
+        if transport == "quic" and self.impairment.needs_relay and not self.network.netem:
+            self.network.close()
+            raise LinkUnavailable("emulator.link.impairment: delay and jitter over quic need netem (this kernel has "
+                                  "none, and the relay carries TCP only): use emulator.link.transport tls, or loss, "
+                                  "bursts and blackouts alone")
         return self
 
     def start(self, scheme: str, station_port: int, output: str | None = None, timeout_s: float = 15.0) -> str:

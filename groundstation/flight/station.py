@@ -184,7 +184,7 @@ class Station:
 
         config, members = self.config, self.members
         if self.options.emulator:
-            scheme = "tls" if config.link.security == "tls" else "tcp"
+            scheme = config.emulator.link.transport if config.link.security == "tls" else "tcp"
             listen, connect = [f"{scheme}/127.0.0.1:0"], []
             if config.emulator.link.impairment is not None:
                 self.wifi = self._make_wifi()
@@ -208,7 +208,7 @@ class Station:
 
         settings = self.config.emulator.link
         assert settings.impairment is not None
-        return EmulatedLink(parse_impairment(settings.impairment), settings.seed).create()
+        return EmulatedLink(parse_impairment(settings.impairment), settings.seed).create(settings.transport)
 
     def _open_logs(self) -> None:
         """Opened before any child starts: FlightLog refuses an existing path (a log is never overwritten), and a
