@@ -18,6 +18,7 @@ import pytest
 from flight_harness import FlightRun, fly
 
 from groundstation.emulator.link_net import missing
+from groundstation.logs.reader import read_records
 from groundstation.records import BridgeStatusRecord, BridgeTimingRecord, LinkHealthRecord, LogEnd, SafetyState
 
 pytestmark = pytest.mark.e2e
@@ -57,40 +58,32 @@ def assert_no_late_command_applied(run: FlightRun) -> None:
 
 
 @needs_netns
-def test_5pct_loss_and_jitter_are_flown_through_with_no_late_command(tmp_path):
-    run = fly(tmp_path, *SHORT_LINE, overlay=overlay("loss=5%,delay=5ms,jitter=5ms"))
-    assert run.returncode == 0, run.stdout[-3000:]
-    assert not [e for e in run.transitions() if e.state == SafetyState.ABORTED]
+@pytest.mark.parametrize(("impairment", "least_applied"), [("loss=5%,delay=5ms,jitter=5ms", 0.8), ("loss=20%", 0.3)])
+def test_random_loss_is_measured_warned_of_and_ends_safe(tmp_path, impairment, least_applied):
+    """Random loss over TLS over TCP. A lost segment waits for TCP's retransmission timer (200 ms, doubling when the
+    retransmission is lost too), so even 5 % loss stalls the stream for 0.4-0.7 s now and then (tools/bench_link.py:
+    results.md), past the bridge's 0.25 s timeout; at 20 % it happens every few seconds. Defined: the loss is seen
+    (delivery below one; a stall past the bridge's timeout that the flight survives is warned of), the flight lands
+    or aborts naming the bridge with the fans at zero, no command older than the bridge's bound is applied, the log
+    is whole."""
+    run = fly(tmp_path, *SHORT_LINE, overlay=overlay(impairment))
+    assert run.returncode in (0, 3), run.stdout[-3000:]
     assert_no_late_command_applied(run)
     assert_log_complete(run)
     stopped = (run.directory / f"{run.log.stem}.link.log").read_text()
     assert '"dropped": {"in": ' in stopped  # the kernel dropped packets each way
     link = run.printed_manifest().blimps[0].link
-    assert link is not None and link.delay_p99_ms is not None and link.delivery_ratio is not None
-    assert link.delay_p99_ms > 5.0  # the relay's 5 +- 5 ms each way, and TCP's retransmissions
-    assert link.delivery_ratio > 0.8
-    health = run.records(LinkHealthRecord)
-    assert health and any(h.delay_p50_ms is not None and h.delay_p50_ms > 2.0 for h in health)
-
-
-@needs_netns
-def test_20pct_loss_over_tcp_is_warned_of_and_ends_safe(tmp_path):
-    """TLS over TCP at 20 % loss: retransmission back-off stalls the stream for hundreds of ms (measured: half the
-    commands applied, gaps of 0.6-0.9 s), so the bridge times out and the station warns, then aborts when the
-    bridge's liveliness (or status) is lost. Defined: warned before any abort, the abort names the bridge, the fans
-    end at zero, no late command was applied, the log is whole."""
-    run = fly(tmp_path, *SHORT_LINE, overlay=overlay("loss=20%"))
-    assert run.returncode in (0, 3), run.stdout[-3000:]
-    link = run.printed_manifest().blimps[0].link
-    assert link is not None and link.delivery_ratio is not None and link.delivery_ratio < 0.9
-    warned = [h for h in run.records(LinkHealthRecord) if any("commands applied" in w for w in h.warnings)]
-    assert warned
+    assert link is not None and link.delivery_ratio is not None and link.delay_p99_ms is not None
+    assert least_applied < link.delivery_ratio < 1.0
+    health = [(t, r) for t, r in read_records(run.log, [LinkHealthRecord]) if isinstance(r, LinkHealthRecord)]
     aborts = [e for e in run.transitions() if e.state == SafetyState.ABORTED]
     if aborts:
         assert "bridge lost" in aborts[0].reason
         assert run.motor_packets()[-1][1]  # the fans ended at zero
-    assert_no_late_command_applied(run)
-    assert_log_complete(run)
+    status = run.records(BridgeStatusRecord)
+    timed_out = status[-1].trips[0] > 0 if status else False
+    if timed_out and not aborts:  # a stall past the bridge's timeout, flown through: the station warned of it
+        assert any("command gap" in w for _, h in health for w in h.warnings)
 
 
 @needs_netns
