@@ -8,6 +8,7 @@ endpoints the configuration names, and nothing else).
 from __future__ import annotations
 
 import errno
+import itertools
 import socket
 import time
 from collections.abc import Sequence
@@ -58,6 +59,35 @@ class BridgeCheck:
         if not ev.bridge_alive:
             return warn(self.name, detail + ", but its liveliness token did not answer",
                         "the flight aborts when the token is missing (safety.bridge_lost_s): check both ends' versions")
+        return ok(self.name, detail)
+
+
+class LinkProbeCheck:
+    """A short probe of the live link, downlink only (the doctor never commands): the bridge's IMU samples and status
+    messages over `listen_s`, their rates against the bridge's and the longest silence, judged by link_health.*."""
+
+    name = "link.health"
+
+    def __init__(self, imu_rate_hz: float, status_rate_hz: float, min_ratio: float, max_gap_ms: float) -> None:
+        self.imu_rate_hz, self.status_rate_hz = imu_rate_hz, status_rate_hz
+        self.min_ratio, self.max_gap_ms = min_ratio, max_gap_ms
+
+    def run(self, ev: ZenohEvidence) -> CheckResult:
+        t = ev.imu_arrivals
+        if len(t) < 10:
+            return skip(self.name, f"{len(t)} IMU samples heard: too few to judge the link")
+        span = t[-1] - t[0]
+        rate = (len(t) - 1) / span if span > 0 else 0.0
+        gap_ms = max(b - a for a, b in itertools.pairwise(t)) * 1e3
+        s = ev.status_arrivals
+        status_rate = (len(s) - 1) / (s[-1] - s[0]) if len(s) > 1 and s[-1] > s[0] else None
+        detail = (f"IMU {rate:.0f} Hz of {self.imu_rate_hz:g}, longest silence {gap_ms:.0f} ms over {span:.1f} s"
+                  + (f", status {status_rate:.1f} Hz of {self.status_rate_hz:g}" if status_rate is not None else ""))
+        low = rate < self.min_ratio * self.imu_rate_hz or (
+            status_rate is not None and status_rate < self.min_ratio * self.status_rate_hz)
+        if low or gap_ms > self.max_gap_ms:
+            return warn(self.name, detail, "a lossy or busy link (Wi-Fi): move the access point closer, use a 5 GHz "
+                                           "channel of its own; the flight shows the link's health live (docs/link.md)")
         return ok(self.name, detail)
 
 

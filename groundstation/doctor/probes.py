@@ -181,18 +181,21 @@ class ZenohEvidence:
     status_count: int = 0
     status_errors: list[str] = field(default_factory=list)
     waited_s: float = 0.0
+    imu_arrivals: list[float] = field(default_factory=list)  # monotonic s of each IMU sample heard (link probe)
+    status_arrivals: list[float] = field(default_factory=list)
 
 
 GIVE_UP_AFTER_S = 2.0  # with `give_up` set (Motive is the problem already), look for the bridge at least this long
 
 
 def probe_zenoh(config: Any, session: Any = None, budget_s: float = 2.0, *, connect: list[str] | None = None,
-                imu_required: bool = True, give_up: threading.Event | None = None) -> ZenohEvidence:
+                imu_required: bool = True, give_up: threading.Event | None = None, listen_s: float = 0.0) -> ZenohEvidence:
     """Look for the bridge: its liveliness token and its status (blimp/<id>/bridge/status). Blocking: run it in a
     thread. With `session` (the flight's own), that session is used and left open; otherwise a session that only
     connects (it listens nowhere, so it cannot take the ground station's port) is opened and closed here. Returns
-    early once the bridge is alive with a good status, or GIVE_UP_AFTER_S after `give_up` is set. Declares no
-    liveliness token: the bridge must never take the doctor for a ground station."""
+    early once the bridge is alive with a good status (after `listen_s` more of its IMU and status: the link probe,
+    LinkProbeCheck), or GIVE_UP_AFTER_S after `give_up` is set. Declares no liveliness token and sends nothing to
+    the bridge: it must never take the doctor for a ground station."""
     from zenoh.handlers import RingChannel
 
     from firmware_bridge.shared import wire
@@ -212,6 +215,8 @@ def probe_zenoh(config: Any, session: Any = None, budget_s: float = 2.0, *, conn
     try:
         keys = blimp_keys(config.link, config.blimp.id)
         sub = session.declare_subscriber(keys.status, RingChannel(4))
+        imu = session.declare_subscriber(keys.imu, RingChannel(512))
+        found: float | None = None
         try:
             deadline = t0 + budget_s
             while True:
@@ -219,21 +224,29 @@ def probe_zenoh(config: Any, session: Any = None, budget_s: float = 2.0, *, conn
                     for reply in session.liveliness().get(keys.alive_bridge, timeout=min(0.3, budget_s)):
                         if reply.ok is not None:
                             ev.bridge_alive = True
+                now = time.monotonic()
                 while (sample := sub.try_recv()) is not None:
                     try:
                         ev.status = wire.decode_status(sample.payload.to_bytes())
                         ev.status_count += 1
+                        ev.status_arrivals.append(now)
                     except wire.WireError as exc:
                         ev.status_errors.append(str(exc))
+                while imu.try_recv() is not None:
+                    ev.imu_arrivals.append(now)
                 st = ev.status
                 if ev.bridge_alive and st is not None and st.motor_open and (st.imu_ok or not imu_required):
-                    break
+                    found = now if found is None else found
+                    if now - found >= listen_s:
+                        break
                 now = time.monotonic()
-                if now >= deadline or (give_up is not None and give_up.is_set() and now - t0 >= GIVE_UP_AFTER_S):
+                if found is None and (now >= deadline or (give_up is not None and give_up.is_set()
+                                                          and now - t0 >= GIVE_UP_AFTER_S)):
                     break
-                time.sleep(0.05)
+                time.sleep(0.05 if found is None else 0.005)  # listening: each arrival's time within 5 ms
         finally:
             sub.undeclare()
+            imu.undeclare()
     finally:
         ev.waited_s = time.monotonic() - t0
         if own:

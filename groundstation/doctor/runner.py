@@ -13,13 +13,14 @@ import threading
 import time
 from typing import Any
 
-from groundstation.doctor.link_checks import BridgeCheck, CertificatesCheck, EndpointsCheck
+from groundstation.doctor.link_checks import BridgeCheck, CertificatesCheck, EndpointsCheck, LinkProbeCheck
 from groundstation.doctor.natnet_checks import NATNET_CHECKS, NATNET_QUICK
 from groundstation.doctor.probes import probe_natnet, probe_zenoh
 from groundstation.doctor.result import CheckResult, fail
 from groundstation.doctor.system_checks import GovernorCheck, LoadCheck, RealtimeCheck
 
 DEFAULT_BUDGET_S = 3.0
+LINK_PROBE_S = 1.0  # the full doctor listens to the bridge this long once it is found (not `fly`'s quick checks)
 
 
 async def run_checks(config: Any, *, quick: bool = False, natnet: Any = None, session: Any = None,
@@ -35,8 +36,10 @@ async def run_checks(config: Any, *, quick: bool = False, natnet: Any = None, se
     imu_required = config.safety.imu_stale_s is not None and config.bridge.imu_enabled
     loop = asyncio.get_running_loop()
     give_up = threading.Event()  # Motive already fails: the bridge's answer is still wanted, but not for the whole budget
+    listen_s = 0.0 if quick else LINK_PROBE_S
     zenoh_task = loop.run_in_executor(None, lambda: probe_zenoh(config, session, budget_s, connect=connect,
-                                                                imu_required=imu_required, give_up=give_up))
+                                                                imu_required=imu_required, give_up=give_up,
+                                                                listen_s=listen_s))
     try:
         ev = await probe_natnet(settings, budget_s, want_rate=not quick)
     except BaseException:
@@ -51,6 +54,9 @@ async def run_checks(config: Any, *, quick: bool = False, natnet: Any = None, se
     results = [check.run(ev) for check in (NATNET_QUICK if quick else NATNET_CHECKS)]
     results.append(BridgeCheck(imu_required).run(zev, config.blimp.id))
     if not quick:
+        h = config.link_health
+        results.append(LinkProbeCheck(config.bridge.imu_rate_hz, config.bridge.status_rate_hz, h.min_receive_ratio,
+                                      h.max_gap_ms).run(zev))
         ep = config.link.groundstation
         results.append(EndpointsCheck(connect if connect is not None else ep.connect, ep.listen).run())
         results.append(CertificatesCheck(config.link, blimps=[config.blimp.id]).run())

@@ -186,3 +186,58 @@ def test_fly_stops_before_arming_with_the_doctors_line(tmp_path):
     assert "cannot arm: [fail] natnet.server: nothing listens at 127.0.0.1:" in p.stderr
     assert "cannot arm: [fail] bridge.status: no bridge for blimp 01" in p.stderr  # and the next problem too
     assert wall < 20.0  # not the 15 s arm timeout plus start-up: the refused port is seen at once
+
+
+def test_the_link_probe_hears_a_stand_in_bridges_imu_and_a_silence_in_it():
+    """The full doctor's `link.health`: a stand-in bridge (a real Zenoh session) publishing IMU at 100 Hz and status
+    at 5 Hz is judged at ~100 Hz; the same with a 300 ms silence in the IMU is warned of."""
+    import threading
+
+    from firmware_bridge.shared.keys import blimp_keys
+    from firmware_bridge.shared.session import open_session, own_locators
+    from groundstation.doctor.link_checks import LinkProbeCheck
+    from groundstation.doctor.probes import probe_zenoh
+
+    config = lab_config()
+    keys = blimp_keys(config.link, config.blimp.id)
+    imu = wire.encode_imu(wire.ImuPacket(1, 0, 0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+    ok_status = wire.encode_status(status(flags=wire.STATUS_FLAG_MOTOR_OPEN | wire.STATUS_FLAG_IMU_OK))
+    check = LinkProbeCheck(100.0, 5.0, config.link_health.min_receive_ratio, config.link_health.max_gap_ms)
+    bridge = open_session(listen=["tcp/127.0.0.1:0"], link=config.link, admin=True)
+    try:
+        token = bridge.liveliness().declare_token(keys.alive_bridge)  # noqa: F841 (kept alive)
+        imu_pub, status_pub = bridge.declare_publisher(keys.imu), bridge.declare_publisher(keys.status)
+        cfg = load_config(overrides={"link": {"security": "insecure", "groundstation": {
+            "connect": own_locators(bridge), "listen": ["tcp/127.0.0.1:0"]}}})
+        for pause_at in (None, 0.5):
+            stop = threading.Event()
+
+            def publish(pause_at=pause_at, stop=stop) -> None:
+                t0 = time.monotonic()
+                k = 0
+                while not stop.is_set():
+                    k += 1
+                    now = time.monotonic() - t0
+                    if pause_at is None or not pause_at <= now - 0.5 < pause_at + 0.3:  # 0.5 s: the probe finds it
+                        imu_pub.put(imu)
+                    if k % 20 == 0:
+                        status_pub.put(ok_status)
+                    time.sleep(max(0.0, t0 + k * 0.01 - time.monotonic()))
+
+            thread = threading.Thread(target=publish)
+            thread.start()
+            try:
+                ev = probe_zenoh(cfg, budget_s=3.0, listen_s=1.5)
+            finally:
+                stop.set()
+                thread.join()
+            r = check.run(ev)
+            if pause_at is None:
+                assert r.level == Level.OK and "IMU" in r.detail, r.line()
+                assert 80 <= len(ev.imu_arrivals) / (ev.imu_arrivals[-1] - ev.imu_arrivals[0]) <= 110
+            else:
+                assert r.level == Level.WARN and "longest silence" in r.detail, r.line()
+                silence = max(b - a for a, b in zip(ev.imu_arrivals, ev.imu_arrivals[1:]))
+                assert 0.25 <= silence <= 0.45
+    finally:
+        bridge.close()

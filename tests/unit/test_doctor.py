@@ -199,3 +199,18 @@ def test_json_form():
     out = json.loads(to_json([CheckResult("a", Level.OK, "fine"), CheckResult("b", Level.FAIL, "broken", "mend it")]))
     assert out["ok"] is False
     assert out["checks"][1] == {"name": "b", "ok": False, "level": "fail", "detail": "broken", "fix": "mend it"}
+
+
+def test_link_probe_judges_the_downlink_by_the_link_health_thresholds():
+    from groundstation.doctor.link_checks import LinkProbeCheck
+
+    check = LinkProbeCheck(imu_rate_hz=100.0, status_rate_hz=5.0, min_ratio=0.9, max_gap_ms=150.0)
+    steady = [i * 0.01 for i in range(101)]
+    good = check.run(ZenohEvidence(imu_arrivals=steady, status_arrivals=[0.0, 0.2, 0.4, 0.6, 0.8, 1.0]))
+    assert good.level == Level.OK and "IMU 100 Hz of 100" in good.detail and "status 5.0 Hz" in good.detail
+    holed = steady[:40] + steady[63:]  # 0.39 -> 0.63 s: a 240 ms silence
+    gap = check.run(ZenohEvidence(imu_arrivals=holed))
+    assert gap.level == Level.WARN and "longest silence 240 ms" in gap.detail
+    slow = check.run(ZenohEvidence(imu_arrivals=steady[::2]))  # 50 Hz
+    assert slow.level == Level.WARN and "IMU 50 Hz" in slow.detail
+    assert check.run(ZenohEvidence(imu_arrivals=steady[:5])).level == Level.SKIP
