@@ -185,6 +185,21 @@ class ZenohEvidence:
     status_arrivals: list[float] = field(default_factory=list)
 
 
+def _drain(ev: ZenohEvidence, status_sub: Any, imu_sub: Any, now: float) -> None:
+    """What arrived since the last look: the newest status (and every arrival's time), each IMU sample's time."""
+    from firmware_bridge.shared import wire
+
+    while (sample := status_sub.try_recv()) is not None:
+        try:
+            ev.status = wire.decode_status(sample.payload.to_bytes())
+            ev.status_count += 1
+            ev.status_arrivals.append(now)
+        except wire.WireError as exc:
+            ev.status_errors.append(str(exc))
+    while imu_sub.try_recv() is not None:
+        ev.imu_arrivals.append(now)
+
+
 GIVE_UP_AFTER_S = 2.0  # with `give_up` set (Motive is the problem already), look for the bridge at least this long
 
 
@@ -198,7 +213,6 @@ def probe_zenoh(config: Any, session: Any = None, budget_s: float = 2.0, *, conn
     the bridge: it must never take the doctor for a ground station."""
     from zenoh.handlers import RingChannel
 
-    from firmware_bridge.shared import wire
     from firmware_bridge.shared.keys import blimp_keys
     from firmware_bridge.shared.session import open_session
 
@@ -225,15 +239,7 @@ def probe_zenoh(config: Any, session: Any = None, budget_s: float = 2.0, *, conn
                         if reply.ok is not None:
                             ev.bridge_alive = True
                 now = time.monotonic()
-                while (sample := sub.try_recv()) is not None:
-                    try:
-                        ev.status = wire.decode_status(sample.payload.to_bytes())
-                        ev.status_count += 1
-                        ev.status_arrivals.append(now)
-                    except wire.WireError as exc:
-                        ev.status_errors.append(str(exc))
-                while imu.try_recv() is not None:
-                    ev.imu_arrivals.append(now)
+                _drain(ev, sub, imu, now)
                 st = ev.status
                 if ev.bridge_alive and st is not None and st.motor_open and (st.imu_ok or not imu_required):
                     found = now if found is None else found

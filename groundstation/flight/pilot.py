@@ -240,7 +240,9 @@ class Pilot:
         """Everything the link brought since the last tick. Its records wait in `_deferred` until the command is
         out: serialising them is not on the path from datagram to command."""
         inputs = self.link.poll(now)
-        self._link_inputs.append(inputs)
+        self._link_inputs.append(inputs)  # taken by _measure_link after the command (kept bounded if none follows)
+        if len(self._link_inputs) > 64:
+            del self._link_inputs[0]
         deferred = self._deferred
         for imu in inputs.imu:
             p = imu.packet
