@@ -37,6 +37,7 @@ from groundstation.control.faults import SimFault
 from groundstation.control.separation import plain_neighbour
 from groundstation.fleet import ClosestApproach
 from groundstation.flight.interfaces import Clock, MocapSource, RecordSink, StationLink, StatusOutput
+from groundstation.flight.link_health import LinkSummary
 from groundstation.flight.pilot import ZERO, FlightPlan, Pilot, TrajectoryFactory
 from groundstation.flight.schedule import (
     FrameSchedule,
@@ -70,6 +71,7 @@ class BlimpOutcome:
     events: list[SafetyEvent]
     deadline: DeadlineSummary
     flown: bool
+    link: LinkSummary | None = None  # the whole flight's link health (flight/link_health.py)
 
 
 @dataclass
@@ -371,7 +373,7 @@ class Flight:
             for _ in range(DISARMED_TAIL_TICKS):  # say "disarmed" explicitly: the bridge zeroes at once
                 for pilot in self.pilots:
                     try:
-                        pilot.link.send_command(ZERO, armed=False, t_send=self.clock())
+                        pilot.link.send_command(ZERO, armed=False, t_send=self.clock(), stop=pilot.stop_reason())
                     except Exception:
                         pass
                 await asyncio.sleep(0.002)
@@ -404,8 +406,9 @@ class Flight:
         return summaries
 
     def _outcome(self, summaries: list[DeadlineSummary]) -> FlightOutcome:
+        now = self.clock()
         blimps = [BlimpOutcome(p.id, p.supervisor.state, p.supervisor.reason, str(p.log.path), list(p.supervisor.events),
-                               summary, p.flown) for p, summary in zip(self.pilots, summaries)]
+                               summary, p.flown, p.link_health.summary(now)) for p, summary in zip(self.pilots, summaries)]
         sep = self.separation
         closest = None
         if math.isfinite(sep.closest_m):  # two or more blimps airborne together

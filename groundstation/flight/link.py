@@ -247,8 +247,9 @@ class GroundLink:
         asker = operator_role(name) if secured else f"{operator_role(name)} (not authenticated: link.security insecure)"
         return OperatorCall(action, asker)
 
-    def send_command(self, u, armed: bool, t_send: float) -> int:
-        """Publish one command (signed, on a secured link); returns its sequence number.
+    def send_command(self, u, armed: bool, t_send: float, stop: wire.StopReason = wire.StopReason.NONE) -> int:
+        """Publish one command (signed, on a secured link); returns its sequence number. `stop`: why a disarmed
+        command stops the fans (the bridge keeps and reports it: a deliberate stop is not a lost link).
 
         On a secured link a command is held back (counted, not sent) while the bridge's session nonce is unknown.
         """
@@ -259,7 +260,7 @@ class GroundLink:
         fx, fy, fz, tau_z = u.tolist() if isinstance(u, np.ndarray) else map(float, u)  # plain floats in one call
         payload = wire.encode_command(self._seq, fx, fy, fz, tau_z, armed=armed,
                                       sender_time_ns=int(t_send * 1e9), epoch=self.epoch, nonce=self.bridge_nonce or 0,
-                                      auth=self.auth)
+                                      auth=self.auth, stop=wire.StopReason.NONE if armed else stop)
         self._cmd.put(payload)
         self.counters.commands += 1
         return self._seq

@@ -26,13 +26,14 @@ from typing import Any, ParamSpec
 
 import numpy as np
 
-from firmware_bridge.shared.wire import BridgeStatus
+from firmware_bridge.shared.wire import BridgeStatus, StopReason
 from groundstation.config import SystemConfig
 from groundstation.control import Controller, ControllerError, actuator_envelope, make_controller
 from groundstation.control.faults import FaultyController, SimFault
 from groundstation.control.rta import RuntimeAssurance, recoverable_fault
 from groundstation.estimator import Estimate, ImuMeasurement, MocapMeasurement, StateEstimator
 from groundstation.flight.interfaces import Clock, LinkInputs, RecordSink, StationLink
+from groundstation.flight.link_health import LinkFigures, LinkHealth
 from groundstation.natnet.samples import MocapSample
 from groundstation.realtime.loop import DeadlineMonitor
 from groundstation.records import (
@@ -216,6 +217,10 @@ class Pilot:
         self._fresh_sample = False
         self._sensed: tuple[float, float] | None = None  # (t_start, t_estimate) of a `sense` the tick has not used
         self._acted: ActedTick | None = None  # what `act` leaves for `finish_tick`
+        self.link_health = LinkHealth(config.link_health, config.bridge.imu_rate_hz, config.bridge.status_rate_hz)
+        self.link_figures = LinkFigures()  # the newest, for the telemetry
+        self._link_inputs: list[LinkInputs] = []  # polled, for the link health once the command is out
+        self._next_link_health = -math.inf
 
     def retime(self, rate_hz: float) -> None:
         """The ticks run at `rate_hz` (frame-triggered: the camera's measured rate / divisor). Before the flight only:
@@ -255,6 +260,9 @@ class Pilot:
         """Everything the link brought since the last tick. Its records wait in `_deferred` until the command is
         out: serialising them is not on the path from datagram to command."""
         inputs = self.link.poll(now)
+        self._link_inputs.append(inputs)  # taken by _measure_link after the command (kept bounded if none follows)
+        if len(self._link_inputs) > 64:
+            del self._link_inputs[0]
         deferred = self._deferred
         for imu in inputs.imu:
             p = imu.packet
@@ -392,7 +400,7 @@ class Pilot:
             now = self.clock()
             self.abort(now, f"internal error in the control tick: {exc!r}")
             try:
-                self.link.send_command(ZERO, armed=False, t_send=now)
+                self.link.send_command(ZERO, armed=False, t_send=now, stop=StopReason.ABORTED)
             except Exception:
                 pass
             return False
@@ -426,7 +434,7 @@ class Pilot:
         command = self._command(t_start, t_flight, health)
         clock = self.clock
         t_control = clock()
-        seq = self.link.send_command(command.u, self.supervisor.fans_may_run, t_control)
+        seq = self.link.send_command(command.u, self.supervisor.fans_may_run, t_control, self.stop_reason())
         t_publish = clock()
         self._report_timing(t_estimate, t_control, t_publish)
         self._acted = ActedTick(release, k, missed, seq, t_start, t_estimate, t_control, t_publish, t_flight,
@@ -511,6 +519,7 @@ class Pilot:
         assert self._acted is not None, "finish_tick without act"
         acted, self._acted = self._acted, None
         self.flush_records()
+        self._measure_link(acted.seq, acted.t_control, self.supervisor.fans_may_run)
         self.log_supervisor_events()
         self._log_rta_switches()
         record = acted.record(self.supervisor.state, self.controller.name, 1.0 / self.plan.rate_hz)
@@ -519,6 +528,31 @@ class Pilot:
         self.last = LastTick(acted.t_start, est.x, est.valid, est.rates_source, c.u, c.u_nominal, c.ref, c.error, c.status,
                              tuple(c.active), acted.t_flight, c.rta_mode, c.rta_margin_m)
         return record
+
+    def stop_reason(self) -> StopReason:
+        """Why this blimp's fans are stopped, for its disarmed commands (NONE while they may run): the bridge tells a
+        deliberate stop from a lost link by it."""
+        sup = self.supervisor
+        if sup.fans_may_run:
+            return StopReason.NONE
+        if sup.state == SafetyState.ABORTED:
+            return StopReason.ESTOP if sup.estop_latched else StopReason.ABORTED
+        if sup.reason.startswith("landed"):
+            return StopReason.LANDED
+        return StopReason.DISARMED if self.flown or "operator" in sup.reason else StopReason.IDLE
+
+    def _measure_link(self, seq: int, t_sent: float, armed: bool) -> None:
+        """The link's health from what the ticks polled and this command (after it is out); logged once a period."""
+        health = self.link_health
+        for inputs in self._link_inputs:
+            health.observe(inputs)
+        self._link_inputs.clear()
+        health.command_sent(seq, t_sent, armed)
+        if t_sent >= self._next_link_health:
+            self._next_link_health = t_sent + self.config.link_health.period_s
+            mocap = self.mocap_rate.rate(t_sent) if self.last_mocap is not None else None
+            self.link_figures = health.figures(t_sent, mocap)
+            self.log.write_record(self.link_figures, t_sent)
 
     # ============================================================================================ events
     def event(self, t: float, kind: EventKind, reason: str) -> None:
