@@ -29,9 +29,12 @@ from groundstation.records import RtaMode
 
 # Fast lock-step settings: 50 Hz control, 5 ms RK4, shorter rings and multi-sine (the physics is the same); the
 # multi-sine's fades as long as the shorter base period needs to keep the roll and pitch within the CBF's limits.
+# The shorter ring leaves the swing still ringing when the next step starts, and the shorter multi-sine is faster:
+# gentler steps (3 s) and accelerations (0.12 m/s^2) keep both inside the limits, where the runtime assurance's
+# monitor (its prediction covers the fans' lag) does not take over.
 FAST = {"sim": {"physics_step_s": 0.005}, "realism": {"mocap_rate_hz": 100.0},
-        "trajectories": {"swing": {"ring_s": 5.0, "hold_s": 1.0, "settle_s": 0.0},
-                         "sysid": {"duration_s": 24.0, "settle_s": 0.0, "ramp_s": 4.0}}}
+        "trajectories": {"swing": {"ring_s": 5.0, "hold_s": 1.0, "settle_s": 0.0, "step_s": 3.0},
+                         "sysid": {"duration_s": 24.0, "settle_s": 0.0, "ramp_s": 4.0, "accel_mps2": 0.12}}}
 LAB_PARAMS = ["r_z_gb", "damping_linear.x", "damping_linear.y", "damping_angular.x", "damping_angular.y",
               "added_mass.x", "added_mass.y", "inertia.x", "inertia.y", "net_weight_n"]
 
@@ -88,7 +91,8 @@ def test_a_flight_the_backup_took_over_logs_the_commands_that_flew_it(tmp_path):
     from groundstation.analysis.sim import LockstepSimulator, SimOptions
     from groundstation.commands.sim_cmd import write_sim_log
 
-    config = load_config([], {**FAST, "trajectories": {"swing": {**FAST["trajectories"]["swing"], "step_m": 0.2}}})
+    config = load_config([], {**FAST, "trajectories": {"swing": {**FAST["trajectories"]["swing"], "step_m": 0.2,
+                                                                                      "step_s": 2.0}}})
     sim = LockstepSimulator(config, SimOptions(trajectory="swing", rate_hz=50, realism="lab"))  # type: ignore[arg-type]
     flight = sim.run()
     backup = np.array([m == RtaMode.BACKUP for m in flight.rta_mode])
