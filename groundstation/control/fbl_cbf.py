@@ -82,16 +82,18 @@ class FblCbfController(Controller):
         """The model terms, the barrier rows and the QP for a predicted state, discarded: warms the code and data the
         next step runs. The QP is solved on twins of the flight's OSQP problems (`HocbfFilter.warm`), so the flight's
         warm start and counters stay its own. In a replayed line x8 (tools/bench_tick.py, 4 rounds interleaved) the
-        step after it took 207 us at the median against 235 us without the solve (docs/timing.md)."""
-        if self.separation is None:
-            u_nom, _e, a, b, eta_dot = self.fbl.nominal(x, reference)
-            sep_rows: list[BarrierRow] = []
-        else:
-            u_nom, _e, a, b, eta_dot, sep_rows = self._fleet_nominal(x, reference)
+        step after it took 207 us at the median against 235 us without the solve (docs/timing.md). A fleet member
+        does not solve: the solve costs ~100 us of CPU a blimp, and eight blimps' preparations (2.1 ms with it, 1.0-1.4
+        ms without) would outlast `loop.prepare_lead_s` (1.5 ms) and delay the tick of the frame they prepare for."""
+        if self.separation is not None:  # a fleet member: no solve (see above)
+            _u, _e, a, b, eta_dot, _rows = self._fleet_nominal(x, reference)
+            self.filter.rows(x, a, b, eta_dot[3:6], reference)
+            return
+        u_nom, _e, a, b, eta_dot = self.fbl.nominal(x, reference)
         rows = self.filter.rows(x, a, b, eta_dot[3:6], reference)
         if self.room is not None:
             rows += self.room.rows(x[6:9], eta_dot[:3], a[:3], b[:3])
-        self.filter.warm(u_nom, rows + sep_rows)
+        self.filter.warm(u_nom, rows)
 
     def step(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         if self.separation is None:  # one blimp: the paper's controller (and the room), nothing else on its path
