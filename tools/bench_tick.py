@@ -22,8 +22,9 @@ frame's arrival to the end of each blimp's put (the worst blimp for a fleet).
 `--knob JSON` adds a run of this checkout with OS knobs set (GIL switch interval, CPU affinity, a
 /dev/cpu_dma_latency request held for the run), alternating with the plain run.
 
-`--compare DIR` runs the same benchmark on the code in DIR (an export of the pre-round commit: this venv, DIR first
-on PYTHONPATH) and on this checkout, alternately, `--rounds` times each, and prints them side by side.
+`--compare DIR` runs the same benchmark on the code in DIR (an export of another commit, `git archive COMMIT | tar
+-x -C DIR`: this venv, DIR first on PYTHONPATH) and on this checkout, alternately, `--rounds` times each, and prints
+them side by side.
 
     python -m tools.bench_tick --blimps 1 --blimps 8 --seconds 20
     python -m tools.bench_tick --blimps 1 --blimps 8 --seconds 15 --rounds 2 --compare /tmp/before
