@@ -34,6 +34,7 @@ from groundstation.records import (
     EventRecord,
     FlightMetadata,
     ImuRecord,
+    LinkHealthRecord,
     MocapRecord,
     OperatorAction,
     OperatorRequest,
@@ -164,6 +165,8 @@ def test_every_record_round_trips_through_its_logged_form():
         BridgeStatusRecord("active", 3, 10, 9, (0, 0, 0, 1, 0, 0, 0), (0, 0, 0, 0), 0, 0, 9, 12, 200, 5, 6, 1.0, 0),
         EventRecord("transition", SafetyState.ABORTED, "e-stop"),
         TruthRecord(tuple(0.5 * i for i in range(12))),
+        LinkHealthRecord(0.95, 1.2, 48.0, 310.0, 1.0, 0.8, 120.0, ("commands applied 95% < 99%",)),
+        LinkHealthRecord(),  # nothing to judge yet: every figure None
     ]
     for record in samples:
         logged = json.loads(json.dumps(record.to_log()))  # what the file holds
