@@ -52,7 +52,7 @@ def assert_no_late_command_applied(run: FlightRun) -> None:
     """Every command the bridge applied arrived within its delay bound (one clock here: arrival - sent is the delay,
     over the fastest of the epoch, which is ~0.1 ms on the veth)."""
     timing = run.records(BridgeTimingRecord)
-    assert len(timing) > 300
+    assert len(timing) > 50  # a flight aborted early (20 % loss) still applied a second of commands
     fastest = min(r.t_received - r.t_sent for r in timing)
     assert max(r.t_received - r.t_sent for r in timing) - fastest <= MAX_DELAY_S + 0.002
 
