@@ -1,6 +1,7 @@
 """The runtime assurance in real flights against the emulator (`fly --emulator`, real processes): the breakout
 reference is stopped before the wall by the monitor alone (the room rows off), and flies through it without the
-monitor; a controller that fails mid-flight hands over to the backup on the tick it fails (docs/safety.md)."""
+monitor; a controller that fails mid-flight hands over to the backup on the tick it fails, and a 150 ms mocap freeze
+on the tick the gap reaches rta.mocap_gap_s, the flight going on (docs/safety.md)."""
 
 from __future__ import annotations
 
@@ -67,3 +68,16 @@ def test_a_controller_failing_mid_flight_hands_over_on_its_tick_and_the_flight_l
     rta = [e.reason for e in run.events() if e.kind == EventKind.RTA]
     assert rta[0] == "backup: fault: controller failure: injected controller failure", rta
     assert not [e for e in run.transitions() if e.state == SafetyState.ABORTED]
+
+
+def test_a_150_ms_mocap_freeze_coasts_on_the_backup_and_the_flight_goes_on(tmp_path):
+    freeze = {"kind": "freeze", "start_s": 1.5, "duration_s": 0.15}  # from the flight's start
+    overlay = {"trajectories": {"line": {"settle_s": 2.0}}, "emulator": {"faults": [freeze]}}
+    run = fly(tmp_path, "--trajectory", "line", "--speed", "4", "--rate", "100", overlay=overlay)
+    assert run.returncode == 0, run.stdout[-3000:]
+    rta = [e.reason for e in run.events() if e.kind == EventKind.RTA]
+    assert any(r.startswith("backup: fault: mocap gap of") for r in rta), rta
+    flying = [t for t in run.ticks() if t.safety == SafetyState.FLYING]
+    gap = [t for t in flying if t.mocap_age_s is not None and t.mocap_age_s >= 0.05]
+    assert gap and all(t.rta_mode == RtaMode.BACKUP for t in gap)  # every tick of the gap on the backup
+    assert flying[-1].rta_mode == RtaMode.NOMINAL and not [e for e in run.transitions() if e.state == SafetyState.ABORTED]
