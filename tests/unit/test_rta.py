@@ -189,10 +189,11 @@ def test_a_deadline_streak_hands_over_instead_of_aborting():
     assert result.rta_mode[k - 1] == RtaMode.NOMINAL and result.rta_mode[k] == RtaMode.BACKUP
 
 
-@pytest.mark.parametrize(("trajectory", "speed"), [("line", 3.0), ("helix", 2.0), ("sawtooth", 8.0)])
-def test_rta_stays_out_of_the_way_of_the_aggressive_runs(trajectory, speed):
-    _, off = run(trajectory, speed, rta=False)
-    _, on = run(trajectory, speed, rta=True)
+@pytest.mark.parametrize(("trajectory", "speed", "realism"), [("line", 3.0, "ideal"), ("helix", 2.0, "ideal"),
+                                                              ("sawtooth", 8.0, "ideal"), ("sawtooth", 8.0, "lab")])
+def test_rta_stays_out_of_the_way_of_the_aggressive_runs(trajectory, speed, realism):
+    _, off = run(trajectory, speed, rta=False, realism=realism)
+    _, on = run(trajectory, speed, rta=True, realism=realism)
     change = abs(on["mean_position_error_m"] - off["mean_position_error_m"]) / off["mean_position_error_m"]
     assert change < 0.02, (on["mean_position_error_m"], off["mean_position_error_m"])
     assert on["room_min_margin_m"] >= 0.0 and not on["aborted"]
