@@ -36,7 +36,9 @@ LAB_PARAMS = ["r_z_gb", "damping_linear.x", "damping_linear.y", "damping_angular
 def lab_flights():
     """(config, plant's true Parameters, [swing, sysid] as FlightData, the swing's SimResult)."""
     config = load_config([], FAST)
-    results = {kind: simulate(config, controller="fbl-cbf", trajectory=kind, rate_hz=50, realism="lab")
+    # rta off: the experiments' steps, chirps and free ringing reach the attitude limit on purpose, and the
+    # runtime assurance's backup (which damps the swing) would take over mid-experiment
+    results = {kind: simulate(config, controller="fbl-cbf", trajectory=kind, rate_hz=50, realism="lab", rta=False)
                for kind in ("swing", "sysid")}
     logs = [FlightData(kind, "mcap", r.t, r.estimate, r.u) for kind, r in results.items()]
     return config, plant_parameters(config.vehicle, config.realism), logs, results["swing"]
