@@ -78,7 +78,9 @@ class YawBarrierSettings:
 class QpSettings:
     eps_abs: float = option(1e-8, "OSQP absolute tolerance (tight: the CBF rows are thin half-spaces).", gt=0, le=1e-3)
     eps_rel: float = option(1e-8, "OSQP relative tolerance.", gt=0, le=1e-3)
-    max_iter: int = option(4000, "OSQP iteration cap; hitting it is a solver failure with a defined fallback.", ge=10)
+    max_iter: int = option(
+        4000, "OSQP iteration cap; hitting it is a solver failure with a defined fallback (the relaxed QP's answer at the "
+        "cap is kept when it beats that fallback).", ge=10)
     polish: bool = option(
         True, "OSQP solution polishing: the exact answer on the active set OSQP found (the QP only runs when a row is active)."
     )

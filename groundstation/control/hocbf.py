@@ -19,7 +19,8 @@ cannot be solved:
 2. OSQP solves it: status "solved";
 3. the hard QP is primal infeasible (the barrier asks for more than the fans can give, or L_g Psi = 0 with a
    negative margin): a relaxed QP with a slack per HOCBF row (weight `qp.slack_weight`) and the envelope kept hard
-   is solved instead; status "infeasible_relaxed", counted;
+   is solved instead; status "infeasible_relaxed", counted (also its answer at the iteration cap, when that is in
+   the envelope and better than the fallback of 4 on the relaxed objective);
 4. any other solver outcome (iteration cap, numerical trouble) or a non-finite answer: the nominal command scaled
    into the envelope along its own direction; status "solver_failed", counted.
 The loop never exits because of the QP.
