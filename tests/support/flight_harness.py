@@ -182,8 +182,9 @@ class FlightRun:
 
 # The shared CI VM pauses as a whole now and then: pauses of 40-140 ms were measured in emulator flights (hypervisor
 # steal; the emulator's NatNet stream stops for the same interval as the loop). The default abort streak (10 releases,
-# 100 ms at 100 Hz) would abort a test flight on one of them, so test flights abort at 30 (300 ms); the streak abort
-# itself is tested in test_safety.py, and the e2e tests still bound the misses.
+# 100 ms at 100 Hz) would abort a test flight on one of them (without the runtime assurance; with it, the default, a
+# streak hands over to the backup and only rta.abort_streak, 50, aborts), so test flights use 30 (300 ms); the streak
+# abort itself is tested in test_safety.py and test_pilot.py, and the e2e tests still bound the misses.
 TEST_DEADLINE_STREAK = 30
 TEST_OPTIONS = ("--set", f"safety.missed_deadline_streak={TEST_DEADLINE_STREAK}")
 
