@@ -223,3 +223,24 @@ def test_a_two_blimp_swap_with_the_runtime_assurance():
                            rta=True).metrics()  # without the separation barrier: the monitor alone stops them
     assert alone["min_separation_m"] > CONFIG.fleet.breach_m
     assert all(b["rta_switches"] >= 1 and "predicted separation" in b["rta_events"][0]["reason"] for b in alone["blimps"])
+
+
+def test_the_recoverable_faults_of_a_tick():
+    from groundstation.control.rta import recoverable_fault
+    from groundstation.records import CbfStatus, SolverReport, SolverStatus
+
+    gap, streak = CONFIG.rta.mocap_gap_s, CONFIG.safety.missed_deadline_streak
+
+    def fault(failure="", status=CbfStatus.INACTIVE, solver=None, age=0.0, missed=0):
+        return recoverable_fault(CONFIG, failure, status, solver, age, missed)
+
+    assert fault() == ""
+    assert fault("singular B") == "controller failure: singular B"
+    assert fault(status=CbfStatus.SOLVER_FAILED) == "QP failure"
+    assert fault(status=CbfStatus.INFEASIBLE_RELAXED) == ""  # a relaxed answer is an answer: the monitor judges it
+    for rung in (SolverStatus.OVERRUN_HOLD, SolverStatus.FAILED_HOLD):
+        assert fault(solver=SolverReport(status=rung)) == f"NMPC {rung}"
+    for rung in (SolverStatus.SOLVED, SolverStatus.OVERRUN_SHIFTED, SolverStatus.FAILED_SHIFTED):
+        assert fault(solver=SolverReport(status=rung)) == ""
+    assert fault(age=gap - 0.001) == "" and fault(age=gap).startswith("mocap gap of")
+    assert fault(missed=streak - 1) == "" and fault(missed=streak) == f"{streak} missed deadlines in a row"
