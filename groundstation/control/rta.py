@@ -11,8 +11,8 @@ fault)` once, after the nominal controller, and sends the command it returns. Ea
    and pitch within the CBF limits + `rta.attitude_tolerance_deg`, and every neighbour (braking likewise) farther
    than `fleet.min_separation_m` - `rta.separation_tolerance_m`; else the backup's command goes out, this tick.
    The backup's own rollout was checked one tick earlier, from this very state: that is the invariant.
-4. A recoverable fault (`fault`: the controller raised or returned garbage, the QP failed, a mocap gap, a deadline
-   streak) engages the backup at once as well.
+4. A recoverable fault (`fault`, from `recoverable_fault`: the controller raised or returned garbage, the QP failed,
+   the NMPC had no plan, a mocap gap, a deadline streak) engages the backup at once as well.
 5. Back to the nominal controller once its command has passed the check, with a room margin of at least
    `rta.model_margin_m` + `rta.recover_margin_m` and no fault, for `rta.recover_s` (hysteresis).
 """
