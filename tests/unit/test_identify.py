@@ -43,9 +43,8 @@ LAB_PARAMS = ["r_z_gb", "damping_linear.x", "damping_linear.y", "damping_angular
 def lab_flights():
     """(config, plant's true Parameters, [swing, sysid] as FlightData, {kind: SimResult})."""
     config = load_config([], FAST)
-    # rta off: the experiments' steps, chirps and free ringing reach the attitude limit on purpose, and the
-    # runtime assurance's backup (which damps the swing) would take over mid-experiment
-    results = {kind: simulate(config, controller="fbl-cbf", trajectory=kind, rate_hz=50, realism="lab", rta=False)
+    # runtime assurance on, as a lab flies: FAST's gentler steps keep the monitor from taking over (asserted below)
+    results = {kind: simulate(config, controller="fbl-cbf", trajectory=kind, rate_hz=50, realism="lab")
                for kind in ("swing", "sysid")}
     logs = [FlightData(kind, "mcap", r.t, r.estimate, r.u) for kind, r in results.items()]
     return config, plant_parameters(config.vehicle, config.realism), logs, results
