@@ -39,7 +39,16 @@ from firmware_bridge.shared.session import open_session, wait_matching
 from firmware_bridge.shared.settings import LinkSettings
 from firmware_bridge.shared.typed_config import build, with_updates
 from firmware_bridge.shared.wire import CommandAuth, decode_status, encode_command, new_epoch
-from tools.benchlib import add_command_options, add_link_options, cpu_seconds, link_kinds, machine, over_links, quantiles, write_results
+from tools.benchlib import (
+    add_command_options,
+    add_link_options,
+    cpu_seconds,
+    machine,
+    over_links,
+    print_side_by_side,
+    quantiles,
+    write_results,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -52,19 +61,19 @@ def main() -> int:
     ap.add_argument("--realtime", type=int, metavar="PRIO", help="start the bridge with --realtime PRIO (SCHED_FIFO)")
     add_link_options(ap)
     args = ap.parse_args()
-    kinds = link_kinds(args)
     results = over_links(args, lambda _round, kind: run_once(args, kind))
-    if len(results) > 1:
-        print("\nside by side (us; CPU in % of one core)")
-        print(f"{'link':<5} {'round':>5} {'rx->written p50':>16} {'p99':>8} {'put->board p50':>15} {'p99':>8} "
-              f"{'CPU idle':>9} {'CPU at rate':>12} {'load':>5}")
-        for i, res in enumerate(results):
-            internal, e2e = res["internal_rx_to_write_us"], res["end_to_end_put_to_board_us"]
-            print(f"{res['link']:<5} {i // len(kinds) + 1:>5} {internal.get('p50_us', 0):16.1f} {internal.get('p99_us', 0):8.1f} "
-                  f"{e2e.get('p50', 0):15.1f} {e2e.get('p99', 0):8.1f} {res['cpu_share_idle_pct']:9.1f} "
-                  f"{res['cpu_share_at_rate_pct']:12.1f} {res['load_average'][0]:5.2f}")
+    print_side_by_side(results, args.rounds, "us; CPU in % of one core",
+                       f"{'rx->written p50':>16} {'p99':>8} {'put->board p50':>15} {'p99':>8} {'CPU idle':>9} {'CPU at rate':>12} "
+                       f"{'load':>5}", _side_by_side_cells)
     write_results(args.json, results)
     return 0
+
+
+def _side_by_side_cells(res: dict) -> str:
+    internal, e2e = res["internal_rx_to_write_us"], res["end_to_end_put_to_board_us"]
+    return (f"{internal.get('p50_us', 0):16.1f} {internal.get('p99_us', 0):8.1f} {e2e.get('p50', 0):15.1f} "
+            f"{e2e.get('p99', 0):8.1f} {res['cpu_share_idle_pct']:9.1f} {res['cpu_share_at_rate_pct']:12.1f} "
+            f"{res['load_average'][0]:5.2f}")
 
 
 def run_once(args: argparse.Namespace, kind: str) -> dict:

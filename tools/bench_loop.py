@@ -38,7 +38,17 @@ from pathlib import Path
 
 from groundstation.logs.reader import read_records
 from groundstation.records import ACTIVE_STATES, BridgeTimingRecord, DeadlineRecord, TickRecord
-from tools.benchlib import StealSampler, add_link_options, link_kinds, machine, machine_cpu_seconds, over_links, quantiles, write_results
+from tools.benchlib import (
+    StealSampler,
+    add_link_options,
+    link_kinds,
+    machine,
+    machine_cpu_seconds,
+    over_links,
+    print_side_by_side,
+    quantiles,
+    write_results,
+)
 
 STALL_STEAL_S = 0.020  # steal growth within STALL_WINDOW_S of a miss that marks a whole-VM stall
 STALL_WINDOW_S = 0.5
@@ -142,18 +152,17 @@ def main() -> int:
         return fly_once(args, directory / f"{name}.mcap", kind)
 
     results = over_links(args, fly)
-    if len(results) > 1:
-        print("\nside by side (ms)")
-        print(f"{'link':<5} {'round':>5} {'arrival->published p50':>23} {'p99':>7} {'published->bridge rx p50':>25} {'p99':>7} "
-              f"{'station CPU %':>13} {'load':>5}")
-        for i, res in enumerate(results):
-            a, b = res["arrival_to_publish"], res["publish_to_received"]
-            cpu = res.get("cpu") or {}
-            print(f"{res['link']:<5} {i // len(kinds) + 1:>5} {a.get('p50_ms', 0):23.3f} {a.get('p99_ms', 0):7.3f} "
-                  f"{b.get('p50_ms', 0):25.3f} {b.get('p99_ms', 0):7.3f} {100 * cpu.get('share_of_one_core', 0):13.1f} "
-                  f"{res['load_average_end']:5.2f}")
+    print_side_by_side(results, args.rounds, "ms", f"{'arrival->published p50':>23} {'p99':>7} {'published->bridge rx p50':>25} {'p99':>7} "
+                       f"{'station CPU %':>13} {'load':>5}", _side_by_side_cells)
     write_results(args.json, results)
     return 0
+
+
+def _side_by_side_cells(res: dict) -> str:
+    a, b = res["arrival_to_publish"], res["publish_to_received"]
+    cpu = res.get("cpu") or {}
+    return (f"{a.get('p50_ms', 0):23.3f} {a.get('p99_ms', 0):7.3f} {b.get('p50_ms', 0):25.3f} {b.get('p99_ms', 0):7.3f} "
+            f"{100 * cpu.get('share_of_one_core', 0):13.1f} {res['load_average_end']:5.2f}")
 
 
 def fly_once(args: argparse.Namespace, log: Path, kind: str) -> dict:

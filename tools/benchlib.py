@@ -134,3 +134,16 @@ def write_results(path: str | None, results: list[Any]) -> None:
     """The results as JSON in `path` (if given): one run's dict alone, several as a list."""
     if path:
         Path(path).write_text(json.dumps(results if len(results) > 1 else results[0], indent=2) + "\n")
+
+
+def print_side_by_side(results: list[dict[str, Any]], rounds: int, title: str, header: str,
+                       cells: Callable[[dict[str, Any]], str]) -> None:
+    """With more than one run of `over_links`: a table of them, one row each (its link and round, then `cells(run)`
+    under `header`), so the kinds of one round stand next to each other."""
+    if len(results) < 2:
+        return
+    per_round = len(results) // rounds
+    print(f"\nside by side ({title})")
+    print(f"{'link':<5} {'round':>5} {header}")
+    for i, res in enumerate(results):
+        print(f"{res['link']:<5} {i // per_round + 1:>5} {cells(res)}")

@@ -22,13 +22,14 @@ from tools.benchlib import (
     machine,
     machine_cpu_seconds,
     over_links,
+    print_side_by_side,
     quantiles,
     write_results,
 )
 
 TOOLS = Path(__file__).resolve().parents[2] / "tools"
 SHARED = {"machine", "cpu_seconds", "cpu_split", "quantiles", "percentiles", "steal_seconds", "steal_ticks",
-          "cpu_jiffies", "StealSampler", "over_links", "link_kinds", "write_results"}
+          "cpu_jiffies", "StealSampler", "over_links", "link_kinds", "write_results", "print_side_by_side"}
 
 
 def test_quantiles_are_nearest_rank_values_of_the_sample():
@@ -108,3 +109,13 @@ def test_results_are_written_alone_or_as_a_list(tmp_path):
     assert json.loads((tmp_path / "one.json").read_text()) == {"a": 1}
     assert json.loads((tmp_path / "two.json").read_text()) == [{"a": 1}, {"a": 2}]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["one.json", "two.json"]
+
+
+def test_the_side_by_side_table_numbers_the_rounds_and_is_left_out_for_one_run(capsys):
+    runs = [{"link": kind, "p50": 10.0 * i} for i, kind in enumerate(["tls", "tcp", "tls", "tcp"])]
+    print_side_by_side(runs, 2, "ms", f"{'p50':>6}", lambda r: f"{r['p50']:6.1f}")
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1:] == ["side by side (ms)", "link  round    p50", "tls       1    0.0", "tcp       1   10.0",
+                         "tls       2   20.0", "tcp       2   30.0"]
+    print_side_by_side(runs[:1], 1, "ms", "p50", lambda r: "")
+    assert capsys.readouterr().out == ""
