@@ -23,7 +23,7 @@ test: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 
-# While working: the unit tests only (tests/unit, no process, socket or terminal; docs/architecture.md, "Tests").
+# While working: the unit tests only (tests/unit: no pty, network session or command run as a process; docs/architecture.md, "Tests").
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q tests/unit -m 'not e2e'
 
