@@ -13,19 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from tools.benchlib import (
-    StealSampler,
-    add_link_options,
-    cpu_model,
-    cpu_seconds,
-    cpu_split,
-    machine,
-    machine_cpu_seconds,
-    over_links,
-    print_side_by_side,
-    quantiles,
-    write_results,
-)
+from tools import benchlib
+from tools.benchlib import StealSampler, cpu_model, cpu_seconds, cpu_split, machine, machine_cpu_seconds, quantiles
 
 TOOLS = Path(__file__).resolve().parents[2] / "tools"
 SHARED = {"machine", "cpu_seconds", "cpu_split", "quantiles", "percentiles", "steal_seconds", "steal_ticks",
@@ -90,22 +79,22 @@ def test_the_bench_scripts_import_what_they_share_and_insert_nothing_on_sys_path
 
 def _link_args(*argv: str) -> argparse.Namespace:
     ap = argparse.ArgumentParser()
-    add_link_options(ap)
+    benchlib.add_link_options(ap)
     return ap.parse_args(list(argv))
 
 
 def test_rounds_of_links_interleave_the_kinds_in_the_order_given(capsys):
-    runs = over_links(_link_args("--links", "tcp, tls", "--rounds", "2"), lambda r, kind: (r, kind))
+    runs = benchlib.over_links(_link_args("--links", "tcp, tls", "--rounds", "2"), lambda r, kind: (r, kind))
     assert runs == [(0, "tcp"), (0, "tls"), (1, "tcp"), (1, "tls")]
     assert capsys.readouterr().out.splitlines()[0] == "--- round 1/2, link tcp"
     with pytest.raises(SystemExit, match="tls, tcp or both"):
-        over_links(_link_args("--links", "udp"), lambda r, kind: kind)
+        benchlib.over_links(_link_args("--links", "udp"), lambda r, kind: kind)
 
 
 def test_results_are_written_alone_or_as_a_list(tmp_path):
-    write_results(str(tmp_path / "one.json"), [{"a": 1}])
-    write_results(str(tmp_path / "two.json"), [{"a": 1}, {"a": 2}])
-    write_results(None, [{"a": 3}])  # no file asked for: nothing written
+    benchlib.write_results(str(tmp_path / "one.json"), [{"a": 1}])
+    benchlib.write_results(str(tmp_path / "two.json"), [{"a": 1}, {"a": 2}])
+    benchlib.write_results(None, [{"a": 3}])  # no file asked for: nothing written
     assert json.loads((tmp_path / "one.json").read_text()) == {"a": 1}
     assert json.loads((tmp_path / "two.json").read_text()) == [{"a": 1}, {"a": 2}]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["one.json", "two.json"]
@@ -113,9 +102,9 @@ def test_results_are_written_alone_or_as_a_list(tmp_path):
 
 def test_the_side_by_side_table_numbers_the_rounds_and_is_left_out_for_one_run(capsys):
     runs = [{"link": kind, "p50": 10.0 * i} for i, kind in enumerate(["tls", "tcp", "tls", "tcp"])]
-    print_side_by_side(runs, 2, "ms", f"{'p50':>6}", lambda r: f"{r['p50']:6.1f}")
+    benchlib.print_side_by_side(runs, 2, "ms", f"{'p50':>6}", lambda r: f"{r['p50']:6.1f}")
     lines = capsys.readouterr().out.splitlines()
     assert lines[1:] == ["side by side (ms)", "link  round    p50", "tls       1    0.0", "tcp       1   10.0",
                          "tls       2   20.0", "tcp       2   30.0"]
-    print_side_by_side(runs[:1], 1, "ms", "p50", lambda r: "")
+    benchlib.print_side_by_side(runs[:1], 1, "ms", "p50", lambda r: "")
     assert capsys.readouterr().out == ""
