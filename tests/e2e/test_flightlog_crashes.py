@@ -9,6 +9,8 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -44,6 +46,17 @@ def start_ground_station(path: Path, ticks: int = 10**9) -> tuple[subprocess.Pop
     return proc, int(first[1])
 
 
+@contextmanager
+def killed_after(path: Path) -> Iterator[tuple[subprocess.Popen, int]]:
+    """A stand-in ground station logging to `path` (and its writer's pid), SIGKILLed when the block ends."""
+    proc, writer_pid = start_ground_station(path)
+    try:
+        yield proc, writer_pid
+    finally:
+        proc.kill()
+        proc.wait()
+
+
 def read_progress(proc: subprocess.Popen, at_least: int) -> int:
     while True:
         words = proc.stdout.readline().split()
@@ -55,12 +68,8 @@ def read_progress(proc: subprocess.Popen, at_least: int) -> int:
 @pytest.mark.e2e
 def test_sigkill_of_the_ground_station_still_finalises_the_log(tmp_path):
     path = tmp_path / "f.mcap"
-    proc, writer_pid = start_ground_station(path)
-    try:
+    with killed_after(path) as (proc, writer_pid):
         reached = read_progress(proc, 150)
-    finally:
-        proc.kill()
-        proc.wait()
     wait_for(lambda: process_gone(writer_pid), 10.0, "the writer to finish after the ground station died")
     info = inspect_flight_log(path)
     assert info.finalised, info.problem
@@ -72,14 +81,10 @@ def test_sigkill_of_the_ground_station_still_finalises_the_log(tmp_path):
 @pytest.mark.e2e
 def test_sigkill_of_both_processes_reads_back_up_to_the_last_flush(tmp_path):
     path = tmp_path / "f.mcap"
-    proc, writer_pid = start_ground_station(path)
-    try:
+    with killed_after(path) as (proc, writer_pid):
         flushed = read_progress(proc, 150)
         time.sleep(0.3)  # > flush interval (0.05 s): tick `flushed` is in the file by now
         os.kill(writer_pid, signal.SIGKILL)
-    finally:
-        proc.kill()
-        proc.wait()
     wait_for(lambda: process_gone(writer_pid), 5.0, "the writer to die")
     reader = FlightLogReader(path)
     ks = [r.data["k"] for r in reader.records(("tick",))]
