@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -325,18 +326,29 @@ def test_the_zenohd_config_is_the_same_router(tmp_path, routed):
         router.close()
 
 
+def free_tls_endpoint() -> str:
+    """A TLS endpoint on 127.0.0.1 at a port nothing holds now (bound, read, released)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tls/127.0.0.1:{s.getsockname()[1]}"
+
+
+def started(children: list[Child], name: str, argv: list[str], log_dir: Path, ready_s: float | None = 30) -> Child:
+    """A child of the lab, kept in `children` (stopped in the test's finally) and, unless `ready_s` is None, READY."""
+    child = Child(name, argv, log_dir)
+    children.append(child)
+    if ready_s is not None:
+        child.wait_for("READY", ready_s)
+    return child
+
+
 def test_a_bridge_started_before_the_router_waits_for_it(tmp_path, routed):
     """The bridge is a client of the router: it waits (re-sending zeros) until the router answers, then flies; a
     SIGTERM while it waits ends it at once with status 0."""
     board = RecordingGondola(tmp_path / "dev", imu_reset_time_s=0.05)
     children: list[Child] = []
     try:
-        import socket
-
-        with socket.socket() as s:  # a free port for a router that is not there yet
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        endpoint = f"tls/127.0.0.1:{port}"
+        endpoint = free_tls_endpoint()  # a free port for a router that is not there yet
         g = board.gondola
         early = Child("early-bridge", bridge_argv(routed, "01", endpoint, g.motor_path, g.imu_path), tmp_path)
         children.append(early)
@@ -346,17 +358,12 @@ def test_a_bridge_started_before_the_router_waits_for_it(tmp_path, routed):
         assert board.last_bytes() == ZERO  # zeros, re-sent while it waits
         t0 = time.monotonic()
         assert early.stop() == 0 and time.monotonic() - t0 < 3.0
-        bridge = Child("bridge", bridge_argv(routed, "01", endpoint, g.motor_path, g.imu_path), tmp_path)
-        children.append(bridge)
+        bridge = started(children, "bridge", bridge_argv(routed, "01", endpoint, g.motor_path, g.imu_path), tmp_path, None)
         time.sleep(1.5)
-        router = Child("router", router_argv(routed, endpoint, ["01"]), tmp_path)
-        children.append(router)
-        router.wait_for("READY", 30)
+        started(children, "router", router_argv(routed, endpoint, ["01"]), tmp_path)
         bridge.wait_for("READY", 30)
         w = (0.0, 0.01, -0.03, 0.0)
-        station = Child("station", station_argv(routed, "01", endpoint, w), tmp_path)
-        children.append(station)
-        station.wait_for("READY", 30)
+        started(children, "station", station_argv(routed, "01", endpoint, w), tmp_path)
         assert board.wait_packet(packet_for(w), 5.0)
     finally:
         for c in reversed(children):
@@ -370,32 +377,19 @@ def test_a_router_restart_stops_the_fans_and_the_flight_resumes(tmp_path, routed
     board = RecordingGondola(tmp_path / "dev", imu_reset_time_s=0.05)
     children: list[Child] = []
     try:
-        import socket
-
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        endpoint = f"tls/127.0.0.1:{port}"
-        router = Child("router-1", router_argv(routed, endpoint, ["01"]), tmp_path)
-        children.append(router)
-        router.wait_for("READY", 30)
+        endpoint = free_tls_endpoint()
+        router = started(children, "router-1", router_argv(routed, endpoint, ["01"]), tmp_path)
         g = board.gondola
-        bridge = Child("bridge", bridge_argv(routed, "01", endpoint, g.motor_path, g.imu_path), tmp_path)
-        children.append(bridge)
-        bridge.wait_for("READY", 30)
+        started(children, "bridge", bridge_argv(routed, "01", endpoint, g.motor_path, g.imu_path), tmp_path)
         w = (0.01, 0.0, -0.03, 0.0)
-        station = Child("station", station_argv(routed, "01", endpoint, w), tmp_path)
-        children.append(station)
-        station.wait_for("READY", 30)
+        started(children, "station", station_argv(routed, "01", endpoint, w), tmp_path)
         assert board.wait_packet(packet_for(w), 5.0)
         t_kill = time.monotonic()
         router.stop(signal.SIGKILL)
         assert board.wait_packet(ZERO, 2.0)
         first_zero = next(t for t, p in board.bytes_since(t_kill) if p == ZERO)
         assert first_zero - t_kill < 1.0  # the link to the router closed: the token went with it
-        router2 = Child("router-2", router_argv(routed, endpoint, ["01"]), tmp_path)
-        children.append(router2)
-        router2.wait_for("READY", 30)
+        router2 = started(children, "router-2", router_argv(routed, endpoint, ["01"]), tmp_path)
         assert board.wait_packet(packet_for(w), 10.0)  # reconnected, token back, the same epoch flies on
         assert wait_log(router2, "link up: bridge-01") and wait_log(router2, "link up: groundstation")
     finally:
