@@ -30,7 +30,7 @@ test: $(STAMP) system-deps
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 
-# While working: the unit tests only (tests/unit, no process, socket or terminal), about a minute.
+# While working: the unit tests only (tests/unit: no pty, network session or command run as a process; docs/architecture.md, "Tests").
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q tests/unit -m 'not e2e'
 
