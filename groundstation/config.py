@@ -32,6 +32,8 @@ from firmware_bridge.shared.typed_config import (
 from groundstation.records import ControllerKind, TrajectoryKind  # noqa: F401 -- TrajectoryKind: re-exported for trajectory.py
 
 Realism = Literal["ideal", "lab"]
+BridgesMode = Literal["auto", "process", "hub"]
+HUB_ABOVE_BLIMPS = 4  # emulator.bridges: auto runs a hub above this many blimps (docs/results.md section 9)
 
 REPO_CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 
@@ -673,6 +675,15 @@ class EmulatorSettings:
     realtime_priority: int = option(60, "SCHED_FIFO priority of the emulator (above the station's: it is the hardware).", ge=1, le=99)
     cpu_affinity: tuple[int, ...] | None = option(None, "Pin the emulator to these CPUs (null: all).", ge=0)
     link: EmulatorLinkSettings = option(EmulatorLinkSettings(), "The emulated Wi-Fi to the bridges (docs/link.md).")
+    bridges: BridgesMode = option(
+        "auto", "How the emulated bridges run: process (one firmware-bridge process per blimp, as on N Pis), hub (one "
+        "process holding every blimp's bridge, each with its own Zenoh session, keys and nonce: for big fleets, where N "
+        f"interpreters cost the machine more than the station), or auto (process up to {HUB_ABOVE_BLIMPS} blimps, hub "
+        "above).")
+
+    def bridges_in_hub(self, blimps: int) -> bool:
+        """Whether a flight of `blimps` emulated blimps runs its bridges in one hub process."""
+        return self.bridges == "hub" or (self.bridges == "auto" and blimps > HUB_ABOVE_BLIMPS)
 
 
 @dataclass(frozen=True)

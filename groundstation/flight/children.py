@@ -7,7 +7,9 @@ With N blimps (a fleet: `groundstation.fleet.fleet_members`)::
 
 Each bridge is its own process named `bridge-<id>` (its output in `<flight>.bridge-<id>.log`), started with
 `--id <id>` so that it serves that blimp's keys (blimp/<id>/cmd, .../imu, ...) and nothing else; one of them
-dying leaves the others flying. One blimp is a fleet of one: its bridge is `bridge-<id>` too.
+dying leaves the others flying. One blimp is a fleet of one: its bridge is `bridge-<id>` too. With
+`emulator.bridges: hub` (auto: above 4 blimps) every blimp's bridge runs in one process instead, `bridge-hub`
+(groundstation/emulator/bridge_hub.py: the same Bridge code, one instance and one Zenoh session per blimp).
 
 Every child is started with multiprocessing's *spawn* context (a fresh interpreter; a forked copy of a process
 that has a Zenoh session hangs in zenoh.open). Each child's stdout and stderr go to its own file next to the
@@ -21,6 +23,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -67,6 +70,37 @@ def _bridge_entry(argv: list[str], output: str | None, netns: str | None = None)
     from firmware_bridge.main import main
 
     raise SystemExit(main(argv))
+
+
+def _bridge_hub_entry(config_path: str, blimps: list, connect: list[str], output: str | None,
+                      netns: str | None = None) -> None:
+    """The hub process (emulator.bridges: hub): every blimp's bridge in one interpreter, until SIGTERM."""
+    redirect_output(output)
+    if netns is not None:  # the emulated Wi-Fi: the hub, and so every bridge's session, sits behind the veth
+        from groundstation.emulator.link_net import enter_namespace
+
+        enter_namespace(netns)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    import logging
+    import threading
+
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+                        format="%(asctime)s bridge-hub %(levelname)s %(message)s")
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda _signum, _frame: stop.set())
+    _exit_with_parent()
+    from groundstation.emulator.bridge_hub import serve_hub
+
+    raise SystemExit(serve_hub(Path(config_path), blimps, connect, stop, listen=_bridge_listen(connect)))
+
+
+def _bridge_listen(connect: Sequence[str]) -> list[str]:
+    """A listener on 127.0.0.1 of the link's scheme: nothing connects to it; it keeps the bridge off the LAN."""
+    scheme = connect[0].split("/", 1)[0] if connect else "tcp"
+    return [f"{scheme}/127.0.0.1:0"]
+
+
+HUB = "bridge-hub"  # the hub's process name (emulator.bridges: hub), its key in pids(), its output file
 
 
 @dataclass
@@ -132,8 +166,7 @@ class Children:
             argv += ["--id", blimp_id]
         for endpoint in connect:
             argv += ["--connect", endpoint]
-        scheme = connect[0].split("/", 1)[0] if connect else "tcp"
-        argv += ["--listen", f"{scheme}/127.0.0.1:0"]  # nothing connects to it; it keeps the bridge off the LAN
+        argv += ["--listen", *_bridge_listen(connect)]
         netns = self.link.network.path if self.link is not None else None
         proc = SPAWN.Process(target=_bridge_entry, name=name, daemon=False, args=(argv, self._output(name), netns))
         proc.start()
@@ -141,18 +174,36 @@ class Children:
         return proc
 
     def start_bridges(self, config_path: Path, connect: list[str],
-                      blimps: Sequence[LabBlimp] | None = None) -> dict[str, Any]:
+                      blimps: Sequence[LabBlimp] | None = None, *, hub: bool = False) -> dict[str, Any]:
         """One bridge per blimp of the emulator (`blimps`: default the started emulator's), each with its blimp's
-        id and ptys, named `bridge-<id>` (one blimp too). Returns name -> process."""
+        id and ptys, named `bridge-<id>` (one blimp too); with `hub`, all of them in one process named
+        `bridge-hub` (emulator.bridges). Returns name -> process."""
         if blimps is None:
             blimps = self.emulator_info.blimps if self.emulator_info is not None else ()
         if not blimps:
             raise RuntimeError("no blimps to start bridges for: start the emulator first")
+        if hub:
+            return {HUB: self.start_bridge_hub(config_path, connect, blimps)}
         started = {}
         for b in blimps:
             name = f"bridge-{b.id}"
             started[name] = self.start_bridge(config_path, b.motor_port, b.imu_port, connect, blimp_id=b.id, name=name)
         return started
+
+    def start_bridge_hub(self, config_path: Path, connect: list[str], blimps: Sequence[LabBlimp]) -> Any:
+        """Every blimp's bridge in one process (`groundstation.emulator.bridge_hub`), each with its own id, ptys,
+        Zenoh session and nonce; named `bridge-hub`. Returns the process."""
+        from groundstation.emulator.bridge_hub import HubBlimp
+
+        if HUB in self.bridges:
+            raise ValueError("the bridge hub is already running")
+        served = [HubBlimp(b.id, b.motor_port, b.imu_port) for b in blimps]
+        netns = self.link.network.path if self.link is not None else None
+        proc = SPAWN.Process(target=_bridge_hub_entry, name=HUB, daemon=False,
+                             args=(str(config_path), served, list(connect), self._output(HUB), netns))
+        proc.start()
+        self.bridges[HUB] = proc
+        return proc
 
     def adopt_dashboard(self, process: Any) -> None:
         """A dashboard process started by the caller (it renders; the flight never imports it): stopped with the rest."""

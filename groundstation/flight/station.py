@@ -248,7 +248,8 @@ class Station:
             self.children.link = self.wifi
             scheme, _, port = self.wifi_locator.partition("/")
             bridge_endpoints = [self.children.start_link(scheme, int(port.rsplit(":", 1)[1]))]
-        self.children.start_bridges(config_path, bridge_endpoints)
+        self.children.start_bridges(config_path, bridge_endpoints,
+                                    hub=self.config.emulator.bridges_in_hub(len(self.members)))
 
     def _start_viewers(self) -> None:
         assert self.children is not None
