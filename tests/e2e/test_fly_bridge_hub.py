@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from flight_harness import FlightRun, start_flight
+from flight_harness import FlightRun, fans_off_after, fly, start_flight
 from listening import listening_ports
 
 from firmware_bridge.shared.keys import blimp_keys
@@ -18,12 +18,15 @@ from firmware_bridge.shared.session import open_session
 from firmware_bridge.shared.settings import LinkSettings
 from firmware_bridge.shared.typed_config import build
 from firmware_bridge.shared.wire import CommandAuth, RejectReason, encode_command
+from groundstation.emulator.link_net import missing
 from groundstation.records import BridgeStatusRecord, SafetyState
 
 pytestmark = pytest.mark.e2e
 HUB = {"emulator": {"bridges": "hub"}, "trajectories": {"line": {"settle_s": 2.0}}}
 BLIMPS = ("01", "02", "03")
 FORGED = 20  # of each kind, sent to 02
+TIMEOUT_S = 0.25  # bridge.command_timeout_s
+needs_netns = pytest.mark.skipif(bool(missing()), reason="the emulated Wi-Fi needs " + "; ".join(missing()))
 
 
 def bridge_nonces(run: FlightRun, timeout_s: float = 10.0) -> dict[str, int]:
@@ -94,3 +97,23 @@ def test_three_bridges_in_one_hub_fly_and_keep_their_own_keys_and_nonces(tmp_pat
             assert bad_mac == FORGED and bad_nonce == FORGED, last.rejected
         else:
             assert bad_mac == 0 and bad_nonce == 0, (b.id, last.rejected)
+
+
+@needs_netns
+def test_the_hub_sits_behind_the_emulated_wifi_and_a_1s_blackout_zeroes_every_blimps_fans(tmp_path):
+    """The hub process enters the bridges' namespace: a blackout of the veth cuts every bridge of it from the station,
+    and each zeroes its own fans at its command timeout."""
+    overlay = {**HUB, "emulator": {"bridges": "hub", "link": {"impairment": "blackout=1s@3s"}}}
+    run = fly(tmp_path, "--blimps", "2", "--trajectory", "line", "--speed", "4", "--skip-doctor", "--json",
+              overlay=overlay, timeout_s=150)
+    assert run.returncode == 3, run.stdout[-3000:]
+    assert set(run.run_info().children) >= {"bridge-hub", "link"}
+    lines = (run.directory / f"{run.log.stem}.link.log").read_text().splitlines()
+    on = next(float(line.split()[2]) for line in lines if line.startswith("outage on"))
+    for blimp in ("01", "02"):
+        aborts = [e for e in run.transitions(member_log(run, blimp)) if e.state == SafetyState.ABORTED]
+        assert aborts and "bridge lost" in aborts[0].reason, blimp
+        fans_off = fans_off_after(run.directory / f"{run.log.stem}.motor.csv", blimp, on)
+        assert fans_off and on + TIMEOUT_S - 0.06 <= fans_off[0] <= on + TIMEOUT_S + 0.1, (blimp, fans_off[:1], on)
+    hub_log = (run.directory / f"{run.log.stem}.bridge-hub.log").read_text()
+    assert hub_log.count("failsafe: timeout (fans to zero)") >= 2, hub_log[-2000:]

@@ -5,7 +5,6 @@ duplicate id is refused; the fleet dashboard in a real terminal e-stops them all
 
 from __future__ import annotations
 
-import csv
 import os
 import shlex
 import signal
@@ -16,7 +15,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from flight_harness import TEST_OPTIONS, FlightRun, log_events, start_flight
+from flight_harness import TEST_OPTIONS, FlightRun, fans_off_after, log_events, start_flight
 from tmux_harness import TmuxPane
 
 from groundstation.records import MocapRecord, SafetyState
@@ -25,13 +24,6 @@ pytestmark = pytest.mark.e2e
 LINE = {"trajectories": {"line": {"settle_s": 2.0}}}
 # The swap shortened (1 s hover, 20 s crossing, 5 s hover): the simulator's lab run of it keeps 0.81 m at closest.
 SWAP = {"trajectories": {"swap": {"hold_s": 1.0, "move_s": 20.0, "settle_s": 5.0}}}
-
-
-def fans_off_after(motor_csv, blimp: str, t0: float) -> list[float]:
-    """When blimp's board was told fans off after t0 (the emulator's record of every motor packet, one CSV)."""
-    with open(motor_csv) as f:
-        return [float(r["t"]) for r in csv.DictReader(f) if r["blimp"] == blimp and r["fans_off"] == "1"
-                and float(r["t"]) > t0]
 
 
 def test_a_fleet_of_three_flies_the_line_and_every_blimp_lands(tmp_path):

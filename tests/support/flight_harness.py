@@ -75,6 +75,13 @@ class TimedEvent:
         return self.event.kind == EventKind.TRANSITION
 
 
+def fans_off_after(motor_csv: Path, blimp: str, t0: float) -> list[float]:
+    """When blimp's board was told fans off after t0 (the emulator's record of every motor packet, one CSV)."""
+    with open(motor_csv) as f:
+        return [float(r["t"]) for r in csv.DictReader(f) if r["blimp"] == blimp and r["fans_off"] == "1"
+                and float(r["t"]) > t0]
+
+
 def log_events(log: Path) -> list[TimedEvent]:
     """Every event record of a flight log, with its time."""
     return [TimedEvent(t, r) for t, r in read_records(log, [EventRecord]) if isinstance(r, EventRecord)]
