@@ -3,8 +3,9 @@
 
 Each run is one real `groundstation fly --emulator --blimps N --formation grid --trajectory line --speed 4`: the
 station (one process: one NatNet client, N pilots, one Zenoh session), the lab emulator (one process: N plants, one
-Motive stream of N bodies, N gondolas on ptys), N real `firmware-bridge` processes and N log writers, all on this
-machine's cores. Ticks are frame-triggered; the emulated camera runs at --rate (so a 100 Hz run ticks at 100 Hz).
+Motive stream of N bodies, N gondolas on ptys), the N blimps' real bridges (N `firmware-bridge` processes, or one
+hub process: `--bridges`, emulator.bridges) and N log writers, all on this machine's cores. Ticks are
+frame-triggered; the emulated camera runs at --rate (so a 100 Hz run ticks at 100 Hz).
 
 Reported per run (the station's own figures come from each blimp's flight log, its "deadline" record):
 - whether every blimp landed, and the worst blimp's deadline misses (count and % of its releases);
@@ -12,9 +13,11 @@ Reported per run (the station's own figures come from each blimp's flight log, i
 - the CPU (user + system, % of one core, from /proc/<pid>/stat over the flight) of the station, the emulator and the
   bridges together; the station's CPU per extra blimp ((station(N) - station(1)) / (N - 1)) and the emulator's
   ratio to one blimp;
-- the machine's steal time over the run (a shared VM: time the hypervisor gave to someone else).
+- the machine's steal time over the run (a shared VM: time the hypervisor gave to someone else), and the 1-minute
+  load average before and after it.
 
-    python -m tools.bench_fleet [--blimps 1 2 4 8 16] [--rate 100] [--repeat 1] [--json out.json]
+    python -m tools.bench_fleet [--blimps 1 2 4 8 16] [--rate 100] [--repeat 1] [--bridges auto] [--json out.json]
+    python -m tools.bench_fleet --blimps 8 --bridges process hub --repeat 2     # the two, flight by flight
 """
 
 from __future__ import annotations
@@ -42,8 +45,19 @@ def cpu_of(pids: dict[str, int]) -> dict[str, float] | None:
         return None
 
 
-def fly_once(n: int, rate: float, directory: Path) -> dict:
-    """One fleet flight; returns its figures."""
+def child_pids(pid: int) -> set[int]:
+    """The live children of process `pid` (every thread's), from /proc; empty once it is gone."""
+    out: set[int] = set()
+    try:
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            out.update(int(c) for c in (task / "children").read_text().split())
+    except OSError:
+        pass
+    return out
+
+
+def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto") -> dict:
+    """One fleet flight (`bridges`: emulator.bridges); returns its figures."""
     log = directory / "f.mcap"
     info_path = directory / "run.json"
     argv = [sys.executable, "-m", "groundstation", "fly", "--emulator", "--blimps", str(n), "--formation", "grid",
@@ -52,19 +66,24 @@ def fly_once(n: int, rate: float, directory: Path) -> dict:
             "--set", f"realism.mocap_rate_hz={rate:g}", "--set", "trajectories.line.settle_s=2",
             # The line goes 2.2 m along +x: the grid's centre 1.1 m behind the origin keeps every blimp inside the
             # +-3 m geofence, from 1.5 m apart up to a 3 x 3 grid; 16 blimps (4 x 4) fly 1.0 m apart.
-            "--set", "emulator.start_ned=[-1.1,0.0,-1.0]", "--set", f"fleet.spacing_m={1.5 if n <= 9 else 1.0}"]
+            "--set", "emulator.start_ned=[-1.1,0.0,-1.0]", "--set", f"fleet.spacing_m={1.5 if n <= 9 else 1.0}",
+            "--set", f"emulator.bridges={bridges}"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=HERE.parent)
     # CPU samples: (time, {name: cpu seconds}) every 0.25 s while the flight runs; the window is from the first
     # sample with every child known to the last one before the station exits.
     samples: list[tuple[float, dict[str, float]]] = []
     pids: dict[str, int] = {}
     steal0 = steal_seconds()
+    load = [os.getloadavg()[0]]
     t_begin = time.monotonic()
     while proc.poll() is None:
         if not pids and info_path.exists():
             try:
                 info = json.loads(info_path.read_text())
                 pids = {"station": info["pid"], **{k: v for k, v in info["children"].items() if v}}
+                # the station's other children are its log writers (one per blimp's log): counted apart
+                writers = child_pids(info["pid"]) - set(pids.values())
+                pids.update({f"writer-{pid}": pid for pid in writers})
             except (ValueError, KeyError):
                 pids = {}
         if pids:
@@ -72,6 +91,7 @@ def fly_once(n: int, rate: float, directory: Path) -> dict:
             if now is not None:
                 samples.append((time.monotonic(), now))
         time.sleep(0.25)
+    load.append(os.getloadavg()[0])
     out = proc.stdout.read() if proc.stdout else ""
     for pid in pids.values():  # a child the station could not stop would load the next run
         if pid != proc.pid:
@@ -90,6 +110,7 @@ def fly_once(n: int, rate: float, directory: Path) -> dict:
         return 100.0 * sum(c1[k] - c0[k] for k in names) / span
 
     bridges = [k for k in c0 if k.startswith("bridge")]
+    writers = [k for k in c0 if k.startswith("writer-")]
     blimps = summary["blimps"]
     stage = []
     for b in blimps:
@@ -99,7 +120,8 @@ def fly_once(n: int, rate: float, directory: Path) -> dict:
         stage.append((a2p.get("p50"), a2p.get("p99")))
     worst = max(blimps, key=lambda b: (b["deadline_misses"] or 0) / max(1, b["releases"] or 1))
     return {
-        "blimps": n, "rate_hz": rate, "returncode": proc.returncode,
+        "blimps": n, "rate_hz": rate, "bridges": "hub" if "bridge-hub" in c0 else "process", "returncode": proc.returncode,
+        "writers": len(writers), "writers_cpu_pct": cpu(writers), "load_before": load[0], "load_after": load[1],
         "landed": sum(b["final_state"] == "disarmed" and b["flown"] for b in blimps),
         "worst_misses": worst["deadline_misses"], "worst_releases": worst["releases"],
         "worst_miss_pct": 100.0 * (worst["deadline_misses"] or 0) / max(1, worst["releases"] or 1),
@@ -123,40 +145,56 @@ def main() -> int:
     ap.add_argument("--blimps", type=int, nargs="+", default=[1, 2, 4, 8, 16])
     ap.add_argument("--rate", type=float, nargs="+", default=[100.0], help="emulated camera rates (Hz): ticks follow them")
     ap.add_argument("--repeat", type=int, default=1, help="flights per cell (the median run by worst miss %% is shown)")
+    ap.add_argument("--bridges", nargs="+", default=["auto"], choices=["auto", "process", "hub"],
+                    help="emulator.bridges for each cell (several: interleaved, flight by flight)")
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args()
     print(f"machine: {machine()}; load average {os.getloadavg()[0]:.2f}", flush=True)
     rows = []
     for rate in args.rate:
         for n in args.blimps:
-            runs = []
+            cells: dict[str, list[dict]] = {mode: [] for mode in args.bridges}
             for _ in range(args.repeat):
-                settle()
-                with tempfile.TemporaryDirectory(prefix="bench-fleet-") as d:
-                    runs.append(fly_once(n, rate, Path(d)))
-            runs.sort(key=lambda r: r["worst_miss_pct"])
-            row = dict(runs[len(runs) // 2], runs=runs)
-            rows.append(row)
-            print(f"  {n:2d} blimps at {rate:g} Hz: landed {row['landed']}/{n}, worst misses {row['worst_misses']} "
-                  f"({row['worst_miss_pct']:.2f} %), station CPU {row['station_cpu_pct']:.0f} %"
-                  + (f"; not landed: {row['not_landed']}" if row["not_landed"] else ""), flush=True)
+                for mode in args.bridges:  # interleaved: a load change hits every mode alike
+                    settle()
+                    with tempfile.TemporaryDirectory(prefix="bench-fleet-") as d:
+                        cells[mode].append(fly_once(n, rate, Path(d), mode))
+            for runs in cells.values():
+                rows.append(report_cell(n, rate, runs))
+    print_table(rows)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"machine": machine(), "rows": rows}, indent=1))
+    return 0 if all(r["landed"] == r["blimps"] for r in rows) else 1
+
+
+def report_cell(n: int, rate: float, runs: list[dict]) -> dict:
+    """The median run of a cell (by worst miss %), said in one line."""
+    runs.sort(key=lambda r: r["worst_miss_pct"])
+    row = dict(runs[len(runs) // 2], runs=runs)
+    print(f"  {n:2d} blimps at {rate:g} Hz, bridges {row['bridges']}: landed {row['landed']}/{n}, worst misses "
+          f"{row['worst_misses']} ({row['worst_miss_pct']:.2f} %), station CPU {row['station_cpu_pct']:.0f} %"
+          + (f"; not landed: {row['not_landed']}" if row["not_landed"] else ""), flush=True)
+    return row
+
+
+def print_table(rows: list[dict]) -> None:
     print()
-    print("| blimps | rate (Hz) | landed | worst blimp's misses | arrival -> publish p50 / p99 (ms, worst blimp) "
-          "| station CPU (% of a core) | per extra blimp | emulator CPU | x N=1 | bridges CPU (sum) | steal |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| blimps | rate (Hz) | bridges | landed | worst blimp's misses | arrival -> publish p50 / p99 (ms, worst blimp) "
+          "| station CPU (% of a core) | per extra blimp | emulator CPU | x N=1 | bridges CPU (sum) | log writers CPU "
+          "(sum) | steal | load before / after |")
+    print("|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for row in rows:
         base = next((r for r in rows if r["blimps"] == 1 and r["rate_hz"] == row["rate_hz"]), None)
         n = row["blimps"]
         extra = ((row["station_cpu_pct"] - base["station_cpu_pct"]) / (n - 1)) if base and n > 1 else None
         ratio = row["emulator_cpu_pct"] / base["emulator_cpu_pct"] if base else None
-        print(f"| {n} | {row['rate_hz']:g} | {row['landed']}/{n} | {row['worst_misses']} of {row['worst_releases']} "
-              f"({row['worst_miss_pct']:.2f} %) | {row['arrival_to_publish_p50_us'] / 1e3:.2f} / "
+        print(f"| {n} | {row['rate_hz']:g} | {row['bridges']} | {row['landed']}/{n} | {row['worst_misses']} of "
+              f"{row['worst_releases']} ({row['worst_miss_pct']:.2f} %) | {row['arrival_to_publish_p50_us'] / 1e3:.2f} / "
               f"{row['arrival_to_publish_p99_us'] / 1e3:.2f} | {row['station_cpu_pct']:.0f} | "
               f"{'-' if extra is None else f'{extra:.1f}'} | {row['emulator_cpu_pct']:.0f} | "
-              f"{'-' if ratio is None else f'{ratio:.2f}'} | {row['bridges_cpu_pct']:.0f} | {row['steal_pct']:.1f} % |")
-    if args.json:
-        Path(args.json).write_text(json.dumps({"machine": machine(), "rows": rows}, indent=1))
-    return 0 if all(r["landed"] == r["blimps"] for r in rows) else 1
+              f"{'-' if ratio is None else f'{ratio:.2f}'} | {row['bridges_cpu_pct']:.0f} | "
+              f"{row['writers_cpu_pct']:.0f} ({row['writers']}) | {row['steal_pct']:.1f} % | "
+              f"{row['load_before']:.1f} / {row['load_after']:.1f} |")
 
 
 if __name__ == "__main__":
