@@ -46,14 +46,15 @@ def cpu_of(pids: dict[str, int]) -> dict[str, float] | None:
 
 
 def child_pids(pid: int) -> set[int]:
-    """The live children of process `pid` (every thread's), from /proc; empty once it is gone."""
+    """The live children of process `pid` (every thread's) but multiprocessing's resource tracker, from /proc; empty
+    once it is gone."""
     out: set[int] = set()
     try:
         for task in Path(f"/proc/{pid}/task").iterdir():
             out.update(int(c) for c in (task / "children").read_text().split())
+        return {c for c in out if b"resource_tracker" not in Path(f"/proc/{c}/cmdline").read_bytes()}
     except OSError:
-        pass
-    return out
+        return set()
 
 
 def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto") -> dict:
