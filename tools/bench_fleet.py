@@ -148,6 +148,8 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=1, help="flights per cell (the median run by worst miss %% is shown)")
     ap.add_argument("--bridges", nargs="+", default=["auto"], choices=["auto", "process", "hub"],
                     help="emulator.bridges for each cell (several: interleaved, flight by flight)")
+    ap.add_argument("--settle-s", type=float, default=60.0,
+                    help="longest wait before each flight for the load average to fall below 1 (a shared machine)")
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args()
     print(f"machine: {machine()}; load average {os.getloadavg()[0]:.2f}", flush=True)
@@ -157,7 +159,7 @@ def main() -> int:
             cells: dict[str, list[dict]] = {mode: [] for mode in args.bridges}
             for _ in range(args.repeat):
                 for mode in args.bridges:  # interleaved: a load change hits every mode alike
-                    settle()
+                    settle(timeout_s=args.settle_s)
                     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as d:
                         cells[mode].append(fly_once(n, rate, Path(d), mode))
             for runs in cells.values():
