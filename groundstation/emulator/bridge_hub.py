@@ -68,6 +68,12 @@ def start_bridges(bridges: Sequence[Bridge], stop: threading.Event) -> list[Brid
     return started
 
 
+def _stop_all_on(stop: threading.Event, bridges: Sequence[Bridge]) -> None:
+    stop.wait()
+    for bridge in bridges:
+        bridge.stop()
+
+
 def serve_hub(config_path: Path, blimps: Sequence[HubBlimp], connect: Sequence[str], stop: threading.Event,
               listen: Sequence[str] = ()) -> int:
     """Run the blimps' bridges until `stop` is set; 0 when every bridge started, 1 when some could not, 2 on a
@@ -90,6 +96,8 @@ def serve_hub(config_path: Path, blimps: Sequence[HubBlimp], connect: Sequence[s
         return 2
     route_zenoh_log()
     started: list[Bridge] = []
+    # A bridge through a router (link.topology: router) waits in start() until the router answers: stop ends that wait
+    threading.Thread(target=_stop_all_on, args=(stop, bridges), name="hub-stop", daemon=True).start()
     try:
         started = start_bridges(bridges, stop)
         gc.collect()
