@@ -69,7 +69,10 @@ def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto") -> dic
             # +-3 m geofence, from 1.5 m apart up to a 3 x 3 grid; 16 blimps (4 x 4) fly 1.0 m apart.
             "--set", "emulator.start_ned=[-1.1,0.0,-1.0]", "--set", f"fleet.spacing_m={1.5 if n <= 9 else 1.0}",
             "--set", f"emulator.bridges={bridges}"]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=HERE.parent)
+    # Into a file, not a pipe read after the flight: 16 blimps' output outgrows a pipe and the station's exit blocks.
+    out_path = directory / "fly.out"
+    with open(out_path, "w") as out_file:
+        proc = subprocess.Popen(argv, stdout=out_file, stderr=subprocess.STDOUT, text=True, cwd=HERE.parent)
     # CPU samples: (time, {name: cpu seconds}) every 0.25 s while the flight runs; the window is from the first
     # sample with every child known to the last one before the station exits.
     samples: list[tuple[float, dict[str, float]]] = []
@@ -93,7 +96,7 @@ def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto") -> dic
                 samples.append((time.monotonic(), now))
         time.sleep(0.25)
     load.append(os.getloadavg()[0])
-    out = proc.stdout.read() if proc.stdout else ""
+    out = out_path.read_text()
     for pid in pids.values():  # a child the station could not stop would load the next run
         if pid != proc.pid:
             try:
@@ -164,9 +167,9 @@ def main() -> int:
                         cells[mode].append(fly_once(n, rate, Path(d), mode))
             for runs in cells.values():
                 rows.append(report_cell(n, rate, runs))
+            if args.json:  # after every cell: a run cut short keeps what it measured
+                Path(args.json).write_text(json.dumps({"machine": machine(), "rows": rows}, indent=1))
     print_table(rows)
-    if args.json:
-        Path(args.json).write_text(json.dumps({"machine": machine(), "rows": rows}, indent=1))
     return 0 if all(r["landed"] == r["blimps"] for r in rows) else 1
 
 
