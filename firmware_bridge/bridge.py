@@ -97,6 +97,9 @@ _REFUSAL_LOG = {
     RejectReason.RATE_LIMITED: "command samples over bridge.max_command_rate_hz: dropped unread (a flood?)",
 }
 _REFUSAL_KIND = {reason: f"cmd-{reason.name.lower()}" for reason in RejectReason}
+# An armed command of an epoch seen for under bridge.max_command_delay_s (CommandGate: counted as delayed).
+_SETTLING_LOG = ("command refused: epoch {epoch:08x} seq {seq} is armed within bridge.epoch_hold_s of its epoch's "
+                 "first command: nothing faster to judge its delay by yet (a late first burst?)")
 _TRIP_INDEX = {
     BridgeState.TIMEOUT: 0,
     BridgeState.GROUNDSTATION_LOST: 1,
@@ -150,7 +153,8 @@ def _command_intake(config: BridgeConfig, session_nonce: int) -> tuple[CommandGa
     `Bridge.start()`; until then the gate holds a secret nobody knows, so it refuses every command."""
     b = config.bridge
     placeholder = CommandAuth(os.urandom(32), config.blimp.id) if config.link.security == "tls" else None
-    limits = GateLimits(b.max_force_n, b.max_torque_nm, b.command_timeout_s, b.max_command_delay_s, b.require_groundstation)
+    limits = GateLimits(b.max_force_n, b.max_torque_nm, b.command_timeout_s, b.max_command_delay_s,
+                        b.require_groundstation, epoch_hold_s=b.epoch_hold_s)
     cap = SampleRateCap(b.max_command_rate_hz, max(10, int(b.max_command_rate_hz / 10)))
     return CommandGate(limits, auth=placeholder, session_nonce=session_nonce), cap
 
@@ -471,7 +475,7 @@ class Bridge:
         if verdict.estop_released:
             log.info("e-stop released by a disarmed command")
         if verdict.reason is not None:
-            self._refused(verdict.reason, screened)
+            self._refused(verdict.reason, screened, settling=verdict.settling)
         return verdict.reason, timing
 
     def _apply_locked(self, cmd: Command, t_rx: int) -> CommandTiming | None:
@@ -494,12 +498,12 @@ class Bridge:
         self.last.latency_us = min(lat // 1000, NEVER_US - 1)
         return CommandTiming(cmd.seq, cmd.sender_time_ns, t_rx, t_written)
 
-    def _refused(self, reason: RejectReason, cmd: Command | None = None, size: int = 0) -> None:
+    def _refused(self, reason: RejectReason, cmd: Command | None = None, size: int = 0, settling: bool = False) -> None:
         """Count a refusal by reason, and say why in the log (rate-limited per reason)."""
         with self._intake_lock:
             self.rejected[reason] += 1
-        template = _REFUSAL_LOG.get(reason)
-        suppressed = None if template is None else self._warn.due(_REFUSAL_KIND[reason])
+        template = _SETTLING_LOG if settling else _REFUSAL_LOG.get(reason)
+        suppressed = None if template is None else self._warn.due("cmd-settling" if settling else _REFUSAL_KIND[reason])
         if template is None or suppressed is None:
             return
         log.warning(template.format(

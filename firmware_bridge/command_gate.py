@@ -17,8 +17,17 @@ refusal reason). The rules are in two stages, so that the bridge can shed junk b
 The delay rule learns, per epoch, the smallest `arrival - sender_time_ns` of its commands (the one-way clock
 offset plus the fastest transit seen; the two machines' clocks need not agree) and refuses a command whose own
 difference exceeds it by more than `max_command_delay_s`. Only commands that passed `screen` teach it, and a held
-back command can only raise the difference, so nobody without the secret can loosen the bound. What bounds the
-first command of an epoch is in docs/security.md section 4.
+back command can only raise the difference, so nobody without the secret can loosen the bound.
+
+An epoch's first commands have nothing faster to be judged against: a lossy link that delivers them in one late
+burst (the backlog of a TCP stall) would have them all applied, the oldest first. So an epoch's *armed* commands
+fly only once the epoch has been seen for `epoch_hold_s` (bridge.epoch_hold_s, 0.1 s like the delay bound; by
+arrivals, the bridge's clock): until then they
+teach the offset, take the sequence and hold the epoch but are refused as `delayed` (`Verdict.settling`), and
+disarmed ones cut the fans as always. A backlog drains within a round trip and the live commands behind it arrive
+at the fastest transit, so by the time anything flies the offset is the live stream's. The station sends disarmed
+commands from its first tick until it arms, so a normal start never meets the hold. What it leaves open (a link
+late for the whole hold) is in docs/security.md section 4.
 """
 
 from __future__ import annotations
@@ -50,6 +59,7 @@ class GateLimits:
     command_timeout_s: float  # an epoch with no newer authenticated command for this long no longer holds the bridge
     max_command_delay_s: float
     require_groundstation: bool = True
+    epoch_hold_s: float = 0.1  # an epoch's armed commands wait this long after its first arrival (0: not at all)
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,13 +67,16 @@ class Verdict:
     """What to do with one command: fly `command.wrench` (`reason` None), or refuse it for `reason`.
 
     `cut_fans`: a disarmed command: zeros to the motor board now. `estop_released`: that disarm released the
-    e-stop latch. `epoch_taken`: the command started a new epoch (the sequence restarted)."""
+    e-stop latch. `epoch_taken`: the command started a new epoch (the sequence restarted). `settling`: an armed
+    command refused as `delayed` because its epoch has not been seen for `epoch_hold_s` yet (a delay can be judged
+    only against a faster command of the same epoch)."""
 
     reason: RejectReason | None
     command: Command | None = None
     cut_fans: bool = False
     estop_released: bool = False
     epoch_taken: bool = False
+    settling: bool = False
 
     @property
     def accepted(self) -> bool:
@@ -81,12 +94,14 @@ class CommandGate:
         self.session_nonce = session_nonce
         self._timeout_ns = int(limits.command_timeout_s * 1e9)
         self._max_delay_ns = int(limits.max_command_delay_s * 1e9)
+        self._hold_ns = int(limits.epoch_hold_s * 1e9)
         self.epoch: int | None = None
         self.newest_seq: int | None = None
         self.epochs_seen: set[int] = set()  # every authenticated epoch this session saw: never taken (again)
         self._busy_epochs: set[int] = set()  # those first seen while another epoch commanded
         self.epoch_active_ns: int | None = None  # arrival of the current epoch's last newer command
         self.offset_ns: int | None = None  # the current epoch's smallest arrival - sender time
+        self.epoch_first_ns: int | None = None  # arrival of the current epoch's first command: its armed ones wait
         self.epoch_changes = 0
         self.estop_latched = False
         self.stopping = False
@@ -142,9 +157,13 @@ class CommandGate:
             return Verdict(RejectReason.DELAYED, cmd, epoch_taken=taken)
         self.newest_seq = cmd.seq
         self.epoch_active_ns = t_rx_ns
-        return self._judge_values(cmd, groundstation_alive, taken)
+        return self._judge_values(cmd, groundstation_alive, taken, self._settling(t_rx_ns))
 
-    def _judge_values(self, cmd: Command, groundstation_alive: bool, taken: bool) -> Verdict:
+    def _settling(self, t_rx_ns: int) -> bool:
+        """Whether the current epoch is younger (by arrivals) than its hold: too young to judge a delay by."""
+        return self.epoch_first_ns is None or t_rx_ns - self.epoch_first_ns < self._hold_ns
+
+    def _judge_values(self, cmd: Command, groundstation_alive: bool, taken: bool, settling: bool) -> Verdict:
         lim = self.limits
         if self.stopping:  # shutting down: the last packet must stay zeros
             return Verdict(RejectReason.DISARMED, cmd, epoch_taken=taken)
@@ -156,6 +175,8 @@ class CommandGate:
             released = self.estop_latched
             self.estop_latched = False
             return Verdict(RejectReason.DISARMED, cmd, cut_fans=True, estop_released=released, epoch_taken=taken)
+        if settling:
+            return Verdict(RejectReason.DELAYED, cmd, epoch_taken=taken, settling=True)
         if self.estop_latched:
             return Verdict(RejectReason.ESTOP, cmd, epoch_taken=taken)
         if lim.require_groundstation and not groundstation_alive:
@@ -181,6 +202,7 @@ class CommandGate:
         self.epoch = epoch
         self.newest_seq = None
         self.offset_ns = None
+        self.epoch_first_ns = t_rx_ns
         return None
 
     def _current_is_commanding(self, t_rx_ns: int) -> bool:

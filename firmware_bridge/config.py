@@ -45,6 +45,12 @@ class BridgeSettings:
         0.1, "A command that arrives later than this after the fastest one of its epoch (by arrival minus sender time: "
              "the station's clock need not agree with the bridge's) is refused as delayed.", gt=0, le=5, unit="s"
     )
+    epoch_hold_s: float = option(
+        0.1, "An epoch's armed commands fly only once its first command arrived this long ago; before that they teach "
+             "the delay bound and are refused as delayed, so a late first burst (a lossy link's backlog) is never "
+             "applied. The station's disarmed commands before it arms make this free. 0: off, as before issue 19 "
+             "(rigs that hand the bridge an armed first command).", ge=0, le=5, unit="s"
+    )
     max_command_rate_hz: float = option(
         1000.0, "Command samples read per second at most (bursts of a tenth of that, at least 10), beside those shaped "
                 "as the flying epoch's next command; the rest are dropped unread and counted as rate limited. The "

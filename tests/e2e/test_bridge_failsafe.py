@@ -35,7 +35,9 @@ class Rig(RecordingGondola):
     def __init__(self, tmp_path, bridge_overrides=None, truth=None) -> None:
         super().__init__(tmp_path / "dev", truth=truth, imu_reset_time_s=0.02)
         # insecure: these tests are about the failsafe; the secured command path is tested in test_bridge_security.py
-        overrides = {"bridge": {"imu_enabled": False, "imu_reset_gpio": None, **(bridge_overrides or {})},
+        # epoch_hold_s 0: these tests hand the bridge an armed first command (the hold: tests/unit/test_command_gate.py)
+        overrides = {"bridge": {"imu_enabled": False, "imu_reset_gpio": None, "epoch_hold_s": 0.0,
+                                **(bridge_overrides or {})},
                      "link": {"security": "insecure"}}
         self.bridge = Bridge(load_bridge_config([], overrides), motor_port=self.gondola.motor_path,
                              imu_port=self.gondola.imu_path, listen=[], connect=[])

@@ -34,8 +34,11 @@ class Rig(RecordingGondola):
     """The emulated gondola (its packets kept) and a bridge with the given link on its ptys."""
 
     def __init__(self, tmp_path, link: dict, command_timeout_s: float = 0.25, bridge: dict | None = None) -> None:
+        # epoch_hold_s 0: these tests hand the bridge an armed first command, as a station arming on its first tick
+        # would; the hold itself: tests/unit/test_command_gate.py and test_an_epochs_first_armed_commands_are_held.
         cfg = load_bridge_config([], {"link": link, "bridge": {"imu_enabled": False, "imu_reset_gpio": None,
-                                                               "command_timeout_s": command_timeout_s, **(bridge or {})}})
+                                                               "command_timeout_s": command_timeout_s,
+                                                               "epoch_hold_s": 0.0, **(bridge or {})}})
         super().__init__(tmp_path / "dev")
         self.bridge = Bridge(cfg, motor_port=self.gondola.motor_path, imu_port=self.gondola.imu_path, listen=[], connect=[])
 
@@ -197,6 +200,31 @@ def test_an_unauthenticated_disarm_does_not_release_the_estop_but_any_estop_latc
     assert not b.estop_latched  # the station's own disarm releases it
     b.session.put(b.keys.estop, encode_estop())
     assert secured.wait_for(lambda: b.snapshot().estops == 2)
+
+
+def test_an_epochs_first_armed_commands_are_held(tmp_path, lab_pki, station_auth, caplog):
+    """The default bridge.epoch_hold_s (0.1 s): an epoch's armed commands within 0.1 s of its first arrival are
+    refused as delayed, said so in the log, and move no fan; the same stream flies from then on."""
+    rig = Rig(tmp_path, to_plain(lab_pki.link), bridge={"epoch_hold_s": 0.1})
+    try:
+        rig.bridge.start()
+        tok = rig.token()  # noqa: F841
+        b, e1 = rig.bridge, new_epoch()
+        t0 = time.monotonic_ns()
+        with caplog.at_level("WARNING", logger="firmware_bridge"):
+            for seq in range(1, 6):  # a late first burst: five commands, 10 ms apart when sent, arriving at once
+                raw = encode_command(seq, *W, epoch=e1, nonce=b.session_nonce, auth=station_auth,
+                                     sender_time_ns=t0 - (6 - seq) * 10_000_000)
+                assert b.handle_command(raw, t0) is RejectReason.DELAYED
+        assert "within bridge.epoch_hold_s of its epoch's first command" in caplog.text
+        time.sleep(0.05)
+        assert all(p.throttles == ZERO for _, p in rig.packets)
+        raw = encode_command(6, *W, epoch=e1, nonce=b.session_nonce, auth=station_auth, sender_time_ns=t0 + 100_000_000)
+        assert b.handle_command(raw, t0 + 100_000_000) is None
+        assert rig.wait_for(lambda: rig.last_packet() == expected_packet(W))
+        assert b.snapshot().rejected_by(RejectReason.DELAYED) == 5
+    finally:
+        rig.close()
 
 
 def test_an_insecure_bridge_keeps_the_old_rules_and_flags_every_status(tmp_path):

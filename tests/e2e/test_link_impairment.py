@@ -50,16 +50,14 @@ def assert_log_complete(run: FlightRun) -> None:
 
 def assert_no_late_command_applied(run: FlightRun) -> None:
     """Every command the bridge applied arrived within its delay bound (one clock here: arrival - sent is the delay,
-    over the fastest of the epoch, which is ~0.1 ms on the veth), but for the epoch's first arrivals: the bridge
-    learns the bound from them, so when a lossy link delivers the first commands it sees in one late burst, it
-    applies that burst back to back, oldest first, until the newest (docs/link.md section 3; measured once at 20 %
-    loss: 15 commands, the oldest 212 ms late, within 1 ms). Past that burst the bound holds."""
+    over the fastest of the flight, ~0.1 ms on the veth), the epoch's first arrivals included: a lossy link that
+    delivers them in one late burst (measured once at 20 % loss before the gate's hold: 15 commands, the oldest
+    212 ms late, applied within 1 ms) has them refused while the epoch settles (docs/link.md section 3)."""
     timing = sorted(run.records(BridgeTimingRecord), key=lambda r: r.t_received)
     assert len(timing) > 50  # a flight aborted early (20 % loss) still applied a second of commands
     fastest = min(r.t_received - r.t_sent for r in timing)
-    first_burst_end = timing[0].t_received + 0.010  # one burst, handled by the bridge within a few ms
     late = [r for r in timing if r.t_received - r.t_sent - fastest > MAX_DELAY_S + 0.002]
-    assert all(r.t_received <= first_burst_end for r in late), [(r.seq, r.t_received - r.t_sent) for r in late]
+    assert not late, [(r.seq, r.t_received - r.t_sent) for r in late]
 
 
 @needs_netns
