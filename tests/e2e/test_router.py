@@ -49,6 +49,7 @@ from firmware_bridge.shared.wire import (
     BridgeStatus,
     CommandAuth,
     EStopSource,
+    RejectReason,
     decode_imu,
     decode_status,
     encode_command,
@@ -584,7 +585,9 @@ def test_two_stations_one_router_one_fleet_dashboard(machines, tmp_path, routed)
         for b, c in bridges.items():
             assert c.stop() == 0
             stats = json.loads(c.out.last("STATS").split(" ", 1)[1])
-            assert stats["accepted"] > 50 and stats["links"] == [0, 0, 0, 1] and sum(stats["rejected"]) == 0, (b, stats)
+            refused = [n for reason, n in enumerate(stats["rejected"]) if reason != RejectReason.DISARMED]
+            assert stats["accepted"] > 50 and stats["links"] == [0, 0, 0, 1] and sum(refused) == 0, (b, stats)
+            assert stats["rejected"][RejectReason.DISARMED] > 0  # the station's disarmed start (before it arms)
         assert router.stop() == 0
         log = router.log()
         for role in ("groundstation", "bridge-01", "bridge-02", "dashboard"):

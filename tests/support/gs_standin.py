@@ -3,8 +3,10 @@
     python tests/support/gs_standin.py --connect '["tcp/127.0.0.1:40123"]' --wrench 0.01 0 -0.02 0 --rate 100
 
 Declares the ground station's liveliness token, waits for the bridge's command subscriber, prints READY and then
-publishes armed commands at --rate until killed (or --duration). --hold-after S: stop sending after S seconds but
-keep the session (and the token) open.
+publishes commands at --rate until killed (or --duration): disarmed zeros for the first --disarmed-s (0.15 s), as
+the station sends before it arms (the bridge holds an epoch's armed commands for bridge.epoch_hold_s, 0.1 s, after
+its first arrival), then armed ones. --hold-after S: stop sending after S seconds but keep the session (and the
+token) open.
 
 --telemetry-hz HZ: also publish a telemetry message (groundstation.records.Telemetry, no state) at that rate, as a
 flying station does for its dashboards.
@@ -35,7 +37,7 @@ from firmware_bridge.shared.security import GROUNDSTATION, read_command_secret
 from firmware_bridge.shared.session import open_session, wait_matching
 from firmware_bridge.shared.settings import LinkSettings
 from firmware_bridge.shared.typed_config import build
-from firmware_bridge.shared.wire import CommandAuth, decode_status, encode_command, new_epoch
+from firmware_bridge.shared.wire import CommandAuth, StopReason, decode_status, encode_command, new_epoch
 
 
 def main() -> int:
@@ -46,6 +48,7 @@ def main() -> int:
     p.add_argument("--wrench", type=float, nargs=4, default=[0.01, 0.0, -0.02, 0.0])
     p.add_argument("--duration", type=float, default=None)
     p.add_argument("--hold-after", type=float, default=None)
+    p.add_argument("--disarmed-s", type=float, default=0.15, help="disarmed commands first, for this long")
     p.add_argument("--no-token", action="store_true")
     p.add_argument("--link", metavar="FILE", help="the lab's link overlay (link.yaml): TLS, and signed commands")
     p.add_argument("--role", default=GROUNDSTATION, help="the certificate to connect with (with --link)")
@@ -110,7 +113,10 @@ def main() -> int:
                         break
                     payload = replay[seq - 1]
                 else:
-                    payload = encode_command(seq, *args.wrench, armed=True, epoch=epoch, nonce=nonce["value"], auth=auth)
+                    armed = now - t0 >= args.disarmed_s
+                    payload = encode_command(seq, *(args.wrench if armed else (0.0,) * 4), armed=armed, epoch=epoch,
+                                             nonce=nonce["value"], auth=auth,
+                                             stop=StopReason.NONE if armed else StopReason.IDLE)
                 if sending:
                     pub.put(payload)
                     if record is not None:
