@@ -47,6 +47,7 @@ class Health:
     bridge_status_age_s: float         # now - arrival of the newest bridge status (inf: none yet)
     state: np.ndarray | None           # the estimate (None until the estimator has mocap)
     missed_streak: int = 0             # consecutive missed releases
+    command_gap_s: float = 0.0         # armed, and no command known applied at the bridge for this long (link health)
 
 
 @dataclass(frozen=True)

@@ -40,10 +40,12 @@ monitor judges like any other command)."""
 
 
 def recoverable_fault(config: SystemConfig, failure: str, status: CbfStatus, solver: SolverReport | None,
-                      mocap_age_s: float, missed_streak: int) -> str:
+                      mocap_age_s: float, missed_streak: int, command_gap_s: float = 0.0) -> str:
     """The tick's recoverable fault, which hands over to the backup at once ('' when none): the controller raised
-    (`failure`), the QP failed, the NMPC had no plan, a mocap gap of `rta.mocap_gap_s` (the estimator coasts), or
-    `safety.missed_deadline_streak` missed releases in a row. The same in the lock-step sim and in flight."""
+    (`failure`), the QP failed, the NMPC had no plan, a mocap gap of `rta.mocap_gap_s` (the estimator coasts),
+    `safety.missed_deadline_streak` missed releases in a row, or a degraded link: no command known applied at the
+    bridge for `rta.command_gap_s` (`command_gap_s`: the pilot's link health; 0 in the lock-step sim, which has no
+    link). The same in the lock-step sim and in flight."""
     if failure:
         return f"controller failure: {failure}"
     if status == CbfStatus.SOLVER_FAILED:
@@ -54,6 +56,8 @@ def recoverable_fault(config: SystemConfig, failure: str, status: CbfStatus, sol
         return f"mocap gap of {1e3 * mocap_age_s:.0f} ms"
     if missed_streak >= config.safety.missed_deadline_streak:
         return f"{missed_streak} missed deadlines in a row"
+    if command_gap_s >= config.rta.command_gap_s:
+        return f"command link gap of {1e3 * command_gap_s:.0f} ms (nothing applied at the bridge)"
     return ""
 
 

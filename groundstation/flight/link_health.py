@@ -69,6 +69,7 @@ class LinkHealth:
         self._first: dict[str, float] = {}  # the first IMU sample's and status's arrival: rates count from there
         self._last_rx_bridge: float | None = None
         self._last_rx_local = math.nan
+        self._armed_since = math.nan  # the first armed command of the current armed spell (nan: disarmed)
         self.sent_total = self.applied_total = self.warned = 0
         self._all_delays: list[float] = []
         self.longest_gap_s = 0.0
@@ -77,6 +78,20 @@ class LinkHealth:
     def command_sent(self, seq: int, t_sent: float, armed: bool) -> None:
         if armed:
             self._sent.append((t_sent, seq))
+            if math.isnan(self._armed_since):
+                self._armed_since = t_sent
+        else:
+            self._armed_since = math.nan
+
+    def command_gap_s(self, now: float) -> float:
+        """How long, while armed, no command is known applied at the bridge: since the later of the last applied
+        one (its receive time on our clock) and the first armed command of this armed spell. 0 when disarmed, and
+        until the bridge has echoed an applied command at all (its clock mapped: a bridge, or a test's fake, that
+        sends no timing cannot be judged by it)."""
+        last = self._last_rx_local
+        if math.isnan(self._armed_since) or math.isnan(last):
+            return 0.0
+        return max(0.0, now - max(last, self._armed_since))
 
     def observe(self, inputs: LinkInputs) -> None:
         """What one tick's poll brought: IMU (for the clock and its rate), status (its rate), timing (the rest)."""

@@ -338,6 +338,7 @@ class Pilot:
             bridge_status_age_s=now - self.status_arrival,
             state=est.x if est.valid else None,
             missed_streak=self.monitor.streak,
+            command_gap_s=self.link_health.command_gap_s(now),
         )
 
     def ready_to_arm(self, now: float) -> bool:
@@ -497,7 +498,7 @@ class Pilot:
         controller's `failure` among them) or a command the monitor rejects hands over to the backup."""
         assert self.rta is not None
         fault = recoverable_fault(self.config, failure, command.status, command.solver, health.mocap_age_s,
-                                  health.missed_streak)
+                                  health.missed_streak, health.command_gap_s)
         decision = self.rta.decide(t, self.estimate.x, None if fault else command.u, fault)
         command.u, command.rta_mode, command.rta_margin_m = decision.u, decision.mode, decision.margin_m
 

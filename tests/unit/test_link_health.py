@@ -112,3 +112,24 @@ def test_mocap_outside_its_band_warns():
     link = FakeLink()
     link.run(1.0)
     assert any(w.startswith("mocap 60 Hz outside 80-130 Hz") for w in link.health.figures(link.t, 60.0).warnings)
+
+
+def test_the_command_gap_the_runtime_assurance_hands_over_on():
+    """`command_gap_s`: while armed, the time since the bridge last applied a command (on our clock), or since the
+    armed spell began; 0 when disarmed, and before the bridge ever echoed one (nothing to judge it by)."""
+    link = FakeLink()
+    link.run(0.5, armed=False)
+    assert link.health.command_gap_s(link.t) == 0.0
+    link.run(0.5)
+    assert link.health.command_gap_s(link.t) < 0.015  # applied 2 ms after sending, echoed 0.5 ms later
+    link.run(0.2, lost=lambda seq: True)  # the uplink loses everything for 0.2 s
+    assert link.health.command_gap_s(link.t) == pytest.approx(0.2 - 0.002 - UP_S + 0.002, abs=0.011)
+    link.run(0.05)  # through again
+    assert link.health.command_gap_s(link.t) < 0.015
+    link.run(0.3, armed=False)  # disarmed: no gap, and the next armed spell counts from its own start
+    assert link.health.command_gap_s(link.t) == 0.0
+    link.run(0.05, lost=lambda seq: True)
+    assert link.health.command_gap_s(link.t) == pytest.approx(0.04, abs=0.011)
+    silent = LinkHealth(LinkHealthSettings(), imu_rate_hz=100.0, status_rate_hz=5.0)
+    silent.command_sent(1, 1.0, True)
+    assert silent.command_gap_s(5.0) == 0.0  # no echo ever: not judged

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from flight_fakes import FakeClock, FakeLab, FakeLink, FakeLog
 
-from firmware_bridge.shared.wire import StopReason
+from firmware_bridge.shared.wire import CommandTiming, StopReason
 from groundstation.config import SystemConfig
 from groundstation.control import Controller, ControllerError, make_controller
 from groundstation.flight.pilot import FlightPlan, Pilot
@@ -390,6 +390,38 @@ def test_a_deadline_streak_hands_over_and_only_the_longer_streak_aborts():
     rig.monitor.streak = rig.config.rta.abort_streak
     rig.tick()
     aborted_with(rig, f"{rig.config.rta.abort_streak} missed deadlines in a row")
+
+
+def echoing(rig: Rig, ticks: int, echo: bool = True) -> list[RtaMode]:
+    """Tick with a bridge that applies every armed command 1 ms after it is sent and echoes its timing (as
+    blimp/<id>/bridge/timing), or (echo False) applies nothing while its status still arrives: a degraded link."""
+    modes = []
+    for _ in range(ticks):
+        modes.append(rig.tick().rta_mode)
+        sent = rig.link.commands[-1]
+        if echo and sent.armed:
+            t_ns = int(sent.t * 1e9)
+            rig.link.pending.timing.append(CommandTiming(sent.seq, t_ns, t_ns + 1_000_000, t_ns + 1_100_000))
+    return modes
+
+
+def test_a_degraded_link_hands_over_to_the_backup_and_back_a_dead_one_still_aborts():
+    """Issue 19 item 4: no command applied at the bridge for rta.command_gap_s while mocap is fresh: the backup
+    (brake and hold) flies, the flight goes on, and the nominal controller is back once the link has carried it
+    for rta.recover_s. Where the backup cannot help (its commands cross the same link): the bridge's status lost
+    too, the station aborts as before."""
+    rig = flying_rig()
+    assert set(echoing(rig, 50)) == {RtaMode.NOMINAL}
+    gap_ticks = math.ceil(rig.config.rta.command_gap_s * RATE)
+    modes = echoing(rig, gap_ticks + 2, echo=False)
+    assert modes[gap_ticks - 2] == RtaMode.NOMINAL and modes[-1] == RtaMode.BACKUP
+    assert rig.state == SafetyState.FLYING and rta_events(rig)[0].startswith("backup: fault: command link gap of")
+    modes = echoing(rig, round((rig.config.rta.recover_s + 0.2) * RATE))
+    assert modes[-1] == RtaMode.NOMINAL and rta_events(rig)[-1].startswith("nominal: margins recovered")
+    rig.status_on = False  # the link dead: no status either
+    echoing(rig, round((rig.config.safety.bridge_lost_s + 0.05) * RATE), echo=False)
+    assert rta_events(rig)[-1].startswith("backup: fault: command link gap of")
+    aborted_with(rig, "bridge lost: no status for")
 
 
 def test_a_short_mocap_gap_coasts_on_the_backup_and_a_long_one_still_aborts():

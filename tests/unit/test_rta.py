@@ -244,3 +244,7 @@ def test_the_recoverable_faults_of_a_tick():
         assert fault(solver=SolverReport(status=rung)) == ""
     assert fault(age=gap - 0.001) == "" and fault(age=gap).startswith("mocap gap of")
     assert fault(missed=streak - 1) == "" and fault(missed=streak) == f"{streak} missed deadlines in a row"
+    link_gap = CONFIG.rta.command_gap_s
+    assert recoverable_fault(CONFIG, "", CbfStatus.INACTIVE, None, 0.0, 0, link_gap - 0.001) == ""
+    assert recoverable_fault(CONFIG, "", CbfStatus.INACTIVE, None, 0.0, 0, link_gap).startswith("command link gap of")
+    assert recoverable_fault(CONFIG, "", CbfStatus.INACTIVE, None, gap, 0, link_gap).startswith("mocap gap")  # first
