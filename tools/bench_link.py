@@ -8,6 +8,10 @@ refused as late (`delayed`), the failsafe's timeout trips, and how the flight en
     python -m tools.bench_link                                   # the default matrix, one round
     python -m tools.bench_link --impairments "none;loss=5%;blackout-1s" --rounds 2 --seconds 30
     python -m tools.bench_link --impairments "loss=5%;loss=20%;blackout-200ms" --transports tls,quic   # interleaved
+    python -m tools.bench_link --impairments "loss=5%" --qos "default;congestion_control=block;express=false"
+
+--qos: ';'-separated variants of the command publisher's QoS (`link.command_qos.*`, comma-separated key=value, or
+`default`), interleaved with the transports per impairment.
 
 With --rounds > 1 the impairments are interleaved (round 1: all of them, then round 2), so that a busier stretch of
 the shared machine does not fall on one impairment; the load average is printed with every row. Needs root and
@@ -62,17 +66,26 @@ def analyse(log: Path) -> dict:
             "timeouts": status.trips[0] if status is not None and status.trips else None}
 
 
-def fly(impairment: str, seconds: float, log: Path, transport: str = "tls") -> dict:
+def qos_sets(qos: str) -> list[str]:
+    """`--set` arguments for one QoS variant ('default': none; else comma-separated key=value of link.command_qos)."""
+    if qos == "default":
+        return []
+    return [a for term in qos.split(",") for a in ("--set", f"link.command_qos.{term.strip()}")]
+
+
+def fly(impairment: str, seconds: float, log: Path, transport: str = "tls", qos: str = "default") -> dict:
     cmd = [sys.executable, "-m", "groundstation", "fly", "--emulator", "--dashboard", "off", "--skip-doctor", "--json",
            "--trajectory", "line", "--speed", "4", "--log", str(log), "--set", f"trajectories.line.settle_s={seconds}",
-           "--set", "safety.missed_deadline_streak=30", "--set", f"emulator.link.transport={transport}"]
+           "--set", "safety.missed_deadline_streak=30", "--set", f"emulator.link.transport={transport}",
+           *qos_sets(qos)]
     if impairment != "none":
         cmd += ["--set", f"emulator.link.impairment={impairment}"]
     t0 = time.monotonic()
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)  # the exit status goes in the row
     manifests = [line for line in proc.stdout.splitlines() if line.startswith("{")]
     blimp = json.loads(manifests[-1])["blimps"][0] if manifests else {}
-    row = {"impairment": impairment, "transport": transport, "exit": proc.returncode, "wall_s": time.monotonic() - t0,
+    row = {"impairment": impairment, "transport": transport, "qos": qos, "exit": proc.returncode,
+           "wall_s": time.monotonic() - t0,
            "load": os.getloadavg()[0], "ended": blimp.get("reason") or proc.stderr.strip()[-200:]}
     if log.exists():
         row.update(analyse(log))
@@ -87,7 +100,8 @@ def line(row: dict) -> str:
         return "-" if v is None else format(v, fmt)
 
     ratio = "-" if link.get("delivery_ratio") is None else f"{100 * link['delivery_ratio']:.1f} %"
-    return (f"| {row['impairment']} | {row['transport']} | {num(e.get('p50_ms'))} / {num(e.get('p99_ms'))} / {num(e.get('max_ms'))} | "
+    return (f"| {row['impairment']} | {row['transport']} | {row.get('qos', 'default')} | "
+            f"{num(e.get('p50_ms'))} / {num(e.get('p99_ms'))} / {num(e.get('max_ms'))} | "
             f"{ratio} | {num(link.get('longest_gap_ms'), '.0f')} | {num(row.get('delayed'), 'd')} | "
             f"{num(row.get('timeouts'), 'd')} | {row['ended']} | {row['load']:.2f} |")
 
@@ -100,22 +114,24 @@ def main() -> int:
     p.add_argument("--rounds", type=int, default=1)
     p.add_argument("--transports", default="tls", help="comma-separated: tls (TLS over TCP), quic (TLS over UDP); "
                    "interleaved per impairment. Delay and jitter are not flown over quic without netem")
+    p.add_argument("--qos", default="default", help="';'-separated QoS variants of the command publisher "
+                   "(link.command_qos.*: e.g. 'default;congestion_control=block;priority=data,express=false')")
     p.add_argument("--json", metavar="FILE", help="write every row here")
     args = p.parse_args()
     impairments = list(MATRIX) if args.impairments is None else args.impairments.split(";")
     transports = args.transports.split(",")
     print(f"{machine()}; each flight: the line at x4, {args.seconds:g} s of hold, 120 Hz camera, mutual TLS")
-    print("| impairment | transport | exposure -> written p50 / p99 / max (ms) | applied | longest gap (ms) | delayed | "
-          "timeouts | ended | load |")
-    print("|---|---|---|---:|---:|---:|---:|---|---:|")
+    print("| impairment | transport | command QoS | exposure -> written p50 / p99 / max (ms) | applied | longest gap (ms) "
+          "| delayed | timeouts | ended | load |")
+    print("|---|---|---|---|---:|---:|---:|---:|---|---:|")
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-link-") as tmp:
         for r in range(args.rounds):
             for i, impairment in enumerate(impairments):
-                for transport in transports:
+                for j, (transport, qos) in enumerate((t, q) for t in transports for q in args.qos.split(";")):
                     if transport == "quic" and impairment != "none" and parse_impairment(impairment).needs_relay:
                         continue  # the relay carries TCP only (and this kernel has no netem)
-                    row = fly(impairment, args.seconds, Path(tmp) / f"r{r}-{i}-{transport}.mcap", transport)
+                    row = fly(impairment, args.seconds, Path(tmp) / f"r{r}-{i}-{j}.mcap", transport, qos)
                     rows.append(row)
                     print(line(row), flush=True)
     if args.json:

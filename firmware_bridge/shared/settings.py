@@ -85,6 +85,20 @@ class EndpointSettings:
 
 
 @dataclass(frozen=True)
+class CommandQosSettings:
+    """Zenoh's QoS for the station's command publisher (blimp/<id>/cmd); docs/timing.md measures the choices under
+    the emulated Wi-Fi's impairments (tools/bench_link.py --qos)."""
+
+    priority: Literal["real_time", "interactive_high", "interactive_low", "data_high", "data", "data_low",
+                      "background"] = option(
+        "real_time", "Zenoh priority of every command sample: its own queue, served before every lower one.")
+    congestion_control: Literal["drop", "block"] = option(
+        "drop", "drop: a command that meets a full transmit queue is dropped (the next one is newer anyway); block: "
+        "the put waits for room (inside the tick that sends it).")
+    express: bool = option(True, "Sent at once, not batched with other samples.")
+
+
+@dataclass(frozen=True)
 class RouterSettings:
     """The lab's Zenoh router (`groundstation router`, or zenohd with the same keys): it only listens."""
 
@@ -191,6 +205,7 @@ class LinkSettings:
     )
     dashboard: DashboardEndpointSettings = option(DashboardEndpointSettings(), "Dashboard endpoints (groundstation dashboard).")
     router: RouterSettings = option(RouterSettings(), "The lab's router (link.topology: router; docs/fleet-across-machines.md).")
+    command_qos: CommandQosSettings = option(CommandQosSettings(), "Zenoh QoS of the station's command publisher.")
 
     def validate(self) -> None:
         for name in self.operators:

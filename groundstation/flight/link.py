@@ -125,8 +125,11 @@ class GroundLink:
             self.session = s = open_station_session(self.config, self.fleet, self.listen, self.connect, self.admin)
         try:
             k = self.keys
-            self._cmd = s.declare_publisher(k.cmd, priority=zenoh.Priority.REAL_TIME, express=True,
-                                            congestion_control=zenoh.CongestionControl.DROP)
+            qos = self.config.link.command_qos
+            self._cmd = s.declare_publisher(k.cmd, priority=getattr(zenoh.Priority, qos.priority.upper()),
+                                            express=qos.express,
+                                            congestion_control=getattr(zenoh.CongestionControl,
+                                                                       qos.congestion_control.upper()))
             self._estop_pub = s.declare_publisher(k.estop, priority=zenoh.Priority.REAL_TIME, express=True)
             self._telemetry = s.declare_publisher(k.telemetry, priority=zenoh.Priority.DATA_LOW,
                                                   congestion_control=zenoh.CongestionControl.DROP)
