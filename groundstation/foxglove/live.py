@@ -9,6 +9,7 @@ Channels (docs/foxglove.md): `/tf` (foxglove.FrameTransforms), `/blimp/<id>/pose
 (foxglove.PoseInFrame), `/blimp/<id>/scene` (foxglove.SceneUpdate: planned path, path flown, geofence; 2 Hz), and
 JSON for the plots: `/blimp/<id>/attitude` (roll and pitch against the barrier's limits), `/blimp/<id>/cbf`
 (activity), `/blimp/<id>/rta` (the runtime assurance's mode and margin), `/blimp/<id>/timing` (latencies),
+`/blimp/<id>/link_health` (the command link's delivery, delay and gap, and its warning; docs/link.md),
 `/blimp/<id>/status` (safety state, links).
 """
 
@@ -25,7 +26,7 @@ from typing import Any
 
 from firmware_bridge.shared.attitude import euler_to_quat
 from groundstation.logs.foxglove_schemas import BlimpScene, planned_path
-from groundstation.records import RecordError, Telemetry
+from groundstation.records import LinkHealthTelemetry, RecordError, Telemetry
 
 POLL_S = 0.01
 SCENE_PERIOD_S = 0.5
@@ -43,6 +44,9 @@ TIMING_SCHEMA = {"type": "object", "title": "gt_mab.Timing", "properties": dict.
 RTA_SCHEMA = {"type": "object", "title": "gt_mab.Rta", "properties": {
     "mode": {"type": ["string", "null"]}, "backup": {"type": "integer"}, "margin_m": _NUMBER,
     "reason": {"type": ["string", "null"]}, "switches": _NUMBER, "backup_s": _NUMBER}}
+LINK_HEALTH_SCHEMA = {"type": "object", "title": "gt_mab.LinkHealth", "properties": {
+    "delivery_ratio": _NUMBER, "delay_p99_ms": _NUMBER, "longest_gap_ms": _NUMBER,
+    "warning": {"type": ["string", "null"]}, "warned": {"type": "integer"}}}
 STATUS_SCHEMA = {"type": "object", "title": "gt_mab.Status", "properties": {
     "state": {"type": ["string", "null"]}, "reason": {"type": ["string", "null"]}, "phase": {"type": ["string", "null"]},
     "t_flight": _NUMBER, "error_m": _NUMBER, "bridge_alive": {"type": ["boolean", "null"]},
@@ -115,6 +119,7 @@ class LiveView:
             "sample_age_p99_ms": tim.sample_age_ms.p99, "mocap_latency_ms": link.mocap.latency_ms,
             "mocap_age_ms": link.mocap.age_ms, "mocap_rate_hz": link.mocap.rate_hz, "imu_age_ms": link.imu.age_ms,
             "bridge_cmd_age_ms": link.bridge.cmd_age_ms, "missed": tim.missed}, ns)
+        self._log_link_health(link.health, ns)
         self._log("status", {
             "state": None if tm.safety.state is None else str(tm.safety.state), "reason": tm.safety.reason,
             "phase": plan.phase, "t_flight": plan.t_flight, "error_m": tm.error.distance if tm.error else None,
@@ -122,6 +127,14 @@ class LiveView:
         if t >= self._next_scene:
             self._next_scene = t + SCENE_PERIOD_S
             self._log("scene", self.scene.scene(t), ns)
+
+    def _log_link_health(self, health: LinkHealthTelemetry, ns: int) -> None:
+        if health.delivery_ratio is None and health.warning is None:  # nothing judged yet: nothing to plot
+            return
+        self._log("link_health", {
+            "delivery_ratio": health.delivery_ratio, "delay_p99_ms": health.delay_p99_ms,
+            "longest_gap_ms": health.longest_gap_ms, "warning": health.warning,
+            "warned": int(health.warning is not None)}, ns)
 
 
 def make_channels(blimp_id: str, context: Any) -> dict[str, Any]:
@@ -140,6 +153,7 @@ def make_channels(blimp_id: str, context: Any) -> dict[str, Any]:
         "cbf": foxglove.Channel(f"{base}/cbf", schema=CBF_SCHEMA, context=context),
         "rta": foxglove.Channel(f"{base}/rta", schema=RTA_SCHEMA, context=context),
         "timing": foxglove.Channel(f"{base}/timing", schema=TIMING_SCHEMA, context=context),
+        "link_health": foxglove.Channel(f"{base}/link_health", schema=LINK_HEALTH_SCHEMA, context=context),
         "status": foxglove.Channel(f"{base}/status", schema=STATUS_SCHEMA, context=context),
     }
 

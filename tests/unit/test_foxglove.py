@@ -4,6 +4,7 @@ server, fed over Zenoh: tests/e2e/test_foxglove_live.py."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -19,6 +20,8 @@ from groundstation.logs.foxglove_schemas import BlimpScene, body_to_world, ned_t
 from groundstation.records import (
     CbfStatus,
     FlightMetadata,
+    LinkHealthTelemetry,
+    LinkTelemetry,
     TickRecord,
 )
 
@@ -63,18 +66,23 @@ def test_live_view_turns_telemetry_into_its_channels():
         def log(self, message, log_time=None) -> None:
             logged.setdefault(self.role, []).append(message)
 
-    roles = ("tf", "pose", "reference", "scene", "attitude", "cbf", "rta", "timing", "status")
+    roles = ("tf", "pose", "reference", "scene", "attitude", "cbf", "rta", "timing", "link_health", "status")
     view = LiveView(CONFIG, "01", {r: Sink(r) for r in roles})
     for i in range(10):
         view.feed(telemetry(i, 100.0 + 0.05 * i))
+    assert set(logged) == set(roles) - {"link_health"}  # nothing judged yet: no link health to plot
+    health = LinkHealthTelemetry(0.93, 12.5, 180.0, "command gap 180 ms > 150 ms")
+    view.feed(dataclasses.replace(telemetry(10, 100.49), link=LinkTelemetry(health=health)))
+    assert logged["link_health"] == [{"delivery_ratio": 0.93, "delay_p99_ms": 12.5, "longest_gap_ms": 180.0,
+                                      "warning": "command gap 180 ms > 150 ms", "warned": 1}]
     assert set(logged) == set(roles)
-    assert len(logged["tf"]) == 10 and len(logged["scene"]) == 1  # the scene at 2 Hz
+    assert len(logged["tf"]) == 11 and len(logged["scene"]) == 1  # the scene at 2 Hz
     att = logged["attitude"][-1]
     assert att["roll_limit_deg"] == 5.0 and att["pitch_margin_deg"] == pytest.approx(2.0)
     assert logged["cbf"][-1]["active"] == 1 and logged["cbf"][-1]["active_rows"] == ["theta"]
     assert logged["status"][-1]["state"] == "flying"
     assert logged["rta"][-1]["backup"] == 1 and logged["rta"][-1]["margin_m"] == 0.12
-    assert len(view.scene.path) > 100 and len(view.scene.trail) == 10
+    assert len(view.scene.path) > 100 and len(view.scene.trail) == 11
 
 
 # ------------------------------------------------------------------------------------------ the log
