@@ -488,10 +488,11 @@ class RtaSettings:
         0.05, "A mocap gap this long (no new sample) hands over to the backup, which flies on the estimator's coasting "
         "prediction; safety.mocap_stale_s still aborts.", gt=0, unit="s")
     command_gap_s: float = option(
-        0.1, "A degraded link: while armed, no command known applied at the bridge (its timing echoes) for this long "
+        0.15, "A degraded link: while armed, no command known applied at the bridge (its timing echoes) for this long "
         "hands over to the backup, so the first command through after the gap is the backup's brake and hold, not "
-        "a tracker chasing a reference that moved on. Under bridge.command_timeout_s (past it the bridge zeroes the "
-        "fans) and safety.bridge_timeout_s (bridge lost still aborts: the backup's commands cross the same link).",
+        "a tracker chasing a reference that moved on. Above the ~0.12 s gaps a loaded machine gives on loopback "
+        "(docs/link.md), as link_health.max_gap_ms; under bridge.command_timeout_s (past it the bridge zeroes the "
+        "fans) and safety.bridge_lost_s (bridge lost still aborts: the backup's commands cross the same link).",
         gt=0, le=5, unit="s")
     abort_streak: int = option(
         50, "With the runtime assurance on, safety.missed_deadline_streak missed releases in a row hand over to the "
