@@ -19,7 +19,15 @@ from flight_harness import FlightRun, fly
 
 from groundstation.emulator.link_net import missing
 from groundstation.logs.reader import read_records
-from groundstation.records import BridgeStatusRecord, BridgeTimingRecord, LinkHealthRecord, LogEnd, SafetyState
+from groundstation.records import (
+    BridgeStatusRecord,
+    BridgeTimingRecord,
+    EventKind,
+    EventRecord,
+    LinkHealthRecord,
+    LogEnd,
+    SafetyState,
+)
 
 pytestmark = pytest.mark.e2e
 needs_netns = pytest.mark.skipif(bool(missing()), reason="the emulated Wi-Fi needs " + "; ".join(missing()))
@@ -27,6 +35,7 @@ needs_netns = pytest.mark.skipif(bool(missing()), reason="the emulated Wi-Fi nee
 SHORT_LINE = ["--trajectory", "line", "--speed", "4", "--rate", "100", "--skip-doctor", "--json"]
 MAX_DELAY_S = 0.1  # bridge.max_command_delay_s, the default
 TIMEOUT_S = 0.25  # bridge.command_timeout_s
+COMMAND_GAP_S = 0.15  # rta.command_gap_s
 
 
 def overlay(impairment: str) -> dict:
@@ -107,6 +116,13 @@ def test_a_200ms_blackout_is_ridden_through(tmp_path):
     link = run.printed_manifest().blimps[0].link
     assert link is not None and link.longest_gap_ms is not None
     assert 180 <= link.longest_gap_ms < TIMEOUT_S * 1e3  # the blackout, seen at the bridge, under its timeout
+    # The runtime assurance hands over to the backup once nothing was applied for rta.command_gap_s (0.15 s), in
+    # the blackout, and back to the nominal controller after it (docs/link.md section 3).
+    rta = [(t, e.reason) for t, e in read_records(run.log, [EventRecord])
+           if isinstance(e, EventRecord) and e.kind == EventKind.RTA]
+    engaged = [t for t, why in rta if why.startswith("backup: fault: command link gap of")]
+    assert engaged and on + COMMAND_GAP_S - 0.03 <= engaged[0] <= off + 0.05, (on, off, rta)
+    assert any(why.startswith("nominal: ") and t > engaged[0] for t, why in rta), rta
 
 
 @needs_netns
