@@ -351,6 +351,7 @@ class RejectReason(IntEnum):
     EPOCH_BUSY = 10  # a new epoch while another one is commanding: a second station, refused until the first is silent
     # status version 3, on either link:
     DELAYED = 11  # older than its epoch's learnt clock offset plus bridge.max_command_delay_s: held back on the way
+    # (or armed within bridge.epoch_hold_s of its epoch's first command: too early to judge its delay)
     RATE_LIMITED = 12  # over bridge.max_command_rate_hz: dropped before it was read (a flood)
 
 
