@@ -19,7 +19,15 @@ from flight_harness import FlightRun, fly
 
 from groundstation.emulator.link_net import missing
 from groundstation.logs.reader import read_records
-from groundstation.records import BridgeStatusRecord, BridgeTimingRecord, LinkHealthRecord, LogEnd, SafetyState
+from groundstation.records import (
+    BridgeStatusRecord,
+    BridgeTimingRecord,
+    EventKind,
+    EventRecord,
+    LinkHealthRecord,
+    LogEnd,
+    SafetyState,
+)
 
 pytestmark = pytest.mark.e2e
 needs_netns = pytest.mark.skipif(bool(missing()), reason="the emulated Wi-Fi needs " + "; ".join(missing()))
@@ -27,6 +35,7 @@ needs_netns = pytest.mark.skipif(bool(missing()), reason="the emulated Wi-Fi nee
 SHORT_LINE = ["--trajectory", "line", "--speed", "4", "--rate", "100", "--skip-doctor", "--json"]
 MAX_DELAY_S = 0.1  # bridge.max_command_delay_s, the default
 TIMEOUT_S = 0.25  # bridge.command_timeout_s
+COMMAND_GAP_S = 0.15  # rta.command_gap_s
 
 
 def overlay(impairment: str) -> dict:
@@ -50,16 +59,14 @@ def assert_log_complete(run: FlightRun) -> None:
 
 def assert_no_late_command_applied(run: FlightRun) -> None:
     """Every command the bridge applied arrived within its delay bound (one clock here: arrival - sent is the delay,
-    over the fastest of the epoch, which is ~0.1 ms on the veth), but for the epoch's first arrivals: the bridge
-    learns the bound from them, so when a lossy link delivers the first commands it sees in one late burst, it
-    applies that burst back to back, oldest first, until the newest (docs/link.md section 3; measured once at 20 %
-    loss: 15 commands, the oldest 212 ms late, within 1 ms). Past that burst the bound holds."""
+    over the fastest of the flight, ~0.1 ms on the veth), the epoch's first arrivals included: a lossy link that
+    delivers them in one late burst (measured once at 20 % loss before the gate's hold: 15 commands, the oldest
+    212 ms late, applied within 1 ms) has them refused while the epoch settles (docs/link.md section 3)."""
     timing = sorted(run.records(BridgeTimingRecord), key=lambda r: r.t_received)
     assert len(timing) > 50  # a flight aborted early (20 % loss) still applied a second of commands
     fastest = min(r.t_received - r.t_sent for r in timing)
-    first_burst_end = timing[0].t_received + 0.010  # one burst, handled by the bridge within a few ms
     late = [r for r in timing if r.t_received - r.t_sent - fastest > MAX_DELAY_S + 0.002]
-    assert all(r.t_received <= first_burst_end for r in late), [(r.seq, r.t_received - r.t_sent) for r in late]
+    assert not late, [(r.seq, r.t_received - r.t_sent) for r in late]
 
 
 @needs_netns
@@ -109,6 +116,13 @@ def test_a_200ms_blackout_is_ridden_through(tmp_path):
     link = run.printed_manifest().blimps[0].link
     assert link is not None and link.longest_gap_ms is not None
     assert 180 <= link.longest_gap_ms < TIMEOUT_S * 1e3  # the blackout, seen at the bridge, under its timeout
+    # The runtime assurance hands over to the backup once nothing was applied for rta.command_gap_s (0.15 s), in
+    # the blackout, and back to the nominal controller after it (docs/link.md section 3).
+    rta = [(t, e.reason) for t, e in read_records(run.log, [EventRecord])
+           if isinstance(e, EventRecord) and e.kind == EventKind.RTA]
+    engaged = [t for t, why in rta if why.startswith("backup: fault: command link gap of")]
+    assert engaged and on + COMMAND_GAP_S - 0.03 <= engaged[0] <= off + 0.05, (on, off, rta)
+    assert any(why.startswith("nominal: ") and t > engaged[0] for t, why in rta), rta
 
 
 @needs_netns
