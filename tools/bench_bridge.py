@@ -44,6 +44,7 @@ from tools.benchlib import (
     add_link_options,
     cpu_seconds,
     machine,
+    open_epoch,
     over_links,
     print_side_by_side,
     quantiles,
@@ -152,7 +153,8 @@ def run_once(args: argparse.Namespace, kind: str) -> dict:
         # ---------------------------------------------------------------- commands
         sends: list[tuple[int, int]] = []  # (put time ns, index into packets)
         period = 1.0 / args.rate
-        seq = 0
+        seq = open_epoch(lambda n: pub.put(encode_command(n, 0.0, 0.0, 0.0, 0.0, armed=False, epoch=epoch, nonce=nonce,
+                                                          auth=auth)), args.rate)
         with lock:
             arrivals.clear()
         c0, t0 = cpu_seconds(bridge.pid), time.monotonic()

@@ -53,7 +53,7 @@ from firmware_bridge.shared.wire import (
     encode_command,
     new_epoch,
 )
-from tools.benchlib import cpu_seconds, machine, quantiles
+from tools.benchlib import cpu_seconds, machine, open_epoch, quantiles
 
 REPO = Path(__file__).resolve().parent.parent
 W = (0.01, 0.0, -0.02, 0.0)
@@ -172,8 +172,11 @@ class Station:
 
     def fly(self) -> None:
         """Signed commands at `rate` until `close()` (a thread): the stream never pauses between windows."""
+        self.seq = open_epoch(lambda n: self.pub.put(encode_command(
+            n, 0.0, 0.0, 0.0, 0.0, armed=False, epoch=self.epoch,
+            nonce=self.status.session_nonce if self.status else 0, auth=self.auth)), self.rate)
         self.t0_ns = time.monotonic_ns()
-        period, t0 = 1.0 / self.rate, self.t0_ns * 1e-9
+        period, t0 = 1.0 / self.rate, self.t0_ns * 1e-9 - self.seq / self.rate
         while not self._stop.is_set():
             nonce = self.status.session_nonce if self.status else 0
             self.seq += 1

@@ -36,7 +36,7 @@ from firmware_bridge.shared.session import open_session, wait_matching
 from firmware_bridge.shared.settings import LinkSettings
 from firmware_bridge.shared.typed_config import build, with_updates
 from firmware_bridge.shared.wire import CommandAuth, decode_cmd_timing, decode_status, encode_command, new_epoch
-from tools.benchlib import add_command_options, cpu_seconds, machine, quantiles
+from tools.benchlib import add_command_options, cpu_seconds, machine, open_epoch, quantiles
 
 REPO = Path(__file__).resolve().parent.parent
 PATHS = ("direct", "router")
@@ -129,6 +129,11 @@ class CommandPath:
         if not self.nonce:
             raise SystemExit(f"{self.name}: no bridge status (nonce)")
 
+    def put_disarmed(self, seq: int) -> None:
+        """A disarmed command (the epoch's opening: tools.benchlib.open_epoch), not timed."""
+        self.pub.put(encode_command(seq, 0.0, 0.0, 0.0, 0.0, armed=False, epoch=self.epoch, nonce=self.nonce,
+                                    auth=self.auth))
+
     def put(self, seq: int, wrench: tuple[float, float, float, float]) -> None:
         t_put = time.monotonic_ns()
         self.pub.put(encode_command(seq, *wrench, sender_time_ns=t_put, epoch=self.epoch, nonce=self.nonce, auth=self.auth))
@@ -194,8 +199,9 @@ def run_round(args: argparse.Namespace, index: int) -> dict:
         order = [paths[first], paths[PATHS[1 - PATHS.index(first)]]]
         period = 1.0 / args.rate
         wrenches = [(0.002 * (i % 7), 0.0015 * (i % 5), -0.004 - 0.0005 * (i % 61), 1e-5 * (i % 3)) for i in range(420)]
+        seq = open_epoch(lambda n: [p.put_disarmed(n) for p in order], args.rate)
         c0, t0 = cpu_seconds(router_pid), time.monotonic()
-        nxt, seq = t0, 0
+        nxt = t0
         while time.monotonic() - t0 < args.seconds:
             seq += 1
             for k, p in enumerate(order):

@@ -147,3 +147,15 @@ def print_side_by_side(results: list[dict[str, Any]], rounds: int, title: str, h
     print(f"{'link':<5} {'round':>5} {header}")
     for i, res in enumerate(results):
         print(f"{res['link']:<5} {i // per_round + 1:>5} {cells(res)}")
+
+
+def open_epoch(put_disarmed: Callable[[int], None], rate_hz: float, seconds: float = 0.15) -> int:
+    """Disarmed commands first, for `seconds` at `rate_hz`, as the station sends them before it arms: a bridge flies an
+    epoch's armed commands only `bridge.epoch_hold_s` (0.1 s) after the epoch's first command. `put_disarmed(seq)`
+    puts one; returns the last sequence number used."""
+    seq, t0 = 0, time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        seq += 1
+        put_disarmed(seq)
+        time.sleep(1.0 / rate_hz)
+    return seq
