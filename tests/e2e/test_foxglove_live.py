@@ -20,6 +20,7 @@ from protobuf_lite import Schema
 from telemetry_samples import telemetry
 
 from groundstation.config import SystemConfig
+from groundstation.records import LinkHealthTelemetry
 from tools.benchlib import cpu_seconds
 
 REPO = Path(__file__).resolve().parents[2]
@@ -30,6 +31,8 @@ CONFIG = SystemConfig()
 INSECURE = dataclasses.replace(CONFIG.link, security="insecure")  # the stand-in and the view on plain tcp/ (the
 # secured live view is flown in test_fly_with_foxglove_serves_the_flight_live)
 
+
+HEALTH = LinkHealthTelemetry(0.99, 1.2, 110.0, None)  # a judged link: its channel carries something too
 
 class StandInStation:
     """Publishes telemetry on blimp/01/telemetry at 20 Hz from a Zenoh session listening on 127.0.0.1."""
@@ -50,7 +53,8 @@ class StandInStation:
         t0 = time.monotonic()
         while not self.stop.wait(0.05):
             self.sent += 1
-            self.pub.put(telemetry(self.sent, time.monotonic(), x=0.1 + 0.01 * (time.monotonic() - t0)).to_wire())
+            self.pub.put(telemetry(self.sent, time.monotonic(), x=0.1 + 0.01 * (time.monotonic() - t0),
+                                  health=HEALTH).to_wire())
 
     def close(self) -> None:
         self.stop.set()
