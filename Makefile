@@ -30,9 +30,10 @@ test: $(STAMP) system-deps
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 
-# While working: the unit tests only (tests/unit: no pty, network session or command run as a process; docs/architecture.md, "Tests").
+# While working: the unit tests only (tests/unit: no pty, network session or command run as a process; docs/architecture.md, "Tests"),
+# one pytest-xdist worker process per core (the e2e suite stays serial: its flights are real time).
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q tests/unit -m 'not e2e'
+	$(BIN)/python -m pytest -q -n 2 tests/unit -m 'not e2e'
 
 lint: $(STAMP)
 	$(BIN)/ruff check groundstation firmware_bridge tools tests

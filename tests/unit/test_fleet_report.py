@@ -274,7 +274,8 @@ def test_cli_fleet_flag_and_single_blimp_unchanged(fleet, capsys, tmp_path):
     out = capsys.readouterr().out
     assert out.strip() == format_fleet_report(build_fleet_report(member))
     assert main(["report", member]) == 0  # without --fleet: that blimp's own report, as before
-    assert capsys.readouterr().out.startswith(f"Flight report: {member}")
+    words = " ".join(capsys.readouterr().out.splitlines()[:2]).split()  # a long path goes on a line of its own
+    assert words[:2] == ["Flight", "report:"] and words[2] == member
     copy = tmp_path / "missing"
     shutil.copytree(manifest.parent, copy)
     (copy / f"{STEM}-02.mcap").unlink()
