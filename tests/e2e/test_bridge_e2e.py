@@ -125,6 +125,10 @@ def test_sigkill_of_the_groundstation_zeros_the_fans_and_a_new_one_flies(lab):
     gs2.kill()
     gs2.wait(5)
     assert lab.board.wait_packet(ZERO, 1.0)
+    # The killed station's epoch counts as commanding for command_timeout_s after its last command: a station whose
+    # first command arrives sooner is refused as busy and its epoch burnt (docs/security.md section 4). The next
+    # test's station must find the bridge free, as a restarted station (seconds, not 0.25 s) does.
+    time.sleep(0.3)
 
 
 def test_frozen_groundstation_hits_the_command_watchdog(lab):
