@@ -51,7 +51,7 @@ def test_dashboard_shows_a_live_flight_and_its_estop_key_stops_the_fans(tmp_path
     aborts = [e for e in events(log) if e.get("state") == "aborted"]
     assert aborts and "e-stop" in aborts[0]["reason"]
     run = FlightRun(None, tmp_path, log, tmp_path / "estop.run.json")
-    fans_off = [t for t, off in run.motor_packets() if off and t > t_key]
+    fans_off = run.fans_off_after(t_key)
     assert fans_off and fans_off[0] - t_key < 1.0  # key press -> Zenoh e-stop -> bridge zeros
 
 

@@ -94,7 +94,7 @@ def test_estop_message_mid_flight_cuts_the_fans_and_latches(tmp_path):
         run.kill_leftovers()
     assert run.returncode == 3
     assert "e-stop" in abort_reason(run)
-    fans_off = [t for t, off in run.motor_packets() if off and t > t_sent]
+    fans_off = run.fans_off_after(t_sent)
     assert fans_off and fans_off[0] - t_sent < 0.3
     assert not pki.parent.exists()  # the flight's keys were removed with it
     status = run.records(BridgeStatusRecord)
@@ -163,7 +163,7 @@ def test_ctrl_c_lands_safely(tmp_path):
         run.kill_leftovers()
     assert run.returncode == 3
     assert "Ctrl-C" in abort_reason(run)
-    fans_off = [t for t, off in run.motor_packets() if off and t > t_int]
+    fans_off = run.fans_off_after(t_int)
     assert fans_off and fans_off[0] - t_int < 0.3
     for pid in run.run_info().children.values():  # every child was stopped
         if pid:

@@ -133,7 +133,7 @@ def test_a_1s_blackout_zeroes_the_fans_at_the_bridge_and_the_station_says_why(tm
     aborts = [e for e in run.transitions() if e.state == SafetyState.ABORTED]
     assert aborts and "bridge lost" in aborts[0].reason
     assert on + 0.25 < aborts[0].t < on + 0.6  # 0.5 s without a status; the last came up to 0.2 s before it
-    fans_off = [t for t, off in run.motor_packets() if off and t > on]
+    fans_off = run.fans_off_after(on)
     # Nothing from the station crosses the blackout: the zeros are the bridge's own, at its command timeout.
     assert fans_off and on + TIMEOUT_S - 0.06 <= fans_off[0] <= on + TIMEOUT_S + 0.1
     bridge_log = (run.directory / f"{run.log.stem}.bridge-01.log").read_text()

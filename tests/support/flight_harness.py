@@ -177,6 +177,10 @@ class FlightRun:
         with open(path) as f:
             return [(float(r["t"]), r["fans_off"] == "1") for r in csv.DictReader(f)]
 
+    def fans_off_after(self, t0: float) -> list[float]:
+        """When the board was told fans off after t0 (every blimp's packets: one blimp's flight)."""
+        return [t for t, off in self.motor_packets() if off and t > t0]
+
     def kill_leftovers(self) -> None:
         info = self.info
         for pid in (info.children if info is not None else {}).values():
