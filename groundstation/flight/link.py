@@ -10,6 +10,11 @@ station's ACL, and every command is signed with the blimp's command secret and c
 learnt from its status: until a status has told it (and again after the bridge's token went away) no command is
 sent (`LinkCounters.commands_held`), since the bridge would refuse it.
 
+A bridge refuses a new epoch while another one is commanding and burns it (docs/security.md section 4), so a
+station that starts within `bridge.command_timeout_s` of another's last command would be refused for good. While it
+is disarmed, the station therefore takes a fresh epoch when the bridge's status says its commands are refused by
+epoch (`epoch_refused`); armed, it never changes epoch.
+
 The bridge's clock is not ours: `OneWayClock` maps its timestamps onto the local monotonic clock with the minimum
 observed (arrival - sent) over a sliding window (transport delay is then taken as that minimum, ~0.1-1 ms on
 Wi-Fi; on one host the two clocks are the same and the offset is the pure transport delay).
@@ -70,8 +75,24 @@ class LinkCounters:
     estops: int = 0
     commands: int = 0
     commands_held: int = 0  # not sent: the bridge's session nonce is not known yet (a secured link)
+    epoch_renewals: int = 0  # fresh epochs taken while disarmed because the bridge refused ours (`epoch_refused`)
     telemetry: int = 0
     truth: int = 0
+
+
+_EPOCH_REFUSALS = (wire.RejectReason.EPOCH_BUSY, wire.RejectReason.EPOCH_REUSED)
+
+
+def epoch_refused(before: wire.BridgeStatus, after: wire.BridgeStatus, sent_between: int) -> bool:
+    """Whether a disarmed station's commands between two bridge statuses were all refused by epoch: it sent some,
+    the bridge's epoch refusals rose, and nothing was taken (no accepted and no disarmed command). Anyone's replayed
+    epochs also raise the refusals, but then the station's own disarmed commands are counted too and this is False."""
+    if sent_between <= 0 or after.session_nonce != before.session_nonce:
+        return False
+    refused = sum(after.rejected_by(r) - before.rejected_by(r) for r in _EPOCH_REFUSALS)
+    taken = (after.accepted - before.accepted) + (after.rejected_by(wire.RejectReason.DISARMED)
+                                                  - before.rejected_by(wire.RejectReason.DISARMED))
+    return refused > 0 and taken == 0
 
 
 class GroundLink:
@@ -98,6 +119,8 @@ class GroundLink:
         self.epoch = wire.new_epoch()
         self.auth: wire.CommandAuth | None = None  # signs every command on a secured link
         self.bridge_nonce: int | None = None  # the bridge session's nonce, from its status (None: not known)
+        self._armed = False  # the last command's armed flag
+        self._status_seen: tuple[wire.BridgeStatus, int] | None = None  # the last status and commands sent by then
 
     @staticmethod
     def check(config: SystemConfig, listen: list[str] | None = None, connect: list[str] | None = None,
@@ -201,6 +224,7 @@ class GroundLink:
                 out.status_arrival = now
                 self.bridge_nonce = out.status.session_nonce
                 c.status += 1
+                self._renew_refused_epoch(out.status)
             except wire.WireError:
                 c.status_bad += 1
         while (sample := self._alive.try_recv()) is not None:
@@ -232,6 +256,15 @@ class GroundLink:
                 pass
         return out
 
+    def _renew_refused_epoch(self, status: wire.BridgeStatus) -> None:
+        """Take a fresh epoch while disarmed if the bridge refused every command of ours since its last status."""
+        seen, self._status_seen = self._status_seen, (status, self.counters.commands)
+        if seen is None or self._armed:
+            return
+        if epoch_refused(seen[0], status, self.counters.commands - seen[1]):
+            self.epoch = wire.new_epoch()
+            self.counters.epoch_renewals += 1
+
     def _operator_call(self, key: str, payload: bytes) -> OperatorCall | None:
         """A request on blimp/<id>/operator/<name>, with who asked: the key's <name>. On a secured link only the
         certificate operator-<name> may put that key (the station's ACL, and the router's), so the name is the
@@ -257,6 +290,7 @@ class GroundLink:
         On a secured link a command is held back (counted, not sent) while the bridge's session nonce is unknown.
         """
         self._seq += 1
+        self._armed = armed
         if self.auth is not None and self.bridge_nonce is None:
             self.counters.commands_held += 1
             return self._seq

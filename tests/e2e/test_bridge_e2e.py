@@ -131,6 +131,49 @@ def test_sigkill_of_the_groundstation_zeros_the_fans_and_a_new_one_flies(lab):
     time.sleep(0.3)
 
 
+def test_a_station_refused_as_busy_renews_its_epoch_while_disarmed_and_flies_once_the_bridge_is_free(lab):
+    """A station that starts while another commands is refused by epoch (busy, then burnt: reused). Disarmed, it
+    sees that in the bridge's status and takes a fresh epoch, so once the other one is gone it flies."""
+    from firmware_bridge.shared.typed_config import to_plain, with_updates
+    from groundstation.flight.link import GroundLink
+
+    w = (0.01, -0.005, -0.02, 1e-4)
+    gs = lab.groundstation(w)
+    assert lab.board.wait_packet(packet_for(w), 3.0)
+    config = with_updates(SystemConfig(), {"link": to_plain(lab.pki.link)})
+    link = GroundLink(config, listen=[], connect=lab.locators).open()
+    try:
+        def send_for(seconds: float, wrench, armed: bool) -> None:
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                link.poll(time.monotonic())
+                link.send_command(wrench if armed else (0.0,) * 4, armed, time.monotonic())
+                time.sleep(0.01)
+
+        t_refused = time.monotonic()
+        send_for(1.0, None, False)  # refused while the other one flies: its packets stay on the board
+        first_epoch = link.epoch
+        assert all(p == packet_for(w) for _, p in lab.board.bytes_since(t_refused))
+        gs.kill()
+        gs.wait(5)
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and link.epoch == first_epoch:
+            send_for(0.05, None, False)
+        assert link.epoch != first_epoch and link.counters.epoch_renewals >= 1
+        send_for(0.6, None, False)  # renewals stop once a disarmed command is taken (the epoch hold passes too)
+        renewals = link.counters.epoch_renewals
+        w2 = (0.0, 0.01, -0.03, 0.0)
+        t_armed = time.monotonic()
+        send_for(0.5, w2, True)
+        assert any(p == packet_for(w2) for _, p in lab.board.bytes_since(t_armed))
+        assert link.counters.epoch_renewals == renewals  # armed: never a new epoch
+        send_for(0.1, None, False)
+    finally:
+        link.close()
+    assert lab.board.wait_packet(ZERO, 1.0)
+    time.sleep(0.3)  # as above: the next test's station finds the bridge free
+
+
 def test_frozen_groundstation_hits_the_command_watchdog(lab):
     """SIGSTOP: no FIN, the token lives on until the lease (1 s); the 250 ms watchdog must act first."""
     w = (0.0, 0.0, -0.04, 0.0)
