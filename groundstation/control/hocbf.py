@@ -246,17 +246,26 @@ class HocbfFilter:
         if feasible:
             self.counters[CbfStatus.INACTIVE] += 1
             return u_nominal.copy(), CbfReport(CbfStatus.INACTIVE, (), barrier, psi, solve_time_s=time.perf_counter() - t0)
-        given = len(rows)
-        if given > self._n_rows:
-            raise ValueError(f"{given - len(self.names) - self.room_rows} separation rows given, the QP has "
+        if len(rows) > self._n_rows:
+            raise ValueError(f"{len(rows) - len(self.names) - self.room_rows} separation rows given, the QP has "
                              f"{self.separation_rows}")
+        return self.solve_active(u_nominal, lg, rhs, [r.name for r in rows], barrier, psi, t0)
+
+    def solve_active(self, u_nominal: np.ndarray, lg: np.ndarray, rhs: np.ndarray, names: list[str],
+                     barrier: dict[str, float], psi: dict[str, float], t0: float) -> tuple[np.ndarray, CbfReport]:
+        """`filter` once the nominal command is known to violate a row or the envelope: the rows as arrays (`lg`
+        (rows, 4), `rhs`, their `names`: attitude, room, then at most `separation_rows` separation rows), the
+        report's h and psi by row name, `t0` the perf_counter the report's solve time counts from (the fleet's
+        batch, groundstation.control.fleet_batch, builds the rows of every blimp at once and calls this)."""
+        env = self.envelope
+        given = len(names)
         if given < self._n_rows:  # unused separation rows: zero rows without a lower bound (the pattern stays)
             self._lg_padded[:given] = lg
             self._lg_padded[given:] = 0.0
             self._rhs_padded[:given] = rhs
             self._rhs_padded[given:] = -_INF
             lg, rhs = self._lg_padded, self._rhs_padded
-        names = [r.name for r in rows] + [""] * (self._n_rows - given)
+        names = names + [""] * (self._n_rows - given)
         lg_n, rhs_n, unsteerable_violated = self._normalised(lg, rhs)
         z_nominal = u_nominal / self._scale
         status, iterations = "unsolved", 0

@@ -126,6 +126,11 @@ class SeparationBarrier:
         return len(self._neighbours)
 
     @property
+    def neighbours(self) -> list[tuple[str, tuple[float, ...], tuple[float, ...]]]:
+        """The neighbours set (finite ones), as (id, NED position, NED velocity) plain floats."""
+        return self._neighbours
+
+    @property
     def ids(self) -> list[str]:
         return [n[0] for n in self._neighbours]
 

@@ -1,0 +1,147 @@
+"""The fleet's batched FBL + HOCBF step (groundstation.control.fleet_batch) equals each blimp's own step."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from groundstation.config import SystemConfig
+from groundstation.control import ControllerError, make_controller
+from groundstation.control.fleet_batch import FleetBatch, StepRequest
+from groundstation.control.separation import plain_neighbour
+from groundstation.records import CbfStatus, ControllerKind, ReferencePhase
+from groundstation.trajectory import Reference
+
+# The batch computes the same arithmetic in another arrangement (numpy over the blimp axis): the nominal command,
+# the tracking error and every row's h and psi agree to rounding. A QP's answer is OSQP's, stopped at its eps (1e-8
+# on the residuals): two solves from rows that differ by rounding stop at different iterations, their answers up
+# to ~1e-6 N apart (either is as far from the exact optimum). Statuses and active sets must be the same.
+TOLERANCE_NOMINAL = 1e-12  # N (torque: N m)
+TOLERANCE_QP = 1e-5  # measured: at most 1.2e-6 N apart on these states (forces of ~0.05 N)
+TOLERANCE_RELAXED = 1e-4  # the relaxed QP may stop at its iteration cap (hocbf.py, _beats_fallback): ~1e-5 apart
+
+
+def fleet(n: int, config: SystemConfig | None = None) -> list:
+    config = config or SystemConfig()
+    return [make_controller(ControllerKind.FBL_CBF, config, 100.0, fleet_size=n) for _ in range(n)]
+
+
+def random_states(rng: np.random.Generator, n: int, spread_m: float, scale: float = 1.0) -> list[np.ndarray]:
+    """States near hover: tilts up to ~12 deg x scale (the barrier binds at 10), velocities up to 0.5 m/s x scale."""
+    out = []
+    for _ in range(n):
+        x = np.zeros(12)
+        x[0:3] = rng.uniform(-0.5, 0.5, 3) * scale
+        x[3:6] = rng.uniform(-0.4, 0.4, 3) * scale
+        x[6:9] = rng.uniform(-spread_m, spread_m, 3) * np.array([1.0, 1.0, 0.3]) + np.array([0.0, 0.0, -1.5])
+        x[9:11] = rng.uniform(-0.2, 0.2, 2) * scale
+        x[11] = rng.uniform(-3.0, 3.0)
+        out.append(x)
+    return out
+
+
+def random_reference(rng: np.random.Generator, x: np.ndarray, scale: float = 1.0) -> Reference:
+    y = np.array([*(x[6:9] + rng.uniform(-0.6, 0.6, 3) * scale), x[11] + rng.uniform(-0.5, 0.5) * scale])
+    return Reference(y, rng.uniform(-0.3, 0.3, 4) * scale, rng.uniform(-0.2, 0.2, 4) * scale,
+                     phase=ReferencePhase.TRACK)
+
+
+def set_fleet_neighbours(controllers: list, states: list[np.ndarray]) -> None:
+    plain = [plain_neighbour(f"{i:02d}", x) for i, x in enumerate(states)]
+    for i, c in enumerate(controllers):
+        c.set_neighbours([p for j, p in enumerate(plain) if j != i])
+
+
+def assert_same(single, batched) -> None:
+    assert not isinstance(batched, Exception), batched
+    np.testing.assert_allclose(batched.u_nominal, single.u_nominal, rtol=0, atol=TOLERANCE_NOMINAL)
+    tolerance = {CbfStatus.INACTIVE: TOLERANCE_NOMINAL, CbfStatus.SOLVED: TOLERANCE_QP}.get(single.cbf.status,
+                                                                                            TOLERANCE_RELAXED)
+    np.testing.assert_allclose(batched.u, single.u, rtol=0, atol=tolerance, err_msg=str(single.cbf.status))
+    np.testing.assert_allclose(batched.error, single.error, rtol=0, atol=1e-12)
+    assert batched.cbf.status == single.cbf.status
+    assert batched.cbf.active == single.cbf.active
+    assert batched.cbf.barrier.keys() == single.cbf.barrier.keys()
+    for name, h in single.cbf.barrier.items():
+        assert batched.cbf.barrier[name] == pytest.approx(h, rel=1e-12, abs=1e-12)
+        assert batched.cbf.psi[name] == pytest.approx(single.cbf.psi[name], rel=1e-12, abs=1e-12)
+
+
+@pytest.mark.parametrize("n, spread_m", [(1, 1.0), (3, 0.8), (8, 1.2), (16, 2.0)])
+def test_batch_equals_each_blimps_step(n: int, spread_m: float) -> None:
+    """Random fleets, close enough that separation rows bind and blimps swerve, over several ticks (the QPs' warm
+    starts carry over alike): every output field the per-blimp step gives."""
+    rng = np.random.default_rng(20 + n)
+    alone, together = fleet(n), fleet(n)
+    batch = FleetBatch(together[0])
+    statuses: set[str] = set()
+    for k in range(30):
+        scale = (1.0, 0.05)[k % 2]  # every other tick gentle: the nominal commands then mostly pass the rows
+        states = random_states(rng, n, spread_m, scale)
+        refs = [random_reference(rng, x, scale) for x in states]
+        if n > 1:
+            set_fleet_neighbours(alone, states)
+            set_fleet_neighbours(together, states)
+        singles = [c.step(0.0, x, r) for c, x, r in zip(alone, states, refs)]
+        batched = batch.step([StepRequest(c, 0.0, x, r) for c, x, r in zip(together, states, refs)])
+        for s, b in zip(singles, batched):
+            assert_same(s, b)
+            statuses.add(s.cbf.status)
+    assert {CbfStatus.INACTIVE, CbfStatus.SOLVED} <= statuses  # both paths of the batch were compared
+    for a, t in zip(alone, together):
+        assert a.filter.counters == t.filter.counters
+
+
+def test_a_failing_blimp_fails_alone() -> None:
+    """A non-finite state and a pitch at 90 deg: those two get their ControllerError, the others their commands."""
+    rng = np.random.default_rng(3)
+    controllers = fleet(4)
+    states = random_states(rng, 4, 1.5)
+    states[1][7] = np.nan
+    states[2][10] = np.pi / 2
+    refs = [random_reference(rng, x) for x in states]
+    set_fleet_neighbours(controllers, states)
+    out = FleetBatch(controllers[0]).step([StepRequest(c, 0.0, x, r) for c, x, r in zip(controllers, states, refs)])
+    assert isinstance(out[1], ControllerError) and "non-finite" in str(out[1])
+    assert isinstance(out[2], ControllerError) and "90 deg" in str(out[2])
+    for i in (0, 3):
+        single = fleet(4)[i]
+        single.set_neighbours(controllers[i].separation.neighbours)
+        assert_same(single.step(0.0, states[i], refs[i]), out[i])
+
+
+def test_other_controllers_step_alone() -> None:
+    """A controller the batch does not take (another kind, other vehicle parameters) steps on its own."""
+    config = SystemConfig()
+    heavier = dataclasses.replace(config, vehicle=dataclasses.replace(config.vehicle, m_rb=config.vehicle.m_rb * 1.1))
+    controllers = [*fleet(2), make_controller(ControllerKind.FBL, config, 100.0),
+                   make_controller(ControllerKind.FBL_CBF, heavier, 100.0, fleet_size=4)]
+    batch = FleetBatch(controllers[0])
+    assert [batch.accepts(c) for c in controllers] == [True, True, False, False]
+    rng = np.random.default_rng(5)
+    states = random_states(rng, 4, 2.0)
+    refs = [random_reference(rng, x) for x in states]
+    out = batch.step([StepRequest(c, 0.0, x, r) for c, x, r in zip(controllers, states, refs)])
+    for i in (2, 3):
+        expected = [make_controller(ControllerKind.FBL, config, 100.0),
+                    make_controller(ControllerKind.FBL_CBF, heavier, 100.0, fleet_size=4)][i - 2]
+        np.testing.assert_array_equal(out[i].u, expected.step(0.0, states[i], refs[i]).u)
+
+
+def test_a_broken_batch_steps_every_blimp_alone(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Should the batch itself raise, every blimp gets its own step's result."""
+    rng = np.random.default_rng(8)
+    controllers, alone = fleet(3), fleet(3)
+    batch = FleetBatch(controllers[0])
+
+    def broken(*_args: object) -> None:
+        raise RuntimeError("a bug in the batch")
+
+    monkeypatch.setattr(batch, "_output_dynamics", broken)
+    states = random_states(rng, 3, 2.0)
+    refs = [random_reference(rng, x) for x in states]
+    out = batch.step([StepRequest(c, 0.0, x, r) for c, x, r in zip(controllers, states, refs)])
+    for o, c, x, r in zip(out, alone, states, refs):
+        np.testing.assert_array_equal(o.u, c.step(0.0, x, r).u)
