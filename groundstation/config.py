@@ -833,6 +833,11 @@ class FleetSettings:
         0.55, "Last line: two blimps closer than this are both aborted by their supervisors (logged).", gt=0, unit="m")
     on_abort: Literal["blimp", "fleet"] = option(
         "blimp", "One blimp's abort lands only that blimp (blimp) or every blimp of this station (fleet).")
+    batch_from: int = option(
+        2, "A fleet of at least this many fbl-cbf blimps ticks as one batch: every blimp's nominal command and "
+        "barrier rows in one numpy pass, the QPs back to back, then every command published as a burst "
+        "(docs/timing.md: where it pays); smaller fleets, and 0, compute and publish each blimp's command in turn.",
+        ge=0, le=1000)
 
     def validate(self) -> None:
         for name in ("id", "rigid_body"):

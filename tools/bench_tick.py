@@ -13,7 +13,7 @@ inputs, predicted state, the controller's model terms), as the frame-triggered l
 
 Each stage is timed by wrapping the function that does it (wall: perf_counter_ns, CPU: thread_time_ns):
 link inputs (`Pilot._take_link_inputs`), estimate (`StateEstimator.estimate`), supervisor (`Pilot._supervise`),
-neighbours (`set_neighbours`, a fleet), controller (`controller.step`), sign (`wire.encode_command`), put (the
+neighbours (`set_neighbours`, a fleet), controller (`controller.step`, or the fleet's batch step), sign (`wire.encode_command`), put (the
 command publisher's `put`), records (`Pilot.finish_tick`); "other" is the rest of `Flight._tick` (the schedule, the
 separation monitor, the deadline monitors, the pilot's own bookkeeping). The wrappers cost ~1 us a stage
 (measured and printed). Figures are per tick (summed over the fleet) and per blimp; arrival -> published is the
@@ -196,6 +196,9 @@ class Rig:
         else:  # bare: only the controller and the put are timed (two wrappers a blimp), the rest is "other"
             for pilot in self.flight.pilots:
                 self._wrap_controller(pilot)
+        batch = getattr(self.flight, "batch", None)  # a fleet ticked as one batch (older code: none)
+        if batch is not None:  # its step is every blimp's controller at once
+            batch.step = self.clock.wrap("controller", batch.step)
 
     trajectory = "line"
     speed = 8.0

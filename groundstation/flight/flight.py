@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 from groundstation.config import SystemConfig
 from groundstation.control.faults import SimFault
+from groundstation.control.fbl_cbf import FblCbfController
+from groundstation.control.fleet_batch import FleetBatch
 from groundstation.control.separation import plain_neighbour
 from groundstation.fleet import ClosestApproach
 from groundstation.flight.interfaces import Clock, MocapSource, RecordSink, StationLink, StatusOutput
@@ -125,6 +127,7 @@ class Flight:
                              fleet_size=len(self.seats), controller_faults=seat.controller_faults)
                        for seat in self.seats]
         self._share_neighbours = config.fleet.separation and len(self.pilots) > 1  # one blimp has no neighbours
+        self.batch = self._new_batch()
         self.separation = SeparationMonitor(config.fleet.breach_m)
         self._ended: dict[str, str] = {}  # blimp id -> why it is done
         self.gc_pauses = GcPauseRecorder()
@@ -136,6 +139,15 @@ class Flight:
         self._telemetry_seq = 0
         self._end_reason = ""
         self._t_run_start = clock()
+
+    def _new_batch(self) -> FleetBatch | None:
+        """The fleet's batch step when the fleet has `fleet.batch_from` blimps or more (0: never) and flies
+        fbl-cbf; None: each blimp steps its own controller in turn."""
+        threshold = self.config.fleet.batch_from
+        template = next((p.controller for p in self.pilots if type(p.controller) is FblCbfController), None)
+        if not threshold or len(self.pilots) < threshold or template is None:
+            return None
+        return FleetBatch(template)
 
     def _new_schedule(self, loop_factory: LoopFactory) -> ReleaseSchedule:
         config, plan = self.config, self.plan
@@ -207,11 +219,19 @@ class Flight:
         self._check_separation(now)
         held = self._held_from_arming(now)
         states = [plain_neighbour(p.id, p.estimate.x) for p in pilots if p.estimate.valid] if self._share_neighbours else []
-        # Every blimp's command first (each published as soon as it is computed), then every blimp's logging: the
-        # k-th command waits for k-1 others' compute, not for their records too.
-        acted = []
+        # Every blimp's command first, then every blimp's logging: the k-th command waits for k-1 others' compute,
+        # not for their records too.
+        act = self._act_in_turn if self.batch is None else self._act_as_batch
+        acted = act(states, release, k, missed, held)
+        for pilot in acted:
+            pilot.guard(pilot.finish_tick)
+        self._after_tick(k)
+
+    def _act_in_turn(self, states: list, release: float, k: int, missed: int, held: Sequence[Pilot]) -> list[Pilot]:
+        """Each blimp computes and publishes its command in turn (its monitor judges it); the blimps that acted."""
+        clock, acted = self.clock, []
         release_ns = round(release * 1e9)
-        for pilot in pilots:
+        for pilot in self.pilots:
             if states:
                 pilot.set_neighbours([s for s in states if s[0] != pilot.id])
             monitor = pilot.monitor
@@ -219,9 +239,30 @@ class Flight:
             if pilot.guard(pilot.act, release, k, missed, may_arm=pilot not in held):
                 acted.append(pilot)
             monitor.end_tick(round(clock() * 1e9))  # a blimp's compute: its tick up to its command
-        for pilot in acted:
-            pilot.guard(pilot.finish_tick)
-        self._after_tick(k)
+        return acted
+
+    def _act_as_batch(self, states: list, release: float, k: int, missed: int, held: Sequence[Pilot]) -> list[Pilot]:
+        """The fleet as one batch (`fleet.batch_from`): every blimp's supervisor and reference, every controller's
+        step at once (FleetBatch: one numpy pass, then the QPs back to back), every blimp's command decided, then
+        every command signed and put as a burst. A blimp whose part fails is aborted alone (Pilot.guard)."""
+        assert self.batch is not None
+        clock = self.clock
+        release_ns, begun = round(release * 1e9), []
+        for pilot in self.pilots:
+            if states:
+                pilot.set_neighbours([s for s in states if s[0] != pilot.id])
+            pilot.monitor.begin_tick(release_ns, round(clock() * 1e9), missed)
+            if pilot.guard(pilot.begin_act, release, k, missed, may_arm=pilot not in held):
+                begun.append(pilot)
+        stepping = [p for p in begun if p.step_request is not None]
+        results = self.batch.step([p.step_request for p in stepping if p.step_request is not None])
+        by_pilot = dict(zip(map(id, stepping), results))
+        decided = [p for p in begun if p.guard(p.end_act, by_pilot.get(id(p)))]
+        acted = [p for p in decided if p.guard(p.publish)]
+        now_ns = round(clock() * 1e9)
+        for pilot in self.pilots:
+            pilot.monitor.end_tick(now_ns)  # a blimp's compute: the batch up to the burst's end
+        return acted
 
     def _after_tick(self, k: int) -> None:
         """GC pauses into every blimp's monitor (a pause delays them all), telemetry and the status line after the

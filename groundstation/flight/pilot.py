@@ -30,6 +30,7 @@ from firmware_bridge.shared.wire import BridgeStatus, StopReason
 from groundstation.config import SystemConfig
 from groundstation.control import Controller, ControllerError, actuator_envelope, make_controller
 from groundstation.control.faults import FaultyController, SimFault
+from groundstation.control.fleet_batch import StepRequest, StepResult, step_alone
 from groundstation.control.rta import RuntimeAssurance, recoverable_fault
 from groundstation.estimator import Estimate, ImuMeasurement, MocapMeasurement, StateEstimator
 from groundstation.flight.interfaces import Clock, LinkInputs, RecordSink, StationLink
@@ -125,6 +126,22 @@ class TickCommand:
 
 
 @dataclass(slots=True)
+class _PendingTick:
+    """What `begin_act` leaves for `end_act` and `publish`: the release served, the tick's times so far, its
+    health and the command being decided."""
+
+    release: float
+    k: int
+    missed: int
+    t_start: float
+    t_estimate: float
+    t_flight: float
+    health: Health
+    command: TickCommand
+    t_control: float = math.nan
+
+
+@dataclass(slots=True)
 class ActedTick:
     """What `act` leaves for `finish_tick`: the release served, the tick's times, its estimate and health, its
     command and the mocap sample it used."""
@@ -217,6 +234,8 @@ class Pilot:
         self._fresh_sample = False
         self._sensed: tuple[float, float] | None = None  # (t_start, t_estimate) of a `sense` the tick has not used
         self._acted: ActedTick | None = None  # what `act` leaves for `finish_tick`
+        self._pending: _PendingTick | None = None  # what `begin_act` leaves for `end_act` and `publish`
+        self.step_request: StepRequest | None = None  # the controller's step `begin_act` asks for
         self.link_health = LinkHealth(config.link_health, config.bridge.imu_rate_hz, config.bridge.status_rate_hz)
         self.link_figures = LinkFigures()  # the newest, for the telemetry
         self._link_inputs: list[LinkInputs] = []  # polled, for the link health once the command is out
@@ -396,7 +415,7 @@ class Pilot:
             step(*args, **kwargs)
             return True
         except Exception as exc:  # never let the loop die with the fans running: abort, zeros, keep ticking
-            self._acted = None
+            self._acted = self._pending = self.step_request = None
             self.internal_errors += 1
             now = self.clock()
             self.abort(now, f"internal error in the control tick: {exc!r}")
@@ -425,21 +444,71 @@ class Pilot:
     def act(self, release: float, k: int, missed: int, may_arm: bool = True) -> None:
         """The tick up to its command published: the supervisor's checks, the command, its publication, the
         monitor's figures; `finish_tick` then logs it. A fleet acts for every blimp first and finishes them after,
-        so that the k-th blimp's command does not also wait for k-1 others' logging (docs/fleet.md)."""
+        so that the k-th blimp's command does not also wait for k-1 others' logging (docs/fleet.md). A fleet flown
+        as one batch (groundstation.flight.flight) runs the three parts of this apart: `begin_act` for every blimp,
+        every controller's step at once, `end_act` for every blimp, then `publish` for every blimp."""
+        request = self.begin_act(release, k, missed, may_arm)
+        self.end_act(step_alone(request) if request is not None else None)
+        self.publish()
+
+    def begin_act(self, release: float, k: int, missed: int, may_arm: bool = True) -> StepRequest | None:
+        """The tick up to the controller: the supervisor's checks and the reference. The controller's step to run
+        (None when the fans may not run: the command is zeros); also left in `step_request`."""
         if self._sensed is None:
             self.sense()
         assert self._sensed is not None
         (t_start, t_estimate), self._sensed = self._sensed, None
         health = self._supervise(t_start, may_arm)
         t_flight = t_start - self.t_trajectory if self.trajectory is not None else math.nan
-        command = self._command(t_start, t_flight, health)
-        clock = self.clock
-        t_control = clock()
-        seq = self.link.send_command(command.u, self.supervisor.fans_may_run, t_control, self.stop_reason())
-        t_publish = clock()
-        self._report_timing(t_estimate, t_control, t_publish)
-        self._acted = ActedTick(release, k, missed, seq, t_start, t_estimate, t_control, t_publish, t_flight,
-                                self.estimate, health, command, self.last_mocap)
+        command = TickCommand()
+        request = None
+        if self.supervisor.fans_may_run:
+            command.ref = self._reference(t_start, t_flight)
+            request = StepRequest(self.controller, t_flight, self.estimate.x, command.ref)
+        self._pending = _PendingTick(release, k, missed, t_start, t_estimate, t_flight, health, command)
+        self.step_request = request
+        return request
+
+    def end_act(self, result: StepResult | None) -> None:
+        """The command from the controller's step `result` (None: no step ran): the runtime assurance, the landing
+        ramp, the supervisor's verdict. A ControllerError is the controller's failure (the backup takes over, or
+        the blimp aborts); any other exception is raised (the pilot's guard aborts this blimp)."""
+        assert self._pending is not None, "end_act without begin_act"
+        pending, self.step_request = self._pending, None
+        command, sup = pending.command, self.supervisor
+        if command.ref is not None:
+            failure = ""
+            if isinstance(result, ControllerError):
+                failure, command.status = str(result), CbfStatus.CONTROLLER_ERROR
+            elif isinstance(result, Exception):
+                raise result
+            elif result is not None:
+                command.u, command.u_nominal, command.error = result.u, result.u_nominal, result.error
+                command.solver = result.solver  # optimisation-based controllers: ladder rung and solver statistics
+                if result.cbf is not None:
+                    command.status, command.active = result.cbf.status, result.cbf.active
+            t_start = pending.t_start
+            if self.rta is not None:
+                self._assure(t_start, command, failure, pending.health)
+                failure = ""  # handed over to the backup
+            command.u = command.u * sup.command_scale(t_start)
+            sup.command_ok(t_start, command.u, failure)
+            if sup.state == SafetyState.LANDING and sup.command_scale(t_start) <= 0.0:
+                sup.landed(t_start)
+            if not sup.fans_may_run:
+                command.u = ZERO
+        self.cbf_counts[command.status] = self.cbf_counts.get(command.status, 0) + 1
+        pending.t_control = self.clock()
+
+    def publish(self) -> None:
+        """The command `end_act` decided, signed and put; the monitor's figures; `finish_tick` then logs it."""
+        assert self._pending is not None and not math.isnan(self._pending.t_control), "publish without end_act"
+        p, self._pending = self._pending, None
+        seq = self.link.send_command(p.command.u, self.supervisor.fans_may_run, p.t_control, self.stop_reason())
+        t_publish = self.clock()
+        self._report_timing(p.t_estimate, p.t_control, t_publish)
+        self._acted = ActedTick(p.release, p.k, p.missed, seq, p.t_start, p.t_estimate, p.t_control, t_publish,
+                                p.t_flight, self.estimate, p.health, p.command, self.last_mocap)
 
     def _supervise(self, t_start: float, may_arm: bool) -> Health:
         """The supervisor's checks at the tick's start, then auto-arming and the end of the hold."""
@@ -456,42 +525,18 @@ class Pilot:
                 self.on_flight_start(self.t_trajectory)
         return health
 
-    def _command(self, t_start: float, t_flight: float, health: Health) -> TickCommand:
-        """The controller's command for this tick when the fans may run (zeros otherwise), or the backup's when the
-        runtime assurance takes over (a recoverable fault or a predicted breach), scaled by the landing ramp, with
-        the supervisor's verdict on it (without the runtime assurance a failure or a non-finite command aborts)."""
+    def _reference(self, t_start: float, t_flight: float) -> Reference:
+        """The reference of a tick whose fans may run: the hold while armed, else the trajectory's (its end lands)."""
         sup = self.supervisor
-        command = TickCommand()
-        if sup.fans_may_run:
-            if sup.state == SafetyState.ARMED:
-                ref = self.hold_reference
-            else:
-                assert self.trajectory is not None  # flying or landing: armed before, so the trajectory exists
-                ref = self.trajectory(t_flight)
-                if ref.phase == ReferencePhase.DONE and sup.state == SafetyState.FLYING:
-                    sup.land(t_start)
-            assert ref is not None
-            command.ref = ref
-            failure = ""
-            try:
-                out = self.controller.step(t_flight, self.estimate.x, ref)
-                command.u, command.u_nominal, command.error = out.u, out.u_nominal, out.error
-                command.solver = out.solver  # optimisation-based controllers: ladder rung and solver statistics
-                if out.cbf is not None:
-                    command.status, command.active = out.cbf.status, out.cbf.active
-            except ControllerError as exc:
-                failure, command.status = str(exc), CbfStatus.CONTROLLER_ERROR
-            if self.rta is not None:
-                self._assure(t_start, command, failure, health)
-                failure = ""  # handed over to the backup
-            command.u = command.u * sup.command_scale(t_start)
-            sup.command_ok(t_start, command.u, failure)
-            if sup.state == SafetyState.LANDING and sup.command_scale(t_start) <= 0.0:
-                sup.landed(t_start)
-            if not sup.fans_may_run:
-                command.u = ZERO
-        self.cbf_counts[command.status] = self.cbf_counts.get(command.status, 0) + 1
-        return command
+        if sup.state == SafetyState.ARMED:
+            ref = self.hold_reference
+        else:
+            assert self.trajectory is not None  # flying or landing: armed before, so the trajectory exists
+            ref = self.trajectory(t_flight)
+            if ref.phase == ReferencePhase.DONE and sup.state == SafetyState.FLYING:
+                sup.land(t_start)
+        assert ref is not None
+        return ref
 
     def _assure(self, t: float, command: TickCommand, failure: str, health: Health) -> None:
         """The runtime assurance's choice for this tick, into `command` (docs/safety.md): a recoverable fault (the

@@ -466,3 +466,45 @@ def test_a_separation_breach_aborts_both_blimps_and_says_why():
         assert events and events[0].startswith("separation breach: 0.4") and f"from blimp {other}" in events[0]
     assert "separation breach" in outcome.blimps[0].reason
     assert outcome.closest is not None and outcome.closest.distance_m < 0.55
+
+
+def with_batch_from(cfg: SystemConfig, batch_from: int) -> SystemConfig:
+    return dataclasses.replace(cfg, fleet=dataclasses.replace(cfg.fleet, batch_from=batch_from))
+
+
+def test_a_fleet_ticked_as_one_batch_commands_what_it_commands_in_turn():
+    """The same fleet flight, ticked as one batch (fleet.batch_from 2) and blimp by blimp (0): the same commands
+    (to the QP's tolerance, tests/unit/test_fleet_batch.py), armed alike, to the landing."""
+    commands = []
+    for batch_from in (2, 0):
+        flight, _clock, links, _logs, world = make_fleet_flight(3, with_batch_from(SystemConfig(), batch_from))
+        assert (flight.batch is not None) == (batch_from == 2)
+        outcome = run_frames(flight, world, until=lambda: False)
+        assert outcome is not None and all(b.flown and b.final_state == SafetyState.DISARMED for b in outcome.blimps)
+        commands.append([[(c.armed, c.u) for c in link.commands] for link in links])
+    batched, in_turn = commands
+    for one, other in zip(batched, in_turn):
+        assert len(one) == len(other) and sum(any(u) for _, u in one) > 100
+        for (armed_b, u_b), (armed_t, u_t) in zip(one, other):
+            assert armed_b == armed_t
+            assert u_b == pytest.approx(u_t, abs=1e-5)
+
+
+def test_a_blimp_whose_step_fails_in_the_batch_is_aborted_alone():
+    """Blimp 02's QP raises once it flies (inside the batch): 02 aborts with why, 01 and 03 fly on and land."""
+    flight, _clock, _links, _logs, world = make_fleet_flight(3, SystemConfig())
+    assert flight.batch is not None
+    broken = flight.pilots[1]
+    solve_active = broken.controller.filter.solve_active
+
+    def fails_once_flown(*args, **kwargs):
+        if broken.flown:
+            raise RuntimeError("QP exploded")
+        return solve_active(*args, **kwargs)
+
+    broken.controller.filter.solve_active = fails_once_flown
+    outcome = run_frames(flight, world, until=lambda: False)
+    states = {b.id: b.final_state for b in outcome.blimps}
+    assert states == {"01": SafetyState.DISARMED, "02": SafetyState.ABORTED, "03": SafetyState.DISARMED}
+    assert "QP exploded" in outcome.blimps[1].reason
+    assert outcome.blimps[0].flown and outcome.blimps[2].flown
