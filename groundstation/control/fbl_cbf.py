@@ -15,7 +15,7 @@ from groundstation.control.base import Controller, ControlOutput
 from groundstation.control.fbl import FeedbackLinearization
 from groundstation.control.hocbf import BarrierRow, HocbfFilter
 from groundstation.control.room import RoomBarrier
-from groundstation.control.separation import NeighbourLike, SeparationBarrier
+from groundstation.control.separation import CheckedNeighbours, NeighbourLike, SeparationBarrier
 from groundstation.trajectory import Reference
 
 
@@ -51,7 +51,8 @@ class FblCbfController(Controller):
         neighbours before arming, as a fleet does every frame, pays it before the first command. Built with
         separation off, neighbours are ignored.
         """
-        neighbours = list(neighbours)
+        if type(neighbours) is not CheckedNeighbours:  # (those are a list already, and stay what they are)
+            neighbours = list(neighbours)
         if self.separation is None and neighbours and self._late_separation is not None:
             safety, separation = self._late_separation()
             safety.gamma = dict(self.filter.gamma)  # a trajectory's gamma override carries over

@@ -39,6 +39,7 @@ from groundstation.trajectory import Reference
 
 _ROWS = list(OUTPUT_ROWS)
 _TWO_PI = 2.0 * math.pi
+_INF = 1e30  # OSQP's infinity, as HocbfFilter pads its unused rows
 StepResult = ControlOutput | Exception
 """A blimp's step: its output, or what its own step raised (ControllerError: the pilot's usual failure path)."""
 
@@ -143,17 +144,18 @@ class FleetBatch:
         if pairs is not None:
             self._separation(pairs, x, eta_dot, a, b, q)
         u_nom = self._fbl(x, q, a, b, failures)
-        att_lg, att_rhs, att_h, att_psi = self._attitude(x, y, y_dot, y_ddot, a, b, eta_dot, controllers)
-        room = self._room(x, eta_dot, a, b) if self.room is not None else None
-        out: list[StepResult] = []
-        check_s = (time.perf_counter() - t0) / len(requests)
-        for i, c in enumerate(controllers):
-            if i in failures:
-                out.append(failures[i])
-                continue
-            rows = _BlimpRows.of(i, self.names, att_lg, att_rhs, att_h, att_psi, room, pairs)
-            out.append(self._filter(c, u_nom[i], rows, e[i], check_s))
-        return out
+        parts = [self._attitude(x, y, y_dot, y_ddot, a, b, eta_dot, controllers)]
+        names = [list(self.names) for _ in controllers]
+        if self.room is not None:
+            parts.append(self._room(x, eta_dot, a, b))
+            room_names = [ROOM_PREFIX + w.name for w in self.room.walls]
+            for row in names:
+                row.extend(room_names)
+        if pairs is not None:
+            parts.append(pairs.padded(len(controllers), names))
+        lg, rhs, h, psi = (np.concatenate(arrays, axis=1) for arrays in zip(*parts))
+        rows = _FleetRows(lg, rhs, h, psi, names)
+        return self._filter(controllers, u_nom, rows, e, failures, time.perf_counter() - t0)
 
     def _failures(self, x: np.ndarray) -> dict[int, Exception]:
         """The blimps whose state the step cannot take, with the ControllerError their own step would raise."""
@@ -283,8 +285,8 @@ class FleetBatch:
         return g1[:, :, None] * dd, -gamma * psi - lf, h, psi
 
     def _room(self, x: np.ndarray, eta_dot: np.ndarray, a: np.ndarray, b: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[str]]:
-        """(lg, rhs, h, psi, names) of RoomBarrier.rows for every blimp."""
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(lg (N, 6, 4), rhs, h, psi (N, 6)) of RoomBarrier.rows for every blimp."""
         room = self.room
         assert room is not None
         lg, rhs, h, psi = [], [], [], []
@@ -296,21 +298,34 @@ class FleetBatch:
             lg.append(s * b[:, i])
             h.append(hw)
             psi.append(hd + g1 * hw)
-        return (np.stack(lg, axis=1), np.stack(rhs, axis=1), np.stack(h, axis=1), np.stack(psi, axis=1),
-                [ROOM_PREFIX + w.name for w in room.walls])
+        return np.stack(lg, axis=1), np.stack(rhs, axis=1), np.stack(h, axis=1), np.stack(psi, axis=1)
 
-    def _filter(self, c: FblCbfController, u_nom: np.ndarray, rows: _BlimpRows, e: np.ndarray,
-                check_s: float) -> ControlOutput:
-        """The nominal command when it satisfies every row and the envelope; else the blimp's own QP."""
-        flt, env = c.filter, self.envelope
-        barrier = dict(zip(rows.names, rows.h.tolist()))
-        psi = dict(zip(rows.names, rows.psi.tolist()))
-        if bool((rows.lg @ u_nom >= rows.rhs).all()) and (env is None or env.contains(u_nom)):
-            flt.counters[CbfStatus.INACTIVE] += 1
-            return ControlOutput(u=u_nom.copy(), u_nominal=u_nom,
-                                 cbf=CbfReport(CbfStatus.INACTIVE, (), barrier, psi, solve_time_s=check_s), error=e)
-        u, report = flt.solve_active(u_nom, rows.lg, rows.rhs, list(rows.names), barrier, psi, time.perf_counter())
-        return ControlOutput(u=u, u_nominal=u_nom, cbf=report, error=e)
+    def _filter(self, controllers: Sequence[FblCbfController], u_nom: np.ndarray, rows: _FleetRows, e: np.ndarray,
+                failures: dict[int, Exception], batch_s: float) -> list[StepResult]:
+        """Every blimp's nominal command where it satisfies all its rows and the envelope (one test for the fleet;
+        a blimp's unused separation rows are zero rows with no lower bound), else its own QP, back to back."""
+        env = self.envelope
+        feasible = (np.matmul(rows.lg, u_nom[:, :, None])[:, :, 0] >= rows.rhs).all(axis=1)
+        if env is not None:
+            feasible &= (u_nom @ env.A.T <= env.b).all(axis=1)
+        h_all, psi_all, inactive_s = rows.h.tolist(), rows.psi.tolist(), batch_s / len(controllers)
+        out: list[StepResult] = []
+        for i, c in enumerate(controllers):
+            if i in failures:
+                out.append(failures[i])
+                continue
+            names = rows.names[i]
+            barrier, psi = dict(zip(names, h_all[i])), dict(zip(names, psi_all[i]))
+            if feasible[i]:
+                c.filter.counters[CbfStatus.INACTIVE] += 1
+                report = CbfReport(CbfStatus.INACTIVE, (), barrier, psi, solve_time_s=inactive_s)
+                out.append(ControlOutput(u=u_nom[i].copy(), u_nominal=u_nom[i], cbf=report, error=e[i]))
+                continue
+            given = len(names)
+            u, report = c.filter.solve_active(u_nom[i], rows.lg[i, :given], rows.rhs[i, :given], list(names), barrier,
+                                              psi, time.perf_counter())
+            out.append(ControlOutput(u=u, u_nominal=u_nom[i], cbf=report, error=e[i]))
+        return out
 
 
 @dataclass
@@ -328,7 +343,6 @@ class _Pairs:
     psi: np.ndarray | None = None
     lg: np.ndarray | None = None
     swerve: np.ndarray | None = None
-    order: list[list[int]] | None = None  # per blimp: its rows' pair indices, nearest first, at most its capacity
 
     @classmethod
     def gather(cls, seps: list) -> _Pairs | None:
@@ -349,20 +363,25 @@ class _Pairs:
         return cls(np.array(owner, dtype=np.intp), ids, np.array(pos, dtype=float), np.array(vel, dtype=float),
                    np.array(settings, dtype=float))
 
-    def rows_of(self, i: int) -> list[int]:
-        if self.order is None:
-            self.order = self._order()
-        return self.order[i] if i < len(self.order) else []
-
-    def _order(self) -> list[list[int]]:
-        """Each blimp's pairs sorted by h (stable, as SeparationBarrier.evaluate's sort), cut at its capacity."""
-        assert self.h is not None
-        n = int(self.owner.max()) + 1
-        out: list[list[int]] = [[] for _ in range(n)]
-        for k in np.lexsort((self.h, self.owner)).tolist():
-            out[int(self.owner[k])].append(k)
-        caps = {int(o): int(c) for o, c in zip(self.owner.tolist(), self.settings[:, 7].tolist())}
-        return [rows[:caps.get(i, 0)] for i, rows in enumerate(out)]
+    def padded(self, n: int, names: list[list[str]]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(lg (n, capacity, 4), rhs, h, psi (n, capacity)): each blimp's rows sorted by h (stable, as
+        SeparationBarrier.evaluate's sort), at most its capacity, then zero rows with no lower bound; their names
+        appended to `names`."""
+        assert self.h is not None and self.lg is not None and self.rhs is not None and self.psi is not None
+        order = np.lexsort((self.h, self.owner))
+        owners = self.owner[order]
+        rank = np.arange(len(order)) - np.searchsorted(owners, owners, side="left")
+        keep = rank < self.settings[order, 7]
+        kept, owners, rank = order[keep], owners[keep], rank[keep]
+        width = int(self.settings[:, 7].max())
+        lg, rhs = np.zeros((n, width, 4)), np.full((n, width), -_INF)
+        h, psi = np.zeros((n, width)), np.zeros((n, width))
+        lg[owners, rank], rhs[owners, rank] = self.lg[kept], self.rhs[kept]
+        h[owners, rank], psi[owners, rank] = self.h[kept], self.psi[kept]
+        ids = self.ids
+        for o, k in zip(owners.tolist(), kept.tolist()):
+            names[o].append(SEP_PREFIX + ids[k])
+        return lg, rhs, h, psi
 
 
 def _swerve(pairs: _Pairs, r: np.ndarray, rw: np.ndarray, rr: np.ndarray, q: np.ndarray) -> None:
@@ -398,32 +417,15 @@ def _swerve(pairs: _Pairs, r: np.ndarray, rw: np.ndarray, rr: np.ndarray, q: np.
 
 
 @dataclass(frozen=True)
-class _BlimpRows:
-    """One blimp's rows in its QP's order: attitude, room, separation (nearest first)."""
+class _FleetRows:
+    """Every blimp's rows in its QP's order (attitude, room, separation nearest first, then unused separation rows:
+    zero, no lower bound): lg (N, rows, 4), rhs, h, psi (N, rows), and each blimp's row names (its rows in use)."""
 
-    names: tuple[str, ...]
     lg: np.ndarray
     rhs: np.ndarray
     h: np.ndarray
     psi: np.ndarray
-
-    @classmethod
-    def of(cls, i: int, att_names: list[str], att_lg: np.ndarray, att_rhs: np.ndarray, att_h: np.ndarray,
-           att_psi: np.ndarray, room: tuple | None, pairs: _Pairs | None) -> _BlimpRows:
-        names = list(att_names)
-        lg, rhs, h, psi = [att_lg[i]], [att_rhs[i]], [att_h[i]], [att_psi[i]]
-        if room is not None:
-            names += room[4]
-            for part, arr in zip((lg, rhs, h, psi), room[:4]):
-                part.append(arr[i])
-        if pairs is not None:
-            ks = pairs.rows_of(i)
-            if ks:
-                assert pairs.lg is not None and pairs.rhs is not None and pairs.h is not None and pairs.psi is not None
-                names += [SEP_PREFIX + pairs.ids[k] for k in ks]
-                for part, arr in zip((lg, rhs, h, psi), (pairs.lg, pairs.rhs, pairs.h, pairs.psi)):
-                    part.append(arr[ks])
-        return cls(tuple(names), np.concatenate(lg), np.concatenate(rhs), np.concatenate(h), np.concatenate(psi))
+    names: list[list[str]]
 
 
 def _room_key(room: object) -> tuple | None:

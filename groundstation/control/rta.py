@@ -30,7 +30,7 @@ from groundstation.control.backup import BrakeAndHold
 from groundstation.control.hocbf import Envelope
 from groundstation.control.rollout import BackupRollout, Rollout
 from groundstation.control.room import walls
-from groundstation.control.separation import NeighbourLike, neighbour_floats
+from groundstation.control.separation import CheckedNeighbours, NeighbourLike, neighbour_floats
 from groundstation.model import BlimpModel
 from groundstation.records import CbfStatus, RtaMode, SolverReport, SolverStatus
 
@@ -136,7 +136,11 @@ class RuntimeAssurance:
         self.backup.z_hold = self.backup.psi_hold = math.nan
 
     def set_neighbours(self, neighbours: Iterable[NeighbourLike]) -> None:
-        """The other blimps for the next decisions (as the controller's set_neighbours takes them)."""
+        """The other blimps for the next decisions (as the controller's set_neighbours takes them; CheckedNeighbours
+        as they are)."""
+        if type(neighbours) is CheckedNeighbours:
+            self._neighbours = neighbours
+            return
         out = []
         for item in neighbours:
             n = neighbour_floats(item)

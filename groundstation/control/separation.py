@@ -75,6 +75,27 @@ def plain_neighbour(blimp_id: str, x: Sequence[float] | np.ndarray) -> tuple[str
     return _plain_neighbour((blimp_id, x))
 
 
+class CheckedNeighbours(list):
+    """Neighbours already in plain floats, every one finite: (id, NED position, NED velocity) tuples. A fleet tick
+    converts and checks each blimp's state once (`of`) and hands every blimp the others in one of these, which
+    `set_neighbours` (the separation barrier's and the runtime assurance's) then take as they are, instead of
+    converting N - 1 neighbours again for each of N blimps (at 16 blimps that was ~0.6 ms a tick: docs/timing.md)."""
+
+    @classmethod
+    def of(cls, items: Iterable[NeighbourLike]) -> CheckedNeighbours:
+        """The finite ones of `items`, converted."""
+        out = cls()
+        for item in items:
+            n = _plain_neighbour(item)
+            if all(math.isfinite(c) for c in n[1]) and all(math.isfinite(c) for c in n[2]):
+                out.append(n)
+        return out
+
+    def without(self, blimp_id: str) -> CheckedNeighbours:
+        """Every neighbour but `blimp_id`."""
+        return CheckedNeighbours(n for n in self if n[0] != blimp_id)
+
+
 def neighbour_floats(item: NeighbourLike) -> tuple[str, tuple[float, ...], tuple[float, ...]]:
     """(id, NED position, NED velocity) as plain floats, from any NeighbourLike (the runtime assurance reads these)."""
     return _plain_neighbour(item)
@@ -150,7 +171,11 @@ class SeparationBarrier:
 
         They hold until the next call (pass an empty sequence when there are none). A neighbour with a non-finite
         position or velocity (lost, unknown) is left out: the supervisor's separation monitor covers it.
+        `CheckedNeighbours` are taken as they are (converted and checked already).
         """
+        if type(neighbours) is CheckedNeighbours:
+            self._neighbours = neighbours
+            return
         out = []
         for item in neighbours:
             n = _plain_neighbour(item)

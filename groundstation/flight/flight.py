@@ -36,7 +36,7 @@ from groundstation.config import SystemConfig
 from groundstation.control.faults import SimFault
 from groundstation.control.fbl_cbf import FblCbfController
 from groundstation.control.fleet_batch import FleetBatch
-from groundstation.control.separation import plain_neighbour
+from groundstation.control.separation import CheckedNeighbours, plain_neighbour
 from groundstation.fleet import ClosestApproach
 from groundstation.flight.interfaces import Clock, MocapSource, RecordSink, StationLink, StatusOutput
 from groundstation.flight.link_health import LinkSummary
@@ -218,7 +218,8 @@ class Flight:
         now = clock()
         self._check_separation(now)
         held = self._held_from_arming(now)
-        states = [plain_neighbour(p.id, p.estimate.x) for p in pilots if p.estimate.valid] if self._share_neighbours else []
+        states = (CheckedNeighbours.of(plain_neighbour(p.id, p.estimate.x) for p in pilots if p.estimate.valid)
+                  if self._share_neighbours else CheckedNeighbours())
         # Every blimp's command first, then every blimp's logging: the k-th command waits for k-1 others' compute,
         # not for their records too.
         act = self._act_in_turn if self.batch is None else self._act_as_batch
@@ -227,13 +228,13 @@ class Flight:
             pilot.guard(pilot.finish_tick)
         self._after_tick(k)
 
-    def _act_in_turn(self, states: list, release: float, k: int, missed: int, held: Sequence[Pilot]) -> list[Pilot]:
+    def _act_in_turn(self, states: CheckedNeighbours, release: float, k: int, missed: int, held: Sequence[Pilot]) -> list[Pilot]:
         """Each blimp computes and publishes its command in turn (its monitor judges it); the blimps that acted."""
         clock, acted = self.clock, []
         release_ns = round(release * 1e9)
         for pilot in self.pilots:
             if states:
-                pilot.set_neighbours([s for s in states if s[0] != pilot.id])
+                pilot.set_neighbours(states.without(pilot.id))
             monitor = pilot.monitor
             monitor.begin_tick(release_ns, round(clock() * 1e9), missed)
             if pilot.guard(pilot.act, release, k, missed, may_arm=pilot not in held):
@@ -241,7 +242,7 @@ class Flight:
             monitor.end_tick(round(clock() * 1e9))  # a blimp's compute: its tick up to its command
         return acted
 
-    def _act_as_batch(self, states: list, release: float, k: int, missed: int, held: Sequence[Pilot]) -> list[Pilot]:
+    def _act_as_batch(self, states: CheckedNeighbours, release: float, k: int, missed: int, held: Sequence[Pilot]) -> list[Pilot]:
         """The fleet as one batch (`fleet.batch_from`): every blimp's supervisor and reference, every controller's
         step at once (FleetBatch: one numpy pass, then the QPs back to back), every blimp's command decided, then
         every command signed and put as a burst. A blimp whose part fails is aborted alone (Pilot.guard)."""
@@ -250,7 +251,7 @@ class Flight:
         release_ns, begun = round(release * 1e9), []
         for pilot in self.pilots:
             if states:
-                pilot.set_neighbours([s for s in states if s[0] != pilot.id])
+                pilot.set_neighbours(states.without(pilot.id))
             pilot.monitor.begin_tick(release_ns, round(clock() * 1e9), missed)
             if pilot.guard(pilot.begin_act, release, k, missed, may_arm=pilot not in held):
                 begun.append(pilot)

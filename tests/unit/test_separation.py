@@ -308,3 +308,28 @@ def test_other_trajectories_are_offset_by_the_slot_and_a_single_blimp_swaps_out_
     out = alone(swap.hold_s + swap.move_s / 2).position
     np.testing.assert_allclose(out, centre + np.array(members[0].slot) + [swap.distance_m, 0.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(alone(alone.duration).position, centre + np.array(members[0].slot), atol=1e-12)
+
+
+def test_checked_neighbours_are_taken_as_they_are_and_give_the_same_rows():
+    """A fleet tick converts and checks every state once (CheckedNeighbours.of): the non-finite one is left out,
+    and the barrier's rows from them equal those from the raw states."""
+    import numpy as np
+
+    from groundstation.config import FleetSettings
+    from groundstation.control.separation import CheckedNeighbours, SeparationBarrier, plain_neighbour
+
+    rng = np.random.default_rng(4)
+    states = [np.concatenate([rng.uniform(-0.3, 0.3, 6), rng.uniform(-1.0, 1.0, 3), rng.uniform(-0.1, 0.1, 3)])
+              for _ in range(4)]
+    states[2][7] = np.nan
+    raw = [plain_neighbour(f"{i}", x) for i, x in enumerate(states)]
+    checked = CheckedNeighbours.of(raw)
+    assert [n[0] for n in checked] == ["0", "1", "3"]
+    assert [n[0] for n in checked.without("1")] == ["0", "3"]
+    a, b = SeparationBarrier(FleetSettings(), 3), SeparationBarrier(FleetSettings(), 3)
+    a.set_neighbours(raw)
+    b.set_neighbours(checked)
+    assert b.neighbours is checked
+    p, v, ap, bp = np.zeros(3), np.array([0.1, 0.0, 0.0]), np.zeros(3), rng.uniform(-1, 1, (3, 4))
+    assert [(r.name, r.rhs, r.lg.tolist()) for r in a.rows(p, v, ap, bp)] == \
+        [(r.name, r.rhs, r.lg.tolist()) for r in b.rows(p, v, ap, bp)]
