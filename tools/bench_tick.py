@@ -20,7 +20,8 @@ separation monitor, the deadline monitors, the pilot's own bookkeeping). The wra
 frame's arrival to the end of each blimp's put (the worst blimp for a fleet).
 
 `--knob JSON` adds a run of this checkout with OS knobs set (GIL switch interval, CPU affinity, a
-/dev/cpu_dma_latency request held for the run), alternating with the plain run.
+/dev/cpu_dma_latency request held for the run) or `fleet.batch_from` (`{"batch_from": 0}`: the fleet's tick blimp
+by blimp instead of as one batch), alternating with the plain run.
 
 `--compare DIR` runs the same benchmark on the code in DIR (an export of another commit, `git archive COMMIT | tar
 -x -C DIR`: this venv, DIR first on PYTHONPATH) and on this checkout, alternately, `--rounds` times each, and prints
@@ -134,10 +135,14 @@ def simulated_flight(config: Any, trajectory: str, speed: float, rate: float) ->
     return np.asarray(res.state), rate
 
 
-def bench_config(blimps: int) -> Any:
+def bench_config(blimps: int, batch_from: int | None = None) -> Any:
+    """The benchmark's configuration; `batch_from`: fleet.batch_from (None: the default; a knob of this checkout
+    only, older code has no such option)."""
     from groundstation.config import SystemConfig
 
     c = SystemConfig()
+    if batch_from is not None:
+        c = dataclasses.replace(c, fleet=dataclasses.replace(c.fleet, batch_from=batch_from))
     return dataclasses.replace(
         c, link=dataclasses.replace(c.link, security="insecure"),
         loop=dataclasses.replace(c.loop, trigger="timer"),
@@ -155,7 +160,8 @@ def grid_offsets(n: int, spacing: float = 1.0) -> list[np.ndarray]:
 class Rig:
     """N pilots in a real Flight, a station session, a stand-in bridge session, N logs."""
 
-    def __init__(self, blimps: int, states: np.ndarray, rate: float, port: int, stages: bool = True) -> None:
+    def __init__(self, blimps: int, states: np.ndarray, rate: float, port: int, stages: bool = True,
+                 batch_from: int | None = None) -> None:
         from firmware_bridge.shared import wire
         from firmware_bridge.shared.keys import blimp_keys
         from groundstation.fleet import FleetMember, member_config
@@ -165,7 +171,7 @@ class Rig:
         from groundstation.records import ControllerKind, TrajectoryKind
 
         self.wire = wire
-        config = bench_config(blimps)
+        config = bench_config(blimps, batch_from)
         self.config, self.states, self.rate = config, states, rate
         middle = (states[:, 6:8].max(axis=0) + states[:, 6:8].min(axis=0)) / 2  # the flight centred in the room
         self.offsets = [o - np.array([*middle, 0.0]) for o in grid_offsets(blimps)]
@@ -363,7 +369,7 @@ async def measure(blimps: int, seconds: float, port: int, stages: bool = True,
     knobs = knobs or {}
     holder = apply_knobs(knobs)
     try:
-        result = await _measure(blimps, seconds, port, stages)
+        result = await _measure(blimps, seconds, port, stages, knobs.get("batch_from"))
     finally:
         if holder is not None:
             holder.close()
@@ -371,10 +377,10 @@ async def measure(blimps: int, seconds: float, port: int, stages: bool = True,
     return result
 
 
-async def _measure(blimps: int, seconds: float, port: int, stages: bool) -> dict[str, Any]:
+async def _measure(blimps: int, seconds: float, port: int, stages: bool, batch_from: int | None) -> dict[str, Any]:
     config = bench_config(blimps)
     states, rate = simulated_flight(config, Rig.trajectory, Rig.speed, 100.0)
-    rig = Rig(blimps, states, rate, port, stages)
+    rig = Rig(blimps, states, rate, port, stages, batch_from)
     try:
         await asyncio.sleep(0.5)  # the bridge session's declarations reach the station
         result = await rig.run(seconds)
@@ -431,7 +437,8 @@ def main() -> int:
                     help="time only the controller and the put (the stage wrappers' own cost left out of the tick)")
     ap.add_argument("--knob", action="append", default=[], metavar="JSON",
                     help='OS knobs of an extra run beside the plain one, alternately, e.g. \'{"dma_latency_us": 0}\', '
-                         '\'{"switch_interval": 0.0005}\', \'{"cpus": [1]}\' (repeatable: one run each)')
+                         '\'{"switch_interval": 0.0005}\', \'{"cpus": [1]}\', or fleet.batch_from \'{"batch_from": 0}\' '
+                         '(repeatable: one run each)')
     ap.add_argument("--knobs", default="{}", help=argparse.SUPPRESS)
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()

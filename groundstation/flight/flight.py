@@ -11,7 +11,10 @@ the same sequence for one blimp or N. Every pilot senses first (link inputs, est
 at the estimated positions, then each pilot in turn computes and publishes its command, with its neighbours' states
 of the same frame for its separation barrier, and then every pilot logs its tick. So blimp k's command leaves after
 k-1 others' computations; each blimp has its own deadline monitor that judges its own command's time (the release
-schedule's monitor counts the releases: groundstation.flight.schedule). The fleet arms together (when every blimp
+schedule's monitor counts the releases: groundstation.flight.schedule). A fleet of `fleet.batch_from` fbl-cbf blimps
+or more ticks as one batch instead (groundstation.control.fleet_batch): every pilot's supervisor and reference, then
+every controller's step in one numpy pass over the fleet with the QPs back to back, every command decided (runtime
+assurance, per blimp), then every command signed and put as a burst, and the records after. The fleet arms together (when every blimp
 could), so that formations stay in step. One blimp's abort stops only that blimp unless `fleet.on_abort: fleet`;
 the flight ends when every blimp is done.
 
