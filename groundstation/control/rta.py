@@ -179,12 +179,16 @@ class RuntimeAssurance:
         return RolloutCheck(safe, margin, wall, math.degrees(attitude), separation)
 
     def _separation(self, ro: Rollout) -> float:
+        """The closest any neighbour (braking likewise) comes along the rollout: every neighbour at once, (k,
+        samples) arrays (a fleet of 16 has 15 neighbours: five numpy calls each cost ~75 us a blimp a tick); the
+        same arithmetic elementwise as one neighbour at a time."""
         gh, gv = self.rollout.neighbour_h, self.rollout.neighbour_v
-        closest = math.inf
-        for _nid, (qx, qy, qz), (vx, vy, vz) in self._neighbours:
-            d2 = (ro.x - (qx + gh * vx)) ** 2 + (ro.y - (qy + gh * vy)) ** 2 + (ro.z - (qz + gv * vz)) ** 2
-            closest = min(closest, float(d2.min()))
-        return math.sqrt(closest)
+        ns = self._neighbours
+        q = np.array([n[1] for n in ns])
+        v = np.array([n[2] for n in ns])
+        d2 = ((ro.x - (q[:, 0:1] + gh * v[:, 0:1])) ** 2 + (ro.y - (q[:, 1:2] + gh * v[:, 1:2])) ** 2
+              + (ro.z - (q[:, 2:3] + gv * v[:, 2:3])) ** 2)
+        return math.sqrt(float(d2.min()))
 
     # ------------------------------------------------------------------------------------ the switch
     def decide(self, t: float, x: np.ndarray, u_nominal: np.ndarray | None, fault: str = "") -> RtaDecision:

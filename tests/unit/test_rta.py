@@ -248,3 +248,31 @@ def test_the_recoverable_faults_of_a_tick():
     assert recoverable_fault(CONFIG, "", CbfStatus.INACTIVE, None, 0.0, 0, link_gap - 0.001) == ""
     assert recoverable_fault(CONFIG, "", CbfStatus.INACTIVE, None, 0.0, 0, link_gap).startswith("command link gap of")
     assert recoverable_fault(CONFIG, "", CbfStatus.INACTIVE, None, gap, 0, link_gap).startswith("mocap gap")  # first
+
+
+def test_the_separation_check_takes_every_neighbour_at_once_with_each_ones_arithmetic():
+    """RuntimeAssurance._separation (all neighbours as arrays) equals the closest approach computed one neighbour at
+    a time, bit for bit, on random states and 1-15 neighbours."""
+    import numpy as np
+
+    from groundstation.config import SystemConfig
+    from groundstation.control.rta import RuntimeAssurance
+    from groundstation.control.separation import plain_neighbour
+
+    rta = RuntimeAssurance(SystemConfig(), 100.0, None)
+    rng = np.random.default_rng(0)
+
+    def state(spread: float) -> np.ndarray:
+        position = rng.uniform(-spread, spread, 3) + np.array([0.0, 0.0, -1.5])
+        return np.concatenate([rng.uniform(-0.3, 0.3, 6), position, rng.uniform(-0.1, 0.1, 3)])
+
+    for _ in range(100):
+        x = state(1.0)
+        rta.set_neighbours([plain_neighbour(str(i), state(1.5)) for i in range(int(rng.integers(1, 16)))])
+        ro = rta.rollout.run(list(x), x[8], x[11])
+        gh, gv = rta.rollout.neighbour_h, rta.rollout.neighbour_v
+        closest = math.inf
+        for _nid, (qx, qy, qz), (vx, vy, vz) in rta._neighbours:
+            d2 = (ro.x - (qx + gh * vx)) ** 2 + (ro.y - (qy + gh * vy)) ** 2 + (ro.z - (qz + gv * vz)) ** 2
+            closest = min(closest, float(d2.min()))
+        assert rta._separation(ro) == math.sqrt(closest)
