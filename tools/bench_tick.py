@@ -146,7 +146,9 @@ def bench_config(blimps: int, batch_from: int | None = None) -> Any:
     return dataclasses.replace(
         c, link=dataclasses.replace(c.link, security="insecure"),
         loop=dataclasses.replace(c.loop, trigger="timer"),
-        safety=dataclasses.replace(c.safety, missed_deadline_streak=100000),
+        # A shared machine stalls the replay now and then: neither a deadline streak nor a late stand-in status
+        # (10 Hz) may end a run early (the run measures the tick, not the supervisor).
+        safety=dataclasses.replace(c.safety, missed_deadline_streak=100000, bridge_lost_s=5.0),
         log=dataclasses.replace(c.log, directory=tempfile.mkdtemp(prefix="bench-tick-")))
 
 
