@@ -29,6 +29,7 @@ import numpy as np
 from groundstation.control.base import CbfReport, Controller, ControllerError, ControlOutput
 from groundstation.control.fbl import MIN_COS
 from groundstation.control.fbl_cbf import FblCbfController
+from groundstation.control.hocbf import angle_barrier
 from groundstation.control.room import ROW_PREFIX as ROOM_PREFIX
 from groundstation.control.separation import CONTACT, PRESS_MPS2
 from groundstation.control.separation import ROW_PREFIX as SEP_PREFIX
@@ -272,17 +273,8 @@ class FleetBatch:
         yd = np.stack([c[1] for c in cols], axis=1)
         cc = np.stack([c[2] for c in cols], axis=1)
         dd = np.stack([c[3] for c in cols], axis=1)
-        lim = self.limits
-        if self.cbf.barrier == "quartic":
-            h = 0.25 * (lim**4 - yv**4)
-            g1, g2 = -(yv**3), -3.0 * yv * yv
-        else:
-            h = 0.5 * (lim * lim - yv * yv)
-            g1, g2 = -yv, -1.0
-        h_dot = g1 * yd
-        psi = h_dot + gamma * h
-        lf = g2 * yd * yd + g1 * cc + gamma * h_dot
-        return g1[:, :, None] * dd, -gamma * psi - lf, h, psi
+        g1, rhs, h, psi = angle_barrier(yv, yd, cc, self.limits, gamma, self.cbf.barrier == "quartic")
+        return g1[:, :, None] * dd, rhs, h, psi
 
     def _room(self, x: np.ndarray, eta_dot: np.ndarray, a: np.ndarray, b: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -50,6 +51,27 @@ from groundstation.trajectory import Reference
 
 _INF = 1e30  # OSQP's infinity
 _MIN_ROW_NORM = 1e-6  # |L_g Psi| below this: the barrier cannot be steered by the input at this state
+
+
+Value = TypeVar("Value", float, np.ndarray)
+
+
+def angle_barrier(y: Value, yd: Value, c: Value, lim: Value, gamma: Value, quartic: bool
+                  ) -> tuple[Value, Value, Value, Value]:
+    """(g'(y), rhs, h, Psi) of an angle's HOCBF row (the module docstring): the row is g'(y) d . mu >= rhs. Plain
+    floats for one blimp, or arrays over a fleet's blimps (groundstation.control.fleet_batch), the same arithmetic."""
+    if quartic:
+        h = 0.25 * (lim**4 - y**4)
+        g1 = -(y**3)
+        curvature = -3.0 * y * y * yd * yd  # g''(y) y_dot^2
+    else:
+        h = 0.5 * (lim * lim - y * y)
+        g1 = -y
+        curvature = -(yd * yd)
+    h_dot = g1 * yd
+    psi = h_dot + gamma * h
+    lf_psi = curvature + g1 * c + gamma * h_dot
+    return g1, -gamma * psi - lf_psi, h, psi
 
 
 @dataclass(frozen=True)
@@ -211,17 +233,8 @@ class HocbfFilter:
                 y = wrap_pi(float(x[11] - reference.y[3]))
                 yd = euler_rates[2] - reference.y_dot[3]
                 c, d = a[5] - reference.y_ddot[3], b[5]
-            lim, gamma = self.limits[name], self.gamma[name]
-            if self.quartic:
-                h = 0.25 * (lim**4 - y**4)
-                g1, g2 = -(y**3), -3.0 * y * y
-            else:
-                h = 0.5 * (lim * lim - y * y)
-                g1, g2 = -y, -1.0
-            h_dot = g1 * yd
-            psi = h_dot + gamma * h
-            lf_psi = g2 * yd * yd + g1 * c + gamma * h_dot
-            out.append(BarrierRow(name, g1 * d, float(-gamma * psi - lf_psi), float(h), float(psi)))
+            g1, rhs, h, psi = angle_barrier(y, yd, c, self.limits[name], self.gamma[name], self.quartic)
+            out.append(BarrierRow(name, g1 * d, float(rhs), float(h), float(psi)))
         return out
 
     def set_gamma(self, gamma: float) -> None:
