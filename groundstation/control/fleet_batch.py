@@ -114,9 +114,9 @@ class FleetBatch:
         """Every request's step result, in order; never raises (see the module docstring)."""
         results: list[StepResult | None] = [None] * len(requests)
         batched = [i for i, r in enumerate(requests) if self.accepts(r.controller)]
-        for i, r in enumerate(requests):
-            if results[i] is None and i not in batched:
-                results[i] = step_alone(r)
+        alone = set(range(len(requests))).difference(batched)
+        for i in sorted(alone):
+            results[i] = step_alone(requests[i])
         if batched:
             try:
                 for i, out in zip(batched, self._batch([requests[i] for i in batched])):
