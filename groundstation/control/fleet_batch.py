@@ -8,12 +8,14 @@ on (N, ...) arrays: the output dynamics (a, b, eta_dot) of every blimp, every pa
 every blimp's FBL command (one batched `np.linalg.solve`), every attitude and room row, and the feasibility of every
 nominal command. The blimps whose nominal command satisfies every row and the envelope are done ("inactive", as
 `HocbfFilter.filter` says); the others' QPs are solved one after another by their own `HocbfFilter` (its OSQP
-problems, warm starts and fallbacks unchanged). The result per blimp is what `step` returns, tested equal to it
-(tests/unit/test_fleet_batch.py, random states and fleets, within 1e-9 N).
+problems, warm starts and fallbacks unchanged), all of them back to back before any report is finished. The result
+per blimp is what `step` returns, tested equal to it (tests/unit/test_fleet_batch.py: random states and fleets; the
+nominal commands and rows to 1e-12, a QP's answer to OSQP's own spread).
 
 A blimp that cannot be batched with the others (another controller kind, an injected fault, other parameters) is
 stepped on its own; a blimp whose state makes the step fail (non-finite, gimbal lock, a singular B) gets its own
-ControllerError and the others their commands. Should the batch itself raise, every blimp is stepped on its own.
+ControllerError, and a blimp whose QP raises gets that exception (its pilot aborts it), the others their commands.
+Should the batch itself raise, every blimp is stepped on its own.
 """
 
 from __future__ import annotations
@@ -295,28 +297,41 @@ class FleetBatch:
     def _filter(self, controllers: Sequence[FblCbfController], u_nom: np.ndarray, rows: _FleetRows, e: np.ndarray,
                 failures: dict[int, Exception], batch_s: float) -> list[StepResult]:
         """Every blimp's nominal command where it satisfies all its rows and the envelope (one test for the fleet;
-        a blimp's unused separation rows are zero rows with no lower bound), else its own QP, back to back."""
+        a blimp's unused separation rows are zero rows with no lower bound), else its own QP: the QPs back to back,
+        the reports' h and psi by name filled in after the last one."""
         env = self.envelope
         feasible = (np.matmul(rows.lg, u_nom[:, :, None])[:, :, 0] >= rows.rhs).all(axis=1)
         if env is not None:
             feasible &= (u_nom @ env.A.T <= env.b).all(axis=1)
+        barriers: list[dict[str, float]] = [{} for _ in controllers]
+        psis: list[dict[str, float]] = [{} for _ in controllers]
+        solved: dict[int, tuple[np.ndarray, CbfReport]] = {}
+        for i in np.flatnonzero(~feasible).tolist():
+            if i in failures:
+                continue
+            given = len(rows.names[i])
+            try:  # a blimp's QP that raises fails that blimp alone (its pilot aborts it)
+                solved[i] = controllers[i].filter.solve_active(u_nom[i], rows.lg[i, :given], rows.rhs[i, :given],
+                                                               list(rows.names[i]), barriers[i], psis[i],
+                                                               time.perf_counter())
+            except Exception as exc:
+                failures[i] = exc
         h_all, psi_all, inactive_s = rows.h.tolist(), rows.psi.tolist(), batch_s / len(controllers)
         out: list[StepResult] = []
         for i, c in enumerate(controllers):
             if i in failures:
                 out.append(failures[i])
                 continue
-            names = rows.names[i]
-            barrier, psi = dict(zip(names, h_all[i])), dict(zip(names, psi_all[i]))
-            if feasible[i]:
-                c.filter.counters[CbfStatus.INACTIVE] += 1
-                report = CbfReport(CbfStatus.INACTIVE, (), barrier, psi, solve_time_s=inactive_s)
-                out.append(ControlOutput(u=u_nom[i].copy(), u_nominal=u_nom[i], cbf=report, error=e[i]))
+            names, barrier, psi = rows.names[i], barriers[i], psis[i]
+            barrier.update(zip(names, h_all[i]))
+            psi.update(zip(names, psi_all[i]))
+            if i in solved:
+                u, report = solved[i]
+                out.append(ControlOutput(u=u, u_nominal=u_nom[i], cbf=report, error=e[i]))
                 continue
-            given = len(names)
-            u, report = c.filter.solve_active(u_nom[i], rows.lg[i, :given], rows.rhs[i, :given], list(names), barrier,
-                                              psi, time.perf_counter())
-            out.append(ControlOutput(u=u, u_nominal=u_nom[i], cbf=report, error=e[i]))
+            c.filter.counters[CbfStatus.INACTIVE] += 1
+            report = CbfReport(CbfStatus.INACTIVE, (), barrier, psi, solve_time_s=inactive_s)
+            out.append(ControlOutput(u=u_nom[i].copy(), u_nominal=u_nom[i], cbf=report, error=e[i]))
         return out
 
 

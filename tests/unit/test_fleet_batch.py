@@ -145,3 +145,24 @@ def test_a_broken_batch_steps_every_blimp_alone(monkeypatch: pytest.MonkeyPatch)
     out = batch.step([StepRequest(c, 0.0, x, r) for c, x, r in zip(controllers, states, refs)])
     for o, c, x, r in zip(out, alone, states, refs):
         np.testing.assert_array_equal(o.u, c.step(0.0, x, r).u)
+
+
+def test_a_blimp_whose_qp_raises_gets_its_exception_and_the_others_their_commands() -> None:
+    """Blimp 1's QP raises: its result is that exception; the others' results and counters are their own steps'
+    (the batch is not redone blimp by blimp)."""
+    rng = np.random.default_rng(11)
+    controllers, alone = fleet(3), fleet(3)
+    states = random_states(rng, 3, 0.6)
+    refs = [random_reference(rng, x) for x in states]
+    set_fleet_neighbours(controllers, states)
+    set_fleet_neighbours(alone, states)
+
+    def exploded(*_args: object) -> None:
+        raise RuntimeError("QP exploded")
+
+    controllers[1].filter.solve_active = exploded
+    out = FleetBatch(controllers[0]).step([StepRequest(c, 0.0, x, r) for c, x, r in zip(controllers, states, refs)])
+    assert isinstance(out[1], RuntimeError)
+    for i in (0, 2):
+        assert_same(alone[i].step(0.0, states[i], refs[i]), out[i])
+        assert controllers[i].filter.counters == alone[i].filter.counters
