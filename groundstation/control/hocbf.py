@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -50,6 +51,27 @@ from groundstation.trajectory import Reference
 
 _INF = 1e30  # OSQP's infinity
 _MIN_ROW_NORM = 1e-6  # |L_g Psi| below this: the barrier cannot be steered by the input at this state
+
+
+Value = TypeVar("Value", float, np.ndarray)
+
+
+def angle_barrier(y: Value, yd: Value, c: Value, lim: Value, gamma: Value, quartic: bool
+                  ) -> tuple[Value, Value, Value, Value]:
+    """(g'(y), rhs, h, Psi) of an angle's HOCBF row (the module docstring): the row is g'(y) d . mu >= rhs. Plain
+    floats for one blimp, or arrays over a fleet's blimps (groundstation.control.fleet_batch), the same arithmetic."""
+    if quartic:
+        h = 0.25 * (lim**4 - y**4)
+        g1 = -(y**3)
+        curvature = -3.0 * y * y * yd * yd  # g''(y) y_dot^2
+    else:
+        h = 0.5 * (lim * lim - y * y)
+        g1 = -y
+        curvature = -(yd * yd)
+    h_dot = g1 * yd
+    psi = h_dot + gamma * h
+    lf_psi = curvature + g1 * c + gamma * h_dot
+    return g1, -gamma * psi - lf_psi, h, psi
 
 
 @dataclass(frozen=True)
@@ -211,17 +233,8 @@ class HocbfFilter:
                 y = wrap_pi(float(x[11] - reference.y[3]))
                 yd = euler_rates[2] - reference.y_dot[3]
                 c, d = a[5] - reference.y_ddot[3], b[5]
-            lim, gamma = self.limits[name], self.gamma[name]
-            if self.quartic:
-                h = 0.25 * (lim**4 - y**4)
-                g1, g2 = -(y**3), -3.0 * y * y
-            else:
-                h = 0.5 * (lim * lim - y * y)
-                g1, g2 = -y, -1.0
-            h_dot = g1 * yd
-            psi = h_dot + gamma * h
-            lf_psi = g2 * yd * yd + g1 * c + gamma * h_dot
-            out.append(BarrierRow(name, g1 * d, float(-gamma * psi - lf_psi), float(h), float(psi)))
+            g1, rhs, h, psi = angle_barrier(y, yd, c, self.limits[name], self.gamma[name], self.quartic)
+            out.append(BarrierRow(name, g1 * d, float(rhs), float(h), float(psi)))
         return out
 
     def set_gamma(self, gamma: float) -> None:
@@ -246,17 +259,26 @@ class HocbfFilter:
         if feasible:
             self.counters[CbfStatus.INACTIVE] += 1
             return u_nominal.copy(), CbfReport(CbfStatus.INACTIVE, (), barrier, psi, solve_time_s=time.perf_counter() - t0)
-        given = len(rows)
-        if given > self._n_rows:
-            raise ValueError(f"{given - len(self.names) - self.room_rows} separation rows given, the QP has "
+        if len(rows) > self._n_rows:
+            raise ValueError(f"{len(rows) - len(self.names) - self.room_rows} separation rows given, the QP has "
                              f"{self.separation_rows}")
+        return self.solve_active(u_nominal, lg, rhs, [r.name for r in rows], barrier, psi, t0)
+
+    def solve_active(self, u_nominal: np.ndarray, lg: np.ndarray, rhs: np.ndarray, names: list[str],
+                     barrier: dict[str, float], psi: dict[str, float], t0: float) -> tuple[np.ndarray, CbfReport]:
+        """`filter` once the nominal command is known to violate a row or the envelope: the rows as arrays (`lg`
+        (rows, 4), `rhs`, their `names`: attitude, room, then at most `separation_rows` separation rows), the
+        report's h and psi by row name, `t0` the perf_counter the report's solve time counts from (the fleet's
+        batch, groundstation.control.fleet_batch, builds the rows of every blimp at once and calls this)."""
+        env = self.envelope
+        given = len(names)
         if given < self._n_rows:  # unused separation rows: zero rows without a lower bound (the pattern stays)
             self._lg_padded[:given] = lg
             self._lg_padded[given:] = 0.0
             self._rhs_padded[:given] = rhs
             self._rhs_padded[given:] = -_INF
             lg, rhs = self._lg_padded, self._rhs_padded
-        names = [r.name for r in rows] + [""] * (self._n_rows - given)
+        names = names + [""] * (self._n_rows - given)
         lg_n, rhs_n, unsteerable_violated = self._normalised(lg, rhs)
         z_nominal = u_nominal / self._scale
         status, iterations = "unsolved", 0

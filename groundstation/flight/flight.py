@@ -11,7 +11,10 @@ the same sequence for one blimp or N. Every pilot senses first (link inputs, est
 at the estimated positions, then each pilot in turn computes and publishes its command, with its neighbours' states
 of the same frame for its separation barrier, and then every pilot logs its tick. So blimp k's command leaves after
 k-1 others' computations; each blimp has its own deadline monitor that judges its own command's time (the release
-schedule's monitor counts the releases: groundstation.flight.schedule). The fleet arms together (when every blimp
+schedule's monitor counts the releases: groundstation.flight.schedule). A fleet of `fleet.batch_from` fbl-cbf blimps
+or more ticks as one batch instead (groundstation.control.fleet_batch): every pilot's supervisor and reference, then
+every controller's step in one numpy pass over the fleet with the QPs back to back, every command decided (runtime
+assurance, per blimp), then every command signed and put as a burst, and the records after. The fleet arms together (when every blimp
 could), so that formations stay in step. One blimp's abort stops only that blimp unless `fleet.on_abort: fleet`;
 the flight ends when every blimp is done.
 
@@ -34,7 +37,9 @@ from dataclasses import dataclass
 
 from groundstation.config import SystemConfig
 from groundstation.control.faults import SimFault
-from groundstation.control.separation import plain_neighbour
+from groundstation.control.fbl_cbf import FblCbfController
+from groundstation.control.fleet_batch import FleetBatch
+from groundstation.control.separation import CheckedNeighbours, plain_neighbour
 from groundstation.fleet import ClosestApproach
 from groundstation.flight.interfaces import Clock, MocapSource, RecordSink, StationLink, StatusOutput
 from groundstation.flight.link_health import LinkSummary
@@ -125,6 +130,7 @@ class Flight:
                              fleet_size=len(self.seats), controller_faults=seat.controller_faults)
                        for seat in self.seats]
         self._share_neighbours = config.fleet.separation and len(self.pilots) > 1  # one blimp has no neighbours
+        self.batch = self._new_batch()
         self.separation = SeparationMonitor(config.fleet.breach_m)
         self._ended: dict[str, str] = {}  # blimp id -> why it is done
         self.gc_pauses = GcPauseRecorder()
@@ -136,6 +142,15 @@ class Flight:
         self._telemetry_seq = 0
         self._end_reason = ""
         self._t_run_start = clock()
+
+    def _new_batch(self) -> FleetBatch | None:
+        """The fleet's batch step when the fleet has `fleet.batch_from` blimps or more (0: never) and flies
+        fbl-cbf; None: each blimp steps its own controller in turn."""
+        threshold = self.config.fleet.batch_from
+        template = next((p.controller for p in self.pilots if type(p.controller) is FblCbfController), None)
+        if not threshold or len(self.pilots) < threshold or template is None:
+            return None
+        return FleetBatch(template)
 
     def _new_schedule(self, loop_factory: LoopFactory) -> ReleaseSchedule:
         config, plan = self.config, self.plan
@@ -206,22 +221,52 @@ class Flight:
         now = clock()
         self._check_separation(now)
         held = self._held_from_arming(now)
-        states = [plain_neighbour(p.id, p.estimate.x) for p in pilots if p.estimate.valid] if self._share_neighbours else []
-        # Every blimp's command first (each published as soon as it is computed), then every blimp's logging: the
-        # k-th command waits for k-1 others' compute, not for their records too.
-        acted = []
+        states = (CheckedNeighbours.of(plain_neighbour(p.id, p.estimate.x) for p in pilots if p.estimate.valid)
+                  if self._share_neighbours else CheckedNeighbours())
+        # Every blimp's command first, then every blimp's logging: the k-th command waits for k-1 others' compute,
+        # not for their records too.
+        act = self._act_in_turn if self.batch is None else self._act_as_batch
+        acted = act(states, release, k, missed, held)
+        for pilot in acted:
+            pilot.guard(pilot.finish_tick)
+        self._after_tick(k)
+
+    def _act_in_turn(self, states: CheckedNeighbours, release: float, k: int, missed: int, held: Sequence[Pilot]) -> list[Pilot]:
+        """Each blimp computes and publishes its command in turn (its monitor judges it); the blimps that acted."""
+        clock, acted = self.clock, []
         release_ns = round(release * 1e9)
-        for pilot in pilots:
+        for pilot in self.pilots:
             if states:
-                pilot.set_neighbours([s for s in states if s[0] != pilot.id])
+                pilot.set_neighbours(states.without(pilot.id))
             monitor = pilot.monitor
             monitor.begin_tick(release_ns, round(clock() * 1e9), missed)
             if pilot.guard(pilot.act, release, k, missed, may_arm=pilot not in held):
                 acted.append(pilot)
             monitor.end_tick(round(clock() * 1e9))  # a blimp's compute: its tick up to its command
-        for pilot in acted:
-            pilot.guard(pilot.finish_tick)
-        self._after_tick(k)
+        return acted
+
+    def _act_as_batch(self, states: CheckedNeighbours, release: float, k: int, missed: int, held: Sequence[Pilot]) -> list[Pilot]:
+        """The fleet as one batch (`fleet.batch_from`): every blimp's supervisor and reference, every controller's
+        step at once (FleetBatch: one numpy pass, then the QPs back to back), every blimp's command decided, then
+        every command signed and put as a burst. A blimp whose part fails is aborted alone (Pilot.guard)."""
+        assert self.batch is not None
+        clock = self.clock
+        release_ns, begun = round(release * 1e9), []
+        for pilot in self.pilots:
+            if states:
+                pilot.set_neighbours(states.without(pilot.id))
+            pilot.monitor.begin_tick(release_ns, round(clock() * 1e9), missed)
+            if pilot.guard(pilot.begin_act, release, k, missed, may_arm=pilot not in held):
+                begun.append(pilot)
+        stepping = [p for p in begun if p.step_request is not None]
+        results = self.batch.step([p.step_request for p in stepping if p.step_request is not None])
+        by_pilot = dict(zip(map(id, stepping), results))
+        decided = [p for p in begun if p.guard(p.end_act, by_pilot.get(id(p)))]
+        acted = [p for p in decided if p.guard(p.publish)]
+        now_ns = round(clock() * 1e9)
+        for pilot in self.pilots:
+            pilot.monitor.end_tick(now_ns)  # a blimp's compute: the batch up to the burst's end
+        return acted
 
     def _after_tick(self, k: int) -> None:
         """GC pauses into every blimp's monitor (a pause delays them all), telemetry and the status line after the
