@@ -319,7 +319,7 @@ def test_when_frames_stop_the_watchdog_ticks_and_the_supervisor_aborts_on_stale_
     async def main():
         task = asyncio.create_task(flight.run())
         frame = 0
-        while not flight.pilots[0].flown:
+        while not flight.pilots[0].flown and not flight.done.is_set():  # an early abort ends it too (asserted below)
             frame += 1
             await asyncio.sleep(0.01)
             lab.imu()
@@ -334,6 +334,7 @@ def test_when_frames_stop_the_watchdog_ticks_and_the_supervisor_aborts_on_stale_
         return await task
 
     outcome = asyncio.run(asyncio.wait_for(main(), 20.0))
+    assert flight.pilots[0].flown, outcome.reason
     assert outcome.final_state == SafetyState.ABORTED and "mocap stale" in outcome.reason
     assert flight.schedule.monitor.watchdog_releases >= 5
 
