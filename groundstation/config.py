@@ -780,10 +780,38 @@ class FleetBlimpSettings:
     connect: tuple[str, ...] = option([], "Zenoh endpoints of its bridge (a real lab; empty: link.groundstation.connect).")
     slot: tuple[float, ...] | None = option(
         None, "Its place in the formation: NED offset from the fleet's centre (null: from fleet.formation).", length=3, unit="m")
+    shard: str = option(
+        "", "The fleet shard (station) that flies it (fleet.shard); empty: every station that reads this manifest "
+        "flies it unless fleet.shard is set, in which case no station does.")
 
     def validate(self) -> None:
         if any(c in self.id for c in "/*$?#@ "):
             raise ConfigError("id", f'expected a key-safe id (no / * $ ? # @ or spaces), got "{self.id}"')
+
+
+@dataclass(frozen=True)
+class FleetSharingSettings:
+    """Several stations flying one fleet (fleet.shard): how each tells the others where its blimps are, and how old a
+    neighbour's state may be (docs/fleet.md, "Several stations, one fleet": the margin's derivation)."""
+
+    rate_hz: float = option(
+        50.0, "How often a station publishes each of its blimps' estimated states (blimp/<id>/fleet/state), after the "
+        "tick (never inside it); at most the tick rate.", gt=0, le=1000, unit="Hz")
+    v_max_mps: float = option(
+        0.6, "Fastest any blimp of the fleet moves (trajectory speed plus tracking error): bounds how far a neighbour "
+        "can have gone since its state.", gt=0, le=10, unit="m/s")
+    a_max_mps2: float = option(
+        0.5, "Largest acceleration of any blimp of the fleet: bounds how far a neighbour's speed can have changed.",
+        gt=0, le=20, unit="m/s^2")
+    stale_s: float = option(
+        0.3, "A neighbour's state older than this (Motive's clock) counts as lost: held at its last known position "
+        "with the margin of stale_s plus bridge.command_timeout_s, plus drift_m.", gt=0, le=10, unit="s")
+    drift_m: float = option(
+        0.3, "How far a lost neighbour may still drift once its bridge has stopped its fans (a floating blimp "
+        "coasting to rest against the air's drag).", ge=0, le=5, unit="m")
+    lost_share: float = option(
+        1.0, "Share of the separation constraint a blimp's QP takes for a lost neighbour (its station is gone: it "
+        "does not avoid back).", gt=0, le=1)
 
 
 @dataclass(frozen=True)
@@ -833,8 +861,21 @@ class FleetSettings:
         0.55, "Last line: two blimps closer than this are both aborted by their supervisors (logged).", gt=0, unit="m")
     on_abort: Literal["blimp", "fleet"] = option(
         "blimp", "One blimp's abort lands only that blimp (blimp) or every blimp of this station (fleet).")
+    shard: str = option(
+        "", "This station flies the blimps of fleet.blimps whose shard is this one; the others are neighbours whose "
+        "states it reads (fleet.sharing) and publishes its own for. Empty: it flies every blimp, alone.")
+    sharing: FleetSharingSettings = option(FleetSharingSettings(), "Several stations, one fleet (fleet.shard).")
 
     def validate(self) -> None:
+        self._validate_unique()
+        if self.shard:
+            shards = sorted({b.shard for b in self.blimps if b.shard})
+            if self.shard not in shards:
+                raise ConfigError("shard", f'expected one of the shards of fleet.blimps ({", ".join(shards) or "none set"}), '
+                                           f'got "{self.shard}"')
+        self._validate_distances()
+
+    def _validate_unique(self) -> None:
         for name in ("id", "rigid_body"):
             seen: dict[str, int] = {}
             for i, b in enumerate(self.blimps):
@@ -843,6 +884,8 @@ class FleetSettings:
                     raise ConfigError(f"blimps[{i}].{name}", f'expected a unique {name}, got "{value}" again '
                                                             f"(blimps[{seen[value]}] has it)")
                 seen[value] = i
+
+    def _validate_distances(self) -> None:
         if self.swerve_radius_m <= self.min_separation_m:
             raise ConfigError("swerve_radius_m", f"expected a number > min_separation_m ({self.min_separation_m:g}), "
                                                  f"got {self.swerve_radius_m:g}")

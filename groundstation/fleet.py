@@ -75,6 +75,18 @@ def fleet_members(config: SystemConfig, count: int | None = None, formation: str
             for i, b in enumerate(fleet.blimps)]
 
 
+def shard_members(config: SystemConfig, members: Sequence[FleetMember]) -> tuple[list[FleetMember], list[FleetMember]]:
+    """(the blimps this station flies, the blimps other stations fly) out of the fleet's `members`: with
+    `fleet.shard` set, those of fleet.blimps whose `shard` is it, and the rest; else every member, and none.
+    Members keep their index and slot in the whole fleet (a swap's goal is the whole formation's)."""
+    shard = config.fleet.shard
+    if not shard or not config.fleet.blimps:
+        return list(members), []
+    shards = {b.id: b.shard for b in config.fleet.blimps}
+    own = [m for m in members if shards.get(m.id) == shard]
+    return own, [m for m in members if shards.get(m.id) != shard]
+
+
 def member_config(config: SystemConfig, member: FleetMember) -> SystemConfig:
     """The configuration one blimp's pilot, link and bridge see: its id and its rigid body."""
     return dataclasses.replace(config, blimp=dataclasses.replace(config.blimp, id=member.id),

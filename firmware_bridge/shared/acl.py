@@ -83,10 +83,14 @@ def flows(link: LinkSettings, blimp_id: str) -> list[Flow]:
         Flow(GROUNDSTATION, bridge, puts=(k.cmd, k.estop), tokens=(k.alive_groundstation,)),
         Flow(bridge, GROUNDSTATION, puts=(k.imu, k.status, k.timing), tokens=(k.alive_bridge,)),
         Flow(EMULATOR, GROUNDSTATION, puts=(k.truth,)),
+        # The station flying the blimp tells the stations flying the rest of the fleet where it is (fleet shards):
+        # only a station certificate may put it, as only one may put commands.
+        Flow(GROUNDSTATION, GROUNDSTATION, puts=(k.state,)),
     ]
     for viewer in viewers:
         out += [Flow(bridge, viewer, puts=(k.status,), tokens=(k.alive_bridge,)),
-                Flow(GROUNDSTATION, viewer, puts=(k.telemetry,), subscriptions=(fleet_telemetry(link),))]
+                Flow(GROUNDSTATION, viewer, puts=(k.telemetry,), subscriptions=(fleet_telemetry(link),)),
+                Flow(GROUNDSTATION, viewer, puts=(k.state,))]
     for name in link.operators:
         # The station subscribes to blimp/<id>/operator/* once; each operator may put its own key only.
         out.append(Flow(operator_role(name), GROUNDSTATION, puts=(k.operator_request(name),),
@@ -162,14 +166,25 @@ class AclBuilder:
         }
 
 
-def endpoint_acl(link: LinkSettings, role: str, blimps: Sequence[str]) -> dict[str, Any]:
+def endpoint_acl(link: LinkSettings, role: str, blimps: Sequence[str], neighbours: Sequence[str] = ()) -> dict[str, Any]:
     """The ACL of an endpoint of `role` (a bridge, the station) for the flows of `blimps` it takes part in; with
     `link.topology: router` also the `router` subject: everything the endpoint may receive or send, from or to
-    anyone."""
+    anyone. `neighbours`: blimps another endpoint of the same role flies (another station's fleet shard), whose
+    flows between the two (the shared state) this one receives."""
     via_router = link.topology == "router"
     b = AclBuilder()
+    for blimp_id in neighbours:
+        for f in flows(link, blimp_id):
+            if f.sender == f.receiver == role:
+                b.receive_from(role, f)
+                if via_router:
+                    b.receive_from(ROUTER, f)
     for blimp_id in blimps:
         for f in flows(link, blimp_id):
+            if f.sender == f.receiver == role:
+                b.send_to(role, f)
+                if via_router:
+                    b.send_to(ROUTER, f)
             if f.receiver == role and f.sender != role:
                 b.receive_from(f.sender, f)
                 if via_router:
@@ -195,7 +210,7 @@ def bridge_acl(link: LinkSettings, blimp_id: str) -> dict[str, Any]:
     return endpoint_acl(link, bridge_role(blimp_id), [blimp_id])
 
 
-def station_acl(link: LinkSettings, blimps: Sequence[str]) -> dict[str, Any]:
+def station_acl(link: LinkSettings, blimps: Sequence[str], neighbours: Sequence[str] = ()) -> dict[str, Any]:
     """The ground station's ACL, for the blimps it flies.
 
     - bridge-<id>: only its own blimp's IMU, status, command timing and liveliness token reach the station; it
@@ -207,9 +222,11 @@ def station_acl(link: LinkSettings, blimps: Sequence[str]) -> dict[str, Any]:
       blimp/<id>/operator/<name> only (so the key names the certificate that asked);
     - emulator: may put the emulator's truth;
     - any peer with a lab certificate: may put an e-stop;
+    - groundstation (another station, flying `neighbours`: a fleet shard): may put the states of its blimps
+      (blimp/<id>/fleet/state) and receives those of `blimps`;
     - router (link.topology: router): all of the above.
     """
-    return endpoint_acl(link, GROUNDSTATION, blimps)
+    return endpoint_acl(link, GROUNDSTATION, blimps, neighbours)
 
 
 def router_acl(link: LinkSettings, blimps: Sequence[str]) -> dict[str, Any]:

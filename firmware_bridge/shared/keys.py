@@ -18,8 +18,8 @@ def key(link: LinkSettings, blimp_id: str, *parts: str) -> str:
 class BlimpKeys:
     """Every key of one blimp, built with `key`: the names both ends of the link use."""
 
-    __slots__ = ("_operator", "alive_bridge", "alive_groundstation", "cmd", "estop", "imu", "operators", "status",
-                 "telemetry", "timing", "truth")
+    __slots__ = ("_operator", "alive_bridge", "alive_groundstation", "cmd", "estop", "imu", "operators", "state",
+                 "status", "telemetry", "timing", "truth")
 
     def __init__(self, link: LinkSettings, blimp_id: str) -> None:
         self.cmd = key(link, blimp_id, "cmd")  # ground station -> bridge: firmware_bridge.shared.wire command
@@ -33,6 +33,9 @@ class BlimpKeys:
         # operators' dashboards -> ground station: JSON operator requests, one key per operator (operator_request):
         # the ACLs let only the certificate operator-<name> put blimp/<id>/operator/<name>, so the key names the asker.
         self.operators = key(link, blimp_id, "operator", "*")  # what the station subscribes to
+        # station -> other stations (and viewers): the blimp's estimated state on Motive's clock, for the separation
+        # barriers of the blimps other stations fly (groundstation.control.remote_neighbours: the payload)
+        self.state = key(link, blimp_id, "fleet", "state")
         self.truth = key(link, blimp_id, "emulator", "truth")  # lab emulator -> anyone: the true state (binary)
         self._operator = key(link, blimp_id, "operator")
 

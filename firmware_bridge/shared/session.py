@@ -82,14 +82,14 @@ class SessionSecurity:
 
 
 def session_security(link: LinkSettings, role: str | None, endpoints: Sequence[str] = (),
-                     blimps: Sequence[str] = ()) -> SessionSecurity | None:
+                     blimps: Sequence[str] = (), neighbours: Sequence[str] = ()) -> SessionSecurity | None:
     """Check the link's security for a process of `role` and return what its session needs (None: no TLS).
 
     Raises `SecurityError` (naming the file and what to do) for a plain endpoint on a secured link, a missing or
     unreadable file, or a certificate that is expired, not yet valid, of another CA or of another role. A session
     with no endpoints at all (everything in one process) needs no keys. `blimps`: the blimps whose keys the ACL
     covers (the bridge's own; the ground station's flights; the router's fleet; the emulator's; a viewer's, where
-    none means every blimp).
+    none means every blimp). `neighbours`: a station's, the blimps of the fleet other stations fly (their states).
     """
     check_endpoints(link, endpoints)
     if link.security == "insecure" or not endpoints:
@@ -99,16 +99,17 @@ def session_security(link: LinkSettings, role: str | None, endpoints: Sequence[s
                             "emulator, router or bridge-<id>)")
     files = tls_files(link, role)
     info = check_certificate(files)
-    return SessionSecurity(role, files, info, role_acl(link, role, blimps))
+    return SessionSecurity(role, files, info, role_acl(link, role, blimps, neighbours))
 
 
-def role_acl(link: LinkSettings, role: str, blimps: Sequence[str] = ()) -> dict[str, Any] | None:
+def role_acl(link: LinkSettings, role: str, blimps: Sequence[str] = (),
+             neighbours: Sequence[str] = ()) -> dict[str, Any] | None:
     """The ACL a process of `role` applies (None: none, for a role that is none of ours). `blimps`: the bridge's own,
     the station's flights, the router's fleet, the emulator's blimps; a viewer's (empty: every blimp)."""
     if role.startswith(BRIDGE_PREFIX):
         return bridge_acl(link, role[len(BRIDGE_PREFIX):])
     if role == GROUNDSTATION:
-        return station_acl(link, blimps)
+        return station_acl(link, blimps, neighbours)
     if role in (ROUTER, EMULATOR) and not blimps:
         raise SecurityError(f"the {role} needs the blimps it serves (--blimps, fleet.blimps or blimp.id): its ACL "
                             "names each one's keys")
@@ -247,6 +248,7 @@ def open_session(
     role: str | None = None,
     blimps: Sequence[str] = (),
     wait_s: float | None = None,
+    neighbours: Sequence[str] = (),
 ) -> zenoh.Session:
     """Open a session as `role` (use it as a context manager, or close it in `finally`).
 
@@ -257,7 +259,7 @@ def open_session(
     after `wait_s` (None: it waits as long as it takes).
     """
     link = link or LinkSettings()
-    security = session_security(link, role, [*listen, *connect], blimps)
+    security = session_security(link, role, [*listen, *connect], blimps, neighbours)
     session = open_zenoh(lambda: session_config(listen, connect, link, admin, security), session_mode(link), connect,
                          wait_s=wait_s)
     assert session is not None  # no should_stop: a session, or an exception

@@ -51,11 +51,14 @@ PRESS_MPS2 = 0.05  # the push is full when the nominal command presses towards t
 
 @dataclass(frozen=True)
 class Neighbour:
-    """What one blimp's controller knows of another: its id and its estimated position and velocity (NED)."""
+    """What one blimp's controller knows of another: its id and its estimated position and velocity (NED), and for
+    a blimp another station flies, the margin for its state's age and the share (control.remote_neighbours)."""
 
     id: str
-    position: np.ndarray  # (3,) NED, m
-    velocity: np.ndarray  # (3,) NED, m/s
+    position: np.ndarray | Sequence[float]  # (3,) NED, m
+    velocity: np.ndarray | Sequence[float]  # (3,) NED, m/s
+    margin_m: float = 0.0  # kept beyond fleet.min_separation_m from it: how far it may have moved since its state
+    share: float | None = None  # this blimp's share of the pair's constraint (None: fleet.separation_share)
 
 
 NeighbourLike = (Neighbour | tuple[str, Sequence[float] | np.ndarray]
@@ -119,6 +122,7 @@ class SeparationBarrier:
         self.swerve_push = float(settings.swerve_push)
         self.error_limit = float(settings.error_limit_m)
         self._neighbours: list[tuple[str, tuple[float, ...], tuple[float, ...]]] = []
+        self._distances: list[tuple[float, float]] = []  # each neighbour's (d + margin, share), in the same order
 
     @property
     def count(self) -> int:
@@ -147,11 +151,17 @@ class SeparationBarrier:
         position or velocity (lost, unknown) is left out: the supervisor's separation monitor covers it.
         """
         out = []
+        distances = []
         for item in neighbours:
             n = _plain_neighbour(item)
             if all(math.isfinite(c) for c in n[1]) and all(math.isfinite(c) for c in n[2]):
                 out.append(n)
+                if isinstance(item, Neighbour):
+                    distances.append((self.d + item.margin_m, self.share if item.share is None else item.share))
+                else:
+                    distances.append((self.d, self.share))
         self._neighbours = out
+        self._distances = distances
 
     def evaluate(self, p: np.ndarray, v: np.ndarray, q: np.ndarray, a_p: np.ndarray,
                  b_p: np.ndarray) -> tuple[list[BarrierRow], np.ndarray | None]:
@@ -160,12 +170,12 @@ class SeparationBarrier:
         vx, vy, vz = (float(c) for c in v)
         qx, qy = float(q[0]), float(q[1])
         a0, a1, a2 = (float(c) for c in a_p)
-        d, g1, g2, share = self.d, self.gamma_1, self.gamma_2, self.share
+        g1, g2 = self.gamma_1, self.gamma_2
         radius, gain, push = self.swerve_radius, self.swerve_gain, self.swerve_push
         found: list[tuple[float, str, float, float, float, float, float]] = []
         sx = sy = 0.0
         swerved = False
-        for nid, (nx, ny, nz), (nvx, nvy, nvz) in self._neighbours:
+        for (nid, (nx, ny, nz), (nvx, nvy, nvz)), (d, share) in zip(self._neighbours, self._distances):
             rx, ry, rz = px - nx, py - ny, pz - nz
             wx, wy, wz = vx - nvx, vy - nvy, vz - nvz
             rr = rx * rx + ry * ry + rz * rz
@@ -180,7 +190,7 @@ class SeparationBarrier:
             if dist >= radius or horizontal < 1e-9:
                 continue
             closing = -(rx * wx + ry * wy + rz * wz) / dist
-            drive = gain * max(closing, 0.0) * min(1.0, (radius - dist) / (radius - d))
+            drive = gain * max(closing, 0.0) * min(1.0, (radius - dist) / max(radius - d, 1e-3))  # d may pass the radius with a margin
             if dist < CONTACT * d:
                 pressing = min(1.0, max(-(rx * qx + ry * qy + rz * float(q[2])) / (dist * PRESS_MPS2), 0.0))
                 drive += push * min(1.0, (CONTACT * d - dist) / ((CONTACT - 1.0) * d)) * pressing

@@ -36,7 +36,7 @@ from groundstation.config import SystemConfig
 from groundstation.control.faults import SimFault
 from groundstation.control.separation import plain_neighbour
 from groundstation.fleet import ClosestApproach
-from groundstation.flight.interfaces import Clock, MocapSource, RecordSink, StationLink, StatusOutput
+from groundstation.flight.interfaces import Clock, MocapSource, RecordSink, RemoteNeighbours, StationLink, StatusOutput
 from groundstation.flight.link_health import LinkSummary
 from groundstation.flight.pilot import ZERO, FlightPlan, Pilot, TrajectoryFactory
 from groundstation.flight.schedule import (
@@ -107,9 +107,12 @@ class Flight:
 
     def __init__(self, config: SystemConfig, plan: FlightPlan, *, mocap: MocapSource, seats: Sequence[Seat],
                  status: StatusOutput | None = None, on_flight_start: Callable[[float], None] | None = None,
-                 clock: Clock = time.monotonic, loop_factory: LoopFactory = FixedRateLoop) -> None:
+                 clock: Clock = time.monotonic, loop_factory: LoopFactory = FixedRateLoop,
+                 remote: RemoteNeighbours | None = None) -> None:
         """`seats` in the order of the mocap source's rigid bodies (a sample's `body` is its seat's index).
-        `loop_factory` builds the fixed-rate loop of `loop.trigger: timer` (tests pass a fake one)."""
+        `loop_factory` builds the fixed-rate loop of `loop.trigger: timer` (tests pass a fake one). `remote`: the
+        blimps of this fleet other stations fly (fleet.shard; groundstation.flight.fleet_share), neighbours of
+        every blimp here."""
         if not seats:
             raise ValueError("a flight needs at least one seat")
         self.config = config
@@ -120,11 +123,15 @@ class Flight:
         self.clock = clock
         self._started_once = False
         self._on_flight_start = on_flight_start
+        self.remote = remote
+        fleet_size = len(self.seats) + (len(remote.remote) if remote is not None else 0)
         self.pilots = [Pilot(seat.config, plan, seat.link, seat.log, new_monitor(config, plan.rate_hz), clock=clock,
                              on_flight_start=self._flight_started, trajectory_factory=seat.trajectory_factory,
-                             fleet_size=len(self.seats), controller_faults=seat.controller_faults)
+                             fleet_size=fleet_size, controller_faults=seat.controller_faults)
                        for seat in self.seats]
-        self._share_neighbours = config.fleet.separation and len(self.pilots) > 1  # one blimp has no neighbours
+        self._share_neighbours = config.fleet.separation and fleet_size > 1  # one blimp has no neighbours
+        if remote is not None:
+            remote.on_change = lambda why: self._event_all(self.clock(), EventKind.SEPARATION, why)
         self.separation = SeparationMonitor(config.fleet.breach_m)
         self._ended: dict[str, str] = {}  # blimp id -> why it is done
         self.gc_pauses = GcPauseRecorder()
@@ -184,6 +191,8 @@ class Flight:
     def _on_mocap(self, sample: MocapSample) -> None:
         """Every accepted mocap sample (called in the source's reader callback, before its frame's tick)."""
         self.schedule.observe(sample)
+        if self.remote is not None:
+            self.remote.observe(sample)
         if sample.body < len(self.pilots):
             self.pilots[sample.body].on_mocap(sample)
 
@@ -206,14 +215,16 @@ class Flight:
         now = clock()
         self._check_separation(now)
         held = self._held_from_arming(now)
-        states = [plain_neighbour(p.id, p.estimate.x) for p in pilots if p.estimate.valid] if self._share_neighbours else []
+        shared = self._share_neighbours or self.remote is not None
+        states = [plain_neighbour(p.id, p.estimate.x) for p in pilots if p.estimate.valid] if shared else []
+        remote = self.remote.neighbours() if self.remote is not None else []
         # Every blimp's command first (each published as soon as it is computed), then every blimp's logging: the
         # k-th command waits for k-1 others' compute, not for their records too.
         acted = []
         release_ns = round(release * 1e9)
         for pilot in pilots:
-            if states:
-                pilot.set_neighbours([s for s in states if s[0] != pilot.id])
+            if states or remote:
+                pilot.set_neighbours([*(s for s in states if s[0] != pilot.id), *remote])
             monitor = pilot.monitor
             monitor.begin_tick(release_ns, round(clock() * 1e9), missed)
             if pilot.guard(pilot.act, release, k, missed, may_arm=pilot not in held):
@@ -221,6 +232,8 @@ class Flight:
             monitor.end_tick(round(clock() * 1e9))  # a blimp's compute: its tick up to its command
         for pilot in acted:
             pilot.guard(pilot.finish_tick)
+        if self.remote is not None:  # the other stations' states in, ours out: after every command (call_soon)
+            asyncio.get_running_loop().call_soon(self.remote.service, clock(), states)
         self._after_tick(k)
 
     def _after_tick(self, k: int) -> None:

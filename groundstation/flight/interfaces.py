@@ -12,7 +12,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -104,3 +104,16 @@ class RecordSink(Protocol):
     path: Path
 
     def write_record(self, record: LogRecordBase, t: float) -> bool: ...
+
+
+class RemoteNeighbours(Protocol):
+    """The blimps of the fleet that other stations fly (groundstation.flight.fleet_share.FleetShare)."""
+
+    remote: list[str]  # their ids
+    on_change: Callable[[str], None] | None  # set by the Flight: a neighbour lost or back, in words
+
+    def observe(self, sample: MocapSample) -> None: ...  # every accepted mocap sample (Motive's clock)
+
+    def neighbours(self) -> list[Any]: ...  # in the tick: each one as a separation Neighbour (with its margin)
+
+    def service(self, now: float, states: Sequence[Any]) -> None: ...  # after the tick: theirs in, ours out

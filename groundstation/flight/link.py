@@ -285,8 +285,10 @@ def station_endpoints(config: SystemConfig, listen: Sequence[str] | None = None,
 
 
 def open_station_session(config: SystemConfig, blimps: list[str], listen: list[str] | None = None,
-                         connect: list[str] | None = None, admin: bool = False) -> zenoh.Session:
-    """The station's one Zenoh session for the blimps it flies (its ACL covers exactly those); the caller closes it.
+                         connect: list[str] | None = None, admin: bool = False,
+                         neighbours: list[str] | None = None) -> zenoh.Session:
+    """The station's one Zenoh session for the blimps it flies (its ACL covers exactly those, and the states of
+    `neighbours`, the blimps other stations fly); the caller closes it.
     Raises `firmware_bridge.shared.security.SecurityError` for missing or bad keys."""
     return open_session(*station_endpoints(config, listen, connect),
-                        config.link, admin=admin, role=GROUNDSTATION, blimps=blimps)
+                        config.link, admin=admin, role=GROUNDSTATION, blimps=blimps, neighbours=neighbours or ())

@@ -28,7 +28,7 @@ from typing import Any
 from firmware_bridge.shared.scheduling import SchedulingResult, apply_scheduling
 from groundstation.config import STATION_FAULTS, SystemConfig
 from groundstation.control.faults import SimFault
-from groundstation.fleet import FleetMember, member_config, member_trajectory
+from groundstation.fleet import FleetMember, member_config, member_trajectory, shard_members
 from groundstation.flight.children import Children
 from groundstation.flight.flight import Flight, Seat
 from groundstation.flight.interfaces import StatusOutput
@@ -113,7 +113,11 @@ class Station:
                  viewers: Sequence[ViewerFactory] = ()) -> None:
         self.config = config
         self.options = options
-        self.members = list(options.members)
+        self.fleet = list(options.members)  # the whole fleet; fleet.shard: this station flies `members` of it
+        self.members, self.remote = shard_members(config, self.fleet)
+        if not self.members:
+            raise ValueError(f'fleet.shard "{config.fleet.shard}" names no blimp of this fleet')
+        self.share: Any = None  # fleet.shard: the other stations' blimps' states in, ours out (FleetShare)
         self.plan = options.plan
         self._dashboard_factory = dashboard
         self._viewer_factories = list(viewers)
@@ -193,9 +197,15 @@ class Station:
         else:
             listen = list(config.link.groundstation.listen)
             connect = list(dict.fromkeys([*config.link.groundstation.connect, *(e for m in members for e in m.connect)]))
-        self.session = open_station_session(config, [m.id for m in members], listen, connect, admin=True)
+        remote = [m.id for m in self.remote]
+        self.session = open_station_session(config, [m.id for m in members], listen, connect, admin=True,
+                                            neighbours=remote)
         for m in members:
             self.links.append(GroundLink(member_config(config, m), session=self.session).open())
+        if remote:
+            from groundstation.flight.fleet_share import FleetShare
+
+            self.share = FleetShare(config, self.session, [m.id for m in members], remote)
         self.endpoints = own_locators(self.session)
         if self.wifi is not None:  # the bridges' way in; everyone else stays on 127.0.0.1
             host = f"/{self.wifi.network.host_address}:"
@@ -279,12 +289,13 @@ class Station:
         """The flight of every blimp, on the station's links and logs and one mocap client for all rigid bodies."""
         from groundstation.natnet.client import NatNetClient
 
-        seats = [Seat(self.member_config(m), link, log, trajectory_factory(self.config, self.plan, m, self.members),
+        seats = [Seat(self.member_config(m), link, log, trajectory_factory(self.config, self.plan, m, self.fleet),
                       self._controller_faults(m.id))
                  for m, link, log in zip(self.members, self.links, self.logs)]
         mocap = NatNetClient(self.natnet, rigid_bodies=[m.rigid_body for m in self.members])
         on_start = self.children.flight_started if self.children is not None else None
-        return Flight(self.config, self.plan, mocap=mocap, seats=seats, status=status, on_flight_start=on_start)
+        return Flight(self.config, self.plan, mocap=mocap, seats=seats, status=status, on_flight_start=on_start,
+                      remote=self.share)
 
     def _controller_faults(self, blimp: str) -> tuple[SimFault, ...]:
         """An emulated flight's controller faults (`emulator.faults`) that hit this blimp."""
@@ -302,6 +313,8 @@ class Station:
                 await loop.run_in_executor(None, log.close)
             for link in self.links:
                 link.close()
+            if self.share is not None:
+                self.share.close()
             if self.session is not None:
                 self.session.close()
             if self.children is not None:
@@ -312,5 +325,5 @@ class Station:
             if self.wifi is not None:
                 self.wifi.close()  # its process stopped with the children; now the namespace
         finally:
-            self.logs, self.links, self.session, self.viewers = [], [], None, []
+            self.logs, self.links, self.session, self.viewers, self.share = [], [], None, [], None
             self._pki.close()

@@ -139,7 +139,8 @@ def test_acls_use_exact_keys_only():
         for role in ("dashboard", "operator-alice"):
             for rule in viewer_acl(link, role)["rules"]:
                 if rule["messages"] == ["put"]:
-                    allowed = {"ingress": {"blimp/*/telemetry"}, "egress": {"blimp/*/estop", "blimp/*/operator/alice"}}
+                    allowed = {"ingress": {"blimp/*/telemetry", "blimp/*/fleet/state"},
+                               "egress": {"blimp/*/estop", "blimp/*/operator/alice"}}
                     assert set(rule["key_exprs"]) <= allowed[rule["flows"][0]], rule
                     assert rule["flows"] == ["egress"] or rule["id"] in ("gs_in_put", "router_in_put"), rule
     cmd_rules = [r["id"] for r in bridge_acl(LinkSettings(), "01")["rules"]
@@ -185,3 +186,27 @@ def test_the_router_subject_is_the_union_of_what_the_others_send_and_receive():
         assert grants(acl, ["router"]) == grants(acl, others)
         assert "router" not in {s["id"] for s in make(direct)["subjects"]}
         assert grants(make(direct), others) == grants(acl, others)  # the other subjects are unchanged
+
+
+def test_only_a_station_puts_a_blimps_shared_state_and_a_station_reads_only_its_neighbours():
+    """blimp/<id>/fleet/state (several stations, one fleet): a station puts its own blimps' states and receives
+    those of `neighbours` (the blimps other stations fly), from the station's certificate or, behind a router, the
+    router's; at the router only the station's certificate may put one, and stations and viewers receive them."""
+    def puts(acl, flow):
+        rules = {r["id"]: r for r in acl["rules"]}
+        subjects = {s["id"]: s for s in acl["subjects"]}
+        return {(sid, k) for p in acl["policies"] for sid in p["subjects"] for rid in p["rules"]
+                if rules[rid]["messages"] == ["put"] and rules[rid]["flows"] == [flow]
+                for k in rules[rid]["key_exprs"] if k.endswith("/fleet/state") and sid in subjects}
+
+    for link, via in ((LinkSettings(), ["gs"]), (LinkSettings(topology="router"), ["gs", "router"])):
+        acl = station_acl(link, ["01", "02"], neighbours=["03"])
+        assert puts(acl, "egress") == {(s, f"blimp/{b}/fleet/state") for s in [*via, "dash"] for b in ("01", "02")}
+        assert puts(acl, "ingress") == {(s, "blimp/03/fleet/state") for s in via}
+        alone = station_acl(link, ["01", "02"])
+        assert puts(alone, "ingress") == set()  # no neighbours: no state comes in
+    router = router_acl(LinkSettings(topology="router"), ["01", "03"])
+    assert puts(router, "ingress") == {("gs", "blimp/01/fleet/state"), ("gs", "blimp/03/fleet/state")}
+    assert {s for s, _ in puts(router, "egress")} == {"gs", "dash"}
+    assert not [r for r in bridge_acl(LinkSettings(topology="router"), "01")["rules"]
+                if any(k.endswith("/fleet/state") for k in r["key_exprs"])]  # the bridge has nothing to do with it
