@@ -418,6 +418,10 @@ def run_cli(args, config: SystemConfig) -> int:
         return 2
     connect = list(getattr(args, "connect", None) or []) or None
     listen = list(getattr(args, "listen", None) or []) or None
+    em = config.emulator
+    # As fly's emulator child does, before any thread starts: the emulator is the hardware. Without it, on a loaded
+    # machine its Motive stream stalled past safety.mocap_stale_s (0.2 s) while stations flew from it.
+    apply_scheduling(em.realtime, em.realtime_priority, em.cpu_affinity, who="lab emulator")
     try:
         emulator = LabEmulator(config, members=members, zenoh_connect=connect, zenoh_listen=listen,
                                command_port=getattr(args, "command_port", None), data_port=getattr(args, "data_port", None))
