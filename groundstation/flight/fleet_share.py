@@ -25,6 +25,7 @@ from groundstation.control.remote_neighbours import Judged, RemoteState, decode_
 from groundstation.control.separation import Neighbour
 from groundstation.natnet.samples import MocapSample
 
+AGE_BINS = 1001
 PlainState = tuple[str, Sequence[float], Sequence[float]]  # (id, position NED, velocity NED): plain_neighbour's
 
 
@@ -49,6 +50,7 @@ class FleetShare:
         self._next_put = -math.inf
         self.on_change: Callable[[str], None] | None = None  # a neighbour lost or back: why, in words
         self.counts = {"published": 0, "received": 0, "malformed": 0}
+        self.age_ms = [0] * AGE_BINS  # how old each judged state was (1 ms bins, the last one: older)
 
     def observe(self, sample: MocapSample) -> None:
         """Every accepted mocap sample: Motive's clock now, and the frame each own blimp's estimate comes from."""
@@ -61,6 +63,7 @@ class FleetShare:
         out = []
         for state in self.latest.values():
             judged = judge(state, self.now_timestamp, self.settings, self.command_timeout_s)
+            self.age_ms[min(int(judged.age_s * 1000.0), AGE_BINS - 1)] += 1
             self._note(judged)
             out.append(judged.neighbour)
         return out
@@ -101,6 +104,17 @@ class FleetShare:
             self._publishers[blimp].put(encode_state(timestamp, frame, tuple(p), tuple(v)))
             self.counts["published"] += 1
 
+    def summary(self) -> str:
+        """One line for the end of a flight: what went out and in, and how old the states were when judged."""
+        n = sum(self.age_ms)
+        ages = "no states judged"
+        if n:
+            p50, p99 = (_percentile(self.age_ms, q) for q in (0.5, 0.99))
+            lost = sum(self.age_ms[int(self.settings.stale_s * 1000.0) + 1:])
+            ages = f"state age p50 {p50} ms, p99 {p99} ms, lost {lost} of {n} judged"
+        return (f"fleet share: {self.counts['published']} states put, {self.counts['received']} taken "
+                f"({self.counts['malformed']} malformed) from {', '.join(self.remote)}; {ages}")
+
     def close(self) -> None:
         """Undeclare every key (the session may be closed already: nothing is left to undeclare then)."""
         entities: list[Any] = [*self._publishers.values(), *self._subscribers.values()]
@@ -111,6 +125,16 @@ class FleetShare:
                 pass
         self._publishers.clear()
         self._subscribers.clear()
+
+
+def _percentile(bins: Sequence[int], q: float) -> int:
+    """The q-quantile of a 1 ms histogram, in ms."""
+    target, seen = q * sum(bins), 0
+    for ms, count in enumerate(bins):
+        seen += count
+        if seen >= target:
+            return ms
+    return len(bins) - 1
 
 
 def _fmt(v: Sequence[float] | Any) -> str:

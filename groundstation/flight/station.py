@@ -19,6 +19,7 @@ import contextlib
 import dataclasses
 import json
 import os
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -314,6 +315,7 @@ class Station:
             for link in self.links:
                 link.close()
             if self.share is not None:
+                print(self.share.summary(), file=sys.stderr, flush=True)  # stdout may be --json's
                 self.share.close()
             if self.session is not None:
                 self.session.close()

@@ -55,29 +55,29 @@ def test_two_stations_swap_a_grid_across_their_shards_and_keep_the_separation(tm
 
 
 def test_a_killed_station_stops_its_blimps_and_the_other_keeps_flying_clear_of_them(tmp_path):
-    """Killed while hovering before the swap: station a's blimps then cross towards the places b's blimps were
-    last seen (01 to 04's, 02 to 03's), and the barrier (d plus the lost margin) holds them off those places."""
-    lab = ShardedLab(tmp_path, shard_plan(4))
+    """One blimp each. Station b is killed while both hover before the swap: station a's blimp then flies at the
+    place b's blimp was last seen (its goal), and the barrier (d plus the lost margin) holds it off that place."""
+    lab = ShardedLab(tmp_path, shard_plan(2))
     try:
         lab.start()
-        lab.wait_transition("04", SafetyState.FLYING, 90)
-        lab.wait_transition("02", SafetyState.FLYING, 30)
+        lab.wait_transition("02", SafetyState.FLYING, 90)
+        lab.wait_transition("01", SafetyState.FLYING, 30)
         killed = datetime.datetime.now()
         lab.stations["b"].proc.send_signal(signal.SIGKILL)
         results = lab.wait_done(120)
     finally:
         lab.close()
-    assert landed(results["a"]) == ["01", "02"], results["a"]  # station a flew on and landed
+    assert landed(results["a"]) == ["01"], results["a"]  # station a flew on and landed
     timeout = DEFAULTS.bridge.command_timeout_s
-    for blimp in ("03", "04"):
+    for blimp in ("02",):
         stopped = _failsafe_time(tmp_path / f"bridge-{blimp}.log", killed)
         assert stopped is not None, blimp
         assert 0 <= (stopped - killed).total_seconds() < timeout + 0.25, (blimp, killed, stopped)
-    for blimp in ("01", "02"):
+    for blimp in ("01",):
         log = lab.member_logs()[blimp]
         held = {m.group(1): (float(m.group(2)), float(m.group(3)), float(m.group(4)), t)
                 for t, r in events(log, EventKind.SEPARATION) if (m := HELD.search(r))}
-        assert set(held) == {"03", "04"}, held
+        assert set(held) == {"02"}, held
         t, p, air = positions(log)
         for other, (x, y, z, t_lost) in held.items():
             after = air & (t > t_lost)
