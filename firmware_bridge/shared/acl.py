@@ -28,7 +28,7 @@ A wildcard in a put rule would be a different matter (`blimp/01/*` covers `blimp
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -173,26 +173,24 @@ def endpoint_acl(link: LinkSettings, role: str, blimps: Sequence[str], neighbour
     flows between the two (the shared state) this one receives."""
     via_router = link.topology == "router"
     b = AclBuilder()
+
+    def allow(add: Callable[[str, Flow], None], who: str, f: Flow) -> None:
+        add(who, f)
+        if via_router:  # behind a router every flow comes from, or goes to, the router too
+            add(ROUTER, f)
+
     for blimp_id in neighbours:
         for f in flows(link, blimp_id):
             if f.sender == f.receiver == role:
-                b.receive_from(role, f)
-                if via_router:
-                    b.receive_from(ROUTER, f)
+                allow(b.receive_from, role, f)
     for blimp_id in blimps:
         for f in flows(link, blimp_id):
             if f.sender == f.receiver == role:
-                b.send_to(role, f)
-                if via_router:
-                    b.send_to(ROUTER, f)
+                allow(b.send_to, role, f)
             if f.receiver == role and f.sender != role:
-                b.receive_from(f.sender, f)
-                if via_router:
-                    b.receive_from(ROUTER, f)
+                allow(b.receive_from, f.sender, f)
             if f.sender == role and f.receiver != role:
-                b.send_to(f.receiver, f)
-                if via_router:
-                    b.send_to(ROUTER, f)
+                allow(b.send_to, f.receiver, f)
     return b.acl()
 
 
