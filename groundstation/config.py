@@ -624,7 +624,11 @@ class FaultSettings:
 class MotiveEmulatorSettings:
     natnet_version: Literal["3.0", "3.1", "4.0", "4.1", "4.2"] = option("4.1", "Bitstream version the emulator streams.")
     transport: Literal["multicast", "unicast"] = option("multicast", "Transmission type (multicast uses IP_MULTICAST_IF = 127.0.0.1).")
-    command_port: int = option(1510, "Command port the emulator answers on (127.0.0.1).", ge=0, le=65535)
+    command_port: int = option(1510, "Command port the emulator answers on (at `address`).", ge=0, le=65535)
+    address: str = option(
+        "127.0.0.1", "Where the emulated Motive's command socket binds and its frames leave from: 127.0.0.1 keeps it on "
+        "this machine; 0.0.0.0 serves every address of its network namespace (tests/support/shards_lab.py: stations in "
+        "namespaces of their own read it there, unicast).")
     data_port: int = option(1511, "Data port frames are sent to.", ge=1, le=65535)
     multicast_group: str = option("239.255.42.99", "Multicast group.")
     rigid_body_id: int = option(1, "Streamed rigid-body id.", ge=0)

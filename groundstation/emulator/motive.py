@@ -308,13 +308,15 @@ class MotiveEmulator:
         data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             cmd.setblocking(False)
-            cmd.bind((HOST, self.settings.command_port))
+            host = self.settings.address
+            cmd.bind((host, self.settings.command_port))
             self.command_port = cmd.getsockname()[1]
             data.setblocking(False)
             data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(HOST))  # never leave the host
+            # (unicast frames go where each client's commands came from, from `address`)
             data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
             data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
-            data.bind((HOST, 0))
+            data.bind((host, 0))
         except OSError:
             cmd.close()
             data.close()

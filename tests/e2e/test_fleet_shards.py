@@ -1,5 +1,7 @@
 """Several stations, one fleet, end to end: two `groundstation fly --fleet` processes (fleet.shard a and b), one Zenoh
-router with mutual TLS, the lab emulator and a real `firmware-bridge` per blimp, all on 127.0.0.1.
+router with mutual TLS, the lab emulator and a real `firmware-bridge` per blimp, across network namespaces (station
+a, station b and the bridges each on a machine of their own, joined only through the router's namespace, where the
+emulated Motive serves them too); where namespaces cannot be made (not root), the same on 127.0.0.1.
 
 - a 2 x 2 grid swaps places along its diagonals: every crossing pair is one blimp of each station, so only the
   states the stations share through the router keep them apart (the closest approach from both stations' logs);
@@ -15,11 +17,13 @@ from __future__ import annotations
 import datetime
 import re
 import signal
+import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
-from shards_lab import ShardedLab, events, min_distance, positions, shard_plan
+from netlab import NetLab
+from shards_lab import MACHINES, ShardedLab, events, min_distance, positions, shard_plan
 
 from groundstation.config import SystemConfig
 from groundstation.records import EventKind, SafetyState
@@ -30,12 +34,28 @@ D = DEFAULTS.fleet.min_separation_m
 HELD = re.compile(r"neighbour (\d+) lost: .* held at NED \[([-\d.]+), ([-\d.]+), ([-\d.]+)\]")
 
 
+@pytest.fixture
+def machines():
+    """A NetLab of MACHINES (removed on every path), or None (127.0.0.1) where namespaces cannot be made."""
+    net = NetLab(MACHINES)
+    try:
+        try:
+            net.create()
+        except subprocess.CalledProcessError:
+            net.close()
+            yield None
+            return
+        yield net
+    finally:
+        net.close()
+
+
 def landed(result: dict) -> list[str]:
     return [b["id"] for b in result.get("blimps", []) if b["final_state"] == SafetyState.DISARMED and b["flown"]]
 
 
-def test_two_stations_swap_a_grid_across_their_shards_and_keep_the_separation(tmp_path):
-    lab = ShardedLab(tmp_path, shard_plan(4))
+def test_two_stations_swap_a_grid_across_their_shards_and_keep_the_separation(tmp_path, machines):
+    lab = ShardedLab(tmp_path, shard_plan(4), net=machines)
     try:
         lab.start()
         results = lab.wait_done(240)
@@ -54,10 +74,10 @@ def test_two_stations_swap_a_grid_across_their_shards_and_keep_the_separation(tm
         assert len(lost) <= 4, (blimp, lost)  # the other station's states kept coming
 
 
-def test_a_killed_station_stops_its_blimps_and_the_other_keeps_flying_clear_of_them(tmp_path):
+def test_a_killed_station_stops_its_blimps_and_the_other_keeps_flying_clear_of_them(tmp_path, machines):
     """One blimp each. Station b is killed while both hover before the swap: station a's blimp then flies at the
     place b's blimp was last seen (its goal), and the barrier (d plus the lost margin) holds it off that place."""
-    lab = ShardedLab(tmp_path, shard_plan(2))
+    lab = ShardedLab(tmp_path, shard_plan(2), net=machines)
     try:
         lab.start()
         lab.wait_transition("02", SafetyState.FLYING, 90)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from netlab import Child, bridge_argv, router_argv
+from netlab import ROUTER_PORT, Child, NetLab, bridge_argv, router_argv
 
 from groundstation.logs.reader import read_records
 from groundstation.records import EventKind, EventRecord, MocapRecord, SafetyState, TickRecord
@@ -27,7 +27,9 @@ from groundstation.security.pki import LabPki
 # The swap shortened as in test_fly_fleet.py (1 s hover, 20 s crossing, 5 s hover).
 SWAP = {"hold_s": 1.0, "move_s": 20.0, "settle_s": 5.0}
 ATTACH = re.compile(r"blimp (\S+): .* --motor-port (\S+) --imu-port (\S+)")
-NATNET = re.compile(r"commands on 127\.0\.0\.1:(\d+)")
+NATNET = re.compile(r"commands on [\d.]+:(\d+)")
+ROUTER_PRIORITY = 45  # SCHED_FIFO: below the emulator (60), bridges (55 alone, 45 in a fleet) and station (50)
+MACHINES = ["s1", "s2", "p"]  # with a NetLab: station a, station b, the bridges' Pis (the router's: emulator, router)
 
 
 def shard_plan(count: int) -> dict[str, list[str]]:
@@ -46,6 +48,7 @@ class ShardedLab:
     trajectory: str = "swap"
     extra: Sequence[str] = ()
     camera_hz: float = 60.0
+    net: NetLab | None = None  # machines MACHINES made by the caller; None: everything on 127.0.0.1
     children: list[Child] = field(default_factory=list)
     stations: dict[str, Child] = field(default_factory=dict)
 
@@ -53,8 +56,9 @@ class ShardedLab:
     def ids(self) -> list[str]:
         return [b for ids in self.shards.values() for b in ids]
 
-    def _child(self, name: str, argv: list[str]) -> Child:
-        c = Child(name, argv, self.directory)
+    def _child(self, name: str, argv: list[str], machine: str | None = None) -> Child:
+        prefix = self.net.prefix(machine) if self.net is not None and machine is not None else []
+        c = Child(name, [*prefix, *argv], self.directory)
         self.children.append(c)
         return c
 
@@ -68,7 +72,8 @@ class ShardedLab:
         fleet = {
             "fleet": {"formation": "grid", "blimps": [{"id": b, "shard": s} for s, ids in self.shards.items() for b in ids]},
             "trajectories": {"swap": SWAP},
-            "emulator": {"motive": {"transport": "unicast"}},
+            # across namespaces Motive is the router machine's: every station reads it at the router's address
+            "emulator": {"motive": {"transport": "unicast", "address": "0.0.0.0" if self.net else "127.0.0.1"}},
             "natnet": {"transport": "unicast"},
             "safety": {"missed_deadline_streak": 25},
             # 60 Hz camera: eight processes and a router share two cores with other work. A lighter blimp: the
@@ -82,24 +87,34 @@ class ShardedLab:
 
     def start(self) -> None:
         overlay, fleet = self._configs()
-        router = self._child("router", router_argv(overlay, "tls/127.0.0.1:0", self.ids))
-        endpoint = json.loads(router.wait_for("LOCATORS", 30).split(" ", 1)[1])[0]
+        listen = f"tls/0.0.0.0:{ROUTER_PORT}" if self.net else "tls/127.0.0.1:0"
+        # In a lab the router has a machine of its own; here it shares two cores with SCHED_FIFO stations, bridges
+        # and emulator, and at normal priority it was starved: commands held back past 0.1 s, bridges' status
+        # missing for 0.5 s ("bridge lost"). So it runs real-time too, just below the stations.
+        router = self._child("router", ["chrt", "-f", str(ROUTER_PRIORITY), *router_argv(overlay, listen, self.ids)], "r")
+        local = json.loads(router.wait_for("LOCATORS", 30).split(" ", 1)[1])[0]
         router.wait_for("READY", 10)
+
+        def endpoint(machine: str) -> str:
+            return self.net.router_endpoint(machine) if self.net else local
+
         emulator = self._child("emulator", [sys.executable, "-m", "groundstation", "emulate", "lab", "--config",
-                                            str(fleet), "--command-port", "0"])
+                                            str(fleet), "--command-port", "0"], "r")
         port = int(NATNET.search(emulator.wait_for("lab emulator:", 60)).group(1))  # type: ignore[union-attr]
         for _ in self.ids:
             blimp, motor, imu = ATTACH.search(emulator.wait_for("  blimp", 10)).groups()  # type: ignore[union-attr]
-            self._child(f"bridge-{blimp}", bridge_argv(overlay, blimp, endpoint, motor, imu))
+            self._child(f"bridge-{blimp}", bridge_argv(overlay, blimp, endpoint("p"), motor, imu), "p")
         # The stations start at once: the blimps sink from the moment the emulator runs (net weight 0.014 N) and
         # each station waits for its bridges before arming anyway.
-        for shard in self.shards:
+        for shard, machine in zip(self.shards, MACHINES):
+            natnet = (["--set", f"natnet.server_address={self.net.router_address(machine)}",
+                       "--set", f"natnet.local_address={self.net.address(machine)}"] if self.net else [])
             self.stations[shard] = self._child(f"station-{shard}", [
                 sys.executable, "-m", "groundstation", "fly", "--config", str(overlay), "--config", str(fleet),
-                "--set", f"fleet.shard={shard}", "--set", f"natnet.command_port={port}",
-                "--set", f"link.groundstation.connect=[{endpoint}]", "--set", "link.groundstation.listen=[]",
+                "--set", f"fleet.shard={shard}", "--set", f"natnet.command_port={port}", *natnet,
+                "--set", f"link.groundstation.connect=[{endpoint(machine)}]", "--set", "link.groundstation.listen=[]",
                 "--trajectory", self.trajectory, "--dashboard", "off", "--skip-doctor", "--json",
-                "--log", str(self.log_path(shard)), *self.extra])
+                "--log", str(self.log_path(shard)), *self.extra], machine)
 
     def log_path(self, shard: str) -> Path:
         return self.directory / f"{shard}.mcap"
