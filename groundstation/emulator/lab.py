@@ -444,7 +444,8 @@ async def _serve(emulator: LabEmulator, duration: float | None) -> int:
     def announce(info: LabInfo) -> None:
         n = info.natnet
         where = f"multicast {n.multicast_group}:{n.data_port}" if n.transport == "multicast" else "unicast to connected clients"
-        print(f"lab emulator: {len(info.blimps)} blimp(s); Motive (NatNet) commands on {emulator.config.emulator.motive.address}:{n.command_port}, "
+        host = emulator.config.emulator.motive.address
+        print(f"lab emulator: {len(info.blimps)} blimp(s); Motive (NatNet) commands on {host}:{n.command_port}, "
               f"frames {where}", flush=True)
         for b in info.blimps:
             print(f"  blimp {b.id}: rigid body {b.rigid_body_id} '{b.rigid_body}' at NED {list(b.start_ned)}; "

@@ -363,7 +363,7 @@ class FleetWorld:
         self.flight.mocap.on_frame_end(self.frame, now, 0)
 
 
-def make_fleet_flight(n: int = 3, cfg: SystemConfig | None = None, spacing: float = 1.5):
+def make_fleet_flight(n: int = 3, cfg: SystemConfig | None = None, spacing: float = 1.5, remote=None):
     from groundstation.fleet import fleet_members, member_config
 
     cfg = short_line(cfg or SystemConfig())
@@ -376,7 +376,7 @@ def make_fleet_flight(n: int = 3, cfg: SystemConfig | None = None, spacing: floa
     seats = [Seat(member_config(cfg, m), link, log) for m, link, log in zip(members, links, logs)]
     positions = [(m.slot[0], m.slot[1] * spacing / cfg.fleet.spacing_m, -1.0) for m in members]
     plan = FlightPlan(ControllerKind.FBL_CBF, TrajectoryKind.LINE, 20.0, 100.0)
-    flight = Flight(cfg, plan, mocap=FakeMocap(), seats=seats, clock=clock)
+    flight = Flight(cfg, plan, mocap=FakeMocap(), seats=seats, clock=clock, remote=remote)
     return flight, clock, links, logs, FleetWorld(flight, clock, links, positions)
 
 
@@ -466,3 +466,41 @@ def test_a_separation_breach_aborts_both_blimps_and_says_why():
         assert events and events[0].startswith("separation breach: 0.4") and f"from blimp {other}" in events[0]
     assert "separation breach" in outcome.blimps[0].reason
     assert outcome.closest is not None and outcome.closest.distance_m < 0.55
+
+
+class FakeRemote:
+    """Another station's blimp 09 (groundstation.flight.interfaces.RemoteNeighbours), far from this fleet, which
+    turns lost once."""
+
+    remote: ClassVar[list[str]] = ["09"]
+
+    def __init__(self) -> None:
+        self.on_change = None
+        self.observed = 0
+        self.serviced: list[list[str]] = []
+
+    def observe(self, sample) -> None:
+        self.observed += 1
+
+    def neighbours(self) -> list:
+        from groundstation.control.separation import Neighbour
+
+        if self.on_change is not None and self.observed == 50:
+            self.on_change("neighbour 09 lost: a test")
+        return [Neighbour("09", (20.0, 0.0, -1.0), (0.0, 0.0, 0.0), margin_m=0.5, share=1.0)]
+
+    def service(self, now: float, states) -> None:
+        self.serviced.append([s[0] for s in states])
+
+
+def test_another_stations_blimps_are_every_barriers_neighbours_and_ours_are_handed_out_after_each_tick():
+    remote = FakeRemote()
+    flight, _clock, _links, logs, world = make_fleet_flight(2, SystemConfig(), remote=remote)
+    outcome = run_frames(flight, world, until=lambda: False)
+    assert outcome is not None and all(b.flown and b.final_state == SafetyState.DISARMED for b in outcome.blimps)
+    assert remote.observed > 100  # every accepted sample (Motive's clock)
+    for pilot, other in zip(flight.pilots, ("02", "01")):
+        assert sorted(pilot.controller.separation.ids) == sorted([other, "09"])  # a row for it (capacity 2)
+    assert len(remote.serviced) > 100 and remote.serviced[-1] == ["01", "02"]  # this station's blimps, each tick
+    for log in logs:
+        assert [e.reason for e in log.of(EventRecord) if e.kind == EventKind.SEPARATION] == ["neighbour 09 lost: a test"]
