@@ -26,7 +26,8 @@ from netlab import NetLab
 from shards_lab import MACHINES, ShardedLab, events, min_distance, positions, shard_plan
 
 from groundstation.config import SystemConfig
-from groundstation.records import EventKind, SafetyState
+from groundstation.logs.reader import read_records
+from groundstation.records import EventKind, SafetyState, TickRecord
 
 pytestmark = pytest.mark.e2e
 DEFAULTS = SystemConfig()
@@ -67,9 +68,10 @@ def test_two_stations_swap_a_grid_across_their_shards_and_keep_the_separation(tm
     # the barrier keeps d = 0.8 m on the estimates; the last line aborts below breach_m (0.55 m)
     assert distance > D - 0.1, (distance, pair)
     for blimp, log in lab.member_logs().items():
-        _t, p, air = positions(log)
+        _t, p, _air = positions(log)
         goal = -np.array(p[0][:2])  # the slot point-reflected through the grid's centre (0, 0)
-        assert np.linalg.norm(p[air][-1][:2] - goal) < 0.3, (blimp, p[air][-1], goal)  # it got there
+        end = _last_flying_position(log)  # at the end of the swap's hover, before the landing lets it drift
+        assert np.linalg.norm(end[:2] - goal) < 0.3, (blimp, end, goal)  # it got there
         lost = [r for _, r in events(log, EventKind.SEPARATION) if "lost" in r]
         assert len(lost) <= 4, (blimp, lost)  # the other station's states kept coming
 
@@ -104,6 +106,13 @@ def test_a_killed_station_stops_its_blimps_and_the_other_keeps_flying_clear_of_t
             assert after.sum() > 100, (blimp, other)
             closest = float(np.min(np.linalg.norm(p[after] - np.array([x, y, z]), axis=1)))
             assert closest > D - 0.1, (blimp, other, closest)
+
+
+def _last_flying_position(log: Path) -> np.ndarray:
+    """The estimated NED position of the blimp's last tick while flying its trajectory."""
+    flying = [r.state for _, r in read_records(log, [TickRecord])
+              if isinstance(r, TickRecord) and r.safety == SafetyState.FLYING and r.state]
+    return np.array(flying[-1][6:9], dtype=float)
 
 
 def _failsafe_time(log: Path, since: datetime.datetime) -> datetime.datetime | None:
