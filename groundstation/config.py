@@ -624,7 +624,11 @@ class FaultSettings:
 class MotiveEmulatorSettings:
     natnet_version: Literal["3.0", "3.1", "4.0", "4.1", "4.2"] = option("4.1", "Bitstream version the emulator streams.")
     transport: Literal["multicast", "unicast"] = option("multicast", "Transmission type (multicast uses IP_MULTICAST_IF = 127.0.0.1).")
-    command_port: int = option(1510, "Command port the emulator answers on (127.0.0.1).", ge=0, le=65535)
+    command_port: int = option(1510, "Command port the emulator answers on (at `address`).", ge=0, le=65535)
+    address: str = option(
+        "127.0.0.1", "Where the emulated Motive's command socket binds and its frames leave from: 127.0.0.1 keeps it on "
+        "this machine; 0.0.0.0 serves every address of its network namespace (tests/support/shards_lab.py: stations in "
+        "namespaces of their own read it there, unicast).")
     data_port: int = option(1511, "Data port frames are sent to.", ge=1, le=65535)
     multicast_group: str = option("239.255.42.99", "Multicast group.")
     rigid_body_id: int = option(1, "Streamed rigid-body id.", ge=0)
@@ -780,10 +784,38 @@ class FleetBlimpSettings:
     connect: tuple[str, ...] = option([], "Zenoh endpoints of its bridge (a real lab; empty: link.groundstation.connect).")
     slot: tuple[float, ...] | None = option(
         None, "Its place in the formation: NED offset from the fleet's centre (null: from fleet.formation).", length=3, unit="m")
+    shard: str = option(
+        "", "The fleet shard (station) that flies it (fleet.shard); empty: every station that reads this manifest "
+        "flies it unless fleet.shard is set, in which case no station does.")
 
     def validate(self) -> None:
         if any(c in self.id for c in "/*$?#@ "):
             raise ConfigError("id", f'expected a key-safe id (no / * $ ? # @ or spaces), got "{self.id}"')
+
+
+@dataclass(frozen=True)
+class FleetSharingSettings:
+    """Several stations flying one fleet (fleet.shard): how each tells the others where its blimps are, and how old a
+    neighbour's state may be (docs/fleet.md, "Several stations, one fleet": the margin's derivation)."""
+
+    rate_hz: float = option(
+        50.0, "How often a station publishes each of its blimps' estimated states (blimp/<id>/fleet/state), after the "
+        "tick (never inside it); at most the tick rate.", gt=0, le=1000, unit="Hz")
+    v_max_mps: float = option(
+        0.6, "Fastest any blimp of the fleet moves (trajectory speed plus tracking error): bounds how far a neighbour "
+        "can have gone since its state.", gt=0, le=10, unit="m/s")
+    a_max_mps2: float = option(
+        0.5, "Largest acceleration of any blimp of the fleet: bounds how far a neighbour's speed can have changed.",
+        gt=0, le=20, unit="m/s^2")
+    stale_s: float = option(
+        0.3, "A neighbour's state older than this (Motive's clock) counts as lost: held at its last known position "
+        "with the margin of stale_s plus bridge.command_timeout_s, plus drift_m.", gt=0, le=10, unit="s")
+    drift_m: float = option(
+        0.3, "How far a lost neighbour may still drift once its bridge has stopped its fans (a floating blimp "
+        "coasting to rest against the air's drag).", ge=0, le=5, unit="m")
+    lost_share: float = option(
+        1.0, "Share of the separation constraint a blimp's QP takes for a lost neighbour (its station is gone: it "
+        "does not avoid back).", gt=0, le=1)
 
 
 @dataclass(frozen=True)
@@ -838,8 +870,21 @@ class FleetSettings:
         "barrier rows in one numpy pass, the QPs back to back, then every command published as a burst "
         "(docs/timing.md: where it pays); smaller fleets, and 0, compute and publish each blimp's command in turn.",
         ge=0, le=1000)
+    shard: str = option(
+        "", "This station flies the blimps of fleet.blimps whose shard is this one; the others are neighbours whose "
+        "states it reads (fleet.sharing) and publishes its own for. Empty: it flies every blimp, alone.")
+    sharing: FleetSharingSettings = option(FleetSharingSettings(), "Several stations, one fleet (fleet.shard).")
 
     def validate(self) -> None:
+        self._validate_unique()
+        if self.shard:
+            shards = sorted({b.shard for b in self.blimps if b.shard})
+            if self.shard not in shards:
+                raise ConfigError("shard", f'expected one of the shards of fleet.blimps ({", ".join(shards) or "none set"}), '
+                                           f'got "{self.shard}"')
+        self._validate_distances()
+
+    def _validate_unique(self) -> None:
         for name in ("id", "rigid_body"):
             seen: dict[str, int] = {}
             for i, b in enumerate(self.blimps):
@@ -848,6 +893,8 @@ class FleetSettings:
                     raise ConfigError(f"blimps[{i}].{name}", f'expected a unique {name}, got "{value}" again '
                                                             f"(blimps[{seen[value]}] has it)")
                 seen[value] = i
+
+    def _validate_distances(self) -> None:
         if self.swerve_radius_m <= self.min_separation_m:
             raise ConfigError("swerve_radius_m", f"expected a number > min_separation_m ({self.min_separation_m:g}), "
                                                  f"got {self.swerve_radius_m:g}")

@@ -357,14 +357,13 @@ class _Pairs:
         for i, sep in enumerate(seps):
             if sep is None:
                 continue
-            row = (sep.d, sep.gamma_1, sep.gamma_2, sep.share, sep.swerve_radius, sep.swerve_gain, sep.swerve_push,
-                   sep.capacity)
-            for nid, p, v in sep.neighbours:
+            for (nid, p, v), (d, share) in zip(sep.neighbours, sep.distances):  # d: with the neighbour's margin
                 owner.append(i)
                 ids.append(nid)
                 pos.append(p)
                 vel.append(v)
-                settings.append(row)
+                settings.append((d, sep.gamma_1, sep.gamma_2, share, sep.swerve_radius, sep.swerve_gain,
+                                 sep.swerve_push, sep.capacity))
         if not owner:
             return None
         return cls(np.array(owner, dtype=np.intp), ids, np.array(pos, dtype=float), np.array(vel, dtype=float),
@@ -402,7 +401,7 @@ def _swerve(pairs: _Pairs, r: np.ndarray, rw: np.ndarray, rr: np.ndarray, q: np.
         return
     safe_dist = np.where(near, dist, 1.0)
     closing = -rw / safe_dist
-    drive = gain * np.maximum(closing, 0.0) * np.minimum(1.0, (radius - dist) / (radius - d))
+    drive = gain * np.maximum(closing, 0.0) * np.minimum(1.0, (radius - dist) / np.maximum(radius - d, 1e-3))
     qo = q[o]
     pressing = np.minimum(1.0, np.maximum(-(r[:, 0] * qo[:, 0] + r[:, 1] * qo[:, 1] + r[:, 2] * qo[:, 2])
                                           / (safe_dist * PRESS_MPS2), 0.0))

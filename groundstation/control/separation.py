@@ -51,11 +51,14 @@ PRESS_MPS2 = 0.05  # the push is full when the nominal command presses towards t
 
 @dataclass(frozen=True)
 class Neighbour:
-    """What one blimp's controller knows of another: its id and its estimated position and velocity (NED)."""
+    """What one blimp's controller knows of another: its id and its estimated position and velocity (NED), and for
+    a blimp another station flies, the margin for its state's age and the share (control.remote_neighbours)."""
 
     id: str
-    position: np.ndarray  # (3,) NED, m
-    velocity: np.ndarray  # (3,) NED, m/s
+    position: np.ndarray | Sequence[float]  # (3,) NED, m
+    velocity: np.ndarray | Sequence[float]  # (3,) NED, m/s
+    margin_m: float = 0.0  # kept beyond fleet.min_separation_m from it: how far it may have moved since its state
+    share: float | None = None  # this blimp's share of the pair's constraint (None: fleet.separation_share)
 
 
 NeighbourLike = (Neighbour | tuple[str, Sequence[float] | np.ndarray]
@@ -91,9 +94,27 @@ class CheckedNeighbours(list):
                 out.append(n)
         return out
 
+    spacing: list[tuple[float, float | None]] | None = None
+    """Per neighbour, (margin_m, share) as a `Neighbour` carries them; None: every one at the barrier's own."""
+
     def without(self, blimp_id: str) -> CheckedNeighbours:
-        """Every neighbour but `blimp_id`."""
+        """Every neighbour but `blimp_id` (this station's own blimps: no spacing of their own)."""
+        assert self.spacing is None, "without() is for this station's own blimps"
         return CheckedNeighbours(n for n in self if n[0] != blimp_id)
+
+    def plus(self, others: Sequence[Neighbour]) -> CheckedNeighbours:
+        """These and `others` (another station's blimps, each with its margin and share); the finite ones of those."""
+        if not others:
+            return self
+        out = CheckedNeighbours(self)
+        spacing: list[tuple[float, float | None]] = [(0.0, None)] * len(self)
+        for item in others:
+            n = _plain_neighbour(item)
+            if all(math.isfinite(c) for c in n[1]) and all(math.isfinite(c) for c in n[2]):
+                out.append(n)
+                spacing.append((item.margin_m, item.share))
+        out.spacing = spacing
+        return out
 
 
 def neighbour_floats(item: NeighbourLike) -> tuple[str, tuple[float, ...], tuple[float, ...]]:
@@ -140,6 +161,7 @@ class SeparationBarrier:
         self.swerve_push = float(settings.swerve_push)
         self.error_limit = float(settings.error_limit_m)
         self._neighbours: list[tuple[str, tuple[float, ...], tuple[float, ...]]] = []
+        self._distances: list[tuple[float, float]] = []  # each neighbour's (d + margin, share), in the same order
 
     @property
     def count(self) -> int:
@@ -150,6 +172,11 @@ class SeparationBarrier:
     def neighbours(self) -> list[tuple[str, tuple[float, ...], tuple[float, ...]]]:
         """The neighbours set (finite ones), as (id, NED position, NED velocity) plain floats."""
         return self._neighbours
+
+    @property
+    def distances(self) -> list[tuple[float, float]]:
+        """Per neighbour set, (the distance kept: d plus its margin, this blimp's share of the pair's constraint)."""
+        return self._distances
 
     @property
     def ids(self) -> list[str]:
@@ -175,13 +202,22 @@ class SeparationBarrier:
         """
         if type(neighbours) is CheckedNeighbours:
             self._neighbours = neighbours
+            spacing = neighbours.spacing
+            self._distances = ([(self.d, self.share)] * len(neighbours) if spacing is None else
+                               [(self.d + m, self.share if share is None else share) for m, share in spacing])
             return
         out = []
+        distances = []
         for item in neighbours:
             n = _plain_neighbour(item)
             if all(math.isfinite(c) for c in n[1]) and all(math.isfinite(c) for c in n[2]):
                 out.append(n)
+                if isinstance(item, Neighbour):
+                    distances.append((self.d + item.margin_m, self.share if item.share is None else item.share))
+                else:
+                    distances.append((self.d, self.share))
         self._neighbours = out
+        self._distances = distances
 
     def evaluate(self, p: np.ndarray, v: np.ndarray, q: np.ndarray, a_p: np.ndarray,
                  b_p: np.ndarray) -> tuple[list[BarrierRow], np.ndarray | None]:
@@ -190,12 +226,12 @@ class SeparationBarrier:
         vx, vy, vz = (float(c) for c in v)
         qx, qy = float(q[0]), float(q[1])
         a0, a1, a2 = (float(c) for c in a_p)
-        d, g1, g2, share = self.d, self.gamma_1, self.gamma_2, self.share
+        g1, g2 = self.gamma_1, self.gamma_2
         radius, gain, push = self.swerve_radius, self.swerve_gain, self.swerve_push
         found: list[tuple[float, str, float, float, float, float, float]] = []
         sx = sy = 0.0
         swerved = False
-        for nid, (nx, ny, nz), (nvx, nvy, nvz) in self._neighbours:
+        for (nid, (nx, ny, nz), (nvx, nvy, nvz)), (d, share) in zip(self._neighbours, self._distances):
             rx, ry, rz = px - nx, py - ny, pz - nz
             wx, wy, wz = vx - nvx, vy - nvy, vz - nvz
             rr = rx * rx + ry * ry + rz * rz
@@ -210,7 +246,7 @@ class SeparationBarrier:
             if dist >= radius or horizontal < 1e-9:
                 continue
             closing = -(rx * wx + ry * wy + rz * wz) / dist
-            drive = gain * max(closing, 0.0) * min(1.0, (radius - dist) / (radius - d))
+            drive = gain * max(closing, 0.0) * min(1.0, (radius - dist) / max(radius - d, 1e-3))  # d may pass the radius with a margin
             if dist < CONTACT * d:
                 pressing = min(1.0, max(-(rx * qx + ry * qy + rz * float(q[2])) / (dist * PRESS_MPS2), 0.0))
                 drive += push * min(1.0, (CONTACT * d - dist) / ((CONTACT - 1.0) * d)) * pressing

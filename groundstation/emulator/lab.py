@@ -418,6 +418,10 @@ def run_cli(args, config: SystemConfig) -> int:
         return 2
     connect = list(getattr(args, "connect", None) or []) or None
     listen = list(getattr(args, "listen", None) or []) or None
+    em = config.emulator
+    # As fly's emulator child does, before any thread starts: the emulator is the hardware. Without it, on a loaded
+    # machine its Motive stream stalled past safety.mocap_stale_s (0.2 s) while stations flew from it.
+    apply_scheduling(em.realtime, em.realtime_priority, em.cpu_affinity, who="lab emulator")
     try:
         emulator = LabEmulator(config, members=members, zenoh_connect=connect, zenoh_listen=listen,
                                command_port=getattr(args, "command_port", None), data_port=getattr(args, "data_port", None))
@@ -440,7 +444,8 @@ async def _serve(emulator: LabEmulator, duration: float | None) -> int:
     def announce(info: LabInfo) -> None:
         n = info.natnet
         where = f"multicast {n.multicast_group}:{n.data_port}" if n.transport == "multicast" else "unicast to connected clients"
-        print(f"lab emulator: {len(info.blimps)} blimp(s); Motive (NatNet) commands on 127.0.0.1:{n.command_port}, "
+        host = emulator.config.emulator.motive.address
+        print(f"lab emulator: {len(info.blimps)} blimp(s); Motive (NatNet) commands on {host}:{n.command_port}, "
               f"frames {where}", flush=True)
         for b in info.blimps:
             print(f"  blimp {b.id}: rigid body {b.rigid_body_id} '{b.rigid_body}' at NED {list(b.start_ned)}; "

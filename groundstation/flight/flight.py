@@ -39,9 +39,9 @@ from groundstation.config import SystemConfig
 from groundstation.control.faults import SimFault
 from groundstation.control.fbl_cbf import FblCbfController
 from groundstation.control.fleet_batch import FleetBatch
-from groundstation.control.separation import CheckedNeighbours, plain_neighbour
+from groundstation.control.separation import CheckedNeighbours, Neighbour, plain_neighbour
 from groundstation.fleet import ClosestApproach
-from groundstation.flight.interfaces import Clock, MocapSource, RecordSink, StationLink, StatusOutput
+from groundstation.flight.interfaces import Clock, MocapSource, RecordSink, RemoteNeighbours, StationLink, StatusOutput
 from groundstation.flight.link_health import LinkSummary
 from groundstation.flight.pilot import ZERO, FlightPlan, Pilot, TrajectoryFactory
 from groundstation.flight.schedule import (
@@ -112,9 +112,12 @@ class Flight:
 
     def __init__(self, config: SystemConfig, plan: FlightPlan, *, mocap: MocapSource, seats: Sequence[Seat],
                  status: StatusOutput | None = None, on_flight_start: Callable[[float], None] | None = None,
-                 clock: Clock = time.monotonic, loop_factory: LoopFactory = FixedRateLoop) -> None:
+                 clock: Clock = time.monotonic, loop_factory: LoopFactory = FixedRateLoop,
+                 remote: RemoteNeighbours | None = None) -> None:
         """`seats` in the order of the mocap source's rigid bodies (a sample's `body` is its seat's index).
-        `loop_factory` builds the fixed-rate loop of `loop.trigger: timer` (tests pass a fake one)."""
+        `loop_factory` builds the fixed-rate loop of `loop.trigger: timer` (tests pass a fake one). `remote`: the
+        blimps of this fleet other stations fly (fleet.shard; groundstation.flight.fleet_share), neighbours of
+        every blimp here."""
         if not seats:
             raise ValueError("a flight needs at least one seat")
         self.config = config
@@ -125,11 +128,15 @@ class Flight:
         self.clock = clock
         self._started_once = False
         self._on_flight_start = on_flight_start
+        self.remote = remote
+        fleet_size = len(self.seats) + (len(remote.remote) if remote is not None else 0)
         self.pilots = [Pilot(seat.config, plan, seat.link, seat.log, new_monitor(config, plan.rate_hz), clock=clock,
                              on_flight_start=self._flight_started, trajectory_factory=seat.trajectory_factory,
-                             fleet_size=len(self.seats), controller_faults=seat.controller_faults)
+                             fleet_size=fleet_size, controller_faults=seat.controller_faults)
                        for seat in self.seats]
-        self._share_neighbours = config.fleet.separation and len(self.pilots) > 1  # one blimp has no neighbours
+        self._share_neighbours = config.fleet.separation and fleet_size > 1  # one blimp has no neighbours
+        if remote is not None:
+            remote.on_change = lambda why: self._event_all(self.clock(), EventKind.SEPARATION, why)
         self.batch = self._new_batch()
         self.separation = SeparationMonitor(config.fleet.breach_m)
         self._ended: dict[str, str] = {}  # blimp id -> why it is done
@@ -199,6 +206,8 @@ class Flight:
     def _on_mocap(self, sample: MocapSample) -> None:
         """Every accepted mocap sample (called in the source's reader callback, before its frame's tick)."""
         self.schedule.observe(sample)
+        if self.remote is not None:
+            self.remote.observe(sample)
         if sample.body < len(self.pilots):
             self.pilots[sample.body].on_mocap(sample)
 
@@ -221,23 +230,28 @@ class Flight:
         now = clock()
         self._check_separation(now)
         held = self._held_from_arming(now)
+        shared = self._share_neighbours or self.remote is not None
         states = (CheckedNeighbours.of(plain_neighbour(p.id, p.estimate.x) for p in pilots if p.estimate.valid)
-                  if self._share_neighbours else CheckedNeighbours())
+                  if shared else CheckedNeighbours())
+        remote = self.remote.neighbours() if self.remote is not None else []
         # Every blimp's command first, then every blimp's logging: the k-th command waits for k-1 others' compute,
         # not for their records too.
         act = self._act_in_turn if self.batch is None else self._act_as_batch
-        acted = act(states, release, k, missed, held)
+        acted = act(states, remote, release, k, missed, held)
         for pilot in acted:
             pilot.guard(pilot.finish_tick)
+        if self.remote is not None:  # the other stations' states in, ours out: after every command (call_soon)
+            asyncio.get_running_loop().call_soon(self.remote.service, clock(), states)
         self._after_tick(k)
 
-    def _act_in_turn(self, states: CheckedNeighbours, release: float, k: int, missed: int, held: Sequence[Pilot]) -> list[Pilot]:
+    def _act_in_turn(self, states: CheckedNeighbours, remote: Sequence[Neighbour], release: float, k: int,
+                     missed: int, held: Sequence[Pilot]) -> list[Pilot]:
         """Each blimp computes and publishes its command in turn (its monitor judges it); the blimps that acted."""
         clock, acted = self.clock, []
         release_ns = round(release * 1e9)
         for pilot in self.pilots:
-            if states:
-                pilot.set_neighbours(states.without(pilot.id))
+            if states or remote:
+                pilot.set_neighbours(states.without(pilot.id).plus(remote))
             monitor = pilot.monitor
             monitor.begin_tick(release_ns, round(clock() * 1e9), missed)
             if pilot.guard(pilot.act, release, k, missed, may_arm=pilot not in held):
@@ -245,7 +259,8 @@ class Flight:
             monitor.end_tick(round(clock() * 1e9))  # a blimp's compute: its tick up to its command
         return acted
 
-    def _act_as_batch(self, states: CheckedNeighbours, release: float, k: int, missed: int, held: Sequence[Pilot]) -> list[Pilot]:
+    def _act_as_batch(self, states: CheckedNeighbours, remote: Sequence[Neighbour], release: float, k: int,
+                      missed: int, held: Sequence[Pilot]) -> list[Pilot]:
         """The fleet as one batch (`fleet.batch_from`): every blimp's supervisor and reference, every controller's
         step at once (FleetBatch: one numpy pass, then the QPs back to back), every blimp's command decided, then
         every command signed and put as a burst. A blimp whose part fails is aborted alone (Pilot.guard)."""
@@ -253,8 +268,8 @@ class Flight:
         clock = self.clock
         release_ns, begun = round(release * 1e9), []
         for pilot in self.pilots:
-            if states:
-                pilot.set_neighbours(states.without(pilot.id))
+            if states or remote:
+                pilot.set_neighbours(states.without(pilot.id).plus(remote))
             pilot.monitor.begin_tick(release_ns, round(clock() * 1e9), missed)
             if pilot.guard(pilot.begin_act, release, k, missed, may_arm=pilot not in held):
                 begun.append(pilot)

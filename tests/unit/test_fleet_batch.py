@@ -94,6 +94,37 @@ def test_batch_equals_each_blimps_step(n: int, spread_m: float) -> None:
         assert a.filter.counters == t.filter.counters
 
 
+def test_another_stations_neighbours_keep_their_margin_and_share_in_the_batch() -> None:
+    """Two remote blimps (another station's: a margin for their state's age, a share of their own) beside this
+    station's four: the batch, fed as the Flight feeds it (CheckedNeighbours.without(...).plus(remote)), equals
+    each blimp's step fed the same neighbours as Neighbour objects, and the margin moves the rows."""
+    from groundstation.control.separation import CheckedNeighbours, neighbour_from_state
+
+    rng = np.random.default_rng(7)
+    alone, together = fleet(4 + 2), fleet(4 + 2)
+    batch = FleetBatch(together[0])
+    seen_margin = False
+    for k in range(20):
+        scale = (1.0, 0.05)[k % 2]
+        states = random_states(rng, 6, 0.9, scale)
+        own, far = states[:4], states[4:]
+        remote = [dataclasses.replace(neighbour_from_state(f"r{i}", x), margin_m=0.2 + 0.1 * i, share=(1.0, None)[i])
+                  for i, x in enumerate(far)]
+        checked = CheckedNeighbours.of(plain_neighbour(f"{i:02d}", x) for i, x in enumerate(own))
+        for i, (a, t) in enumerate(zip(alone[:4], together[:4])):
+            a.set_neighbours([neighbour_from_state(f"{j:02d}", x) for j, x in enumerate(own) if j != i] + remote)
+            t.set_neighbours(checked.without(f"{i:02d}").plus(remote))
+        refs = [random_reference(rng, x, scale) for x in own]
+        singles = [c.step(0.0, x, r) for c, x, r in zip(alone, own, refs)]
+        batched = batch.step([StepRequest(c, 0.0, x, r) for c, x, r in zip(together, own, refs)])
+        for s_, b_ in zip(singles, batched):
+            assert_same(s_, b_)
+        d = alone[0].separation.d
+        seen_margin |= any(dist > d for dist, _ in alone[0].separation.distances)
+        assert together[0].separation.distances == alone[0].separation.distances
+    assert seen_margin
+
+
 def test_a_failing_blimp_fails_alone() -> None:
     """A non-finite state and a pitch at 90 deg: those two get their ControllerError, the others their commands."""
     rng = np.random.default_rng(3)
