@@ -30,7 +30,6 @@ import time
 from pathlib import Path
 
 from groundstation.analysis.report_link import link_report
-from groundstation.impairment.spec import parse_impairment
 from groundstation.logs.reader import read_records
 from groundstation.records import BridgeStatusRecord, BridgeTimingRecord, LinkHealthRecord, SafetyState, TickRecord
 from tools.bench_loop import ms_quantiles
@@ -113,7 +112,7 @@ def main() -> int:
     p.add_argument("--seconds", type=float, default=20.0, help="the line's settle: how long each flight holds")
     p.add_argument("--rounds", type=int, default=1)
     p.add_argument("--transports", default="tls", help="comma-separated: tls (TLS over TCP), quic (TLS over UDP); "
-                   "interleaved per impairment. Delay and jitter are not flown over quic without netem")
+                   "interleaved per impairment (delay and jitter: netem, else the link process's relay, TCP or datagram)")
     p.add_argument("--qos", default="default", help="';'-separated QoS variants of the command publisher "
                    "(link.command_qos.*: e.g. 'default;congestion_control=block;priority=data,express=false')")
     p.add_argument("--json", metavar="FILE", help="write every row here")
@@ -129,8 +128,6 @@ def main() -> int:
         for r in range(args.rounds):
             for i, impairment in enumerate(impairments):
                 for j, (transport, qos) in enumerate((t, q) for t in transports for q in args.qos.split(";")):
-                    if transport == "quic" and impairment != "none" and parse_impairment(impairment).needs_relay:
-                        continue  # the relay carries TCP only (and this kernel has no netem)
                     row = fly(impairment, args.seconds, Path(tmp) / f"r{r}-{i}-{j}.mcap", transport, qos)
                     rows.append(row)
                     print(line(row), flush=True)

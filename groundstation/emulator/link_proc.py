@@ -6,9 +6,11 @@ Started (spawned) by `fly --emulator` or a test with the `LinkNetwork`'s namespa
   chains of the namespace's nftables table, at its end it flushes them, through libnftables (ctypes: a call takes
   ~0.1 ms where running `nft` takes 5-25 ms). The schedule starts when told ({"flight_start": t0} on its pipe, t0 on
   CLOCK_MONOTONIC, which every namespace of the host shares); each outage's real on and off times are kept.
-- **Delay and jitter** (when the kernel has no netem): a TCP relay listening on the namespace's 127.0.0.1, where
-  the bridges connect, forwarding each connection to the station across the veth. Every chunk read is written on
-  after delay + U(-jitter, +jitter) (never before the previous chunk: a byte stream keeps its order), each way.
+- **Delay and jitter** (when the kernel has no netem): a relay listening on the namespace's 127.0.0.1, where the
+  bridges connect, forwarding to the station across the veth: for tls (and tcp) this TCP relay, for quic the
+  datagram relay of link_datagram.py (one upstream flow per client address, each datagram delayed, in order).
+  TCP: each chunk read is written on after delay + U(-jitter, +jitter) (never before the previous chunk: a byte
+  stream keeps its order), each way.
   The kernel's random loss and the outages act on the veth between the relay and the station, so TCP retransmits
   there, as on Wi-Fi; the relay terminates TCP, so the delay does not stretch TCP's own round trip (its
   retransmission timer keeps Linux's 200 ms floor, which a few ms of Wi-Fi delay would not move either).
@@ -29,6 +31,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from groundstation.emulator.link_datagram import DatagramRelay
 from groundstation.emulator.link_net import TABLE, enter_namespace, libnftables_path, parse_counters
 from groundstation.impairment.spec import Impairment
 
@@ -155,7 +158,7 @@ class Relay:
     def summary(self) -> dict[str, Any]:
         s = self.stats
         d = sorted(s.delays_ms)
-        return {"connections": s.connections, "chunks": s.chunks, "bytes_up": s.bytes_up, "bytes_down": s.bytes_down,
+        return {"kind": "stream", "connections": s.connections, "chunks": s.chunks, "bytes_up": s.bytes_up, "bytes_down": s.bytes_down,
                 "max_backlog": s.max_backlog,
                 "delay_ms_p50": d[len(d) // 2] if d else None, "delay_ms_max": d[-1] if d else None}
 
@@ -163,13 +166,15 @@ class Relay:
 class LinkProcess:
     """The process's one asyncio loop: the pipe, the outage schedule and the relay."""
 
-    def __init__(self, impairment: Impairment, control: Any, upstream: tuple[str, int] | None, relay: bool,
+    def __init__(self, impairment: Impairment, control: Any, upstream: tuple[str, int] | None, relay: str | None,
                  seed: int) -> None:
         self.impairment = impairment
         self.control = control
         self.seed = seed
         self.nft = Nft()
-        self.relay = Relay(impairment, upstream, seed) if relay and upstream is not None else None
+        self.relay: Relay | DatagramRelay | None = None
+        if relay is not None and upstream is not None:
+            self.relay = DatagramRelay(impairment, upstream, seed) if relay == "datagram" else Relay(impairment, upstream, seed)
         self.applied: list[list[float]] = []  # [t_on, t_off] of each outage, monotonic s
         self.handles: list[asyncio.TimerHandle] = []
         self.done = asyncio.Event()
@@ -219,9 +224,10 @@ class LinkProcess:
             self.applied[-1].append(t)
 
 
-def link_process_main(netns_path: str, spec: str, control: Any, upstream: tuple[str, int] | None, relay: bool,
+def link_process_main(netns_path: str, spec: str, control: Any, upstream: tuple[str, int] | None, relay: str | None,
                       seed: int) -> None:
-    """The spawned process's entry: into the namespace, then the loop until {"stop": true} (or the pipe closes)."""
+    """The spawned process's entry: into the namespace, then the loop until {"stop": true} (or the pipe closes).
+    `relay`: "stream" (TCP), "datagram" (UDP, for quic) or None (no delay to play, or netem plays it)."""
     from groundstation.impairment.spec import parse_impairment
 
     enter_namespace(netns_path)
@@ -255,26 +261,20 @@ class EmulatedLink:
         self.control: Any = None
         self.stats: dict[str, Any] = {}
 
-    def create(self, transport: str = "tls") -> EmulatedLink:
-        """The namespace; LinkUnavailable (naming what is missing) when it cannot be made, or when delay or jitter
-        would need the relay over quic (UDP: the relay carries TCP only)."""
-        from groundstation.emulator.link_net import LinkUnavailable
-
+    def create(self) -> EmulatedLink:
+        """The namespace; LinkUnavailable (naming what is missing) when it cannot be made."""
         self.network.create()
-        if transport == "quic" and self.impairment.needs_relay and not self.network.netem:
-            self.network.close()
-            raise LinkUnavailable("emulator.link.impairment: delay and jitter over quic need netem (this kernel has "
-                                  "none, and the relay carries TCP only): use emulator.link.transport tls, or loss, "
-                                  "bursts and blackouts alone")
         return self
 
     def start(self, scheme: str, station_port: int, output: str | None = None, timeout_s: float = 15.0) -> str:
         """Start the link process (its relay towards the station's listener on the veth, when the relay plays the
-        delay); returns the endpoint the bridges connect to."""
+        delay: a datagram relay for quic, a TCP one otherwise); returns the endpoint the bridges connect to."""
         import multiprocessing
 
         net = self.network
-        relay = self.impairment.needs_relay and not net.netem
+        relay = None
+        if self.impairment.needs_relay and not net.netem:
+            relay = "datagram" if scheme == "quic" else "stream"
         spawn = multiprocessing.get_context("spawn")
         parent_end, child_end = spawn.Pipe(duplex=True)
         self.process = spawn.Process(target=_link_entry, name="link-emulator", daemon=False,
@@ -315,7 +315,7 @@ class EmulatedLink:
         self.network.close()
 
 
-def _link_entry(netns_path: str, spec: str, control: Any, upstream: tuple[str, int], relay: bool, seed: int,
+def _link_entry(netns_path: str, spec: str, control: Any, upstream: tuple[str, int], relay: str | None, seed: int,
                 output: str | None) -> None:
     from groundstation.realtime.child_output import redirect_output
 

@@ -209,7 +209,7 @@ class Station:
 
         settings = self.config.emulator.link
         assert settings.impairment is not None
-        return EmulatedLink(parse_impairment(settings.impairment), settings.seed).create(settings.transport)
+        return EmulatedLink(parse_impairment(settings.impairment), settings.seed).create()
 
     def _open_logs(self) -> None:
         """Opened before any child starts: FlightLog refuses an existing path (a log is never overwritten), and a

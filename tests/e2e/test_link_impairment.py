@@ -9,6 +9,7 @@ no flight log loses a record. Without root or nft the flight stops before anythi
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -38,8 +39,11 @@ TIMEOUT_S = 0.25  # bridge.command_timeout_s
 COMMAND_GAP_S = 0.15  # rta.command_gap_s
 
 
-def overlay(impairment: str) -> dict:
-    return {"trajectories": {"line": {"settle_s": 1.0}}, "emulator": {"link": {"impairment": impairment}}}
+def overlay(impairment: str, transport: str | None = None) -> dict:
+    link: dict = {"impairment": impairment}
+    if transport is not None:
+        link["transport"] = transport
+    return {"trajectories": {"line": {"settle_s": 1.0}}, "emulator": {"link": link}}
 
 
 def outages(run: FlightRun) -> list[tuple[float, float]]:
@@ -96,6 +100,27 @@ def test_random_loss_is_measured_warned_of_and_ends_safe(tmp_path, impairment, l
     timed_out = status[-1].trips[0] > 0 if status else False
     if timed_out and not aborts:  # a stall past the bridge's timeout, flown through: the station warned of it
         assert any("command gap" in w for _, h in health for w in h.warnings)
+
+
+@needs_netns
+def test_quic_flies_a_wifi_profile_through_the_datagram_relay(tmp_path):
+    """wifi-busy (3 % loss, 5 +- 5 ms each way, 30 ms bursts) over QUIC: the delay and jitter are the link process's
+    datagram relay's (this kernel has no netem), one flow for the bridge, both ways; the flight lands, the loss is
+    the kernel's, no late command is applied and the log is whole."""
+    run = fly(tmp_path, *SHORT_LINE, overlay=overlay("wifi-busy", "quic"))
+    assert run.returncode == 0, run.stdout[-3000:]
+    stopped = json.loads((run.directory / f"{run.log.stem}.link.log").read_text().split("stopped ", 1)[1])
+    relay = stopped["relay"]
+    assert relay["kind"] == "datagram" and relay["flows"] >= 1
+    assert relay["datagrams_up"] > 500 and relay["datagrams_down"] > 500  # commands one way, IMU and status back
+    assert stopped["dropped"]["in"] + stopped["dropped"]["out"] > 0
+    timing = run.records(BridgeTimingRecord)
+    one_way_ms = sorted((r.t_received - r.t_sent) * 1e3 for r in timing)
+    assert one_way_ms[len(one_way_ms) // 2] >= 3.0  # the relay's 5 +- 5 ms (in order) is in every command's transit
+    assert "fans stopped on purpose by the station: landed" in (
+        run.directory / f"{run.log.stem}.bridge-01.log").read_text()
+    assert_no_late_command_applied(run)
+    assert_log_complete(run)
 
 
 @needs_netns
