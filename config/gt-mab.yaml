@@ -117,10 +117,10 @@ link:
   retry_init_ms: 100
   retry_max_ms: 500
   groundstation:
-    listen: ['tls/127.0.0.1:7448']
-    connect: ['tls/192.168.1.50:7447']
+    listen: ['quic/127.0.0.1:7448']
+    connect: ['quic/192.168.1.50:7447']
   bridge:
-    listen: ['tls/0.0.0.0:7447']
+    listen: ['quic/0.0.0.0:7447']
     connect: []
 bridge:
   motor_port: /dev/ttyAMA1

@@ -651,8 +651,8 @@ class EmulatorLinkSettings:
         "loss=5%,delay=20ms,jitter=10ms,burst=50ms/2s,blackout=200ms@5s (needs root or CAP_NET_ADMIN and nft).")
     seed: int = option(0, "Seed of the random bursts' schedule (the kernel's random loss has its own).", ge=0)
     transport: Literal["tls", "quic"] = option(
-        "tls", "The emulated flight's links on a secured link: tls (TLS over TCP) or quic (TLS 1.3 over UDP); mutual TLS "
-        "and the ACL either way. Delay and jitter over quic need netem (the relay is TCP's).")
+        "quic", "The emulated flight's links on a secured link: quic (TLS 1.3 over UDP; measured best under loss, "
+        "docs/timing.md) or tls (TLS over TCP, the fallback where UDP is blocked); mutual TLS and the ACL either way.")
 
     def validate(self) -> None:
         from groundstation.impairment.spec import ImpairmentError, parse_impairment

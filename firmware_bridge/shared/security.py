@@ -86,7 +86,7 @@ def check_endpoints(link: LinkSettings, endpoints: Sequence[str]) -> None:
         if link.security == "tls" and scheme not in SECURE_SCHEMES:
             raise SecurityError(
                 f"endpoint {endpoint}: {scheme or 'this'}/ is not encrypted or authenticated, and link.security is tls; "
-                f"use a tls/ endpoint ({PKI_HINT}), or set link.security: insecure explicitly")
+                f"use a quic/ (or tls/) endpoint ({PKI_HINT}), or set link.security: insecure explicitly")
         if link.security == "insecure" and scheme in SECURE_SCHEMES:
             raise SecurityError(f"endpoint {endpoint}: link.security is insecure, but this is a {scheme}/ endpoint; "
                                 "use tcp/ endpoints, or link.security: tls with the lab's keys")

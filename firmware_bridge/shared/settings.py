@@ -80,7 +80,7 @@ class ActuatorSettings:
 
 @dataclass(frozen=True)
 class EndpointSettings:
-    listen: tuple[str, ...] = option([], "Zenoh endpoints this process listens on (e.g. tls/0.0.0.0:7447).")
+    listen: tuple[str, ...] = option([], "Zenoh endpoints this process listens on (e.g. quic/0.0.0.0:7447; tls/ where UDP is blocked).")
     connect: tuple[str, ...] = option([], "Zenoh endpoints this process connects to (retried until they answer).")
 
 
@@ -103,8 +103,9 @@ class RouterSettings:
     """The lab's Zenoh router (`groundstation router`, or zenohd with the same keys): it only listens."""
 
     listen: tuple[str, ...] = option(
-        ["tls/0.0.0.0:7447"],
-        "Endpoints the router listens on (e.g. tls/0.0.0.0:7447); stations, bridges and dashboards connect there "
+        ["quic/0.0.0.0:7447"],
+        "Endpoints the router listens on (e.g. quic/0.0.0.0:7447, or tls/ where UDP is blocked); stations, bridges "
+        "and dashboards connect there "
         "with link.topology: router.",
         min_length=1,
     )
@@ -173,8 +174,9 @@ class LinkSettings:
 
     security: Literal["tls", "insecure"] = option(
         "tls",
-        "tls: mutual TLS on every link (tls/ or quic/ endpoints), access control by role, authenticated commands "
-        "(docs/security.md). insecure: plain tcp/, anyone on the network may command; a closed bench only, flagged in the bridge status.",
+        "tls: mutual TLS on every link (quic/ endpoints, TLS 1.3 over UDP; or tls/, TLS over TCP), access control by "
+        "role, authenticated commands (docs/security.md). insecure: plain tcp/, anyone on the network may command; a "
+        "closed bench only, flagged in the bridge status.",
     )
     tls: TlsSettings = option(TlsSettings(), "The lab's keys (groundstation pki init DIR writes them and DIR/link.yaml).")
     topology: Literal["direct", "router"] = option(
@@ -196,11 +198,11 @@ class LinkSettings:
     retry_init_ms: int = option(100, "First reconnect delay after a lost or absent peer.", ge=10, unit="ms")
     retry_max_ms: int = option(500, "Longest reconnect delay.", ge=10, unit="ms")
     groundstation: EndpointSettings = option(
-        EndpointSettings(listen=("tls/127.0.0.1:7448",), connect=("tls/192.168.1.50:7447",)),
+        EndpointSettings(listen=("quic/127.0.0.1:7448",), connect=("quic/192.168.1.50:7447",)),
         "Ground-station endpoints: it connects to the bridge (through a router: to the router) and listens for dashboards.",
     )
     bridge: EndpointSettings = option(
-        EndpointSettings(listen=("tls/0.0.0.0:7447",), connect=()),
+        EndpointSettings(listen=("quic/0.0.0.0:7447",), connect=()),
         "Bridge endpoints (on the Pi): it listens; the ground station connects (through a router: connect to it).",
     )
     dashboard: DashboardEndpointSettings = option(DashboardEndpointSettings(), "Dashboard endpoints (groundstation dashboard).")

@@ -19,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="every blimp whose telemetry arrives (one line each, the selected one in detail); keys: "
                         "arrows/1-9 select, space E-STOP ALL, x e-stop selected, a/d/r/l arm/disarm/reset/land selected")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="Zenoh endpoint of the ground station, e.g. tls/127.0.0.1:7448, or of the lab's router "
+                   help="Zenoh endpoint of the ground station, e.g. quic/127.0.0.1:7448, or of the lab's router "
                         "(repeatable; default: config link.dashboard.connect, else link.groundstation.listen)")
     p.add_argument("--operator", metavar="NAME",
                    help="open the dashboard as operator NAME (the certificate operator-NAME; may arm, disarm, reset, "

@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                       "meet there; it applies the access control by role")
     add_config_arguments(p)
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to listen on, e.g. tls/0.0.0.0:7447 (repeatable; replaces link.router.listen)")
+                   help="endpoint to listen on, e.g. quic/0.0.0.0:7447 (repeatable; replaces link.router.listen)")
     p.add_argument("--blimps", metavar="ID,ID,...",
                    help="the blimps it serves (its ACL names each one's keys; default: fleet.blimps, else blimp.id)")
     p.add_argument("--zenohd-config", metavar="FILE",

@@ -1,8 +1,8 @@
 """The doctor's link checks: the blimp's bridge (alive, motor port, IMU), the Zenoh endpoints, the certificates.
 
 One small class per check with one method. BridgeCheck reads a `ZenohEvidence` (doctor/probes.py); EndpointsCheck
-and CertificatesCheck look at the configuration and the host themselves (TCP connects with a short timeout to the
-endpoints the configuration names, and nothing else).
+and CertificatesCheck look at the configuration and the host themselves (a TCP connect, or for quic/ a QUIC
+version-negotiation probe, with a short timeout to the endpoints the configuration names, and nothing else).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ class BridgeCheck:
         where = ", ".join(ev.connect) or "no endpoint (link.groundstation.connect is empty)"
         if ev.open_error:
             return fail(self.name, f"cannot open a Zenoh session: {ev.open_error}",
-                        "fix link.groundstation.connect (endpoints look like tcp/192.168.1.50:7447)")
+                        "fix link.groundstation.connect (endpoints look like quic/192.168.1.50:7447)")
         st = ev.status
         if st is None:
             if ev.bridge_alive:
@@ -104,8 +104,11 @@ def parse_endpoint(endpoint: str) -> tuple[str, str, int] | None:
 
 
 class EndpointsCheck:
-    """The Zenoh endpoints of the configuration: the bridge's (link.groundstation.connect) answer a TCP connect;
-    the ground station's own listen endpoints (link.groundstation.listen) can be bound (no other station holds them)."""
+    """The Zenoh endpoints of the configuration: the bridge's (link.groundstation.connect) answer, and the ground
+    station's own listen endpoints (link.groundstation.listen) can be bound (no other station holds them). tcp/ and
+    tls/ answer a TCP connect; quic/ (UDP: nothing to connect to) answers a QUIC version-negotiation probe
+    (doctor/quic_probe.py: a QUIC server replies with the versions it speaks, nothing is opened), and its listen
+    port is checked by binding a UDP socket."""
 
     name = "link.endpoints"
 
@@ -116,53 +119,77 @@ class EndpointsCheck:
         problems: list[tuple[str, str]] = []
         good: list[str] = []
         for endpoint in self.connect:
-            parsed = parse_endpoint(endpoint)
-            if parsed is None:
-                problems.append((f"{endpoint}: not a protocol/host:port endpoint", "write it as tcp/ADDRESS:PORT"))
-                continue
-            proto, host, port = parsed
-            if proto not in ("tcp", "tls"):
-                good.append(f"{endpoint} (not probed: {proto})")
-                continue
-            t0 = time.monotonic()
-            try:
-                with socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S):
-                    good.append(f"{endpoint} answers ({(time.monotonic() - t0) * 1e3:.1f} ms)")
-            except ConnectionRefusedError:
-                problems.append((f"{endpoint}: connection refused", "nothing listens there: is firmware-bridge running "
-                                                                    "on the Pi and link.bridge.listen that port?"))
-            except TimeoutError:
-                problems.append((f"{endpoint}: no answer in {CONNECT_TIMEOUT_S:g} s",
-                                 "the Pi is off, not on this network (Wi-Fi?), or the address is wrong"))
-            except OSError as exc:
-                problems.append((f"{endpoint}: {exc.strerror or exc}", "check the address and this host's routes"))
+            answer, problem = probe_endpoint(endpoint)
+            if answer is not None:
+                good.append(answer)
+            if problem is not None:
+                problems.append(problem)
         if self.check_listen:
             for endpoint in self.listen:
-                parsed = parse_endpoint(endpoint)
-                if parsed is None or parsed[0] not in ("tcp", "tls"):
-                    continue
-                _, host, port = parsed
-                if port == 0:
-                    continue
-                family = socket.AF_INET6 if ":" in host else socket.AF_INET
-                with socket.socket(family, socket.SOCK_STREAM) as s:
-                    try:
-                        s.bind((host, port))
-                        good.append(f"listen {endpoint} free")
-                    except OSError as exc:
-                        if exc.errno == errno.EADDRINUSE:
-                            problems.append((f"listen {endpoint}: already in use",
-                                             "another ground station (or a stale one) holds it: stop it, or change "
-                                             "link.groundstation.listen"))
-                        else:
-                            problems.append((f"listen {endpoint}: {exc.strerror or exc}",
-                                             "link.groundstation.listen must name an address of this host"))
+                answer, problem = check_listen_endpoint(endpoint)
+                if answer is not None:
+                    good.append(answer)
+                if problem is not None:
+                    problems.append(problem)
         if not self.connect:
-            problems.append(("link.groundstation.connect is empty", "name the bridge's endpoint, e.g. tcp/192.168.1.50:7447"))
+            problems.append(("link.groundstation.connect is empty", "name the bridge's endpoint, e.g. quic/192.168.1.50:7447"))
         if problems:
             return fail(self.name, "; ".join(p for p, _ in problems) + ("; " + "; ".join(good) if good else ""),
                         " / ".join(dict.fromkeys(f for _, f in problems)))
         return ok(self.name, "; ".join(good))
+
+
+Finding = tuple[str | None, tuple[str, str] | None]  # (what answered, (the problem, its fix)): one of them is set
+
+
+def probe_endpoint(endpoint: str) -> Finding:
+    """One connect endpoint: a TCP connect (tcp/, tls/) or a QUIC probe (quic/); other protocols are not probed."""
+    from groundstation.doctor.quic_probe import NotQuic, probe_quic
+
+    parsed = parse_endpoint(endpoint)
+    if parsed is None:
+        return None, (f"{endpoint}: not a protocol/host:port endpoint", "write it as quic/ADDRESS:PORT")
+    proto, host, port = parsed
+    if proto not in ("tcp", "tls", "quic"):
+        return f"{endpoint} (not probed: {proto})", None
+    t0 = time.monotonic()
+    try:
+        if proto == "quic":
+            return f"{endpoint} answers (QUIC version negotiation, {probe_quic(host, port, CONNECT_TIMEOUT_S):.1f} ms)", None
+        with socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S):
+            return f"{endpoint} answers ({(time.monotonic() - t0) * 1e3:.1f} ms)", None
+    except ConnectionRefusedError:
+        return None, (f"{endpoint}: connection refused" + (" (nothing on that UDP port)" if proto == "quic" else ""),
+                      "nothing listens there: is firmware-bridge running on the Pi and link.bridge.listen that port "
+                      "(and protocol)?")
+    except TimeoutError:
+        fix = "the Pi is off, not on this network (Wi-Fi?), or the address is wrong"
+        if proto == "quic":
+            fix += "; or the network drops UDP: then use tls/ endpoints on both ends (docs/link.md)"
+        return None, (f"{endpoint}: no answer in {CONNECT_TIMEOUT_S:g} s", fix)
+    except NotQuic as exc:
+        return None, (f"{endpoint}: {exc}", "something else than a Zenoh QUIC listener holds that UDP port")
+    except OSError as exc:
+        return None, (f"{endpoint}: {exc.strerror or exc}", "check the address and this host's routes")
+
+
+def check_listen_endpoint(endpoint: str) -> Finding:
+    """One of our own listen endpoints can be bound now (TCP for tcp/ and tls/, UDP for quic/); port 0 is any."""
+    parsed = parse_endpoint(endpoint)
+    if parsed is None or parsed[0] not in ("tcp", "tls", "quic") or parsed[2] == 0:
+        return None, None
+    proto, host, port = parsed
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_DGRAM if proto == "quic" else socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host, port))
+            return f"listen {endpoint} free", None
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                return None, (f"listen {endpoint}: already in use", "another ground station (or a stale one) holds it: "
+                                                                    "stop it, or change link.groundstation.listen")
+            return None, (f"listen {endpoint}: {exc.strerror or exc}",
+                          "link.groundstation.listen must name an address of this host")
 
 
 class CertificatesCheck:

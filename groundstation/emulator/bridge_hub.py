@@ -9,7 +9,7 @@ their threads compete with the station; docs/results.md section 9). What it give
 killed alone, and a crash of the process takes every blimp's bridge (the station then lands them all: their tokens
 go).
 
-    code = serve_hub(config_path, [HubBlimp("01", motor, imu), ...], connect=["tls/127.0.0.1:7447"], stop=event)
+    code = serve_hub(config_path, [HubBlimp("01", motor, imu), ...], connect=["quic/127.0.0.1:7447"], stop=event)
 
 `serve_hub` starts the bridges one after the other (a bridge that cannot start is logged and left out; the others
 fly), prints READY, waits for `stop`, and closes every bridge (zeros first, its Zenoh session last) on every path.

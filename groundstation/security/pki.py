@@ -9,7 +9,7 @@
     DIR/bridge-<id>.pem, .key                one per blimp
     DIR/emulator.pem, .key                   only with `emulator=True` (fly --emulator's ephemeral PKI)
     DIR/blimp-<id>.secret                    32 random bytes (hex) that authenticate blimp <id>'s commands
-    DIR/link.yaml                            the config overlay: link.security tls, the files, tls/ endpoints, the
+    DIR/link.yaml                            the config overlay: link.security tls, the files, quic/ endpoints, the
                                              operators' names (link.operators)
 
 Every private file (keys, secrets) is created with mode 0600 (opened with O_EXCL and that mode, never chmod-ed
@@ -341,8 +341,9 @@ class LabPki:
 
     # ------------------------------------------------------------------------------------------ overlay
     def overlay_data(self, link: LinkSettings | None = None) -> dict:
-        """The `link` section of link.yaml: tls on, the files by role, and the topology and endpoints of `link` (as
-        tls/)."""
+        """The `link` section of link.yaml: tls on, the files by role, and the topology and endpoints of `link`: a
+        quic/ or tls/ endpoint as it is (tls/, TLS over TCP, is the fallback for a network that blocks UDP), any
+        other (tcp/) as quic/."""
         link = link or LinkSettings()
         d = str(self.directory)
 
@@ -350,7 +351,7 @@ class LabPki:
             out = []
             for e in endpoints:
                 scheme, _, rest = e.partition("/")
-                out.append(e if scheme in ("tls", "quic") else f"tls/{rest}")
+                out.append(e if scheme in ("tls", "quic") else f"quic/{rest}")
             return out
 
         return {"link": {

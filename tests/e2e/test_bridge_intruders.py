@@ -46,10 +46,11 @@ def v1_armed_command(seq: int, epoch: int) -> bytes:
 
 
 class SecuredBridge:
-    """A bridge process on the gondola's ptys, on tls/127.0.0.1:0 with the lab's overlay; its stderr in a file."""
+    """A bridge process on the gondola's ptys, on tls/127.0.0.1:0 (or `listen`) with the lab's overlay; its stderr in
+    a file."""
 
-    def __init__(self, tmp: Path, pki, *extra: str) -> None:
-        self.pki, self.tmp = pki, tmp
+    def __init__(self, tmp: Path, pki, *extra: str, listen: str = "tls/127.0.0.1:0") -> None:
+        self.pki, self.tmp, self.listen = pki, tmp, listen
         self.board = RecordingGondola(tmp / "dev", imu_reset_time_s=0.05)
         self.n = 0
         self.proc: subprocess.Popen | None = None
@@ -61,7 +62,7 @@ class SecuredBridge:
         with open(self.log_path, "w") as err:  # the child keeps its own copy of the descriptor
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "firmware_bridge.main", "--config", str(self.pki.overlay), "--motor-port",
-                 self.board.gondola.motor_path, "--no-imu", "--listen", "tls/127.0.0.1:0", "--print-locators", "--stats-on-exit",
+                 self.board.gondola.motor_path, "--no-imu", "--listen", self.listen, "--print-locators", "--stats-on-exit",
                  "--log-level", "INFO", *extra],
                 cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True)
         line = self.proc.stdout.readline()
@@ -154,6 +155,19 @@ def rig(tmp_path_factory, lab_pki):
 
 
 @pytest.fixture(scope="module")
+def quic_rig(tmp_path_factory, lab_pki):
+    """The same bridge on quic/ (TLS 1.3 over UDP, the default transport) for the refusals over QUIC."""
+    tmp = tmp_path_factory.mktemp("intruders-quic")
+    bridge = SecuredBridge(tmp, lab_pki, listen="quic/127.0.0.1:0")
+    observer = Observer(lab_pki, bridge.locators)
+    try:
+        yield bridge, observer
+    finally:
+        observer.close()
+        bridge.close()
+
+
+@pytest.fixture(scope="module")
 def foreign(tmp_path_factory, lab_pki):
     """An outsider's own CA with a certificate named groundstation, and an expired station certificate of the lab."""
     d = tmp_path_factory.mktemp("foreign")
@@ -170,10 +184,12 @@ def foreign(tmp_path_factory, lab_pki):
     return d
 
 
-@pytest.mark.parametrize("who", ["plain tcp", "tls without a client certificate", "another CA's groundstation",
-                                 "an expired station certificate"])
-def test_an_intruder_without_a_lab_certificate_gets_no_link_and_moves_no_fan(rig, foreign, lab_pki, who):
-    bridge, observer = rig
+@pytest.mark.parametrize(("transport", "who"), [
+    ("tls", "plain tcp"), *((t, w) for t in ("tls", "quic") for w in (
+        "tls without a client certificate", "another CA's groundstation", "an expired station certificate"))])
+def test_an_intruder_without_a_lab_certificate_gets_no_link_and_moves_no_fan(request, foreign, lab_pki, transport, who):
+    """Over tls/ (TLS over TCP, the fallback) and quic/ (the default): mutual TLS refuses each of them."""
+    bridge, observer = request.getfixturevalue("quic_rig" if transport == "quic" else "rig")
     keys = blimp_keys(lab_pki.link, "01")
     port = bridge.locators[0].rsplit(":", 1)[1]
     ca = str(lab_pki.path("ca", ".pem"))

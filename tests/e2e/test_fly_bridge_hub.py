@@ -64,7 +64,10 @@ def send_forged_commands(pki: Path, endpoints: list[str], nonces: dict[str, int]
 
 
 def test_three_bridges_in_one_hub_fly_and_keep_their_own_keys_and_nonces(tmp_path):
-    run = start_flight(tmp_path, "--blimps", "3", "--trajectory", "line", "--speed", "4", "--json", overlay=HUB)
+    # On tls/, the fallback transport (the blackout below flies the default, quic/): its listeners are TCP ports,
+    # which listening_ports finds.
+    overlay = {**HUB, "emulator": {"bridges": "hub", "link": {"transport": "tls"}}}
+    run = start_flight(tmp_path, "--blimps", "3", "--trajectory", "line", "--speed", "4", "--json", overlay=overlay)
     try:
         first = FlightRun(run.proc, tmp_path, member_log(run, "01"), run.info_path)
         first.wait_state(SafetyState.FLYING, timeout_s=90)

@@ -80,7 +80,7 @@ def test_estop_message_mid_flight_cuts_the_fans_and_latches(tmp_path):
         run.wait_state(SafetyState.FLYING)
         time.sleep(1.0)
         info = run.run_info()
-        assert info.link_security == "tls" and info.endpoints[0].startswith("tls/") and info.pki is not None
+        assert info.link_security == "tls" and info.endpoints[0].startswith("quic/") and info.pki is not None  # the default
         pki = info.pki
         link = build(LinkSettings, yaml.safe_load((pki / "link.yaml").read_text())["link"])
         with open_session(connect=info.endpoints, link=link, role=DASHBOARD) as s:

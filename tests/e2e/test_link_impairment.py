@@ -75,14 +75,14 @@ def assert_no_late_command_applied(run: FlightRun) -> None:
 
 @needs_netns
 @pytest.mark.parametrize(("impairment", "least_applied"), [("loss=5%,delay=5ms,jitter=5ms", 0.8), ("loss=20%", 0.3)])
-def test_random_loss_is_measured_warned_of_and_ends_safe(tmp_path, impairment, least_applied):
-    """Random loss over TLS over TCP. A lost segment waits for TCP's retransmission timer (200 ms, doubling when the
-    retransmission is lost too), so even 5 % loss stalls the stream for 0.4-0.7 s now and then (tools/bench_link.py:
-    results.md), past the bridge's 0.25 s timeout; at 20 % it happens every few seconds. Defined: the loss is seen
-    (delivery below one; a stall past the bridge's timeout that the flight survives is warned of), the flight lands
-    or aborts naming the bridge with the fans at zero, no command older than the bridge's bound is applied, the log
-    is whole."""
-    run = fly(tmp_path, *SHORT_LINE, overlay=overlay(impairment))
+def test_random_loss_over_tls_is_measured_warned_of_and_ends_safe(tmp_path, impairment, least_applied):
+    """Random loss over TLS over TCP (`tls/`, the fallback transport for networks that block UDP). A lost segment
+    waits for TCP's retransmission timer (200 ms, doubling when the retransmission is lost too), so even 5 % loss
+    stalls the stream for 0.4-0.7 s now and then (tools/bench_link.py: results.md), past the bridge's 0.25 s timeout;
+    at 20 % it happens every few seconds. Defined: the loss is seen (delivery below one; a stall past the bridge's
+    timeout that the flight survives is warned of), the flight lands or aborts naming the bridge with the fans at
+    zero, no command older than the bridge's bound is applied, the log is whole."""
+    run = fly(tmp_path, *SHORT_LINE, overlay=overlay(impairment, "tls"))
     assert run.returncode in (0, 3), run.stdout[-3000:]
     assert_no_late_command_applied(run)
     assert_log_complete(run)
@@ -100,6 +100,21 @@ def test_random_loss_is_measured_warned_of_and_ends_safe(tmp_path, impairment, l
     timed_out = status[-1].trips[0] > 0 if status else False
     if timed_out and not aborts:  # a stall past the bridge's timeout, flown through: the station warned of it
         assert any("command gap" in w for _, h in health for w in h.warnings)
+
+
+@needs_netns
+def test_random_loss_over_quic_is_recovered_within_a_round_trip(tmp_path):
+    """20 % loss over QUIC (the default transport): a lost packet is resent after QUIC's probe timeout, which follows
+    the measured round trip (ms on this veth), not TCP's 200 ms floor, so the flight lands with nearly every
+    command applied (the bench: 99.3-100 % at 20 %, docs/timing.md), no late command applied, the log whole."""
+    run = fly(tmp_path, *SHORT_LINE, overlay=overlay("loss=20%"))
+    assert run.returncode == 0, run.stdout[-3000:]
+    stopped = (run.directory / f"{run.log.stem}.link.log").read_text()
+    assert '"dropped": {"in": ' in stopped
+    link = run.printed_manifest().blimps[0].link
+    assert link is not None and link.delivery_ratio is not None and link.delivery_ratio > 0.9
+    assert_no_late_command_applied(run)
+    assert_log_complete(run)
 
 
 @needs_netns

@@ -9,6 +9,7 @@ import json
 import math
 import os
 import socket
+import threading
 from pathlib import Path
 
 from doctor_fakes import status
@@ -141,6 +142,35 @@ def test_endpoints_check_connects_and_binds_on_loopback():
     assert EndpointsCheck([]).run().level == Level.FAIL
     assert parse_endpoint("tcp/[::1]:7447#iface=lo") == ("tcp", "::1", 7447)
     assert parse_endpoint("serial/dev/ttyUSB0") is None
+
+
+def test_a_quic_endpoint_is_probed_over_udp_not_by_a_tcp_connect():
+    """quic/: nothing on the UDP port is refused (ICMP port unreachable), a silent one times out naming the UDP
+    fallback, a UDP port that answers something else is not taken for QUIC, and our own listen port is bound as UDP
+    (a real Zenoh QUIC listener answers: tests/e2e/test_doctor_quic.py)."""
+    closed = f"quic/127.0.0.1:{free_port(socket.SOCK_DGRAM)}"
+    r = EndpointsCheck([closed]).run()
+    assert r.level == Level.FAIL and "connection refused (nothing on that UDP port)" in r.detail
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
+        silent.bind(("127.0.0.1", 0))
+        quiet = f"quic/127.0.0.1:{silent.getsockname()[1]}"
+        r = EndpointsCheck([quiet]).run()
+        assert r.level == Level.FAIL and "no answer in" in r.detail and "drops UDP" in r.fix and "tls/" in r.fix
+        r = EndpointsCheck([], [quiet]).run()  # held as UDP: our listen port is taken
+        assert "already in use" in r.detail
+        with socket.socket() as tcp_only:  # a TCP listener on the same number does not make the UDP port taken
+            tcp_only.bind(("127.0.0.1", 0))
+            assert "free" in EndpointsCheck([], [f"quic/127.0.0.1:{tcp_only.getsockname()[1]}"]).run().detail
+    echo = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    echo.bind(("127.0.0.1", 0))
+    thread = threading.Thread(target=lambda: echo.sendto(b"hello", echo.recvfrom(2048)[1]), daemon=True)
+    thread.start()
+    try:
+        r = EndpointsCheck([f"quic/127.0.0.1:{echo.getsockname()[1]}"]).run()
+        assert r.level == Level.FAIL and "not a QUIC version negotiation" in r.detail
+    finally:
+        thread.join(2.0)
+        echo.close()
 
 
 def test_certificates_check_the_lab_files_on_a_secured_link_and_skip_on_an_insecure_one(tmp_path):

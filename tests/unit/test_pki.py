@@ -13,6 +13,8 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from firmware_bridge.config import load_bridge_config
 from firmware_bridge.shared.security import TlsFiles, check_certificate, read_command_secret, tls_files
+from firmware_bridge.shared.settings import LinkSettings
+from firmware_bridge.shared.typed_config import build
 from groundstation.cli import main
 from groundstation.config import load_config
 from groundstation.security.pki import LabPki, PkiError, ephemeral_pki, make_leaf
@@ -74,8 +76,8 @@ def test_link_overlay_is_accepted_by_both_programs_and_names_each_roles_files(tm
     station = load_config([pki.overlay])
     bridge = load_bridge_config([pki.overlay])
     assert station.link == bridge.link and station.link.security == "tls"
-    assert all(e.startswith("tls/") for e in (*station.link.groundstation.listen, *station.link.groundstation.connect,
-                                              *station.link.bridge.listen))
+    assert all(e.startswith("quic/") for e in (*station.link.groundstation.listen, *station.link.groundstation.connect,
+                                               *station.link.bridge.listen, *station.link.router.listen))
     for role in ("groundstation", "dashboard", "bridge-02"):
         files = tls_files(station.link, role)
         assert files == TlsFiles(role, pki.path("ca", ".pem"), pki.path(role, ".pem"), pki.path(role, ".key"))
@@ -129,7 +131,21 @@ def test_router_certificate_add_router_and_its_hosts(tmp_path, capsys):
     assert main(["pki", "renew", "router", "--dir", str(pki.directory)]) == 0
     assert load(pki.path("router", ".pem")).serial_number != serial
     link = yaml.safe_load(pki.overlay.read_text())["link"]
-    assert link["router"] == {"listen": ["tls/0.0.0.0:7447"]} and link["topology"] == "direct"
+    assert link["router"] == {"listen": ["quic/0.0.0.0:7447"]} and link["topology"] == "direct"
+
+
+def test_the_overlay_keeps_tls_endpoints_as_the_fallback_and_secures_plain_ones_as_quic(tmp_path):
+    """A lab whose network blocks UDP names tls/ endpoints: pki init keeps them; a plain tcp/ one becomes quic/."""
+    pki = LabPki(tmp_path / "lab")
+    link = build(LinkSettings, {"security": "insecure", "bridge": {"listen": ["tcp/0.0.0.0:7447"]},
+                                "groundstation": {"listen": ["tls/127.0.0.1:7448"], "connect": ["tls/10.0.0.5:7447"]},
+                                "router": {"listen": ["quic/0.0.0.0:7447", "tls/0.0.0.0:7447"]}})
+    pki.init(["01"], link=link)
+    data = yaml.safe_load(pki.overlay.read_text())["link"]
+    assert data["groundstation"] == {"listen": ["tls/127.0.0.1:7448"], "connect": ["tls/10.0.0.5:7447"]}
+    assert data["bridge"]["listen"] == ["quic/0.0.0.0:7447"]
+    assert data["router"]["listen"] == ["quic/0.0.0.0:7447", "tls/0.0.0.0:7447"]
+    assert load_config([pki.overlay]).link.groundstation.connect == ("tls/10.0.0.5:7447",)  # accepted as it is
 
 
 def test_operators_init_add_operator_files_modes_and_the_overlay(tmp_path, capsys):
