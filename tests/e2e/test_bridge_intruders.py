@@ -208,13 +208,14 @@ def test_an_intruder_without_a_lab_certificate_gets_no_link_and_moves_no_fan(req
             "invalid peer certificate: certificate expired"),
     }[who]
     before = observer.fresh()
+    seen = bridge.log().count(log_says)
     t0 = time.monotonic()
     result = attack(conf, keys)
     after = observer.fresh()
     assert not result["link"] and not result["matching"]
     assert bridge.board.kinds_since(t0) <= {ZERO} and bridge.board.gondola.wrench() == (0.0, 0.0, 0.0, 0.0)  # no fan moved
     assert after.received == before.received and after.links == (0, 1, 0, 0)  # only the observer's link
-    assert log_says in bridge.log()  # the refusal, one line per attempt, in the bridge's log
+    assert bridge.log().count(log_says) > seen  # this refusal, one line per attempt, in the bridge's log
 
 
 def test_the_labs_dashboard_certificate_cannot_command(rig, lab_pki):

@@ -65,10 +65,11 @@ pytestmark = pytest.mark.e2e
 REPO = Path(__file__).resolve().parents[2]
 
 
-def wait_log(child: Child, text: str, timeout: float = 5.0) -> bool:
-    """`text` in the child's stderr within `timeout` (the router logs its links every half second)."""
+def wait_log(child: Child, text: str, timeout: float = 5.0, more_than: int = 0) -> bool:
+    """`text` in the child's stderr more than `more_than` times within `timeout` (the router logs its links every
+    half second)."""
     deadline = time.monotonic() + timeout
-    while text not in child.log():
+    while child.log().count(text) <= more_than:
         if time.monotonic() > deadline:
             return False
         time.sleep(0.05)
@@ -91,7 +92,9 @@ def routed_link(path: Path) -> LinkSettings:
 
 class RoutedLab:
     """On 127.0.0.1: a router for blimps 01 and 02, the bridge of blimp 01 on a gondola (a client of the router),
-    and an observer here: a `groundstation` session through the router that reads the bridge's status and IMU."""
+    and an observer here: a `groundstation` session through the router that reads the bridge's status and IMU.
+    The router listens on quic/ (the default; `locators`, what everyone here uses) and on tls/ (`tls_locators`,
+    the fallback: the refusals are tested over both)."""
 
     def __init__(self, tmp: Path, overlay: Path) -> None:
         self.tmp, self.overlay, self.link = tmp, overlay, routed_link(overlay)
@@ -99,8 +102,11 @@ class RoutedLab:
         self.board: RecordingGondola | None = None
         self.session: zenoh.Session | None = None
         try:
-            self.router = self.child("router", router_argv(overlay, "tls/127.0.0.1:0", ["01", "02"]))
-            self.locators = json.loads(self.router.wait_for("LOCATORS", 30).split(" ", 1)[1])
+            self.router = self.child("router", router_argv(overlay, ["quic/127.0.0.1:0", "tls/127.0.0.1:0"], ["01", "02"]))
+            every = json.loads(self.router.wait_for("LOCATORS", 30).split(" ", 1)[1])
+            self.locators = [e for e in every if e.startswith("quic/")]
+            self.tls_locators = [e for e in every if e.startswith("tls/")]
+            assert self.locators and self.tls_locators, every
             self.router.wait_for("READY", 10)
             self.board = RecordingGondola(tmp / "dev", imu_reset_time_s=0.05)
             g = self.board.gondola
@@ -192,22 +198,26 @@ def foreign(tmp_path_factory):
     return d
 
 
-@pytest.mark.parametrize("who", ["plain tcp", "tls without a client certificate", "another CA's groundstation"])
-def test_without_a_lab_certificate_no_link_to_the_router(lab, foreign, lab_pki, who):
+@pytest.mark.parametrize(("transport", "who"), [
+    ("tls", "plain tcp"), *((t, w) for t in ("tls", "quic") for w in ("tls without a client certificate",
+                                                                      "another CA's groundstation"))])
+def test_without_a_lab_certificate_no_link_to_the_router(lab, foreign, lab_pki, transport, who):
     ca = str(lab_pki.path("ca", ".pem"))
-    port = lab.locators[0].rsplit(":", 1)[1]
+    locators = lab.locators if transport == "quic" else lab.tls_locators
+    port = locators[0].rsplit(":", 1)[1]
     insecure = build(LinkSettings, {"security": "insecure", "topology": "router"})
     connect, tls, reason = {
         "plain tcp": ([f"tcp/127.0.0.1:{port}"], None, "received corrupt message"),
-        "tls without a client certificate": (lab.locators, {"root_ca_certificate": ca}, "peer sent no certificates"),
-        "another CA's groundstation": (lab.locators, {
+        "tls without a client certificate": (locators, {"root_ca_certificate": ca}, "peer sent no certificates"),
+        "another CA's groundstation": (locators, {
             "root_ca_certificate": ca, "enable_mtls": True, "connect_certificate": str(foreign / "rogue.pem"),
             "connect_private_key": str(foreign / "rogue.key")}, "invalid peer certificate: UnknownIssuer"),
     }[who]
+    seen = lab.router.log().count(reason)  # the same refusal over the other transport is logged the same way
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         session = _client(insecure, connect, tls)
         session.close()
-    assert wait_log(lab.router, reason)  # the refusal, in the router's log
+    assert wait_log(lab.router, reason, more_than=seen)  # this refusal, in the router's log
 
 
 def test_a_station_without_its_keys_does_not_start(lab, tmp_path):

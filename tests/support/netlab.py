@@ -199,9 +199,10 @@ class Child:
                 self.proc.wait(5)
 
 
-def router_argv(overlay: Path, listen: str, blimps: Sequence[str]) -> list[str]:
-    return [sys.executable, "-m", "groundstation", "router", "--config", str(overlay), "--listen", listen,
-            "--blimps", ",".join(blimps)]
+def router_argv(overlay: Path, listen: str | Sequence[str], blimps: Sequence[str]) -> list[str]:
+    endpoints = [listen] if isinstance(listen, str) else list(listen)
+    return [sys.executable, "-m", "groundstation", "router", "--config", str(overlay),
+            *(a for e in endpoints for a in ("--listen", e)), "--blimps", ",".join(blimps)]
 
 
 def bridge_argv(overlay: Path, blimp_id: str, connect: str, motor: str, imu: str) -> list[str]:
