@@ -142,29 +142,26 @@ def attack(conf: zenoh.Config, keys, seconds: float = 1.2) -> dict:
         s.close()
 
 
-@pytest.fixture(scope="module")
-def rig(tmp_path_factory, lab_pki):
-    tmp = tmp_path_factory.mktemp("intruders")
-    bridge = SecuredBridge(tmp, lab_pki)
-    observer = Observer(lab_pki, bridge.locators)
+def bridge_and_observer(tmp: Path, pki, listen: str):
+    bridge = SecuredBridge(tmp, pki, listen=listen)
+    observer = Observer(pki, bridge.locators)
     try:
         yield bridge, observer
     finally:
         observer.close()
         bridge.close()
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory, lab_pki):
+    """A bridge on tls/ (TLS over TCP, the fallback transport) and a dashboard session that reads its status."""
+    yield from bridge_and_observer(tmp_path_factory.mktemp("intruders"), lab_pki, "tls/127.0.0.1:0")
 
 
 @pytest.fixture(scope="module")
 def quic_rig(tmp_path_factory, lab_pki):
-    """The same bridge on quic/ (TLS 1.3 over UDP, the default transport) for the refusals over QUIC."""
-    tmp = tmp_path_factory.mktemp("intruders-quic")
-    bridge = SecuredBridge(tmp, lab_pki, listen="quic/127.0.0.1:0")
-    observer = Observer(lab_pki, bridge.locators)
-    try:
-        yield bridge, observer
-    finally:
-        observer.close()
-        bridge.close()
+    """The same on quic/ (TLS 1.3 over UDP, the default transport), for the refusals over QUIC."""
+    yield from bridge_and_observer(tmp_path_factory.mktemp("intruders-quic"), lab_pki, "quic/127.0.0.1:0")
 
 
 @pytest.fixture(scope="module")
