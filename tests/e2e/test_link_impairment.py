@@ -9,6 +9,7 @@ no flight log loses a record. Without root or nft the flight stops before anythi
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -38,8 +39,11 @@ TIMEOUT_S = 0.25  # bridge.command_timeout_s
 COMMAND_GAP_S = 0.15  # rta.command_gap_s
 
 
-def overlay(impairment: str) -> dict:
-    return {"trajectories": {"line": {"settle_s": 1.0}}, "emulator": {"link": {"impairment": impairment}}}
+def overlay(impairment: str, transport: str | None = None) -> dict:
+    link: dict = {"impairment": impairment}
+    if transport is not None:
+        link["transport"] = transport
+    return {"trajectories": {"line": {"settle_s": 1.0}}, "emulator": {"link": link}}
 
 
 def outages(run: FlightRun) -> list[tuple[float, float]]:
@@ -71,14 +75,14 @@ def assert_no_late_command_applied(run: FlightRun) -> None:
 
 @needs_netns
 @pytest.mark.parametrize(("impairment", "least_applied"), [("loss=5%,delay=5ms,jitter=5ms", 0.8), ("loss=20%", 0.3)])
-def test_random_loss_is_measured_warned_of_and_ends_safe(tmp_path, impairment, least_applied):
-    """Random loss over TLS over TCP. A lost segment waits for TCP's retransmission timer (200 ms, doubling when the
-    retransmission is lost too), so even 5 % loss stalls the stream for 0.4-0.7 s now and then (tools/bench_link.py:
-    results.md), past the bridge's 0.25 s timeout; at 20 % it happens every few seconds. Defined: the loss is seen
-    (delivery below one; a stall past the bridge's timeout that the flight survives is warned of), the flight lands
-    or aborts naming the bridge with the fans at zero, no command older than the bridge's bound is applied, the log
-    is whole."""
-    run = fly(tmp_path, *SHORT_LINE, overlay=overlay(impairment))
+def test_random_loss_over_tls_is_measured_warned_of_and_ends_safe(tmp_path, impairment, least_applied):
+    """Random loss over TLS over TCP (`tls/`, the fallback transport for networks that block UDP). A lost segment
+    waits for TCP's retransmission timer (200 ms, doubling when the retransmission is lost too), so even 5 % loss
+    stalls the stream for 0.4-0.7 s now and then (tools/bench_link.py: results.md), past the bridge's 0.25 s timeout;
+    at 20 % it happens every few seconds. Defined: the loss is seen (delivery below one; a stall past the bridge's
+    timeout that the flight survives is warned of), the flight lands or aborts naming the bridge with the fans at
+    zero, no command older than the bridge's bound is applied, the log is whole."""
+    run = fly(tmp_path, *SHORT_LINE, overlay=overlay(impairment, "tls"))
     assert run.returncode in (0, 3), run.stdout[-3000:]
     assert_no_late_command_applied(run)
     assert_log_complete(run)
@@ -96,6 +100,42 @@ def test_random_loss_is_measured_warned_of_and_ends_safe(tmp_path, impairment, l
     timed_out = status[-1].trips[0] > 0 if status else False
     if timed_out and not aborts:  # a stall past the bridge's timeout, flown through: the station warned of it
         assert any("command gap" in w for _, h in health for w in h.warnings)
+
+
+@needs_netns
+def test_random_loss_over_quic_is_recovered_within_a_round_trip(tmp_path):
+    """20 % loss over QUIC (the default transport): a lost packet is resent after QUIC's probe timeout, which follows
+    the measured round trip (ms on this veth), not TCP's 200 ms floor, so the flight lands with nearly every
+    command applied (the bench: 99.3-100 % at 20 %, docs/timing.md), no late command applied, the log whole."""
+    run = fly(tmp_path, *SHORT_LINE, overlay=overlay("loss=20%"))
+    assert run.returncode == 0, run.stdout[-3000:]
+    stopped = (run.directory / f"{run.log.stem}.link.log").read_text()
+    assert '"dropped": {"in": ' in stopped
+    link = run.printed_manifest().blimps[0].link
+    assert link is not None and link.delivery_ratio is not None and link.delivery_ratio > 0.9
+    assert_no_late_command_applied(run)
+    assert_log_complete(run)
+
+
+@needs_netns
+def test_quic_flies_a_wifi_profile_through_the_datagram_relay(tmp_path):
+    """wifi-busy (3 % loss, 5 +- 5 ms each way, 30 ms bursts) over QUIC: the delay and jitter are the link process's
+    datagram relay's (this kernel has no netem), one flow for the bridge, both ways; the flight lands, the loss is
+    the kernel's, no late command is applied and the log is whole."""
+    run = fly(tmp_path, *SHORT_LINE, overlay=overlay("wifi-busy", "quic"))
+    assert run.returncode == 0, run.stdout[-3000:]
+    stopped = json.loads((run.directory / f"{run.log.stem}.link.log").read_text().split("stopped ", 1)[1])
+    relay = stopped["relay"]
+    assert relay["kind"] == "datagram" and relay["flows"] >= 1
+    assert relay["datagrams_up"] > 500 and relay["datagrams_down"] > 500  # commands one way, IMU and status back
+    assert stopped["dropped"]["in"] + stopped["dropped"]["out"] > 0
+    timing = run.records(BridgeTimingRecord)
+    one_way_ms = sorted((r.t_received - r.t_sent) * 1e3 for r in timing)
+    assert one_way_ms[len(one_way_ms) // 2] >= 3.0  # the relay's 5 +- 5 ms (in order) is in every command's transit
+    assert "fans stopped on purpose by the station: landed" in (
+        run.directory / f"{run.log.stem}.bridge-01.log").read_text()
+    assert_no_late_command_applied(run)
+    assert_log_complete(run)
 
 
 @needs_netns
