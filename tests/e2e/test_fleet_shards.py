@@ -8,7 +8,7 @@ emulated Motive serves them too); where namespaces cannot be made (not root), th
 - station b is killed (SIGKILL: nothing closes) mid-flight: its bridges stop their fans within command_timeout_s,
   station a declares b's blimps lost, keeps flying and lands, and stays clear of their last known positions.
 
-The 4 + 4 version is tools/demo_shards.py (docs/results.md): on this shared 2-core machine it is a benchmark, not a
+The 4 + 4 version is tests/support/demo_shards.py (docs/results.md): on this shared 2-core machine it is a benchmark, not a
 suite test.
 """
 

@@ -3,7 +3,7 @@ emulator (every blimp's physics, one Motive stream), a real `firmware-bridge` pe
 `groundstation fly --fleet` per shard, each a client of the router; on 127.0.0.1, or with a NetLab (netlab.py)
 the router in its namespace and each station and the bridges in their own.
 
-Used by tests/e2e/test_fleet_shards.py (2 + 2) and tools/demo_shards.py (4 + 4, figures in docs/results.md).
+Used by tests/e2e/test_fleet_shards.py (2 + 2) and tests/support/demo_shards.py (4 + 4, figures in docs/results.md).
 """
 
 from __future__ import annotations

@@ -3,21 +3,19 @@
 `firmware-bridge` per blimp, all on 127.0.0.1; the swap crosses the shards. Prints one line per blimp and the
 closest approach from both stations' logs (docs/results.md section 13).
 
-    python -m tools.demo_shards --blimps 8 [--camera-hz 60] [--dir DIR]
+    .venv/bin/python tests/support/demo_shards.py --blimps 8 [--camera-hz 60] [--dir DIR]
 
-The lab is tests/support/shards_lab.py, the one the e2e test (tests/e2e/test_fleet_shards.py, 2 + 2) flies.
+The lab is tests/support/shards_lab.py (beside it: a script's own directory is on its path), the one the e2e
+test (tests/e2e/test_fleet_shards.py, 2 + 2) flies.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "support"))
 
 from shards_lab import ShardedLab, min_distance, shard_plan
 
