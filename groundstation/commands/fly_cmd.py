@@ -126,9 +126,13 @@ async def _fly(args: argparse.Namespace, config, options: StationOptions) -> int
             print(scheduling.message, flush=True)
         several = len(station.members) > 1  # say which blimp a line is about
         if not args.skip_doctor:
-            for m in station.members:
-                if not await _preflight(station.member_config(m), station.member_natnet(m), station.session, several):
-                    return 4
+            if several:
+                passed = await _preflight_fleet(station)
+            else:
+                m = station.members[0]
+                passed = await _preflight(station.member_config(m), station.member_natnet(m), station.session)
+            if not passed:
+                return 4
         flight = station.flight(None if interactive else _status_output())
         if not interactive:
             print(_flying_line(args, config, station), flush=True)
@@ -235,20 +239,41 @@ def _metrics(log: str, member, single: bool) -> tuple[tuple[float | None, float 
     return (flying.mean_position_error_m, flying.peak_roll_deg, flying.peak_pitch_deg), None
 
 
-async def _preflight(config, natnet, session, fleet: bool = False) -> bool:
+async def _preflight(config, natnet, session) -> bool:
     """The doctor's quick checks before arming (docs/doctor.md): on a failure, say which and how to fix it."""
     from groundstation.doctor.runner import preflight
 
     t0 = time.monotonic()
     results = await preflight(config, natnet=natnet, session=session)
-    who = f"blimp {config.blimp.id}: " if fleet else ""
+    passed = _say_checks(results, "")
+    if passed:
+        print(f"doctor: {len(results)} quick checks passed in {time.monotonic() - t0:.1f} s", flush=True)
+    return passed
+
+
+async def _preflight_fleet(station: Station) -> bool:
+    """The quick checks of every blimp at once (one NatNet probe, the bridges looked for concurrently: a fleet is
+    checked in about the time of one blimp); each failing or warning line names its blimp."""
+    from groundstation.doctor.runner import preflight_fleet
+
+    t0 = time.monotonic()
+    members = station.members
+    fleet = await preflight_fleet([station.member_config(m) for m in members], natnet=station.natnet,
+                                  session=station.session)
+    verdicts = [_say_checks(results, f"blimp {m.id}: ") for m, results in zip(members, fleet)]  # every blimp's lines
+    passed = all(verdicts)
+    if passed:
+        print(f"doctor: {len(members)} blimps, {sum(map(len, fleet))} quick checks passed in "
+              f"{time.monotonic() - t0:.1f} s", flush=True)
+    return passed
+
+
+def _say_checks(results, who: str) -> bool:
+    """Print the failing and warning lines (`who` names the blimp in a fleet); whether every check passed."""
     for r in results:
         if not r.ok or r.level == "warn":
             print(f"groundstation fly: {who}{'cannot arm: ' if not r.ok else ''}{r.line()}", file=sys.stderr, flush=True)
-    passed = all(r.ok for r in results)
-    if passed:
-        print(f"doctor: {who}{len(results)} quick checks passed in {time.monotonic() - t0:.1f} s", flush=True)
-    return passed
+    return all(r.ok for r in results)
 
 
 def _status_output():

@@ -8,9 +8,11 @@ made-up evidence as well as against the emulator.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -64,52 +66,72 @@ class NatNetEvidence:
 async def probe_natnet(settings: Any, budget_s: float = 3.0, *, want_rate: bool = True) -> NatNetEvidence:
     """Run the project's NatNet client for at most `budget_s`, returning early once everything needed is seen
     (server info, model definitions, a tracked sample on a converged clock, and a rate window if `want_rate`)."""
-    from groundstation.natnet.client import NatNetClient
-    from groundstation.natnet.wire import NatNetError
+    return (await probe_natnet_bodies(settings, [settings.rigid_body], budget_s, want_rate=want_rate))[0]
 
-    ev = NatNetEvidence(settings)
+
+async def probe_natnet_bodies(settings: Any, rigid_bodies: Sequence[str | int], budget_s: float = 3.0, *,
+                              want_rate: bool = True) -> list[NatNetEvidence]:
+    """`probe_natnet` for several rigid bodies of one Motive stream (a fleet): one client, one session, one evidence
+    per body (the server's figures shared, the body's own: its id and name, its sample, its absent count). Returns
+    early once every body is named and tracked; `settings.rigid_body` of each evidence is its body."""
+    from groundstation.natnet.client import NatNetClient
+
     t0 = time.monotonic()
-    client = NatNetClient(settings, rigid_bodies=[settings.rigid_body])
-    body = client.bodies[0]
+    client = NatNetClient(settings, rigid_bodies=list(rigid_bodies))
     try:
         await client.start()
     except OSError as exc:
-        ev.bind_error = f"{type(exc).__name__}: {exc}"
-        return ev
-    first_frame: float | None = None
-    asked_rate = False
-    last_port_probe = -math.inf
+        return [NatNetEvidence(dataclasses.replace(settings, rigid_body=rb), bind_error=f"{type(exc).__name__}: {exc}")
+                for rb in rigid_bodies]
+    ev = NatNetEvidence(settings)
     try:
-        while True:
-            await asyncio.sleep(0.03)
-            now = time.monotonic()
-            st = client.stats
-            if st.frames and first_frame is None:
-                first_frame = now
-            if client.server_info is not None and not asked_rate:
-                asked_rate = True
-                try:
-                    ev.server_frame_rate = (await client.request("FrameRate", 0.5)).as_float
-                except (NatNetError, TimeoutError, ConnectionError):
-                    ev.server_frame_rate = None
-            if client.server_info is None and not ev.refused and now - last_port_probe >= 0.5:
-                last_port_probe = now
-                ev.refused = await _port_refused(settings)
-            sample = client.latest()
-            named = body.id is not None and (client.model_definitions is not None
-                                             or not _needs_definitions(settings.rigid_body))
-            have_rate = not want_rate or (first_frame is not None and now - first_frame >= RATE_WINDOW_S)
-            if (client.server_info is not None and named and sample is not None and sample.tracking_valid
-                    and client.clock.converged and have_rate):
-                break
-            elapsed = now - t0
-            if elapsed >= budget_s or (ev.refused and elapsed >= REFUSED_GIVE_UP_S):
-                break
-        _collect(ev, client, t0, first_frame)
+        first_frame = await _watch(ev, client, t0, budget_s, want_rate)
+        shared = _collect(ev, client, t0, first_frame)
     finally:
         ev.duration_s = time.monotonic() - t0
         await client.stop()
-    return ev
+    return [_body_evidence(dataclasses.replace(shared, duration_s=ev.duration_s), client, body)
+            for body in client.bodies]
+
+
+async def _watch(ev: NatNetEvidence, client: Any, t0: float, budget_s: float, want_rate: bool) -> float | None:
+    """Poll the running client until every body is named and tracked on a converged clock (and the rate window is
+    full if `want_rate`), or the budget is spent; returns when the first frame came (None: none did)."""
+    from groundstation.natnet.wire import NatNetError
+
+    settings = ev.settings
+    first_frame: float | None = None
+    asked_rate = False
+    last_port_probe = -math.inf
+    while True:
+        await asyncio.sleep(0.03)
+        now = time.monotonic()
+        if client.stats.frames and first_frame is None:
+            first_frame = now
+        if client.server_info is not None and not asked_rate:
+            asked_rate = True
+            try:
+                ev.server_frame_rate = (await client.request("FrameRate", 0.5)).as_float
+            except (NatNetError, TimeoutError, ConnectionError):
+                ev.server_frame_rate = None
+        if client.server_info is None and not ev.refused and now - last_port_probe >= 0.5:
+            last_port_probe = now
+            ev.refused = await _port_refused(settings)
+        have_rate = not want_rate or (first_frame is not None and now - first_frame >= RATE_WINDOW_S)
+        if client.server_info is not None and client.clock.converged and have_rate and all(
+                _body_seen(client, i) for i in range(len(client.bodies))):
+            return first_frame
+        elapsed = now - t0
+        if elapsed >= budget_s or (ev.refused and elapsed >= REFUSED_GIVE_UP_S):
+            return first_frame
+
+
+def _body_seen(client: Any, index: int) -> bool:
+    """Body `index` is named (by the model definitions, unless given by id) and its newest sample is tracked."""
+    body = client.bodies[index]
+    named = body.id is not None and (client.model_definitions is not None or not _needs_definitions(body.selector))
+    sample = client.latest(index)
+    return named and sample is not None and sample.tracking_valid
 
 
 async def _port_refused(settings: Any) -> bool:
@@ -143,15 +165,13 @@ def _needs_definitions(rigid_body: str) -> bool:
     return not str(rigid_body).strip().isdigit()
 
 
-def _collect(ev: NatNetEvidence, client: Any, t0: float, first_frame: float | None) -> None:
+def _collect(ev: NatNetEvidence, client: Any, t0: float, first_frame: float | None) -> NatNetEvidence:
+    """The server's and the stream's figures (every body's alike) into `ev`, which is returned."""
     st = client.stats
     now = time.monotonic()
     ev.server_info = client.server_info
     ev.model_definitions = client.model_definitions
-    body = client.bodies[0]
-    ev.rigid_body_id, ev.rigid_body_name = body.id, body.name
     ev.frames, ev.accepted, ev.malformed, ev.missing = st.frames, st.accepted, st.malformed, st.missing
-    ev.rigid_body_absent = st.rigid_body_absent
     ev.last_error = st.last_error or None
     if first_frame is not None:
         ev.first_frame_after_s = first_frame - t0
@@ -162,12 +182,22 @@ def _collect(ev: NatNetEvidence, client: Any, t0: float, first_frame: float | No
     ev.clock_converged = client.clock.converged
     ev.clock_rtt_min_s = client.clock.rtt_min
     ev.clock_samples = client.clock.samples
-    ev.sample = client.latest()
+    return ev
+
+
+def _body_evidence(shared: NatNetEvidence, client: Any, body: Any) -> NatNetEvidence:
+    """One body's evidence: the shared figures, with its own id, name, sample and absent count (the client's
+    `rigid_body_absent` counts every body's; one body's is its own)."""
+    ev = dataclasses.replace(shared, settings=dataclasses.replace(shared.settings, rigid_body=body.selector))
+    ev.rigid_body_id, ev.rigid_body_name = body.id, body.name
+    ev.rigid_body_absent = body.absent
+    ev.sample = client.latest(body.index)
     frame = client.latest_frame
     if frame is not None and body.id is not None:
         rb = frame.rigid_body(body.id)
         if rb is not None:
             ev.raw_position, ev.raw_orientation, ev.raw_tracked = tuple(rb.position), tuple(rb.orientation), rb.tracking_valid
+    return ev
 
 
 @dataclass

@@ -1,5 +1,5 @@
 """Which checks run, in which order, on which evidence: `run_checks` (everything, or the quick subset that `fly`
-runs before it arms).
+runs before it arms), and `preflight_fleet` (the quick subset for every blimp of a fleet at once).
 
 The NatNet probe (asyncio) and the Zenoh probe (a thread: Zenoh's calls block) run at the same time, so the
 doctor takes about as long as the slower of the two: ~1.5 s when everything answers, its budget when something
@@ -9,13 +9,16 @@ does not (less for a refused command port).
 from __future__ import annotations
 
 import asyncio
+import functools
 import threading
 import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 from groundstation.doctor.link_checks import BridgeCheck, CertificatesCheck, EndpointsCheck, LinkProbeCheck
 from groundstation.doctor.natnet_checks import NATNET_CHECKS, NATNET_QUICK
-from groundstation.doctor.probes import probe_natnet, probe_zenoh
+from groundstation.doctor.probes import probe_natnet, probe_natnet_bodies, probe_zenoh
 from groundstation.doctor.result import CheckResult, fail
 from groundstation.doctor.system_checks import GovernorCheck, LoadCheck, RealtimeCheck, SchedulingCheck, WakeupCheck
 
@@ -33,7 +36,7 @@ async def run_checks(config: Any, *, quick: bool = False, natnet: Any = None, se
     transport, frames, rigid body, up axis, bridge), which return as soon as they pass.
     """
     settings = natnet if natnet is not None else config.natnet
-    imu_required = config.safety.imu_stale_s is not None and config.bridge.imu_enabled
+    imu_required = _imu_required(config)
     loop = asyncio.get_running_loop()
     give_up = threading.Event()  # Motive already fails: the bridge's answer is still wanted, but not for the whole budget
     listen_s = 0.0 if quick else LINK_PROBE_S
@@ -76,6 +79,51 @@ async def preflight(config: Any, *, natnet: Any = None, session: Any = None, bud
         return await run_checks(config, quick=True, natnet=natnet, session=session, budget_s=budget)
     except Exception as exc:
         return [fail("doctor", f"the checks themselves failed: {type(exc).__name__}: {exc}", "report this bug")]
+
+
+async def preflight_fleet(configs: Sequence[Any], *, natnet: Any = None, session: Any = None,
+                          budget_s: float | None = None) -> list[list[CheckResult]]:
+    """`preflight` for a fleet (each blimp's member config, one Motive): one NatNet probe for every blimp's rigid
+    body and every bridge looked for at the same time, so N blimps take about as long as one; each blimp's quick
+    checks, in the order of `configs`. `natnet`: the shared settings (fly --emulator's ports; rigid_body is each
+    member's own). Never raises."""
+    first = configs[0]
+    budget = first.safety.arm_timeout_s if budget_s is None else budget_s
+    try:
+        return await _fleet_checks(configs, natnet if natnet is not None else first.natnet, session, budget)
+    except Exception as exc:
+        return [[fail("doctor", f"the checks themselves failed: {type(exc).__name__}: {exc}", "report this bug")]
+                for _ in configs]
+
+
+async def _fleet_checks(configs: Sequence[Any], settings: Any, session: Any, budget_s: float) -> list[list[CheckResult]]:
+    loop = asyncio.get_running_loop()
+    give_up = threading.Event()  # Motive already fails: the bridges' answers are still wanted, not for the whole budget
+    # One thread per bridge: each Zenoh probe blocks in its own calls (the default executor has ~cores + 4 threads,
+    # which would look for 16 bridges in batches).
+    with ThreadPoolExecutor(max_workers=len(configs), thread_name_prefix="doctor-bridge") as pool:
+        zenoh_tasks = [loop.run_in_executor(pool, functools.partial(
+            probe_zenoh, c, session, budget_s, imu_required=_imu_required(c), give_up=give_up)) for c in configs]
+        try:
+            bodies = await probe_natnet_bodies(settings, [c.natnet.rigid_body for c in configs], budget_s, want_rate=False)
+        except BaseException:
+            give_up.set()
+            await asyncio.gather(*zenoh_tasks, return_exceptions=True)  # their sessions are closed before this returns
+            raise
+        if bodies[0].server_info is None or bodies[0].accepted == 0 or any(ev.sample is None for ev in bodies):
+            give_up.set()
+        bridges = await asyncio.gather(*zenoh_tasks)
+    results = []
+    for config, ev, zev in zip(configs, bodies, bridges):
+        fence = config.safety.geofence
+        ev.geofence = (tuple(fence.min_ned), tuple(fence.max_ned))
+        results.append([*(check.run(ev) for check in NATNET_QUICK),
+                        BridgeCheck(_imu_required(config)).run(zev, config.blimp.id)])
+    return results
+
+
+def _imu_required(config: Any) -> bool:
+    return config.safety.imu_stale_s is not None and config.bridge.imu_enabled
 
 
 def run_doctor(config: Any, *, quick: bool = False, budget_s: float = DEFAULT_BUDGET_S) -> tuple[list[CheckResult], float]:
