@@ -669,6 +669,10 @@ class EmulatorSettings:
     physics_rate_hz: float = option(1000.0, "Plant integration rate (RK4).", ge=200, unit="Hz")
     start_ned: tuple[float, ...] = option([0.0, 0.0, -1.0], "Start position of the blimp (NED).", length=3, unit="m")
     start_yaw_deg: float = option(0.0, "Start yaw.", unit="deg")
+    held_until_armed: bool = option(
+        True, "Each emulated blimp is held at its start, at rest (as a hand or a cradle holds a real one), until its "
+        "fans are first commanded: its station has armed it. false: free from the emulator's start (a blimp heavier "
+        "than air sinks while the station gets ready: 0.6 m in the 4 s a 16-blimp fleet once took; docs/fleet.md).")
     realism: Realism = option("lab", "lab: noise, latency, fan lag, net weight, mismatch; ideal: the model itself.")
     seed: int = option(1, "Random seed of the emulator's noise.", ge=0)
     motive: MotiveEmulatorSettings = option(MotiveEmulatorSettings(), "The emulated Motive server.")

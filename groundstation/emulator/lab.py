@@ -9,11 +9,12 @@ published on its own `blimp/<id>/emulator/truth` for estimator-error measurement
 
 The fleet is a list of `FleetMember`s (groundstation/fleet.py: `fleet_members(config, count)`); without one it is
 the configuration's single blimp, exactly as before the fleet existed. Blimp i starts at its formation slot plus
-`emulator.start_ned`, heading `emulator.start_yaw_deg`; its rigid body is in every NatNet frame under the name and
-id `rigid_bodies()` gives it. What is shared is what a lab shares: one physics loop, one Motive stream (so the
-frame faults drop_frames, freeze and garbage hit every blimp), one serving thread for all gondolas; what is a
-blimp's own is its plant row, its ptys, its truth key, its IMU noise seed, and the faults that name it
-(tracking_lost, imu_silent with `blimp: <id>`).
+`emulator.start_ned`, heading `emulator.start_yaw_deg`, held there at rest until its fans are first commanded
+(`emulator.held_until_armed`: as a hand holds a real blimp until its station arms it); its rigid body is in
+every NatNet frame under the name and id `rigid_bodies()` gives it. What is shared is what a lab shares: one
+physics loop, one Motive stream (so the frame faults drop_frames, freeze and garbage hit every blimp), one serving
+thread for all gondolas; what is a blimp's own is its plant row, its ptys, its truth key, its IMU noise seed, and
+the faults that name it (tracking_lost, imu_silent with `blimp: <id>`).
 
 Run it as a child of `groundstation fly --emulator` (`lab_process_main`, started with multiprocessing spawn: it
 reports its pty paths and ports on a pipe, takes "flight started" / "stop" messages, and exits when its parent
@@ -188,6 +189,7 @@ class LabEmulator:
         yaw = math.radians(em.start_yaw_deg)
         self.starts = [((start[0] + m.slot[0], start[1] + m.slot[1], start[2] + m.slot[2]), yaw) for m in self.members]
         self.plant = BatchPlant(config.vehicle, config.realism if lab else None, self.starts)
+        self.held = [em.held_until_armed] * len(self.members)  # blimp i held at its start until its fans first run
         self.history = PlantHistory()
         self.dt = 1.0 / em.physics_rate_hz
         self.bodies = rigid_bodies(self.members, em.motive)
@@ -309,6 +311,7 @@ class LabEmulator:
         fans = self.fans
         offsets_array = np.array(offsets)
         perf = time.perf_counter
+        held_any = any(self.held)
         while not self._stop.is_set():
             now = time.monotonic()
             lag = now - t
@@ -318,10 +321,13 @@ class LabEmulator:
             while t + dt <= now:
                 c0 = perf()
                 if fans is not None:
-                    plant.set_wrenches(fans.wrenches(t - offsets_array))
+                    wrenches: Any = fans.wrenches(t - offsets_array)
                 else:
-                    plant.set_wrenches([g.wrench(t - off) for g, off in zip(gondolas, offsets)])
+                    wrenches = [g.wrench(t - off) for g, off in zip(gondolas, offsets)]
+                plant.set_wrenches(wrenches)
                 plant.step(dt)
+                if held_any:
+                    held_any = self._hold(wrenches)
                 t += dt
                 self.steps += 1
                 self.history.add(t, plant.states)
@@ -332,10 +338,24 @@ class LabEmulator:
                 hist.record(int((perf() - c0) * 1e6))
             await asyncio.sleep(max(0.0, t + WAKE_STEPS * dt - time.monotonic()))
 
+    def _hold(self, wrenches: Any) -> bool:
+        """Release each held blimp whose fans are commanded (any non-zero wrench: its station armed it) and put the
+        others back at their start; whether any is still held."""
+        held = self.held
+        for i, w in enumerate(wrenches):
+            if held[i] and any(w):
+                held[i] = False
+        if any(held):
+            self.plant.hold(held)
+            return True
+        return False
+
     def _imu_truth(self, index: int, _t: float) -> ImuTruth:
-        """What blimp `index`'s BNO055 senses now (called from the gondolas' thread at the IMU rate)."""
+        """What blimp `index`'s BNO055 senses now (called from the gondolas' thread at the IMU rate); a held blimp is
+        at rest, accelerating nowhere."""
         x = self.plant.row(index)  # the plant replaces its states each step, never mutates them
-        return ImuTruth(euler_to_quat(x[9], x[10], x[11]), (x[3], x[4], x[5]), self.plant.linear_acceleration(index, x))
+        accel = (0.0, 0.0, 0.0) if self.held[index] else self.plant.linear_acceleration(index, x)
+        return ImuTruth(euler_to_quat(x[9], x[10], x[11]), (x[3], x[4], x[5]), accel)
 
     def stats(self) -> dict[str, Any]:
         gondolas = {m.id: g.stats() for m, g in zip(self.members, self.gondolas)}

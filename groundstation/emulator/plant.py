@@ -113,9 +113,21 @@ class BatchPlant:
         self.batch = BatchModel(self.model) if self.vectorised else None
         rows = [hover_state(position, yaw).tolist() for position, yaw in starts]  # plain floats (see Plant)
         self.states: np.ndarray | list[list[float]] = np.array(rows) if self.vectorised else rows
+        self.start_states = self.states  # never mutated either: hold() copies rows out of it
         self.inputs: np.ndarray | list[list[float]] = (np.zeros((self.n, 4)) if self.vectorised
                                                        else [[0.0, 0.0, 0.0, 0.0] for _ in range(self.n)])
         self.t = 0.0
+
+    def hold(self, held: Sequence[bool]) -> None:
+        """Put the blimps whose `held` is true back at their start, at rest (a hand holding each one); the states
+        are replaced, not mutated, as by step()."""
+        if isinstance(self.states, np.ndarray):
+            mask = np.asarray(held, dtype=bool)
+            states = self.states.copy()
+            states[mask] = np.asarray(self.start_states)[mask]
+            self.states = states
+        else:
+            self.states = [list(s0) if h else x for x, s0, h in zip(self.states, self.start_states, held)]
 
     def set_wrenches(self, u: Sequence[Vector] | np.ndarray) -> None:
         """Each blimp's wrench (fx, fy, fz, tau_z) at its gondola from now on (one row per blimp)."""

@@ -231,3 +231,43 @@ def test_batched_motive_measurement_equals_the_body_by_body_one():
             errors.append(np.array(noisy.motive_frame.position_to_ned(rb.position)) - pose.position)
     assert np.std(errors) == pytest.approx(CONFIG.realism.position_noise_m, rel=0.1)
     assert np.abs(np.mean(errors)) < 3e-5
+
+
+# ============================================================================================== held until armed
+@pytest.mark.parametrize("n", [2, 4])  # the plain-float and the vectorised plant
+def test_blimps_are_held_at_their_start_until_their_fans_are_first_commanded(n):
+    """A held blimp (emulator.held_until_armed) stays at its start, at rest, while the free ones (0.014 N heavy in
+    lab realism) sink; the first non-zero wrench of its fans (its station armed it) releases it for good."""
+    from groundstation.emulator.lab import LabEmulator
+    from groundstation.fleet import fleet_members
+
+    em = LabEmulator(CONFIG, members=fleet_members(CONFIG, n))
+    plant, start = em.plant, np.array(em.plant.states, dtype=float)
+    zero = [(0.0, 0.0, 0.0, 0.0)] * n
+    armed = [(0.0, 0.0, 0.0, 0.0)] * (n - 1) + [(0.0, 0.0, 1e-4, 0.0)]  # the last blimp's fans now run
+    for wrenches in [zero] * 2000 + [armed] + [zero] * 2000:  # 2 s held, then 2 s with the last one released
+        plant.set_wrenches(wrenches)
+        plant.step(0.001)
+        em._hold(wrenches)
+    x = np.array(plant.states, dtype=float)
+    np.testing.assert_array_equal(x[:-1], start[:-1])  # still held: not a micrometre of sinking
+    assert x[-1, 8] - start[-1, 8] > 0.05  # released: it sinks (NED z grows) with the fans off again
+    assert em.held == [True] * (n - 1) + [False]
+    assert em._imu_truth(0, 0.0).accel_b == (0.0, 0.0, 0.0)  # held: the IMU feels no acceleration
+    assert any(em._imu_truth(n - 1, 0.0).accel_b)
+
+
+def test_free_blimps_sink_from_the_start_without_the_hold():
+    import dataclasses
+
+    from groundstation.emulator.lab import LabEmulator
+    from groundstation.fleet import fleet_members
+
+    config = dataclasses.replace(CONFIG, emulator=dataclasses.replace(CONFIG.emulator, held_until_armed=False))
+    em = LabEmulator(config, members=fleet_members(config, 3))
+    start = np.array(em.plant.states, dtype=float)
+    zero = [(0.0, 0.0, 0.0, 0.0)] * 3
+    for _ in range(2000):
+        em.plant.step(0.001)
+        em._hold(zero)
+    assert (np.array(em.plant.states, dtype=float)[:, 8] - start[:, 8] > 0.05).all()
