@@ -18,6 +18,7 @@ Reported per run (the station's own figures come from each blimp's flight log, i
 
     python -m tools.bench_fleet [--blimps 1 2 4 8 16] [--rate 100] [--repeat 1] [--bridges auto] [--json out.json]
     python -m tools.bench_fleet --blimps 8 --bridges process hub --repeat 2     # the two, flight by flight
+    python -m tools.bench_fleet --blimps 16 --keep /tmp/fleet                  # and keep the logs (report them)
 """
 
 from __future__ import annotations
@@ -57,6 +58,20 @@ def child_pids(pid: int) -> set[int]:
         return set()
 
 
+# The line flies 2.0 m along +x (trajectories.line: 0.05 m/s for 40 s, at any speed factor). The formation is
+# centred on it (start x = -1.0 m) and spaced so that every blimp's part stays inside the room's barriers: k x k
+# blimps s apart need (k - 1) s + 2.0 m of the 5.04 m between them (a 6 m room less 0.4 m of blimp radius and 0.08 m
+# of the runtime assurance's margin at each wall), plus braking room at the front. A blimp started on a barrier is
+# held there by the runtime assurance for the whole flight (docs/fleet.md).
+LINE_M = 2.0
+
+
+def spacing_m(n: int) -> float:
+    """The grid's spacing for n blimps: 1.5 m up to a 2 x 2 grid, 1.2 m up to 3 x 3, 0.9 m up to 4 x 4
+    (fleet.min_separation_m is 0.8 m)."""
+    return 1.5 if n <= 4 else 1.2 if n <= 9 else 0.9
+
+
 def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto") -> dict:
     """One fleet flight (`bridges`: emulator.bridges); returns its figures."""
     log = directory / "f.mcap"
@@ -65,9 +80,7 @@ def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto") -> dic
             "--trajectory", "line", "--speed", "4", "--dashboard", "off", "--no-report", "--json",
             "--log", str(log), "--run-info", str(info_path),
             "--set", f"realism.mocap_rate_hz={rate:g}", "--set", "trajectories.line.settle_s=2",
-            # The line goes 2.2 m along +x: the grid's centre 1.1 m behind the origin keeps every blimp inside the
-            # +-3 m geofence, from 1.5 m apart up to a 3 x 3 grid; 16 blimps (4 x 4) fly 1.0 m apart.
-            "--set", "emulator.start_ned=[-1.1,0.0,-1.0]", "--set", f"fleet.spacing_m={1.5 if n <= 9 else 1.0}",
+            "--set", f"emulator.start_ned=[{-LINE_M / 2:g},0.0,-1.0]", "--set", f"fleet.spacing_m={spacing_m(n):g}",
             "--set", f"emulator.bridges={bridges}"]
     # Into a file, not a pipe read after the flight: 16 blimps' output outgrows a pipe and the station's exit blocks.
     out_path = directory / "fly.out"
@@ -154,6 +167,7 @@ def main() -> int:
     ap.add_argument("--settle-s", type=float, default=60.0,
                     help="longest wait before each flight for the load average to fall below 1 (a shared machine)")
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--keep", metavar="DIR", help="keep each flight's logs in DIR/<blimps>-<rate>-<bridges>-<run>")
     args = ap.parse_args()
     print(f"machine: {machine()}; load average {os.getloadavg()[0]:.2f}", flush=True)
     rows = []
@@ -163,8 +177,13 @@ def main() -> int:
             for _ in range(args.repeat):
                 for mode in args.bridges:  # interleaved: a load change hits every mode alike
                     settle(timeout_s=args.settle_s)
-                    with tempfile.TemporaryDirectory(prefix="bench-fleet-") as d:
-                        cells[mode].append(fly_once(n, rate, Path(d), mode))
+                    if args.keep:
+                        d = Path(args.keep) / f"{n}-{rate:g}-{mode}-{len(cells[mode])}"
+                        d.mkdir(parents=True, exist_ok=False)
+                        cells[mode].append(fly_once(n, rate, d, mode))
+                        continue
+                    with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
+                        cells[mode].append(fly_once(n, rate, Path(tmp), mode))
             for runs in cells.values():
                 rows.append(report_cell(n, rate, runs))
             if args.json:  # after every cell: a run cut short keeps what it measured
@@ -178,7 +197,8 @@ def report_cell(n: int, rate: float, runs: list[dict]) -> dict:
     runs.sort(key=lambda r: r["worst_miss_pct"])
     row = dict(runs[len(runs) // 2], runs=runs)
     print(f"  {n:2d} blimps at {rate:g} Hz, bridges {row['bridges']}: landed {row['landed']}/{n}, worst misses "
-          f"{row['worst_misses']} ({row['worst_miss_pct']:.2f} %), station CPU {row['station_cpu_pct']:.0f} %"
+          f"{row['worst_misses']} ({row['worst_miss_pct']:.2f} %), station CPU {row['station_cpu_pct']:.0f} %, worst mean "
+          f"error {row['mean_position_error_m']:.3f} m"
           + (f"; not landed: {row['not_landed']}" if row["not_landed"] else ""), flush=True)
     return row
 
@@ -187,8 +207,8 @@ def print_table(rows: list[dict]) -> None:
     print()
     print("| blimps | rate (Hz) | bridges | landed | worst blimp's misses | arrival -> publish p50 / p99 (ms, worst blimp) "
           "| station CPU (% of a core) | per extra blimp | emulator CPU | x N=1 | bridges CPU (sum) | log writers CPU "
-          "(sum) | steal | load before / after |")
-    print("|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "(sum) | worst mean position error (m) | closest approach (m) | steal | load before / after |")
+    print("|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for row in rows:
         base = next((r for r in rows if r["blimps"] == 1 and r["rate_hz"] == row["rate_hz"]), None)
         n = row["blimps"]
@@ -199,7 +219,8 @@ def print_table(rows: list[dict]) -> None:
               f"{row['arrival_to_publish_p99_us'] / 1e3:.2f} | {row['station_cpu_pct']:.0f} | "
               f"{'-' if extra is None else f'{extra:.1f}'} | {row['emulator_cpu_pct']:.0f} | "
               f"{'-' if ratio is None else f'{ratio:.2f}'} | {row['bridges_cpu_pct']:.0f} | "
-              f"{row['writers_cpu_pct']:.0f} ({row['writers']}) | {row['steal_pct']:.1f} % | "
+              f"{row['writers_cpu_pct']:.0f} ({row['writers']}) | {row['mean_position_error_m']:.3f} | "
+              f"{'-' if row['min_separation_m'] is None else format(row['min_separation_m'], '.2f')} | {row['steal_pct']:.1f} % | "
               f"{row['load_before']:.1f} / {row['load_after']:.1f} |")
 
 
