@@ -85,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.emulator.link_net import LinkUnavailable
     from groundstation.logs.format import FlightLogError
 
+    if options.emulator:
+        _warn_room(config, options)
     if config.link.security == "insecure":
         print("groundstation fly: WARNING: link.security is insecure: plain tcp/, commands not authenticated; "
               "anyone on the network can fly this blimp (docs/security.md)", file=sys.stderr)
@@ -96,6 +98,18 @@ def run(args: argparse.Namespace) -> int:
         # make (not root, no nft)
         print(f"groundstation fly: {exc}", file=sys.stderr)
         return 2
+
+
+def _warn_room(config, options: StationOptions) -> None:
+    """An emulated flight's starts are known before it flies (emulator.start_ned + each slot): say which blimps'
+    references leave the room's barriers (they will be held at the wall: groundstation/control/room_fit.py)."""
+    from groundstation.control.room_fit import room_excursions
+
+    origin = config.emulator.start_ned
+    starts = [[o + s for o, s in zip(origin, m.slot)] for m in options.members]
+    for e in room_excursions(config, options.trajectory, options.speed, options.members, starts,
+                             math.radians(config.emulator.start_yaw_deg)):
+        print(f"groundstation fly: WARNING: {e.line()}", file=sys.stderr, flush=True)
 
 
 def _options(args: argparse.Namespace, config) -> StationOptions:
