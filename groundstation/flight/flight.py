@@ -189,11 +189,19 @@ class Flight:
 
     # ============================================================================================ tick
     def _prepare(self) -> None:
-        """trigger: frame: shortly before the next frame is expected (FrameTriggeredLoop)."""
+        """trigger: frame: shortly before the next frame is expected (FrameTriggeredLoop). Blimp by blimp while the
+        lead lasts: a preparation is optional, and one still running when the frame arrives delays that frame's tick
+        (16 blimps' take ~3 ms against the 1.5 ms lead); the blimps left over are not prepared this time."""
         self.mocap.warm()
-        t_next = self.clock() + self.config.loop.prepare_lead_s
+        clock = self.clock
+        t_next = clock() + self.config.loop.prepare_lead_s
+        cost = 0.0  # the last blimp's preparation: the next one is started only if one as long still ends in time
         for pilot in self.pilots:
+            t0 = clock()
+            if t0 + cost > t_next:
+                break
             pilot.prepare(t_next)
+            cost = clock() - t0
 
     def _tick(self, release: float, k: int, missed: int) -> None:
         """One release: every blimp senses; the separation monitor acts; each blimp computes and publishes in turn,

@@ -466,3 +466,24 @@ def test_a_separation_breach_aborts_both_blimps_and_says_why():
         assert events and events[0].startswith("separation breach: 0.4") and f"from blimp {other}" in events[0]
     assert "separation breach" in outcome.blimps[0].reason
     assert outcome.closest is not None and outcome.closest.distance_m < 0.55
+
+
+def test_a_fleets_preparation_stops_before_the_frame_it_prepares_for():
+    """Each blimp's preparation takes 0.4 ms here; with the 1.5 ms lead three fit before the frame, the fourth would
+    still run when it arrives (and delay its tick): it and the rest are left unprepared this time."""
+    flight, clock, *_ = make_fleet_flight(8)
+    prepared = []
+
+    def slow_prepare(pilot):
+        def prepare(t_next: float) -> None:
+            assert t_next == pytest.approx(start + flight.config.loop.prepare_lead_s)
+            prepared.append(pilot.id)
+            clock.advance(0.0004)
+        return prepare
+
+    for pilot in flight.pilots:
+        pilot.prepare = slow_prepare(pilot)
+    start = clock()
+    flight._prepare()
+    assert prepared == ["01", "02", "03"]
+    assert clock() - start <= flight.config.loop.prepare_lead_s
