@@ -34,6 +34,7 @@ def test_a_fleet_of_three_flies_the_line_and_every_blimp_lands(tmp_path):
     finally:
         run.kill_leftovers()
     assert run.returncode == 0, run.stdout[-3000:]
+    assert "doctor: 3 blimps, 18 quick checks passed in" in run.stdout  # one doctor pass for the fleet
     result = run.printed_manifest()
     assert [b.id for b in result.blimps] == ["01", "02", "03"]
     for b in result.blimps:
