@@ -13,6 +13,8 @@ Reported per run (the station's own figures come from each blimp's flight log, i
 - the CPU (user + system, % of one core, from /proc/<pid>/stat over the flight) of the station, the emulator and the
   bridges together; the station's CPU per extra blimp ((station(N) - station(1)) / (N - 1)) and the emulator's
   ratio to one blimp;
+- the worst blimp's mean position error while flying, and the closest approach the station measured live (the
+  formation is laid out to fit the room: LINE_M, spacing_m below);
 - the machine's steal time over the run (a shared VM: time the hypervisor gave to someone else), and the 1-minute
   load average before and after it.
 
