@@ -52,3 +52,16 @@ def test_the_issues_16_blimps_at_the_defaults_do_not_fit_and_no_barriers_means_n
     assert max(e.reach_m for e in found) == pytest.approx(2.25 + 2.0)
     free = dataclasses.replace(config, room=dataclasses.replace(config.room, barriers=False))
     assert room_excursions(free, "line", 4.0, members, starts) == []
+
+
+def test_fly_emulator_warns_of_each_blimp_held_at_a_wall(capsys):
+    from groundstation.commands.fly_cmd import _warn_room
+    from groundstation.flight.station import StationOptions
+    from groundstation.records import ControllerKind, TrajectoryKind
+
+    config = dataclasses.replace(CONFIG, emulator=dataclasses.replace(CONFIG.emulator, start_ned=(-1.1, 0.0, -1.0)))
+    members = tuple(fleet_members(config, 8, "grid"))
+    _warn_room(config, StationOptions(members, ControllerKind.FBL_CBF, TrajectoryKind.LINE, 4.0, 100.0, emulator=True))
+    lines = capsys.readouterr().err.splitlines()
+    assert [line.split()[4] for line in lines] == ["01", "02", "03"], lines  # the back row, 1.5 m behind the centre
+    assert all(line.startswith("groundstation fly: WARNING: blimp ") and "x_min barrier" in line for line in lines)
