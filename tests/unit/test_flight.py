@@ -547,3 +547,24 @@ def test_another_stations_blimps_are_every_barriers_neighbours_and_ours_are_hand
     assert len(remote.serviced) > 100 and remote.serviced[-1] == ["01", "02"]  # this station's blimps, each tick
     for log in logs:
         assert [e.reason for e in log.of(EventRecord) if e.kind == EventKind.SEPARATION] == ["neighbour 09 lost: a test"]
+
+
+def test_a_fleets_preparation_stops_before_the_frame_it_prepares_for():
+    """Each blimp's preparation takes 0.4 ms here; with the 1.5 ms lead three fit before the frame, the fourth would
+    still run when it arrives (and delay its tick): it and the rest are left unprepared this time."""
+    flight, clock, *_ = make_fleet_flight(8)
+    prepared = []
+
+    def slow_prepare(pilot):
+        def prepare(t_next: float) -> None:
+            assert t_next == pytest.approx(start + flight.config.loop.prepare_lead_s)
+            prepared.append(pilot.id)
+            clock.advance(0.0004)
+        return prepare
+
+    for pilot in flight.pilots:
+        pilot.prepare = slow_prepare(pilot)
+    start = clock()
+    flight._prepare()
+    assert prepared == ["01", "02", "03"]
+    assert clock() - start <= flight.config.loop.prepare_lead_s
