@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -68,22 +69,39 @@ def child_pids(pid: int) -> set[int]:
 LINE_M = 2.0
 
 
-def spacing_m(n: int) -> float:
-    """The grid's spacing for n blimps: 1.5 m up to a 2 x 2 grid, 1.2 m up to 3 x 3, 0.9 m up to 4 x 4
-    (fleet.min_separation_m is 0.8 m)."""
+ROOM_M = 6.0  # the default room's length along x (room.min_ned/max_ned: walls at -3 and 3 m)
+BRAKING_M = 1.0  # room left at the front wall to brake from the line's speed (docs/fleet.md: what the RTA needs)
+
+
+def spacing_m(n: int, room_m: float = ROOM_M) -> float:
+    """The grid's spacing for n blimps: 1.5 m where k x k of them at 1.5 m plus the line and braking room fit the
+    room's length less the barriers (0.48 m at each wall); else, in the default room, 1.2 m up to 3 x 3 and 0.9 m
+    up to 4 x 4 (fleet.min_separation_m is 0.8 m: those are held by the walls, docs/fleet.md)."""
+    k = math.ceil(math.sqrt(n))
+    if (k - 1) * 1.5 + LINE_M + BRAKING_M <= room_m - 2 * 0.48:
+        return 1.5
     return 1.5 if n <= 4 else 1.2 if n <= 9 else 0.9
 
 
-def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto") -> dict:
-    """One fleet flight (`bridges`: emulator.bridges); returns its figures."""
+def room_overrides(room_m: float) -> list[str]:
+    """--set arguments for a room `room_m` long along x (walls and geofence at +-room_m / 2; y and z as default)."""
+    if room_m == ROOM_M:
+        return []
+    half = room_m / 2
+    return ["--set", f"room.min_ned=[{-half:g},-3.0,-3.0]", "--set", f"room.max_ned=[{half:g},3.0,0.0]",
+            "--set", f"safety.geofence.min_ned=[{-half:g},-3.0,-3.0]", "--set", f"safety.geofence.max_ned=[{half:g},3.0,-0.1]"]
+
+
+def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto", room_m: float = ROOM_M) -> dict:
+    """One fleet flight (`bridges`: emulator.bridges; `room_m`: the room's length along x); returns its figures."""
     log = directory / "f.mcap"
     info_path = directory / "run.json"
     argv = [sys.executable, "-m", "groundstation", "fly", "--emulator", "--blimps", str(n), "--formation", "grid",
             "--trajectory", "line", "--speed", "4", "--dashboard", "off", "--no-report", "--json",
             "--log", str(log), "--run-info", str(info_path),
             "--set", f"realism.mocap_rate_hz={rate:g}", "--set", "trajectories.line.settle_s=2",
-            "--set", f"emulator.start_ned=[{-LINE_M / 2:g},0.0,-1.0]", "--set", f"fleet.spacing_m={spacing_m(n):g}",
-            "--set", f"emulator.bridges={bridges}"]
+            "--set", f"emulator.start_ned=[{-LINE_M / 2:g},0.0,-1.0]", "--set", f"fleet.spacing_m={spacing_m(n, room_m):g}",
+            "--set", f"emulator.bridges={bridges}", *room_overrides(room_m)]
     # Into a file, not a pipe read after the flight: 16 blimps' output outgrows a pipe and the station's exit blocks.
     out_path = directory / "fly.out"
     with open(out_path, "w") as out_file:
@@ -168,6 +186,9 @@ def main() -> int:
                     help="emulator.bridges for each cell (several: interleaved, flight by flight)")
     ap.add_argument("--settle-s", type=float, default=60.0,
                     help="longest wait before each flight for the load average to fall below 1 (a shared machine)")
+    ap.add_argument("--room-m", type=float, default=ROOM_M,
+                    help="the room's length along x (default 6 m, the config's room): a longer one lets a big grid fly "
+                         "the line at 1.5 m spacing without being held at a wall")
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--keep", metavar="DIR", help="keep each flight's logs in DIR/<blimps>-<rate>-<bridges>-<run>")
     args = ap.parse_args()
@@ -182,10 +203,10 @@ def main() -> int:
                     if args.keep:
                         d = Path(args.keep) / f"{n}-{rate:g}-{mode}-{len(cells[mode])}"
                         d.mkdir(parents=True, exist_ok=False)
-                        cells[mode].append(fly_once(n, rate, d, mode))
+                        cells[mode].append(fly_once(n, rate, d, mode, args.room_m))
                         continue
                     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
-                        cells[mode].append(fly_once(n, rate, Path(tmp), mode))
+                        cells[mode].append(fly_once(n, rate, Path(tmp), mode, args.room_m))
             for runs in cells.values():
                 rows.append(report_cell(n, rate, runs))
             if args.json:  # after every cell: a run cut short keeps what it measured
