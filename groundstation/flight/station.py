@@ -307,7 +307,12 @@ class Station:
 
     # ------------------------------------------------------------------------------------------- closing
     async def _close(self) -> None:
-        """Every part that was built, in this order: logs, links, session, children (bridges first), viewers, PKI."""
+        """Every part that was built, in this order: logs, links, children (bridges first), viewers, session, PKI.
+
+        The children and viewers go before the session: a bridge, emulator or viewer whose peer (this session's
+        listener) is gone keeps trying to reconnect, and over quic/ (UDP: no refusal comes back) its own close then
+        waits out the attempt, 5 s a child until `stop_all` kills it (measured: a one-blimp flight's end 0.8 s over
+        tls/, 10.8 s over quic/ with the session closed first)."""
         loop = asyncio.get_running_loop()
         try:
             for log in self.logs:
@@ -317,13 +322,13 @@ class Station:
             if self.share is not None:
                 print(self.share.summary(), file=sys.stderr, flush=True)  # stdout may be --json's
                 self.share.close()
-            if self.session is not None:
-                self.session.close()
             if self.children is not None:
                 self.children.stop_all()
             for viewer in self.viewers:
                 viewer.terminate()
                 viewer.join(5)
+            if self.session is not None:
+                self.session.close()
             if self.wifi is not None:
                 self.wifi.close()  # its process stopped with the children; now the namespace
         finally:

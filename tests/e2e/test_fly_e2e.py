@@ -7,6 +7,8 @@ at 100 Hz and a log that reads back.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from flight_harness import fly
@@ -33,6 +35,7 @@ def flying_errors(run) -> np.ndarray:
 @pytest.mark.parametrize("trajectory, speed, overlay", FLIGHTS)
 def test_fly_each_trajectory_against_the_emulator(tmp_path, trajectory, speed, overlay):
     run = fly(tmp_path, "--trajectory", trajectory, "--speed", str(speed), "--rate", "100", overlay=overlay)
+    t_exit = time.monotonic()
     assert run.returncode == 0, run.stdout[-3000:]
     assert "landed" in run.stdout
     assert "Latency per stage" in run.stdout  # fly prints the report at the end, not a "report: <error>" line
@@ -40,6 +43,9 @@ def test_fly_each_trajectory_against_the_emulator(tmp_path, trajectory, speed, o
     states = [e.state for e in run.transitions()]
     assert states[:3] == [SafetyState.ARMED, SafetyState.FLYING, SafetyState.LANDING]
     assert states[-1] == SafetyState.DISARMED
+    # The station stops its children before it closes its session: closed first, the bridge and the emulator kept
+    # reconnecting over quic/ and each was killed after stop_all's 5 s (10.8 s from landed to exit; now ~1 s).
+    assert t_exit - run.transitions()[-1].t < 5.0, t_exit - run.transitions()[-1].t
     errors = flying_errors(run)
     from firmware_bridge.shared.typed_config import build
     from groundstation.config import SystemConfig
