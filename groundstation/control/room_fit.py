@@ -40,6 +40,7 @@ class Excursion:
     limit_m: float  # the box's edge on that axis (nan for `braking`)
     at_start: bool  # already beyond it where the blimp starts
     braking: bool = False  # inside the box, but too fast there to brake before the wall (the runtime assurance's rollout)
+    speed_mps: float = math.nan  # `braking`: the reference's speed there
 
     @property
     def beyond_m(self) -> float:
@@ -48,9 +49,10 @@ class Excursion:
     def line(self) -> str:
         axis = AXES[(LOW_WALL + HIGH_WALL).index(self.wall) % 3]
         if self.braking:
-            return (f"blimp {self.blimp} is sent at {axis} = {self.reach_m:.2f} m too fast to brake before the room's "
-                    f"{self.wall} barrier (the runtime assurance's rollout): it will be handed to the backup there, "
-                    "braked and held, and its position error will measure the wall")
+            return (f"blimp {self.blimp} is sent at {axis} = {self.reach_m:.2f} m at {self.speed_mps:.2f} m/s, too fast "
+                    f"to brake before the room's {self.wall} barrier (the runtime assurance's rollout): if it tracks "
+                    "its reference that closely it is handed to the backup there, braked and held, and its position "
+                    "error then measures the wall")
         where = "starts" if self.at_start else "is sent"
         return (f"blimp {self.blimp} {where} {self.beyond_m:.2f} m past the room's {self.wall} barrier ({axis} = "
                 f"{self.reach_m:.2f} m, limit {self.limit_m:.2f} m: room less room.blimp_radius_m and "
@@ -96,7 +98,8 @@ def _braking(blimp: str, monitor: RuntimeAssurance, references: Sequence[Any], y
         check = monitor.check([*body_v, 0.0, 0.0, 0.0, *p, 0.0, 0.0, yaw], float(p[2]), yaw)
         if check.room_margin_m < monitor.settings.model_margin_m:
             axis = WALL_NAMES.index(check.wall) // 2
-            return Excursion(blimp, check.wall, float(p[axis]), math.nan, at_start=False, braking=True)
+            return Excursion(blimp, check.wall, float(p[axis]), math.nan, at_start=False, braking=True,
+                             speed_mps=math.sqrt(float(v[0]) ** 2 + float(v[1]) ** 2 + float(v[2]) ** 2))
     return None
 
 
