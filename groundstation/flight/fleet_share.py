@@ -24,8 +24,8 @@ from groundstation.config import SystemConfig
 from groundstation.control.remote_neighbours import Judged, RemoteState, decode_state, encode_state, judge
 from groundstation.control.separation import Neighbour
 from groundstation.natnet.samples import MocapSample
+from groundstation.realtime.latency_histogram import LatencyHistogram
 
-AGE_BINS = 1001
 PlainState = tuple[str, Sequence[float], Sequence[float]]  # (id, position NED, velocity NED): plain_neighbour's
 
 
@@ -37,6 +37,7 @@ class FleetShare:
         self.settings = config.fleet.sharing
         self.command_timeout_s = config.bridge.command_timeout_s
         self.own = list(own)
+        self._bodies = {b: i for i, b in enumerate(self.own)}  # own blimp -> its mocap body
         self.remote = list(remote)
         self._publishers = {b: session.declare_publisher(blimp_keys(config.link, b).state, priority=zenoh.Priority.DATA,
                                                          congestion_control=zenoh.CongestionControl.DROP)
@@ -49,8 +50,8 @@ class FleetShare:
         self._lost: dict[str, bool] = {}
         self._next_put = -math.inf
         self.on_change: Callable[[str], None] | None = None  # a neighbour lost or back: why, in words
-        self.counts = {"published": 0, "received": 0, "malformed": 0}
-        self.age_ms = [0] * AGE_BINS  # how old each judged state was (1 ms bins, the last one: older)
+        self.counts = {"published": 0, "received": 0, "malformed": 0, "lost": 0}  # lost: judged states past stale_s
+        self.ages = LatencyHistogram()  # how old each judged state was (us)
 
     def observe(self, sample: MocapSample) -> None:
         """Every accepted mocap sample: Motive's clock now, and the frame each own blimp's estimate comes from."""
@@ -63,7 +64,8 @@ class FleetShare:
         out = []
         for state in self.latest.values():
             judged = judge(state, self.now_timestamp, self.settings, self.command_timeout_s)
-            self.age_ms[min(int(judged.age_s * 1000.0), AGE_BINS - 1)] += 1
+            self.ages.record(int(judged.age_s * 1e6))
+            self.counts["lost"] += judged.lost
             self._note(judged)
             out.append(judged.neighbour)
         return out
@@ -95,9 +97,8 @@ class FleetShare:
         if now < self._next_put:
             return
         self._next_put = max(self._next_put + 1.0 / self.settings.rate_hz, now)
-        bodies = {b: i for i, b in enumerate(self.own)}
         for blimp, p, v in states:
-            body = bodies.get(blimp)
+            body = self._bodies.get(blimp)
             if body is None or body not in self._frames:
                 continue
             timestamp, frame = self._frames[body]
@@ -106,12 +107,11 @@ class FleetShare:
 
     def summary(self) -> str:
         """One line for the end of a flight: what went out and in, and how old the states were when judged."""
-        n = sum(self.age_ms)
+        n = self.ages.total
         ages = "no states judged"
         if n:
-            p50, p99 = (_percentile(self.age_ms, q) for q in (0.5, 0.99))
-            lost = sum(self.age_ms[int(self.settings.stale_s * 1000.0) + 1:])
-            ages = f"state age p50 {p50} ms, p99 {p99} ms, lost {lost} of {n} judged"
+            q = self.ages.percentiles((50.0, 99.0))
+            ages = f"state age p50 {q[50.0] // 1000} ms, p99 {q[99.0] // 1000} ms, lost {self.counts['lost']} of {n} judged"
         return (f"fleet share: {self.counts['published']} states put, {self.counts['received']} taken "
                 f"({self.counts['malformed']} malformed) from {', '.join(self.remote)}; {ages}")
 
@@ -125,16 +125,6 @@ class FleetShare:
                 pass
         self._publishers.clear()
         self._subscribers.clear()
-
-
-def _percentile(bins: Sequence[int], q: float) -> int:
-    """The q-quantile of a 1 ms histogram, in ms."""
-    target, seen = q * sum(bins), 0
-    for ms, count in enumerate(bins):
-        seen += count
-        if seen >= target:
-            return ms
-    return len(bins) - 1
 
 
 def _fmt(v: Sequence[float] | Any) -> str:
