@@ -281,9 +281,9 @@ class Flight:
             pilot.monitor.begin_tick(release_ns, round(clock() * 1e9), missed)
             if pilot.guard(pilot.begin_act, release, k, missed, may_arm=pilot not in held):
                 begun.append(pilot)
-        stepping = [p for p in begun if p.step_request is not None]
-        results = self.batch.step([p.step_request for p in stepping if p.step_request is not None])
-        by_pilot = dict(zip(map(id, stepping), results))
+        requests = [(p, r) for p in begun if (r := p.step_request) is not None]
+        results = self.batch.step([r for _, r in requests])
+        by_pilot = {id(p): result for (p, _), result in zip(requests, results)}
         decided = [p for p in begun if p.guard(p.end_act, by_pilot.get(id(p)))]
         acted = [p for p in decided if p.guard(p.publish)]
         now_ns = round(clock() * 1e9)

@@ -138,6 +138,7 @@ class _PendingTick:
     t_flight: float
     health: Health
     command: TickCommand
+    request: StepRequest | None  # the controller's step to run (None: the fans may not run)
     t_control: float = math.nan
 
 
@@ -235,7 +236,6 @@ class Pilot:
         self._sensed: tuple[float, float] | None = None  # (t_start, t_estimate) of a `sense` the tick has not used
         self._acted: ActedTick | None = None  # what `act` leaves for `finish_tick`
         self._pending: _PendingTick | None = None  # what `begin_act` leaves for `end_act` and `publish`
-        self.step_request: StepRequest | None = None  # the controller's step `begin_act` asks for
         self.link_health = LinkHealth(config.link_health, config.bridge.imu_rate_hz, config.bridge.status_rate_hz)
         self.link_figures = LinkFigures()  # the newest, for the telemetry
         self._link_inputs: list[LinkInputs] = []  # polled, for the link health once the command is out
@@ -415,7 +415,7 @@ class Pilot:
             step(*args, **kwargs)
             return True
         except Exception as exc:  # never let the loop die with the fans running: abort, zeros, keep ticking
-            self._acted = self._pending = self.step_request = None
+            self._acted = self._pending = None
             self.internal_errors += 1
             now = self.clock()
             self.abort(now, f"internal error in the control tick: {exc!r}")
@@ -453,7 +453,7 @@ class Pilot:
 
     def begin_act(self, release: float, k: int, missed: int, may_arm: bool = True) -> StepRequest | None:
         """The tick up to the controller: the supervisor's checks and the reference. The controller's step to run
-        (None when the fans may not run: the command is zeros); also left in `step_request`."""
+        (None when the fans may not run: the command is zeros); also `step_request` until `end_act`."""
         if self._sensed is None:
             self.sense()
         assert self._sensed is not None
@@ -465,16 +465,21 @@ class Pilot:
         if self.supervisor.fans_may_run:
             command.ref = self._reference(t_start, t_flight)
             request = StepRequest(self.controller, t_flight, self.estimate.x, command.ref)
-        self._pending = _PendingTick(release, k, missed, t_start, t_estimate, t_flight, health, command)
-        self.step_request = request
+        self._pending = _PendingTick(release, k, missed, t_start, t_estimate, t_flight, health, command, request)
         return request
+
+    @property
+    def step_request(self) -> StepRequest | None:
+        """The controller's step `begin_act` asked for, until `end_act` has its result (None: no step pending)."""
+        p = self._pending
+        return p.request if p is not None and math.isnan(p.t_control) else None
 
     def end_act(self, result: StepResult | None) -> None:
         """The command from the controller's step `result` (None: no step ran): the runtime assurance, the landing
         ramp, the supervisor's verdict. A ControllerError is the controller's failure (the backup takes over, or
         the blimp aborts); any other exception is raised (the pilot's guard aborts this blimp)."""
         assert self._pending is not None, "end_act without begin_act"
-        pending, self.step_request = self._pending, None
+        pending = self._pending
         command, sup = pending.command, self.supervisor
         if command.ref is not None:
             failure = ""
