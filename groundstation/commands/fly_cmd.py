@@ -138,15 +138,8 @@ async def _fly(args: argparse.Namespace, config, options: StationOptions) -> int
         scheduling = station.scheduling
         if not interactive and scheduling is not None and scheduling.realtime:  # a refusal has already been logged
             print(scheduling.message, flush=True)
-        several = len(station.members) > 1  # say which blimp a line is about
-        if not args.skip_doctor:
-            if several:
-                passed = await _preflight_fleet(station)
-            else:
-                m = station.members[0]
-                passed = await _preflight(station.member_config(m), station.member_natnet(m), station.session)
-            if not passed:
-                return 4
+        if not args.skip_doctor and not await _preflight(station):
+            return 4
         flight = station.flight(None if interactive else _status_output())
         if not interactive:
             print(_flying_line(args, config, station), flush=True)
@@ -253,32 +246,22 @@ def _metrics(log: str, member, single: bool) -> tuple[tuple[float | None, float 
     return (flying.mean_position_error_m, flying.peak_roll_deg, flying.peak_pitch_deg), None
 
 
-async def _preflight(config, natnet, session) -> bool:
-    """The doctor's quick checks before arming (docs/doctor.md): on a failure, say which and how to fix it."""
-    from groundstation.doctor.runner import preflight
-
-    t0 = time.monotonic()
-    results = await preflight(config, natnet=natnet, session=session)
-    passed = _say_checks(results, "")
-    if passed:
-        print(f"doctor: {len(results)} quick checks passed in {time.monotonic() - t0:.1f} s", flush=True)
-    return passed
-
-
-async def _preflight_fleet(station: Station) -> bool:
-    """The quick checks of every blimp at once (one NatNet probe, the bridges looked for concurrently: a fleet is
-    checked in about the time of one blimp); each failing or warning line names its blimp."""
+async def _preflight(station: Station) -> bool:
+    """The doctor's quick checks before arming (docs/doctor.md), every blimp's at once (one NatNet probe, the
+    bridges looked for concurrently: a fleet is checked in about the time of one blimp, and one blimp is a fleet of
+    one); on a failure, say which and how to fix it, naming the blimp in a fleet."""
     from groundstation.doctor.runner import preflight_fleet
 
     t0 = time.monotonic()
     members = station.members
     fleet = await preflight_fleet([station.member_config(m) for m in members], natnet=station.natnet,
                                   session=station.session)
-    verdicts = [_say_checks(results, f"blimp {m.id}: ") for m, results in zip(members, fleet)]  # every blimp's lines
-    passed = all(verdicts)
+    several = len(members) > 1
+    verdicts = [_say_checks(results, f"blimp {m.id}: " if several else "") for m, results in zip(members, fleet)]
+    passed = all(verdicts)  # every blimp's lines said
     if passed:
-        print(f"doctor: {len(members)} blimps, {sum(map(len, fleet))} quick checks passed in "
-              f"{time.monotonic() - t0:.1f} s", flush=True)
+        who = f"{len(members)} blimps, " if several else ""
+        print(f"doctor: {who}{sum(map(len, fleet))} quick checks passed in {time.monotonic() - t0:.1f} s", flush=True)
     return passed
 
 

@@ -71,22 +71,14 @@ async def run_checks(config: Any, *, quick: bool = False, natnet: Any = None, se
     return results
 
 
-async def preflight(config: Any, *, natnet: Any = None, session: Any = None, budget_s: float | None = None) -> list[CheckResult]:
-    """The quick subset, for `fly` before it arms: waits up to `budget_s` (default safety.arm_timeout_s) for the
-    pieces to come up, returns as soon as they pass. Never raises: a doctor bug is a failed line, not a crash."""
-    budget = config.safety.arm_timeout_s if budget_s is None else budget_s
-    try:
-        return await run_checks(config, quick=True, natnet=natnet, session=session, budget_s=budget)
-    except Exception as exc:
-        return [fail("doctor", f"the checks themselves failed: {type(exc).__name__}: {exc}", "report this bug")]
-
-
 async def preflight_fleet(configs: Sequence[Any], *, natnet: Any = None, session: Any = None,
                           budget_s: float | None = None) -> list[list[CheckResult]]:
-    """`preflight` for a fleet (each blimp's member config, one Motive): one NatNet probe for every blimp's rigid
-    body and every bridge looked for at the same time, so N blimps take about as long as one; each blimp's quick
-    checks, in the order of `configs`. `natnet`: the shared settings (fly --emulator's ports; rigid_body is each
-    member's own). Never raises."""
+    """The quick subset, for `fly` before it arms, for a fleet (one blimp is a fleet of one; each blimp's member
+    config, one Motive): one NatNet probe for every blimp's rigid body and every bridge looked for at the same time,
+    so N blimps take about as long as one; waits up to `budget_s` (default safety.arm_timeout_s) for the pieces to
+    come up and returns as soon as they pass; each blimp's quick checks, in the order of `configs`. `natnet`: the
+    shared settings (fly --emulator's ports; rigid_body is each member's own). Never raises: a doctor bug is a
+    failed line, not a crash."""
     first = configs[0]
     budget = first.safety.arm_timeout_s if budget_s is None else budget_s
     try:

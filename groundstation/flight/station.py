@@ -282,10 +282,6 @@ class Station:
     def member_config(self, member: FleetMember) -> SystemConfig:
         return member_config(self.config, member)
 
-    def member_natnet(self, member: FleetMember) -> Any:
-        """The NatNet settings of one blimp's rigid body (what the doctor checks before arming)."""
-        return dataclasses.replace(self.natnet, rigid_body=member.rigid_body)
-
     def flight(self, status: StatusOutput | None = None) -> Flight:
         """The flight of every blimp, on the station's links and logs and one mocap client for all rigid bodies."""
         from groundstation.natnet.client import NatNetClient
