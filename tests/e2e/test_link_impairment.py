@@ -67,7 +67,9 @@ def assert_no_late_command_applied(run: FlightRun) -> None:
     delivers them in one late burst (measured once at 20 % loss before the gate's hold: 15 commands, the oldest
     212 ms late, applied within 1 ms) has them refused while the epoch settles (docs/link.md section 3)."""
     timing = sorted(run.records(BridgeTimingRecord), key=lambda r: r.t_received)
-    assert len(timing) > 50  # a flight aborted early (20 % loss) still applied a second of commands
+    # Not vacuous: commands were applied. Over tls/ at 20 % loss a flight may lose its bridge in its first second
+    # (TCP's stalls begin at once: one run of the suite applied 34 commands, 0.3 s, before the bridge was lost).
+    assert len(timing) > 20
     fastest = min(r.t_received - r.t_sent for r in timing)
     late = [r for r in timing if r.t_received - r.t_sent - fastest > MAX_DELAY_S + 0.002]
     assert not late, [(r.seq, r.t_received - r.t_sent) for r in late]
