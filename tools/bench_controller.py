@@ -58,7 +58,7 @@ def ring(x, count, radius=NEIGHBOUR_RING_M):
 
 
 def time_ticks(config, flights, repeat, kind="fbl-cbf", neighbours=0):
-    all_ns, qp_ns, inactive_ns, statuses = [], [], [], {}
+    all_ns, qp_ns, inactive_ns, statuses, osqp_ns = [], [], [], {}, []
     for _, states, refs, rate, gamma in flights:
         for _ in range(repeat):
             controller = make_controller(kind, config, rate, gamma=gamma, fleet_size=neighbours + 1)
@@ -74,7 +74,9 @@ def time_ticks(config, flights, repeat, kind="fbl-cbf", neighbours=0):
                 statuses[status] = statuses.get(status, 0) + 1
                 if out.cbf is not None:
                     (inactive_ns if status == "inactive" else qp_ns).append(dt)
-    return np.array(all_ns) / 1e3, np.array(qp_ns) / 1e3, np.array(inactive_ns) / 1e3, statuses
+                    if status != "inactive" and out.cbf.iterations > 0:  # 0: the verified guess (HocbfFilter)
+                        osqp_ns.append(dt)
+    return np.array(all_ns) / 1e3, np.array(qp_ns) / 1e3, np.array(inactive_ns) / 1e3, statuses, np.array(osqp_ns) / 1e3
 
 
 def sim_speed(config):
@@ -104,7 +106,8 @@ def main() -> None:
     # of them lands inside some ticks), not on the controller.
     gc.collect()
     gc.freeze()
-    all_us, qp_us, inactive_us, statuses = time_ticks(config, flights, args.repeat, args.controller, args.neighbours)
+    all_us, qp_us, inactive_us, statuses, osqp_us = time_ticks(config, flights, args.repeat, args.controller,
+                                                              args.neighbours)
     result = {
         "machine": machine(),
         "controller": args.controller,
@@ -113,6 +116,7 @@ def main() -> None:
         "tick_all": quantiles(all_us, suffix="_us", levels=(50, 99)),
         "tick_qp_ran": quantiles(qp_us, suffix="_us", levels=(50, 99)),
         "tick_barrier_inactive": quantiles(inactive_us, suffix="_us", levels=(50, 99)),
+        "tick_osqp_ran": quantiles(osqp_us, suffix="_us", levels=(50, 99)),
         "statuses": statuses,
         "paper_median_ms": PAPER_MEDIAN_MS,
         "speedup_vs_paper_median": PAPER_MEDIAN_MS * 1e3 / float(np.median(all_us)),
@@ -123,7 +127,8 @@ def main() -> None:
         return
     print(f"machine: {result['machine']}")
     for key, label in (("tick_all", "every tick"), ("tick_qp_ran", "ticks where the QP ran"),
-                       ("tick_barrier_inactive", "ticks the barrier let be")):
+                       ("tick_barrier_inactive", "ticks the barrier let be"),
+                       ("tick_osqp_ran", "ticks OSQP was called")):
         p = result[key]
         if not p["n"]:
             print(f"{args.controller} tick, {label:<24} none")

@@ -16,7 +16,12 @@ torque, since torques are numbers two orders of magnitude smaller than forces. O
 z = W^(1/2) mu, where the objective is a plain distance and the rows can be normalised. What happens when it
 cannot be solved:
 1. the nominal command already satisfies every row: it is the answer (exactly), status "inactive";
-2. OSQP solves it: status "solved";
+2. the projection with the previous solve's active rows held as equalities (or, failing that, the most violated
+   row alone) satisfies every row and the envelope with non-negative multipliers: by the KKT conditions of this
+   strictly convex QP it is the QP's unique answer, and OSQP is not called (status "solved", 0 iterations); a
+   flight's active set changes rarely between ticks, so this is most active ticks, at the cost of a few small
+   products (docs/timing.md, "The active QP");
+   else OSQP solves it: status "solved";
 3. the hard QP is primal infeasible (the barrier asks for more than the fans can give, or L_g Psi = 0 with a
    negative margin): a relaxed QP with a slack per HOCBF row (weight `qp.slack_weight`) and the envelope kept hard
    is solved instead; status "infeasible_relaxed", counted (also its answer at the iteration cap, when that is in
@@ -207,6 +212,16 @@ class HocbfFilter:
         self._lg_padded = np.zeros((n_cbf, 4))
         self._rhs_padded = np.full(n_cbf, -_INF)
         self._soft_iterations = 0  # of the newest relaxed QP
+        # The verified guess: every constraint as C z >= d (cbf rows on top, written each tick; the envelope's rows
+        # negated, constant), and the previous answer's active constraints by key (a cbf row's name, or the
+        # envelope row's index), so a separation row is recognised when the rows' order by h changes.
+        self._c = np.zeros((n_cbf + n_env, 4))
+        self._d = np.full(n_cbf + n_env, -_INF)
+        if env is not None and n_env:
+            self._c[n_cbf:] = -env.A
+            self._d[n_cbf:] = -env.b
+        self._last_active: tuple[str | int, ...] = ()
+        self.verified_solves = 0  # hard QPs answered by the verified guess (of counters[SOLVED])
 
     @staticmethod
     def _entry_indices(a: sp.csc_matrix, n_rows: int, n_cols: int) -> np.ndarray:
@@ -283,6 +298,12 @@ class HocbfFilter:
         z_nominal = u_nominal / self._scale
         status, iterations = "unsolved", 0
         if not unsteerable_violated:  # else the hard QP is infeasible for sure
+            guessed = self._verified_guess(z_nominal, lg_n, rhs_n, names)
+            if guessed is not None:
+                self.counters[CbfStatus.SOLVED] += 1
+                self.verified_solves += 1
+                return guessed[0] * self._scale, CbfReport(CbfStatus.SOLVED, guessed[1], barrier, psi, 0.0, 0,
+                                                           time.perf_counter() - t0)
             l_hard = self._l_hard
             l_hard[:len(rhs_n)] = rhs_n
             self._hard.update(-2.0 * z_nominal, l_hard, lg_n.ravel(), self._hard_cbf_idx)
@@ -290,6 +311,7 @@ class HocbfFilter:
             if status == "solved" or (status == "solved inaccurate" and self._acceptable(z, lg_n, rhs_n)):
                 if np.isfinite(z).all():
                     self.counters[CbfStatus.SOLVED] += 1
+                    self._remember_active(z, names)
                     return z * self._scale, CbfReport(CbfStatus.SOLVED, self._active(names, z, lg_n, rhs_n), barrier, psi,
                                                       0.0, iterations, time.perf_counter() - t0)
         if unsteerable_violated or "primal infeasible" in status or status == "maximum iterations reached":
@@ -310,12 +332,96 @@ class HocbfFilter:
         """`filter` for a predicted state, discarded, on twins of the flight's OSQP problems (set up alike): the next
         tick finds the solver's code and data warm, and the flight's own warm start and counters stay untouched."""
         hard, soft, soft_iterations, counters = self._hard, self._soft, self._soft_iterations, dict(self.counters)
+        last_active, verified = self._last_active, self.verified_solves
         self._hard, self._soft = self._twin_hard, self._twin_soft
         try:
             self.filter(u_nominal, rows)
         finally:
             self._hard, self._soft, self._soft_iterations = hard, soft, soft_iterations
+            self._last_active, self.verified_solves = last_active, verified
             self.counters.update(counters)
+
+    # ------------------------------------------------------------------------------------------- the verified guess
+    def _verified_guess(self, z_nominal: np.ndarray, lg_n: np.ndarray, rhs_n: np.ndarray,
+                        names: list[str]) -> tuple[np.ndarray, tuple[str, ...]] | None:
+        """(the hard QP's answer, its active rows' names) from a guessed active set, or None when no guess is the
+        optimum.
+
+        The QP is the Euclidean projection of z_nominal onto {z: C z >= d}. With the rows S held as equalities the
+        projection is z = z_nominal + C_S' lam, C_S C_S' lam = d_S - C_S z_nominal; if z meets every other row and
+        lam >= 0, z satisfies the KKT conditions, which for a strictly convex QP make it the unique optimum (what
+        OSQP's polishing computes from the active set its iterations found). Guesses: the previous answer's active
+        set, then the most violated row alone. The tolerance, 1e-9 relative, is tighter than OSQP's eps (1e-8)."""
+        n_cbf = len(rhs_n)
+        c, d = self._c, self._d
+        c[:n_cbf] = lg_n
+        d[:n_cbf] = rhs_n
+        d_scale = np.abs(d) + 1.0
+        previous = self._previous_rows(names, n_cbf)
+        if previous:
+            found = self._projection(z_nominal, c, d, d_scale, previous)
+            if found is not None:
+                return self._answer(found, names, n_cbf)
+        worst = int((lg_n @ z_nominal - rhs_n).argmin())
+        if previous != [worst]:
+            found = self._projection(z_nominal, c, d, d_scale, [worst])
+            if found is not None:
+                return self._answer(found, names, n_cbf)
+        return None
+
+    def _previous_rows(self, names: list[str], n_cbf: int) -> list[int]:
+        """The previous answer's active constraints as rows of this tick's C (none if one of them is gone)."""
+        rows = []
+        for key in self._last_active:
+            if isinstance(key, int):
+                rows.append(n_cbf + key)
+            elif key in names:
+                rows.append(names.index(key))
+            else:
+                return []
+        return rows if len(rows) <= 4 else []  # more than 4 rows in R^4 are dependent
+
+    @staticmethod
+    def _projection(z0: np.ndarray, c: np.ndarray, d: np.ndarray, d_scale: np.ndarray,
+                    rows: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
+        """(z, C z - d) for z0 projected onto {C_S z = d_S} when that is the optimum over all of C z >= d."""
+        g = c[rows]
+        lam = d[rows] - g @ z0
+        if len(rows) > 1:  # (one row is a unit vector: C_S C_S' = 1)
+            try:
+                lam = np.linalg.solve(g @ g.T, lam)
+            except np.linalg.LinAlgError:  # dependent rows: no unique multipliers; OSQP decides
+                return None
+        if lam.min() < -1e-9:
+            return None
+        z = z0 + lam @ g
+        slack = c @ z - d
+        if not (slack >= -1e-9 * d_scale).all():  # a row broken (or NaN): not the optimum
+            return None
+        if len(rows) > 1 and (np.abs(slack[rows]) > 1e-9 * d_scale[rows]).any():
+            return None  # a held row not tight (an ill-conditioned solve): complementary slackness fails
+        return z, slack <= 1e-6 * d_scale  # tight as `_active` counts it
+
+    def _answer(self, found: tuple[np.ndarray, np.ndarray], names: list[str],
+                n_cbf: int) -> tuple[np.ndarray, tuple[str, ...]]:
+        """The guess's answer and its active rows' names (as `_active` names them), remembered for the next tick."""
+        z, tight = found
+        rows = np.flatnonzero(tight).tolist()
+        self._last_active = self._keys(rows, names, n_cbf)
+        active = [names[i] for i in rows if i < n_cbf and names[i]]
+        if rows and rows[-1] >= n_cbf:
+            active.append("actuators")
+        return z, tuple(active)
+
+    @staticmethod
+    def _keys(rows: list[int], names: list[str], n_cbf: int) -> tuple[str | int, ...]:
+        return tuple(names[i] if i < n_cbf else i - n_cbf for i in rows)
+
+    def _remember_active(self, z: np.ndarray, names: list[str]) -> None:
+        """OSQP's answer's active constraints, the next tick's first guess."""
+        c, d = self._c, self._d  # filled by this tick's _verified_guess
+        tight = np.flatnonzero(c @ z - d <= 1e-6 * (1.0 + np.abs(d)))
+        self._last_active = self._keys(tight.tolist(), names, len(names))
 
     def _normalised(self, lg: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         """(rows on z normalised, their bounds, whether a row no admissible input can meet is violated).
@@ -329,6 +435,9 @@ class HocbfFilter:
         lg = lg * self._scale  # rows on z
         norms = np.sqrt((lg * lg).sum(axis=1))  # np.linalg.norm's own arithmetic, without its dispatch
         steerable = norms > _MIN_ROW_NORM
+        if steerable.all():  # the usual case, in fewer numpy calls (each ~1 us of dispatch)
+            rhs_scaled = rhs / norms
+            return lg / norms[:, None], np.minimum(rhs_scaled, self._reach), bool((rhs_scaled > self._reach).any())
         safe_norms = np.where(steerable, norms, 1.0)
         rhs_scaled = rhs / safe_norms
         lg_n = np.where(steerable[:, None], lg / safe_norms[:, None], 0.0)

@@ -149,6 +149,7 @@ def test_solver_failure_has_a_defined_fallback():
     rows = filt.rows(x, a, b, eta_dot[3:6], Reference(np.zeros(4), np.zeros(4), np.zeros(4)))
     failed = ("problem non convex", 0, np.full(4 + len(rows), np.nan))  # OsqpProblem.solve: status, iterations, x
     filt._hard.solve = filt._soft.solve = lambda: failed  # both solvers fail (OSQP gives no answer)
+    filt._verified_guess = lambda *args: None  # and no guessed active set is the optimum (else OSQP is not asked)
     u, report = filt.filter(u_nom, rows)
     assert report.status == "solver_failed" and filt.counters["solver_failed"] == 1
     assert ENVELOPE.contains(u, 1e-9)
@@ -273,3 +274,74 @@ def test_preparing_between_steps_solves_on_twins_and_changes_no_command_or_count
         statuses.add(a.cbf.status)
     assert plain.filter.counters == prepared.filter.counters
     assert {"solved", "inactive"} <= statuses  # the QP ran, so the twins did too
+
+
+def _flown_qps(speed=8.0, seconds=8.0):
+    """(u_nominal, rows) of every tick of a lab flight of the line whose QP ran (room rows included)."""
+    from groundstation.analysis.sim import LockstepSimulator, SimOptions
+
+    sim = LockstepSimulator(CONFIG, SimOptions("fbl-cbf", "line", speed, 100.0, "lab", duration_s=seconds))
+    res = sim.run()
+    controller = make_controller("fbl-cbf", CONFIG, 100.0)
+    captured = []
+    solve = controller.filter.solve_active
+
+    def capture(u_nom, lg, rhs, names, *rest):
+        captured.append((u_nom.copy(), lg.copy(), rhs.copy(), list(names)))
+        return solve(u_nom, lg, rhs, names, *rest)
+    controller.filter.solve_active = capture
+    for k, x in enumerate(res.estimate):
+        controller.step(k / 100.0, x, sim.trajectory(float(res.t[k])))
+    return controller.filter, captured
+
+
+def test_the_verified_guess_is_the_exact_optimum_and_reports_what_osqp_would():
+    """Every tick of a flight whose QP ran, solved once with the verified guess and once by OSQP alone (the guess
+    turned off): the same status, the same active rows, answers within 1e-6 N of each other and of an exact
+    solver; and the guess answers most of them (else this test would not test it)."""
+    flown, qps = _flown_qps()
+    guessing = HocbfFilter(flown.settings, ENVELOPE, room_rows=flown.room_rows,
+                           room_slack_weight=flown.room_slack_weight)
+    osqp_only = HocbfFilter(flown.settings, ENVELOPE, room_rows=flown.room_rows,
+                            room_slack_weight=flown.room_slack_weight)
+    osqp_only._verified_guess = lambda *args: None
+    compared = 0
+    for u_nom, lg, rhs, names in qps:
+        u_a, a = guessing.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
+        u_b, b = osqp_only.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
+        assert a.status == b.status
+        if a.status != "solved":
+            continue
+        compared += 1
+        assert a.active == b.active
+        assert np.max(np.abs(u_a - u_b)) < 1e-6
+        norms = np.linalg.norm(lg * guessing._scale, axis=1)
+        exact = _exact(u_nom, lg / norms[:, None], rhs / norms, ENVELOPE.A, ENVELOPE.b * CONFIG.controller.cbf.qp.actuator_margin,
+                       guessing.weights)
+        assert exact is not None and np.max(np.abs(u_a - exact)) < 1e-6
+        if a.iterations == 0:
+            assert np.all(lg @ u_a >= rhs - 1e-9 * (1 + np.abs(rhs)))  # the guess's answer meets every row
+    assert compared > 50
+    assert guessing.verified_solves > 0.5 * compared, (guessing.verified_solves, compared)
+    assert osqp_only.verified_solves == 0
+    assert guessing.counters == osqp_only.counters
+
+
+def test_a_guess_that_is_not_the_optimum_is_refused_and_osqp_answers():
+    """A previous active set that holds one row too many (an envelope row, slack at the answer: its multiplier
+    would be negative) is not taken, though the projection onto both meets every row: the answer is the exact one,
+    and the next tick guesses the rows that are active."""
+    filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE)
+    x = np.zeros(12)
+    x[10] = math.radians(4.9)  # pitch row active for a forward push
+    x[4] = 0.05
+    a, b, eta_dot = MODEL.output_dynamics(x)
+    rows = filt.rows(x, a, b, eta_dot[3:6], Reference(np.zeros(4), np.zeros(4), np.zeros(4)))
+    filt._last_active = ("cbf_theta", 2)  # pitch binds; envelope row 2 does not (holding both meets every row)
+    u, report = filt.filter(np.array([0.05, 0.0, 0.0, 0.0]), rows)
+    steered = [r for r in rows if np.linalg.norm(r.lg) > 0]  # (roll's row is zero at zero roll)
+    lg, rhs = np.array([r.lg for r in steered]), np.array([r.rhs for r in steered])
+    exact = _exact(np.array([0.05, 0.0, 0.0, 0.0]), lg, rhs, filt.envelope.A, filt.envelope.b, filt.weights)
+    assert report.status == "solved" and "cbf_theta" in report.active and "cbf_phi" not in report.active
+    assert np.max(np.abs(u - exact)) < 1e-6
+    assert filt._last_active == ("cbf_theta",)  # the next tick guesses what was active
