@@ -25,15 +25,18 @@ system-deps:
 	  { (apt-get update -qq && apt-get install -y -qq nftables iproute2) >/dev/null 2>&1 && echo "installed nftables, iproute2"; } || \
 	  echo "note: nftables/iproute2 not installed (no apt or not root): the emulated Wi-Fi tests will be skipped"
 
+# The unit tests (no process, pty or network session: docs/architecture.md, "Tests") on one pytest-xdist worker a
+# core; then the end-to-end tests one at a time, since their flights are real time (two at once would measure the
+# machine, not the system).
 test: $(STAMP) system-deps
 	$(BIN)/ruff check groundstation firmware_bridge tools tests
 	$(BIN)/mypy
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 tests/unit
+	$(BIN)/python -m pytest -q tests/e2e
 
-# While working: the unit tests only (tests/unit: no pty, network session or command run as a process; docs/architecture.md, "Tests"),
-# one pytest-xdist worker process per core (the e2e suite stays serial: its flights are real time).
+# While working: the unit tests only, as `make test` runs them.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 tests/unit -m 'not e2e'
+	$(BIN)/python -m pytest -q -n 2 tests/unit
 
 lint: $(STAMP)
 	$(BIN)/ruff check groundstation firmware_bridge tools tests
