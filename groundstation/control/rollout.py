@@ -59,6 +59,11 @@ class BackupRollout:
         self.neighbour_h = np.array([b[0, 0] for b in blocks])
         self.neighbour_v = np.array([b[2, 2] for b in blocks])
 
+    @property
+    def matrix(self) -> np.ndarray:
+        """(5 samples, 12): a rollout's outputs (all x, all y, all z, all roll, all pitch) from its `delta`."""
+        return self._matrix
+
     def delta(self, x: Sequence[float] | np.ndarray, z_hold: float, psi_hold: float) -> np.ndarray:
         """The rollout's start in the held heading's frame: body rates and velocities, dz, roll, pitch, dpsi."""
         d = np.asarray(x, dtype=float).copy()

@@ -148,6 +148,17 @@ class RuntimeAssurance:
                 out.append(n)
         self._neighbours = out
 
+    @property
+    def neighbours(self) -> list[tuple[str, tuple[float, ...], tuple[float, ...]]]:
+        """The neighbours set (finite ones), as (id, NED position, NED velocity) plain floats: what the fleet's
+        batched check (groundstation.control.fleet_rta) reads."""
+        return self._neighbours
+
+    @property
+    def lead_s(self) -> float:
+        """How far `predict` looks ahead: one tick plus the fans' lag."""
+        return self._lead_s
+
     # ------------------------------------------------------------------------------------ the monitor
     def predict(self, x: np.ndarray, u: np.ndarray) -> list[float]:
         """The state where the backup's thrust would take hold if it went out on the next tick: one tick plus
@@ -191,15 +202,21 @@ class RuntimeAssurance:
         return math.sqrt(float(d2.min()))
 
     # ------------------------------------------------------------------------------------ the switch
-    def decide(self, t: float, x: np.ndarray, u_nominal: np.ndarray | None, fault: str = "") -> RtaDecision:
-        """The command to send at this tick: the nominal one if the monitor accepts it, else the backup's."""
+    def decide(self, t: float, x: np.ndarray, u_nominal: np.ndarray | None, fault: str = "",
+               check: RolloutCheck | None = None) -> RtaDecision:
+        """The command to send at this tick: the nominal one if the monitor accepts it, else the backup's. `check`:
+        this tick's `check(predict(x, u_nominal))` computed already (a fleet's batch, FleetRtaCheck); used only when
+        there is no fault, computed here when None."""
         self.counters.ticks += 1
         if not fault and (u_nominal is None or not all(math.isfinite(float(c)) for c in u_nominal)):
             fault = "non-finite nominal command"
-        check = None
-        if not fault:
-            x1 = self.predict(x, u_nominal)  # type: ignore[arg-type]  # not None: checked above
-            check = self.last_check = self.check(x1, x1[8], x1[11])
+        if fault:
+            check = None
+        else:
+            if check is None:
+                x1 = self.predict(x, u_nominal)  # type: ignore[arg-type]  # not None: checked above
+                check = self.check(x1, x1[8], x1[11])
+            self.last_check = check
         margin = check.room_margin_m if check is not None else math.nan
         s = self.settings
         if self.mode == RtaMode.NOMINAL:

@@ -38,7 +38,9 @@ from dataclasses import dataclass
 from groundstation.config import SystemConfig
 from groundstation.control.faults import SimFault
 from groundstation.control.fbl_cbf import FblCbfController
-from groundstation.control.fleet_batch import FleetBatch
+from groundstation.control.fleet_batch import FleetBatch, StepRequest, StepResult
+from groundstation.control.fleet_rta import FleetRtaCheck
+from groundstation.control.rta import RolloutCheck
 from groundstation.control.separation import CheckedNeighbours, Neighbour, plain_neighbour
 from groundstation.fleet import ClosestApproach
 from groundstation.flight.interfaces import Clock, MocapSource, RecordSink, RemoteNeighbours, StationLink, StatusOutput
@@ -138,6 +140,7 @@ class Flight:
         if remote is not None:
             remote.on_change = lambda why: self._event_all(self.clock(), EventKind.SEPARATION, why)
         self.batch = self._new_batch()
+        self.rta_check = self._new_rta_check()
         self.separation = SeparationMonitor(config.fleet.breach_m)
         self._ended: dict[str, str] = {}  # blimp id -> why it is done
         self.gc_pauses = GcPauseRecorder()
@@ -158,6 +161,11 @@ class Flight:
         if not threshold or len(self.pilots) < threshold or template is None:
             return None
         return FleetBatch(template)
+
+    def _new_rta_check(self) -> FleetRtaCheck | None:
+        """The fleet's batched runtime-assurance check beside its batch step (None: no batch, or no monitor)."""
+        template = next((p.rta for p in self.pilots if p.rta is not None), None)
+        return FleetRtaCheck(template) if self.batch is not None and template is not None else None
 
     def _new_schedule(self, loop_factory: LoopFactory) -> ReleaseSchedule:
         config, plan = self.config, self.plan
@@ -191,6 +199,7 @@ class Flight:
         """The ticks run at `rate_hz` from now on (frame-triggered: the camera's measured rate / divisor)."""
         self.plan = dataclasses.replace(self.plan, rate_hz=rate_hz)
         self._set_rates(rate_hz)
+        self.rta_check = self._new_rta_check()  # the monitors were rebuilt for the rate (their look-ahead is a tick)
 
     def _sync_event(self, now: float, reason: str) -> None:
         self._event_all(now, EventKind.SYNC, reason)
@@ -284,12 +293,24 @@ class Flight:
         requests = [(p, r) for p in begun if (r := p.step_request) is not None]
         results = self.batch.step([r for _, r in requests])
         by_pilot = {id(p): result for (p, _), result in zip(requests, results)}
-        decided = [p for p in begun if p.guard(p.end_act, by_pilot.get(id(p)))]
+        checks = self._rta_checks(requests, results)
+        decided = [p for p in begun if p.guard(p.end_act, by_pilot.get(id(p)), checks.get(id(p)))]
         acted = [p for p in decided if p.guard(p.publish)]
         now_ns = round(clock() * 1e9)
         for pilot in self.pilots:
             pilot.monitor.end_tick(now_ns)  # a blimp's compute: the batch up to the burst's end
         return acted
+
+    def _rta_checks(self, requests: Sequence[tuple[Pilot, StepRequest]],
+                    results: Sequence[StepResult]) -> dict[int, RolloutCheck]:
+        """Every runtime assurance's check of its controller's command at once (FleetRtaCheck), by pilot id; a pilot
+        without one (no command, not batched) is checked by its own `decide`, which also ignores it on a fault."""
+        if self.rta_check is None:
+            return {}
+        asked = [(p, p.rta, r.x, out.u) for (p, r), out in zip(requests, results)
+                 if p.rta is not None and not isinstance(out, Exception)]
+        found = self.rta_check.checks([a[1] for a in asked], [a[2] for a in asked], [a[3] for a in asked])
+        return {id(a[0]): check for a, check in zip(asked, found) if check is not None}
 
     def _after_tick(self, k: int) -> None:
         """GC pauses into every blimp's monitor (a pause delays them all), telemetry and the status line after the

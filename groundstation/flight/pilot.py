@@ -31,7 +31,7 @@ from groundstation.config import SystemConfig
 from groundstation.control import Controller, ControllerError, actuator_envelope, make_controller
 from groundstation.control.faults import FaultyController, SimFault
 from groundstation.control.fleet_batch import StepRequest, StepResult, step_alone
-from groundstation.control.rta import RuntimeAssurance, recoverable_fault
+from groundstation.control.rta import RolloutCheck, RuntimeAssurance, recoverable_fault
 from groundstation.estimator import Estimate, ImuMeasurement, MocapMeasurement, StateEstimator
 from groundstation.flight.interfaces import Clock, LinkInputs, RecordSink, StationLink
 from groundstation.flight.link_health import LinkFigures, LinkHealth
@@ -474,10 +474,11 @@ class Pilot:
         p = self._pending
         return p.request if p is not None and math.isnan(p.t_control) else None
 
-    def end_act(self, result: StepResult | None) -> None:
+    def end_act(self, result: StepResult | None, check: RolloutCheck | None = None) -> None:
         """The command from the controller's step `result` (None: no step ran): the runtime assurance, the landing
         ramp, the supervisor's verdict. A ControllerError is the controller's failure (the backup takes over, or
-        the blimp aborts); any other exception is raised (the pilot's guard aborts this blimp)."""
+        the blimp aborts); any other exception is raised (the pilot's guard aborts this blimp). `check`: the runtime
+        assurance's check of `result`'s command, computed already (a fleet's batch: FleetRtaCheck)."""
         assert self._pending is not None, "end_act without begin_act"
         pending = self._pending
         command, sup = pending.command, self.supervisor
@@ -494,7 +495,7 @@ class Pilot:
                     command.status, command.active = result.cbf.status, result.cbf.active
             t_start = pending.t_start
             if self.rta is not None:
-                self._assure(t_start, command, failure, pending.health)
+                self._assure(t_start, command, failure, pending.health, check)
                 failure = ""  # handed over to the backup
             command.u = command.u * sup.command_scale(t_start)
             sup.command_ok(t_start, command.u, failure)
@@ -543,13 +544,15 @@ class Pilot:
         assert ref is not None
         return ref
 
-    def _assure(self, t: float, command: TickCommand, failure: str, health: Health) -> None:
+    def _assure(self, t: float, command: TickCommand, failure: str, health: Health,
+                check: RolloutCheck | None = None) -> None:
         """The runtime assurance's choice for this tick, into `command` (docs/safety.md): a recoverable fault (the
-        controller's `failure` among them) or a command the monitor rejects hands over to the backup."""
+        controller's `failure` among them) or a command the monitor rejects hands over to the backup. `check`: the
+        monitor's check of command.u, computed already (None: `decide` computes it)."""
         assert self.rta is not None
         fault = recoverable_fault(self.config, failure, command.status, command.solver, health.mocap_age_s,
                                   health.missed_streak, health.command_gap_s)
-        decision = self.rta.decide(t, self.estimate.x, None if fault else command.u, fault)
+        decision = self.rta.decide(t, self.estimate.x, None if fault else command.u, fault, check)
         command.u, command.rta_mode, command.rta_margin_m = decision.u, decision.mode, decision.margin_m
 
     def _report_timing(self, t_estimate: float, t_control: float, t_publish: float) -> None:

@@ -491,6 +491,27 @@ def test_a_fleet_ticked_as_one_batch_commands_what_it_commands_in_turn():
             assert u_b == pytest.approx(u_t, abs=1e-5)
 
 
+def test_a_fleet_batch_checks_every_blimps_runtime_assurance_at_once(monkeypatch):
+    """Every tick of a batch flight with a command to check takes its runtime assurance's check from the fleet's
+    FleetRtaCheck (groundstation.control.fleet_rta): no blimp's `decide` checks its own, also after the retime to
+    the camera's rate (the monitors rebuilt); the flight lands as it does in turn (the test above)."""
+    from groundstation.control.fleet_rta import FleetRtaCheck
+    from groundstation.control.rta import RuntimeAssurance
+
+    own, batched = [], []
+    check, batch = RuntimeAssurance.check, FleetRtaCheck._batch
+    monkeypatch.setattr(RuntimeAssurance, "check", lambda self, *a: own.append(1) or check(self, *a))
+    monkeypatch.setattr(FleetRtaCheck, "_batch", lambda self, rtas, *a: batched.append(len(rtas)) or batch(self, rtas, *a))
+    flight, _clock, _links, _logs, world = make_fleet_flight(3, SystemConfig())
+    world.period = 1.0 / 120.0  # the camera's rate: the pilots' monitors are rebuilt for it before the flight
+    assert flight.rta_check is not None
+    outcome = run_frames(flight, world, until=lambda: False)
+    assert all(b.flown and b.final_state == SafetyState.DISARMED for b in outcome.blimps)
+    assert all(p.rta is not None and p.rta.dt == pytest.approx(1 / 120) and p.rta.counters.ticks > 100
+               for p in flight.pilots)
+    assert len(batched) > 100 and set(batched) == {3} and not own
+
+
 def test_a_blimp_whose_step_fails_in_the_batch_is_aborted_alone():
     """Blimp 02's QP raises once it flies (inside the batch): 02 aborts with why, 01 and 03 fly on and land."""
     flight, _clock, _links, _logs, world = make_fleet_flight(3, SystemConfig())
