@@ -13,7 +13,8 @@ inputs, predicted state, the controller's model terms), as the frame-triggered l
 
 Each stage is timed by wrapping the function that does it (wall: perf_counter_ns, CPU: thread_time_ns):
 link inputs (`Pilot._take_link_inputs`), estimate (`StateEstimator.estimate`), supervisor (`Pilot._supervise`),
-neighbours (`set_neighbours`, a fleet), controller (`controller.step`, or the fleet's batch step), sign (`wire.encode_command`), put (the
+neighbours (`set_neighbours`, a fleet), controller (`controller.step`, or the fleet's batch step), rta (the runtime
+assurance: `RuntimeAssurance.decide`, and a batch's `FleetRtaCheck.checks`), sign (`wire.encode_command`), put (the
 command publisher's `put`), records (`Pilot.finish_tick`); "other" is the rest of `Flight._tick` (the schedule, the
 separation monitor, the deadline monitors, the pilot's own bookkeeping). The wrappers cost ~1 us a stage
 (measured and printed). Figures are per tick (summed over the fleet) and per blimp; arrival -> published is the
@@ -48,7 +49,8 @@ from typing import Any
 
 import numpy as np
 
-STAGES = ("link_inputs", "estimate", "supervisor", "neighbours", "controller", "sign", "put", "records", "other")
+STAGES = ("link_inputs", "estimate", "supervisor", "neighbours", "controller", "rta", "sign", "put", "records",
+          "other")
 
 
 class StageClock:
@@ -207,6 +209,9 @@ class Rig:
         batch = getattr(self.flight, "batch", None)  # a fleet ticked as one batch (older code: none)
         if batch is not None:  # its step is every blimp's controller at once
             batch.step = self.clock.wrap("controller", batch.step)
+        rta_check = getattr(self.flight, "rta_check", None)  # every blimp's monitor check at once (older code: none)
+        if stages and rta_check is not None:
+            rta_check.checks = self.clock.wrap("rta", rta_check.checks)
 
     trajectory = "line"
     speed = 8.0
@@ -229,6 +234,8 @@ class Rig:
             pilot._supervise = c.wrap("supervisor", pilot._supervise)
             pilot.set_neighbours = c.wrap("neighbours", pilot.set_neighbours)
             pilot.finish_tick = c.wrap("records", pilot.finish_tick)
+            if pilot.rta is not None:
+                pilot.rta.decide = c.wrap("rta", pilot.rta.decide)
             self._wrap_controller(pilot)
         self.wire.encode_command = c.wrap("sign", self.wire.encode_command)
 
