@@ -123,17 +123,21 @@ class FleetRtaCheck:
     def _separation(self, rtas: Sequence[RuntimeAssurance], position: np.ndarray) -> np.ndarray:
         """Every blimp's closest neighbour (braking likewise) along its rollout (inf: none): every (blimp, neighbour)
         pair at once, the minimum per blimp. Each neighbour's braking path (its position plus its velocity times the
-        responses) is one product (pairs, 6) x (6, 3 samples); the rest is RuntimeAssurance._separation's arithmetic."""
+        responses) is one product (pairs, 6) x (6, 3 samples); each neighbour is converted to floats once however
+        many blimps list it (a fleet's CheckedNeighbours hand every blimp the same objects); the rest is
+        RuntimeAssurance._separation's arithmetic."""
         counts = [len(r.neighbours) for r in rtas]
         out = np.full(len(rtas), math.inf)
         if not any(counts):
             return out
         n = self.samples
         owner = np.repeat(np.arange(len(rtas)), counts)
-        pv = np.array([n[1] + n[2] for r in rtas for n in r.neighbours])  # (pairs, 6): position, velocity
+        unique = {id(nb): nb for r in rtas for nb in r.neighbours}  # the fleet's own: one object in every list
+        index = {key: i for i, key in enumerate(unique)}
+        pv = np.array([nb[1] + nb[2] for nb in unique.values()])  # (neighbours, 6): position, velocity
         d, path, d2 = self._scratch(len(owner))
         np.take(position.reshape(len(rtas), 3 * n), owner, axis=0, out=d)
-        np.matmul(pv, self.paths, out=path)
+        np.matmul(pv.take([index[id(nb)] for r in rtas for nb in r.neighbours], axis=0), self.paths, out=path)
         d -= path
         d *= d
         np.add(d[:, :n], d[:, n:2 * n], out=d2)
