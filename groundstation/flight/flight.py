@@ -13,8 +13,9 @@ of the same frame for its separation barrier, and then every pilot logs its tick
 k-1 others' computations; each blimp has its own deadline monitor that judges its own command's time (the release
 schedule's monitor counts the releases: groundstation.flight.schedule). A fleet of `fleet.batch_from` fbl-cbf blimps
 or more ticks as one batch instead (groundstation.control.fleet_batch): every pilot's supervisor and reference, then
-every controller's step in one numpy pass over the fleet with the QPs back to back, every command decided (runtime
-assurance, per blimp), then every command signed and put as a burst, and the records after. The fleet arms together (when every blimp
+every controller's step in one numpy pass over the fleet with the QPs back to back, every blimp's runtime-assurance
+check in one more (groundstation.control.fleet_rta), every command decided (the switch, per blimp), then every command
+signed and put as a burst, and the records after. The fleet arms together (when every blimp
 could), so that formations stay in step. One blimp's abort stops only that blimp unless `fleet.on_abort: fleet`;
 the flight ends when every blimp is done.
 
@@ -279,8 +280,9 @@ class Flight:
     def _act_as_batch(self, states: CheckedNeighbours, remote: Sequence[Neighbour], release: float, k: int,
                       missed: int, held: Sequence[Pilot]) -> list[Pilot]:
         """The fleet as one batch (`fleet.batch_from`): every blimp's supervisor and reference, every controller's
-        step at once (FleetBatch: one numpy pass, then the QPs back to back), every blimp's command decided, then
-        every command signed and put as a burst. A blimp whose part fails is aborted alone (Pilot.guard)."""
+        step at once (FleetBatch: one numpy pass, then the QPs back to back), every runtime assurance's check at once
+        (FleetRtaCheck), every blimp's command decided, then every command signed and put as a burst. A blimp whose
+        part fails is aborted alone (Pilot.guard)."""
         assert self.batch is not None
         clock = self.clock
         release_ns, begun = round(release * 1e9), []
