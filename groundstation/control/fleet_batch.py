@@ -15,7 +15,8 @@ nominal commands and rows to 1e-12, a QP's answer to OSQP's own spread).
 A blimp that cannot be batched with the others (another controller kind, an injected fault, other parameters) is
 stepped on its own; a blimp whose state makes the step fail (non-finite, gimbal lock, a singular B) gets its own
 ControllerError, and a blimp whose QP raises gets that exception (its pilot aborts it), the others their commands.
-Should the batch itself raise, every blimp is stepped on its own.
+Should the batch itself raise, every blimp is stepped on its own (its filter's counters put back first, so that no QP
+is counted twice).
 """
 
 from __future__ import annotations
@@ -120,10 +121,15 @@ class FleetBatch:
         for i in sorted(alone):
             results[i] = step_alone(requests[i])
         if batched:
+            filters = [cast(FblCbfController, requests[i].controller).filter for i in batched]
+            counted = [(dict(f.counters), f.verified_solves) for f in filters]
             try:
                 for i, out in zip(batched, self._batch([requests[i] for i in batched])):
                     results[i] = out
-            except Exception:  # a bug of the batch must not take the fleet down: every blimp on its own
+            except Exception:  # a bug of the batch must not take the fleet down: every blimp on its own, its
+                for f, (counters, verified) in zip(filters, counted):  # counters as if the batch had not run
+                    f.counters.update(counters)
+                    f.verified_solves = verified
                 for i in batched:
                     results[i] = step_alone(requests[i])
         return [r if r is not None else ControllerError("no result") for r in results]

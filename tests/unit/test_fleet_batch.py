@@ -197,3 +197,29 @@ def test_a_blimp_whose_qp_raises_gets_its_exception_and_the_others_their_command
     for i in (0, 2):
         assert_same(alone[i].step(0.0, states[i], refs[i]), out[i])
         assert controllers[i].filter.counters == alone[i].filter.counters
+
+
+def test_a_batch_that_raises_after_its_qps_leaves_every_counter_as_each_blimps_own_step() -> None:
+    """The batch raises after every QP was solved (a bug in building the reports): every blimp is stepped on its
+    own, and its filter's counters are those of its own step alone, not that step's plus the batch's QPs."""
+    rng = np.random.default_rng(12)
+    controllers, alone = fleet(4), fleet(4)
+    states = random_states(rng, 4, 0.6, scale=1.5)  # tilted enough that QPs run
+    refs = [random_reference(rng, x) for x in states]
+    set_fleet_neighbours(controllers, states)
+    set_fleet_neighbours(alone, states)
+    batch = FleetBatch(controllers[0])
+    filter_rows = batch._filter
+
+    def reports_fail(*args: object) -> None:
+        filter_rows(*args)  # every QP solved and counted...
+        raise RuntimeError("report bug")  # ...then the batch fails
+
+    batch._filter = reports_fail
+    out = batch.step([StepRequest(c, 0.0, x, r) for c, x, r in zip(controllers, states, refs)])
+    expected = [c.step(0.0, x, r) for c, x, r in zip(alone, states, refs)]
+    assert any(e.cbf.status != CbfStatus.INACTIVE for e in expected)  # not vacuous: a QP ran
+    for c, a, e, o in zip(controllers, alone, expected, out):
+        assert_same(e, o)
+        assert c.filter.counters == a.filter.counters
+        assert c.filter.verified_solves == a.filter.verified_solves
