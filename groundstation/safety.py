@@ -245,11 +245,14 @@ class SeparationMonitor:
     def check(self, t: float, positions: dict[str, np.ndarray]) -> list[Breach]:
         """The pairs closer than `breach_m` now (each pair once, in id order); updates the closest approach."""
         ids = sorted(positions)
+        # Plain floats first: math.dist on two numpy arrays reads them element by element (~2 us a pair, 120 pairs
+        # at 16 blimps), on two lists it is ~0.15 us.
+        points = {k: np.asarray(positions[k], dtype=float).tolist() for k in ids}
         found: list[Breach] = []
         for i, a in enumerate(ids):
-            pa = positions[a]
+            pa = points[a]
             for b in ids[i + 1:]:
-                d = float(math.dist(pa, positions[b]))
+                d = math.dist(pa, points[b])
                 if d < self.closest_m:
                     self.closest_m, self.closest_t, self.closest_pair = d, t, (a, b)
                 if d < self.breach_m:
