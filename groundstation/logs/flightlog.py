@@ -6,8 +6,9 @@ The control loop must never block on file I/O, so the log is split in two (docs/
   the hand-over time and writes it to a non-blocking pipe (enlarged to 1 MiB). When the pipe is full, the rest
   waits in a bounded in-memory backlog that later writes (or the asyncio loop, when the pipe drains) push on;
   beyond the bound records are dropped and counted. It never raises into the caller.
-- A writer process, started with multiprocessing *spawn* (a forked copy of a process with an open Zenoh session
-  hangs), turns records into MCAP messages (JSON with a JSON schema per channel, readable by Foxglove; beside them
+- A writer process (groundstation.logs.shared_writer: the log's own, or one shared by a fleet's logs), started
+  with multiprocessing *spawn* (a forked copy of a process with an open Zenoh session hangs), turns records into
+  MCAP messages (JSON with a JSON schema per channel, readable by Foxglove; beside them
   Foxglove's well-known schemas built from the tick records, groundstation.logs.foxglove_schemas, for its 3-D panel) in
   chunks that it closes and flushes to the file at least every `flush_interval_s`. It ignores SIGINT and ends
   when the pipe reaches EOF: after `close()`, or when the ground station died (SIGKILL closes the pipe too). On
@@ -26,11 +27,9 @@ import dataclasses
 import json
 import logging
 import math
-import multiprocessing
 import os
 import pickle
 import select
-import signal
 import struct
 import threading
 import time
@@ -39,14 +38,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple, NoReturn
 
-from firmware_bridge.shared.scheduling import normal_scheduling
 from groundstation.logs.format import END_CHANNEL, FORMAT_NAME, FORMAT_VERSION, METADATA_CHANNEL, FlightLogError
 from groundstation.records import LOG_RECORDS, FlightMetadata, LogRecordBase
 
 if TYPE_CHECKING:
     from groundstation.config import LogSettings
+    from groundstation.logs.shared_writer import SharedWriter
 
 # Written by close(): carries the ground station's counters into the writer's log_end record; never stored.
 _CLOSE_CHANNEL = "\x00close"
@@ -145,6 +144,7 @@ class FlightLog:
         max_backlog_bytes: int = 64 << 20,
         pipe_buffer_bytes: int = DEFAULT_PIPE_BYTES,
         start_timeout_s: float = 30.0,
+        writer: SharedWriter | None = None,
     ) -> None:
         self.path = Path(path)
         self.stats = WriteStats()
@@ -157,20 +157,14 @@ class FlightLog:
         self._rejected_channels: set[str] = set()
         self._closed_log: ClosedLog | None = None
         self._create_file()
-        ctx = multiprocessing.get_context("spawn")
-        data_read, self._data_write = ctx.Pipe(duplex=False)
-        status_read, status_write = ctx.Pipe(duplex=False)
-        self._fd = self._data_write.fileno()
+        self._own_writer = writer is None  # without one, this log starts a writer serving it alone (per-log)
+        self._writer = writer if writer is not None else self._start_writer(start_timeout_s)
+        try:
+            # Only the writer keeps the read end: if it dies, our writes fail with EPIPE instead of filling the pipe.
+            self._fd, self._status = self._writer.attach(str(self.path), flush_interval_s, compression)
+        except OSError as exc:
+            self._abandon(f"the log writer cannot take it: {exc}")
         self.pipe_buffer_bytes = _enlarge_pipe(self._fd, pipe_buffer_bytes)
-        self._process = ctx.Process(
-            target=_writer_main, name="flightlog-writer", daemon=False,
-            args=(data_read, status_write, str(self.path), float(flush_interval_s), compression),
-        )
-        self._process.start()
-        # Only the child keeps the read end: if it dies, our writes fail with EPIPE instead of filling the pipe.
-        data_read.close()
-        status_write.close()
-        self._status = status_read
         self._wait_until_ready(start_timeout_s)
         os.set_blocking(self._fd, False)
         # A flight that ends without close() (exception, sys.exit) still hands the writer its EOF before
@@ -183,15 +177,33 @@ class FlightLog:
 
     @classmethod
     def open(cls, settings: LogSettings, metadata: FlightMetadata | Mapping[str, Any], path: str | Path | None = None,
-             label: str = "flight") -> FlightLog:
-        """A log configured by `LogSettings`, at `path` or at a new path in `settings.directory`."""
+             label: str = "flight", writer: SharedWriter | None = None) -> FlightLog:
+        """A log configured by `LogSettings`, at `path` or at a new path in `settings.directory`; written by
+        `writer` (a fleet's shared one, groundstation.logs.shared_writer) or, without one, by a writer of its own."""
         return cls(
             path if path is not None else new_log_path(settings.directory, label),
             metadata,
             flush_interval_s=settings.flush_interval_s,
             compression=settings.compression,
             max_backlog_bytes=int(settings.max_backlog_mib * (1 << 20)),
+            writer=writer,
         )
+
+    def _start_writer(self, timeout_s: float) -> SharedWriter:
+        from groundstation.logs.shared_writer import SharedWriter
+
+        try:
+            return SharedWriter.start(timeout_s)
+        except OSError as exc:
+            self._remove_if_empty()
+            raise FlightLogError(f"{self.path}: {exc}") from exc
+
+    def _abandon(self, problem: str) -> NoReturn:
+        """This log cannot be written: its own writer goes, the empty file goes, the caller gets why."""
+        if self._own_writer:
+            self._writer.close(5.0)
+        self._remove_if_empty()
+        raise FlightLogError(f"{self.path}: {problem}")
 
     def _create_file(self) -> None:
         # Created here so that a bad directory or an existing log fails in the caller, before the flight.
@@ -207,18 +219,14 @@ class FlightLog:
     def _wait_until_ready(self, timeout_s: float) -> None:
         try:
             if not self._status.poll(timeout_s):
-                raise FlightLogError(f"{self.path}: the log writer did not start within {timeout_s:g} s")
+                os.close(self._fd)
+                self._abandon(f"the log writer did not open it within {timeout_s:g} s")
             kind, detail = self._status.recv()
         except (EOFError, OSError):
-            kind, detail = "error", f"the writer process exited (code {self._process.exitcode})"
-        except FlightLogError:
-            self._process.kill()
-            self._remove_if_empty()
-            raise
+            kind, detail = "error", f"the writer process exited (code {self._writer.exitcode})"
         if kind != "ready":
-            self._process.join(5.0)
-            self._remove_if_empty()
-            raise FlightLogError(f"{self.path}: the log writer failed to start: {detail}")
+            os.close(self._fd)
+            self._abandon(f"the log writer failed to start: {detail}")
         self.writer_pid: int = detail
 
     def _remove_if_empty(self) -> None:
@@ -346,7 +354,7 @@ class FlightLog:
     @property
     def writer_alive(self) -> bool:
         """Whether the writer process still runs (a system call: not for the control tick)."""
-        return self._process.is_alive()
+        return self._writer.alive
 
     def close(self, timeout_s: float = 30.0) -> ClosedLog:
         """Hand everything to the writer, let it finalise the file and wait for it (typically 20-100 ms; from a
@@ -372,26 +380,27 @@ class FlightLog:
                 except Exception:  # the loop may already be closed
                     pass
                 self._loop = None
-        self._data_write.close()  # EOF for the writer: it finalises the file
-        self._process.join(max(1.0, deadline - time.monotonic()))
-        if self._process.is_alive():
-            _log.error("flight log %s: the writer did not finish within %g s; terminating it", self.path, timeout_s)
-            self._process.terminate()
-            self._process.join(10.0)
-        if self._process.is_alive():
-            self._process.kill()
-            self._process.join()
-        writer: dict[str, Any] = {}
+        os.close(self._fd)  # EOF for the writer: it finalises the file
+        writer = self._await_done(deadline)
+        if self._own_writer:  # it serves only this log: it ends now (terminated past the deadline)
+            self._writer.close(max(1.0, deadline - time.monotonic()))
+            writer = writer or self._await_done(time.monotonic())
+        elif not writer:
+            _log.error("flight log %s: the shared writer did not finalise it within %g s", self.path, timeout_s)
+        self._status.close()
+        self._closed_log = ClosedLog(self.path, dataclasses.replace(self.stats), writer, self._writer.exitcode)
+        return self._closed_log
+
+    def _await_done(self, deadline: float) -> dict[str, Any]:
+        """The writer's summary of this log once it finalised the file; {} if none came by `deadline`."""
         try:
-            while self._status.poll(0):
+            while self._status.poll(max(0.0, deadline - time.monotonic())):
                 kind, detail = self._status.recv()
                 if kind == "done":
-                    writer = detail
-        except (EOFError, OSError):
+                    return dict(detail)
+        except (EOFError, OSError):  # the writer is gone
             pass
-        self._status.close()
-        self._closed_log = ClosedLog(self.path, dataclasses.replace(self.stats), writer, self._process.exitcode)
-        return self._closed_log
+        return {}
 
     def __enter__(self) -> FlightLog:
         return self
@@ -518,55 +527,7 @@ class _McapSink:
         return summary
 
 
-def _writer_main(data_conn: Any, status_conn: Any, path: str, flush_interval_s: float, compression: str) -> None:
-    """Entry point of the writer process: pipe frames -> MCAP, flushed every flush_interval_s, finalised at the end."""
-    # Ctrl-C reaches the whole process group; the writer ends on EOF, after the ground station, not before it.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    normal_scheduling()  # started by a real-time process: its JSON encoding must not compete with the tick
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
-        sink = _McapSink(path, compression)
-    except Exception as exc:
-        status_conn.send(("error", f"{type(exc).__name__}: {exc}"))
-        return
-    status_conn.send(("ready", os.getpid()))
-    fd = data_conn.fileno()
-    pending = bytearray()
-    reason = "unknown"
-    try:
-        reason = _pump(fd, sink, pending, flush_interval_s, stop)
-    except Exception as exc:  # a bug or a corrupt stream: finalise what we have
-        reason = f"writer error: {type(exc).__name__}: {exc}"
-        raise
-    finally:
-        summary = sink.finish(reason, len(pending))
-        try:
-            status_conn.send(("done", summary))
-        except OSError:
-            pass  # the ground station is gone
-
-
-# The writer polls the pipe instead of waiting in select(): a reader blocked on the pipe is woken by every
-# write, and that wake-up is paid inside the control loop's write() (about 2 us more per record, measured).
-_POLL_S = 0.02
-_READ_BUDGET = 8 << 20  # bytes per poll before the flush deadline is looked at again
-
-
-def _pump(fd: int, sink: _McapSink, pending: bytearray, flush_interval_s: float, stop: threading.Event) -> str:
-    os.set_blocking(fd, False)
-    next_flush = time.monotonic() + flush_interval_s
-    while True:
-        terminated = stop.is_set()
-        if _read_available(fd, sink, pending):
-            return "closed" if sink.close_info is not None else "ground station vanished (pipe EOF without close)"
-        if terminated:
-            return "writer terminated (SIGTERM)"
-        now = time.monotonic()
-        if now >= next_flush:
-            sink.flush()
-            next_flush = now + flush_interval_s
-        time.sleep(max(0.0, min(_POLL_S, next_flush - time.monotonic())))
+_READ_BUDGET = 8 << 20  # bytes a pipe gives per poll before the writer looks at its other logs and the flush deadlines
 
 
 def _read_available(fd: int, sink: _McapSink, pending: bytearray) -> bool:
