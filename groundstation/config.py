@@ -761,6 +761,15 @@ class LogSettings:
         64.0, "Records the pipe to the writer cannot take yet are held in memory up to this much; beyond it they are dropped "
         "and counted.", gt=0, unit="MiB"
     )
+    writer: Literal["shared", "per-log"] = option(
+        "shared", "Who writes a fleet's logs: shared (one writer process for every log of the flight, each log still its "
+        "own file and pipe: a fleet pays one process, and one writer's death stops every log at its last flush) or "
+        "per-log (one writer process per log, as on separate stations). A single blimp's log has its writer to itself "
+        "either way (docs/flightlog.md).")
+
+    def shares_writer(self, logs: int) -> bool:
+        """Whether a flight of `logs` logs has them written by one shared writer process."""
+        return self.writer == "shared" and logs >= 2
 
 
 @dataclass(frozen=True)

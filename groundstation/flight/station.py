@@ -129,6 +129,7 @@ class Station:
         self.endpoints: list[str] = []
         self.links: list[Any] = []
         self.logs: list[Any] = []
+        self.log_writer: Any = None  # a fleet's one writer process for all its logs (log.writer: shared), a SharedWriter
         self.viewers: list[Viewer] = []
         self.log_path = Path()
         self.log_paths: dict[str, Path] = {}
@@ -224,8 +225,10 @@ class Station:
 
     def _open_logs(self) -> None:
         """Opened before any child starts: FlightLog refuses an existing path (a log is never overwritten), and a
-        flight whose children fail to start still leaves its logs."""
+        flight whose children fail to start still leaves its logs. A fleet's logs share one writer process
+        (`log.writer`: shared; docs/flightlog.md), each still its own file and pipe."""
         from groundstation.logs.flightlog import FlightLog, flight_metadata, new_log_path
+        from groundstation.logs.shared_writer import SharedWriter
 
         o, config = self.options, self.config
         self.log_path = o.log_path or new_log_path(config.log.directory, f"{o.trajectory}-{o.controller}")
@@ -233,12 +236,14 @@ class Station:
         self.log_paths = log_paths(self.log_path, self.members)
         self.children = Children(self.log_path.parent, self.log_path.stem)
         realtime = self.scheduling.realtime if self.scheduling is not None else False
+        if config.log.shares_writer(len(self.members)):
+            self.log_writer = SharedWriter.start()
         for m in self.members:
             meta = flight_metadata(member_config(config, m), controller=o.controller, trajectory=o.trajectory,
                                    rate_hz=o.rate_hz, source="emulator" if o.emulator else "lab", same_clock=o.emulator,
                                    speed=o.speed, gamma=o.gamma, endpoints=self.endpoints, realtime=realtime,
                                    fleet=fleet_section(m, self.members, self.log_paths))
-            self.logs.append(FlightLog.open(config.log, meta, path=self.log_paths[m.id]))
+            self.logs.append(FlightLog.open(config.log, meta, path=self.log_paths[m.id], writer=self.log_writer))
 
     def _start_lab(self) -> None:
         """The lab emulator, then a bridge per blimp on its ptys; the mocap client is pointed at its NatNet server."""
@@ -275,7 +280,8 @@ class Station:
         assert self.children is not None
         self.options.run_info.write_text(json.dumps({
             "pid": os.getpid(), "children": self.children.pids(), "endpoints": self.endpoints, "log": str(self.log_path),
-            "logs": {i: str(p) for i, p in self.log_paths.items()}, "link_security": self.config.link.security,
+            "logs": {i: str(p) for i, p in self.log_paths.items()},
+            "log_writers": sorted({log.writer_pid for log in self.logs}), "link_security": self.config.link.security,
             "pki": None if self.pki_dir is None else str(self.pki_dir)}))
 
     # ------------------------------------------------------------------------------------------- the flight
@@ -313,6 +319,8 @@ class Station:
         try:
             for log in self.logs:
                 await loop.run_in_executor(None, log.close)
+            if self.log_writer is not None:  # every log it served is finalised: it ends at once
+                await loop.run_in_executor(None, self.log_writer.close)
             for link in self.links:
                 link.close()
             if self.share is not None:
@@ -329,4 +337,5 @@ class Station:
                 self.wifi.close()  # its process stopped with the children; now the namespace
         finally:
             self.logs, self.links, self.session, self.viewers, self.share = [], [], None, [], None
+            self.log_writer = None
             self._pki.close()

@@ -24,13 +24,10 @@ from __future__ import annotations
 
 import atexit
 import dataclasses
-import json
 import logging
-import math
 import os
 import pickle
 import select
-import struct
 import threading
 import time
 from collections import deque
@@ -40,18 +37,15 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple, NoReturn
 
-from groundstation.logs.format import END_CHANNEL, FORMAT_NAME, FORMAT_VERSION, METADATA_CHANNEL, FlightLogError
-from groundstation.records import LOG_RECORDS, FlightMetadata, LogRecordBase
+from groundstation.logs.format import FORMAT_NAME, FORMAT_VERSION, METADATA_CHANNEL, FlightLogError
+from groundstation.logs.mcap_sink import CLOSE_CHANNEL, FRAME
+from groundstation.records import FlightMetadata, LogRecordBase
 
 if TYPE_CHECKING:
     from groundstation.config import LogSettings
     from groundstation.logs.shared_writer import SharedWriter
 
-# Written by close(): carries the ground station's counters into the writer's log_end record; never stored.
-_CLOSE_CHANNEL = "\x00close"
 DEFAULT_PIPE_BYTES = 1 << 20
-_FRAME = struct.Struct("<I")  # each pipe frame: payload length, then the pickled record
-_MAX_FRAME_BYTES = 256 << 20  # a larger length can only be a corrupt stream
 _log = logging.getLogger(__name__)
 
 
@@ -255,7 +249,7 @@ class FlightLog:
         except Exception as exc:  # an object that cannot be pickled must not stop the control loop
             self._reject(channel, exc)
             return False
-        frame = _FRAME.pack(len(payload)) + payload
+        frame = FRAME.pack(len(payload)) + payload
         with self._lock:
             if self._closed or self._writer_gone_reason is not None:
                 self.stats.records_dropped += 1
@@ -363,7 +357,7 @@ class FlightLog:
             return self._closed_log
         atexit.unregister(self.close)
         # The writer puts these counters into the log_end record (dropped records are not in the file).
-        self._write(_CLOSE_CHANNEL, time.monotonic(), dataclasses.asdict(self.stats), bounded=False)
+        self._write(CLOSE_CHANNEL, time.monotonic(), dataclasses.asdict(self.stats), bounded=False)
         deadline = time.monotonic() + timeout_s
         with self._lock:
             self._closed = True
@@ -425,178 +419,3 @@ def _enlarge_pipe(fd: int, size: int) -> int:
             return fcntl.fcntl(fd, set_size, min(size, limit))
         except (OSError, ValueError):
             return fcntl.fcntl(fd, get_size)
-
-
-# ================================================================================================ writer process
-class _McapSink:
-    """Records -> MCAP messages on one channel per record channel, with a JSON schema inferred from the first."""
-
-    def __init__(self, path: str, compression: str) -> None:
-        from mcap.writer import CompressionType, IndexType, Writer
-
-        kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-        if compression not in kinds:
-            raise ValueError(f"compression: expected one of {', '.join(kinds)}, got {compression!r}")
-        self._file = open(path, "wb")
-        # Chunks are closed on every flush (Writer.flush); chunk_size only bounds a chunk within one interval.
-        self._writer = Writer(self._file, chunk_size=512 * 1024, compression=kinds[compression], index_types=IndexType.ALL)
-        self._writer.start(profile=FORMAT_NAME, library=f"groundstation.logs.flightlog/{FORMAT_VERSION}")
-        self._file.flush()
-        self._channel_ids: dict[str, int] = {}
-        self._sequence: dict[str, int] = {}
-        self.counts: dict[str, int] = {}
-        self.rejected = 0
-        self.first_rejection: str | None = None
-        self.close_info: dict[str, Any] | None = None
-        self._dirty = False
-        self._foxglove: Any = None
-        try:
-            from groundstation.logs.foxglove_schemas import LogChannels
-
-            self._foxglove = LogChannels(self._writer)
-        except ImportError as exc:  # foxglove-sdk missing (a --no-deps install): the JSON channels alone
-            _log.warning("flight log: no Foxglove channels (%s)", exc)
-
-    def add(self, channel: str, t: float, publish_ns: int, data: Any) -> None:
-        if channel == _CLOSE_CHANNEL:
-            self.close_info = dict(data)
-            return
-        publish_time = publish_ns if isinstance(publish_ns, int) and 0 <= publish_ns < (1 << 64) else 0
-        if isinstance(data, LogRecordBase):
-            if self._foxglove is not None:  # Foxglove's well-known schemas beside the JSON channel (logs/foxglove_schemas.py)
-                self._foxglove.add(data, t, publish_time)
-            data = data.to_log()
-        channel_id = self._channel_ids.get(channel)
-        if channel_id is None:
-            channel_id = self._register(channel, data)
-        body = json.dumps({"t": t, "data": data}, separators=(",", ":"), default=_json_default).encode()
-        seq = self._sequence[channel] = (self._sequence[channel] + 1) & 0xFFFFFFFF
-        self._writer.add_message(channel_id, log_time=_to_ns(t), data=body, publish_time=publish_time, sequence=seq)
-        self.counts[channel] = self.counts.get(channel, 0) + 1
-        self._dirty = True
-
-    def _register(self, channel: str, data: Any) -> int:
-        schema = {
-            "$schema": "https://json-schema.org/draft/2020-12/schema",
-            "title": channel,
-            "type": "object",
-            "properties": {"t": {"type": "number", "description": "record time, time.monotonic() s"}, "data": _schema_of(data)},
-        }
-        schema_id = self._writer.register_schema(channel, "jsonschema", json.dumps(schema).encode())
-        channel_id = self._writer.register_channel(channel, "json", schema_id)
-        self._channel_ids[channel] = channel_id
-        self._sequence[channel] = 0
-        return channel_id
-
-    def add_frame(self, payload: memoryview) -> None:
-        try:
-            item = pickle.loads(payload)
-            if len(item) == 5:  # a typed record's field values (FlightLog.write_record)
-                channel, t, publish_ns, values, _ = item
-                data = LOG_RECORDS[channel](*values)
-            else:
-                channel, t, publish_ns, data = item
-            self.add(channel, t, publish_ns, data)
-        except Exception as exc:  # one bad record must not end the log
-            self.rejected += 1
-            if self.first_rejection is None:
-                self.first_rejection = f"{type(exc).__name__}: {exc}"
-
-    def flush(self) -> None:
-        if self._dirty:
-            self._writer.flush()  # closes the chunk in progress and flushes the file to the kernel
-            self._dirty = False
-
-    def finish(self, reason: str, partial_frame_bytes: int) -> dict[str, Any]:
-        summary = {
-            "reason": reason,
-            "records_written": sum(self.counts.values()),
-            "records_rejected": self.rejected,
-            "first_rejection": self.first_rejection,
-            "partial_frame_bytes": partial_frame_bytes,
-            "ground_station": self.close_info,
-        }
-        fox = self._foxglove
-        if fox is not None and fox.errors:
-            _log.error("flight log: %d Foxglove messages not written (first: %s)", fox.errors, fox.first_error)
-        self.add(END_CHANNEL, time.monotonic(), time.monotonic_ns(), summary)
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())  # once per flight: the finished log survives a power cut too
-        self._file.close()
-        return summary
-
-
-_READ_BUDGET = 8 << 20  # bytes a pipe gives per poll before the writer looks at its other logs and the flush deadlines
-
-
-def _read_available(fd: int, sink: _McapSink, pending: bytearray) -> bool:
-    """Consume what the pipe holds now (up to a budget); True at EOF (every write end closed)."""
-    taken = 0
-    while taken < _READ_BUDGET:
-        try:
-            chunk = os.read(fd, 1 << 20)
-        except BlockingIOError:
-            return False
-        if not chunk:
-            return True
-        taken += len(chunk)
-        pending += chunk
-        _consume_frames(pending, sink)
-    return False
-
-
-def _consume_frames(pending: bytearray, sink: _McapSink) -> None:
-    """Hand every complete frame in `pending` to the sink and remove it; a partial frame stays."""
-    view = memoryview(pending)
-    pos, end = 0, len(pending)
-    try:
-        while end - pos >= _FRAME.size:
-            (size,) = _FRAME.unpack_from(view, pos)
-            if size > _MAX_FRAME_BYTES:
-                raise ValueError(f"corrupt pipe stream: frame of {size} bytes")
-            stop = pos + _FRAME.size + size
-            if stop > end:
-                break
-            sink.add_frame(view[pos + _FRAME.size : stop])
-            pos = stop
-    finally:
-        view.release()
-    del pending[:pos]
-
-
-def _to_ns(t: float) -> int:
-    """Seconds -> non-negative integer ns for MCAP (a NaN or negative time becomes 0, the record is kept)."""
-    if not (t >= 0.0) or math.isinf(t):
-        return 0
-    return min(round(t * 1e9), (1 << 64) - 1)
-
-
-def _json_default(obj: Any) -> Any:
-    tolist = getattr(obj, "tolist", None)  # numpy arrays and scalars
-    if callable(tolist):
-        return tolist()
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return dataclasses.asdict(obj)
-    if isinstance(obj, (set, frozenset)):
-        return sorted(obj, key=repr)
-    if isinstance(obj, (bytes, bytearray)):
-        return obj.hex()
-    return str(obj)
-
-
-def _schema_of(value: Any) -> dict[str, Any]:
-    """A descriptive JSON schema of a value (leaves nullable: later records may hold null)."""
-    if isinstance(value, Mapping):
-        return {"type": "object", "properties": {str(k): _schema_of(v) for k, v in value.items()}}
-    if isinstance(value, (list, tuple)):
-        return {"type": "array", "items": _schema_of(value[0]) if value else {}}
-    if isinstance(value, bool):
-        return {"type": ["boolean", "null"]}
-    if isinstance(value, (int, float)):
-        return {"type": ["number", "null"]}
-    if isinstance(value, str):
-        return {"type": ["string", "null"]}
-    if hasattr(value, "tolist"):
-        return _schema_of(value.tolist())
-    return {}

@@ -19,7 +19,7 @@ every log attached to it (docs/flightlog.md, "One writer for a fleet"):
 
 A `FlightLog` opened without a writer starts its own `SharedWriter` serving only it (a per-log writer,
 `log.writer: per-log`, and one blimp either way): one code path, one set of crash tests. The MCAP encoding of a
-log (`_McapSink`) and its pipe framing live in groundstation.logs.flightlog.
+log (`McapSink`) and the pipe's framing live in groundstation.logs.mcap_sink.
 """
 
 from __future__ import annotations
@@ -36,6 +36,8 @@ import time
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any
+
+from groundstation.logs.mcap_sink import McapSink, read_available
 
 _log = logging.getLogger(__name__)
 
@@ -134,7 +136,7 @@ class _Served:
 
     fd: int
     status: Connection
-    sink: Any  # flightlog._McapSink
+    sink: McapSink
     flush_interval_s: float
     next_flush: float
     pending: bytearray = field(default_factory=bytearray)
@@ -145,7 +147,6 @@ def _writer_main(control: socket.socket) -> None:
     # Ctrl-C reaches the whole process group; the writer ends on EOF, after the ground station, not before it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from firmware_bridge.shared.scheduling import normal_scheduling
-    from groundstation.logs import flightlog  # the MCAP encoding (and mcap itself) imported before "ready"
 
     normal_scheduling()  # started by a real-time process: its JSON encoding must not compete with the tick
     stop = threading.Event()
@@ -154,7 +155,7 @@ def _writer_main(control: socket.socket) -> None:
     control.setblocking(False)
     served: list[_Served] = []
     try:
-        _serve(control, served, stop, flightlog)
+        _serve(control, served, stop)
     except Exception as exc:  # a bug: finalise what we have
         for log in served:
             _finish(log, f"writer error: {type(exc).__name__}: {exc}")
@@ -163,15 +164,15 @@ def _writer_main(control: socket.socket) -> None:
         control.close()
 
 
-def _serve(control: socket.socket, served: list[_Served], stop: threading.Event, flightlog: Any) -> None:
+def _serve(control: socket.socket, served: list[_Served], stop: threading.Event) -> None:
     """The writer's loop: take attach requests, read every pipe, flush each log on time, finalise at EOF."""
     accepting = True
     while accepting or served:
         terminated = stop.is_set()
         if accepting:
-            accepting = _take_requests(control, served, flightlog)
+            accepting = _take_requests(control, served)
         for log in list(served):
-            if flightlog._read_available(log.fd, log.sink, log.pending):
+            if read_available(log.fd, log.sink, log.pending):
                 served.remove(log)
                 closed = log.sink.close_info is not None
                 _finish(log, "closed" if closed else "ground station vanished (pipe EOF without close)")
@@ -188,7 +189,7 @@ def _serve(control: socket.socket, served: list[_Served], stop: threading.Event,
         time.sleep(max(0.0, min(_POLL_S, next_flush - time.monotonic())))
 
 
-def _take_requests(control: socket.socket, served: list[_Served], flightlog: Any) -> bool:
+def _take_requests(control: socket.socket, served: list[_Served]) -> bool:
     """Attach every log asked for since the last poll; False once the control socket is at EOF (no more will come)."""
     while True:
         try:
@@ -199,16 +200,16 @@ def _take_requests(control: socket.socket, served: list[_Served], flightlog: Any
             return False
         if not message:
             return False
-        _attach(pickle.loads(message), fds, served, flightlog)
+        _attach(pickle.loads(message), fds, served)
 
 
-def _attach(request: tuple[Any, ...], fds: list[int], served: list[_Served], flightlog: Any) -> None:
+def _attach(request: tuple[Any, ...], fds: list[int], served: list[_Served]) -> None:
     """Open the sink of one log; its status pipe says ready, or why not (the station then fails that log)."""
     _, path, flush_interval_s, compression = request
     data_fd, status_fd = fds
     status = Connection(status_fd, readable=False)
     try:
-        sink = flightlog._McapSink(path, compression)
+        sink = McapSink(path, compression)
     except Exception as exc:
         os.close(data_fd)
         _send(status, ("error", f"{type(exc).__name__}: {exc}"))

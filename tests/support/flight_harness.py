@@ -43,12 +43,14 @@ class RunInfo:
     logs: dict[str, Path]
     link_security: str
     pki: Path | None
+    log_writers: tuple[int, ...] = ()  # the pids of the log writer processes (one for a fleet: log.writer shared)
 
     @classmethod
     def from_json(cls, text: str) -> RunInfo:
         d = json.loads(text)
         return cls(d["pid"], dict(d["children"]), list(d["endpoints"]), Path(d["log"]),
-                   {i: Path(p) for i, p in d["logs"].items()}, d["link_security"], Path(d["pki"]) if d["pki"] else None)
+                   {i: Path(p) for i, p in d["logs"].items()}, d["link_security"], Path(d["pki"]) if d["pki"] else None,
+                   tuple(d.get("log_writers", ())))
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,143 @@
+"""What survives each kind of crash when one writer process serves a fleet's logs (log.writer: shared): the ground
+station runs as a real process (`python -c`) with three logs on one SharedWriter; it is killed, its writer is killed
+or terminated, or it exits without closing. The same for a per-log writer: tests/e2e/test_flightlog_crashes.py.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+from log_waits import process_gone, ticks_in, wait_for
+
+from groundstation.logs.reader import FlightLogReader, inspect_flight_log, read_metadata
+
+REPO = Path(__file__).resolve().parents[2]
+BLIMPS = 3
+pytestmark = pytest.mark.e2e
+
+# argv: directory, ticks, close (1: close every log at the end and print each one's counters)
+GROUND_STATION = """
+import dataclasses, json, sys, time
+from pathlib import Path
+from groundstation.logs.flightlog import FlightLog
+from groundstation.logs.shared_writer import SharedWriter
+writer = SharedWriter.start()
+logs = [FlightLog(Path(sys.argv[1]) / f"b{i}.mcap", {"flight": "crash test", "blimp": i}, flush_interval_s=0.05,
+                  writer=writer) for i in range(3)]
+print("writer", writer.pid, flush=True)
+k = 0
+while k < int(sys.argv[2]):
+    for i, log in enumerate(logs):
+        log.write("tick", time.monotonic(), {"k": k, "blimp": i, "state": [0.5] * 12, "u": [0.01] * 4})
+    if k % 25 == 0:
+        print("k", k, flush=True)
+    k += 1
+    time.sleep(0.002)
+if sys.argv[3] == "1":
+    closed = [log.close() for log in logs]
+    print("closed", json.dumps([dataclasses.asdict(c.stats) for c in closed]), writer.close(), flush=True)
+"""
+
+
+def start_ground_station(directory: Path, ticks: int = 10**9, close: bool = False) -> tuple[subprocess.Popen, int]:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([sys.executable, "-c", GROUND_STATION, str(directory), str(ticks), "1" if close else "0"],
+                            stdout=subprocess.PIPE, text=True, cwd=REPO, env=env)
+    first = proc.stdout.readline().split()
+    assert first[:1] == ["writer"], first
+    return proc, int(first[1])
+
+
+@contextmanager
+def killed_after(directory: Path) -> Iterator[tuple[subprocess.Popen, int]]:
+    """A stand-in station logging three blimps into `directory` (and its one writer's pid), SIGKILLed at the end."""
+    proc, writer_pid = start_ground_station(directory)
+    try:
+        yield proc, writer_pid
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def read_progress(proc: subprocess.Popen, at_least: int) -> int:
+    while True:
+        words = proc.stdout.readline().split()
+        assert words, "the ground station ended early"
+        if words[0] == "k" and int(words[1]) >= at_least:
+            return int(words[1])
+
+
+def paths(directory: Path) -> list[Path]:
+    return [directory / f"b{i}.mcap" for i in range(BLIMPS)]
+
+
+def test_sigkill_of_the_ground_station_finalises_every_log(tmp_path):
+    with killed_after(tmp_path) as (proc, writer_pid):
+        reached = read_progress(proc, 150)
+    wait_for(lambda: process_gone(writer_pid), 10.0, "the writer to finish after the ground station died")
+    for i, path in enumerate(paths(tmp_path)):
+        info = inspect_flight_log(path)
+        assert info.finalised, (path, info.problem)
+        assert info.end["reason"] == "ground station vanished (pipe EOF without close)"
+        ks = ticks_in(path)
+        assert ks == list(range(len(ks))) and ks[-1] >= reached  # everything that entered its pipe
+        assert read_metadata(path)["blimp"] == i
+
+
+def test_sigkill_of_the_writer_leaves_every_log_readable_to_its_last_flush(tmp_path):
+    """One writer's death is the whole fleet's: every log stops at its last flush, none is lost before it."""
+    with killed_after(tmp_path) as (proc, writer_pid):
+        flushed = read_progress(proc, 150)
+        time.sleep(0.3)  # > flush interval (0.05 s): tick `flushed` is in every file by now
+        os.kill(writer_pid, signal.SIGKILL)
+        wait_for(lambda: process_gone(writer_pid), 5.0, "the writer to die")
+        assert proc.poll() is None  # the station flies on: its writes fail and are counted, never raised
+        read_progress(proc, flushed + 50)
+    for i, path in enumerate(paths(tmp_path)):
+        reader = FlightLogReader(path)
+        ks = [r.data["k"] for r in reader.records(("tick",))]
+        assert not reader.finalised and reader.problem
+        assert ks == list(range(len(ks))) and ks[-1] >= flushed
+        assert read_metadata(path)["blimp"] == i
+
+
+def test_sigterm_of_the_writer_takes_what_is_in_the_pipes_and_finalises_every_log(tmp_path):
+    proc, writer_pid = start_ground_station(tmp_path, ticks=400, close=True)
+    try:
+        reached = read_progress(proc, 100)
+        os.kill(writer_pid, signal.SIGTERM)
+        wait_for(lambda: process_gone(writer_pid), 5.0, "the writer to end on SIGTERM")
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0
+    words = out.strip().splitlines()[-1].split(" ", 1)[1].rsplit(" ", 1)
+    stats = json.loads(words[0])
+    for path, s in zip(paths(tmp_path), stats):
+        info = inspect_flight_log(path)
+        assert info.finalised and info.end["reason"] == "writer terminated (SIGTERM)"
+        ks = ticks_in(path)
+        assert ks == list(range(len(ks))) and ks[-1] >= reached
+        assert s["records_dropped"] > 0  # the writes after the writer's end fail with EPIPE: counted per log
+        # Records that entered the pipe between the writer's last read and its exit are lost with the pipe (queued,
+        # not written): a few ms of them at most (docs/flightlog.md, crash behaviour).
+        assert 1 + len(ks) <= s["records_queued"] <= 1 + len(ks) + 20
+
+
+def test_normal_exit_without_close_finalises_every_log_through_atexit(tmp_path):
+    proc, writer_pid = start_ground_station(tmp_path, ticks=60)
+    assert proc.wait(timeout=30) == 0
+    assert process_gone(writer_pid)
+    for path in paths(tmp_path):
+        info = inspect_flight_log(path)
+        assert info.finalised and info.end["reason"] == "closed"
+        assert ticks_in(path) == list(range(60))
