@@ -5,11 +5,13 @@ A real `Flight` (its `_tick`, as a release calls it) with real pieces around it:
 `GroundLink` on one station Zenoh session (TCP on 127.0.0.1), a stand-in bridge session in the same process
 publishes each blimp's IMU packet every tick and a status at 10 Hz and holds its liveliness token, commands are
 signed (a throw-away command secret, as on a secured link) and put, and every blimp logs into a real `FlightLog`
-(its writer process). The blimps replay a simulated flight (the line, by default x8: the barrier binds on most
-ticks) shifted onto a grid 2 m apart: mocap samples and gyro are the simulated truth, so the controller meets the
-states, references and active sets of a flight. Ticks are `1 / rate` apart in real time (caches go cold between
-them, as in a flight); each frame is preceded, `loop.prepare_lead_s` before it, by the flight's preparation (link
-inputs, predicted state, the controller's model terms), as the frame-triggered loop does; it is timed apart.
+(a fleet's logs on one shared writer process, `log.writer`, as the station opens them; the writers' CPU, from
+/proc over the measured seconds, is printed with the load average). The blimps replay a simulated flight (the
+line, by default x8: the barrier binds on most ticks) shifted onto a grid 2 m apart: mocap samples and gyro are
+the simulated truth, so the controller meets the states, references and active sets of a flight. Ticks are
+`1 / rate` apart in real time (caches go cold between them, as in a flight); each frame is preceded,
+`loop.prepare_lead_s` before it, by the flight's preparation (link inputs, predicted state, the controller's model
+terms), as the frame-triggered loop does; it is timed apart.
 
 Each stage is timed by wrapping the function that does it (wall: perf_counter_ns, CPU: thread_time_ns):
 link inputs (`Pilot._take_link_inputs`), estimate (`StateEstimator.estimate`), supervisor (`Pilot._supervise`),
@@ -20,8 +22,9 @@ separation monitor, the deadline monitors, the pilot's own bookkeeping). The wra
 frame's arrival to the end of each blimp's put (the worst blimp for a fleet).
 
 `--knob JSON` adds a run of this checkout with OS knobs set (GIL switch interval, CPU affinity, a
-/dev/cpu_dma_latency request held for the run) or `fleet.batch_from` (`{"batch_from": 0}`: the fleet's tick blimp
-by blimp instead of as one batch), alternating with the plain run.
+/dev/cpu_dma_latency request held for the run), `fleet.batch_from` (`{"batch_from": 0}`: the fleet's tick blimp
+by blimp instead of as one batch) or `log.writer` (`{"log_writer": "per-log"}`: a writer process per log),
+alternating with the plain run.
 
 `--compare DIR` runs the same benchmark on the code in DIR (an export of another commit, `git archive COMMIT | tar
 -x -C DIR`: this venv, DIR first on PYTHONPATH) and on this checkout, alternately, `--rounds` times each, and prints
@@ -29,6 +32,7 @@ them side by side.
 
     python -m tools.bench_tick --blimps 1 --blimps 8 --seconds 20
     python -m tools.bench_tick --blimps 1 --blimps 8 --seconds 15 --rounds 2 --compare /tmp/before
+    python -m tools.bench_tick --blimps 16 --seconds 10 --knob '{"log_writer": "per-log"}'   # the writers' CPU
 """
 
 from __future__ import annotations
@@ -44,7 +48,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, cast
 
 import numpy as np
 
@@ -135,14 +139,16 @@ def simulated_flight(config: Any, trajectory: str, speed: float, rate: float) ->
     return np.asarray(res.state), rate
 
 
-def bench_config(blimps: int, batch_from: int | None = None) -> Any:
-    """The benchmark's configuration; `batch_from`: fleet.batch_from (None: the default; a knob of this checkout
-    only, older code has no such option)."""
+def bench_config(blimps: int, batch_from: int | None = None, log_writer: str | None = None) -> Any:
+    """The benchmark's configuration; `batch_from`: fleet.batch_from, `log_writer`: log.writer (None: the default;
+    knobs of this checkout only, older code has no such options)."""
     from groundstation.config import SystemConfig
 
     c = SystemConfig()
     if batch_from is not None:
         c = dataclasses.replace(c, fleet=dataclasses.replace(c.fleet, batch_from=batch_from))
+    if log_writer is not None:
+        c = dataclasses.replace(c, log=dataclasses.replace(c.log, writer=cast("Literal['shared', 'per-log']", log_writer)))
     return dataclasses.replace(
         c, link=dataclasses.replace(c.link, security="insecure"),
         loop=dataclasses.replace(c.loop, trigger="timer"),
@@ -163,7 +169,7 @@ class Rig:
     """N pilots in a real Flight, a station session, a stand-in bridge session, N logs."""
 
     def __init__(self, blimps: int, states: np.ndarray, rate: float, port: int, stages: bool = True,
-                 batch_from: int | None = None) -> None:
+                 batch_from: int | None = None, log_writer: str | None = None) -> None:
         from firmware_bridge.shared import wire
         from firmware_bridge.shared.keys import blimp_keys
         from groundstation.fleet import FleetMember, member_config
@@ -173,7 +179,7 @@ class Rig:
         from groundstation.records import ControllerKind, TrajectoryKind
 
         self.wire = wire
-        config = bench_config(blimps, batch_from)
+        config = bench_config(blimps, batch_from, log_writer)
         self.config, self.states, self.rate = config, states, rate
         middle = (states[:, 6:8].max(axis=0) + states[:, 6:8].min(axis=0)) / 2  # the flight centred in the room
         self.offsets = [o - np.array([*middle, 0.0]) for o in grid_offsets(blimps)]
@@ -190,7 +196,8 @@ class Rig:
         self.status_pubs = [self.bridge.declare_publisher(k.status) for k in self.keys]
         self.tokens = [self.bridge.liveliness().declare_token(k.alive_bridge) for k in self.keys]
         self.links = [GroundLink(c, session=self.session).open() for c in self.configs]
-        self.logs = [FlightLog.open(config.log, {"bench": "tick"}, label=f"bench-{i}") for i in ids]
+        self.log_writer = shared_log_writer(config, blimps)
+        self.logs = [FlightLog.open(config.log, {"bench": "tick"}, label=f"bench-{i}", **self.log_writer) for i in ids]
         self.clock = StageClock()
         for link, blimp in zip(self.links, ids):
             link.auth = wire.CommandAuth(os.urandom(32), blimp)  # signed as on a secured link
@@ -242,6 +249,8 @@ class Rig:
             link.close()
         for log in self.logs:
             log.close()
+        if self.log_writer:
+            self.log_writer["writer"].close()
         for t in self.tokens:
             t.undeclare()
         self.bridge.close()
@@ -289,7 +298,10 @@ class Rig:
         rows, arrival_to_put, mocap_ns, prepare_ns = [], [], [], []
         t_next = time.monotonic() + period
         warm = int(self.rate)
+        writers = WriterCpu({log.writer_pid for log in self.logs})
         for k in range(1, int((seconds + 1.0) * self.rate) + 1):
+            if k == warm + 1:
+                writers.start()
             await asyncio.sleep(max(0.0, t_next - time.monotonic()))
             xs = [self._state(i) for i in range(n)]
             self.publish_bridge(k, xs)
@@ -313,7 +325,39 @@ class Rig:
             t_next += period
         out = summarise(rows, arrival_to_put, mocap_ns, self.flight, n)
         out["prepare_p50_us"] = float(np.median(prepare_ns[warm:])) / 1e3
+        out["log_writers"], out["writers_cpu_pct"] = len(writers.pids), writers.percent()
         return out
+
+
+def shared_log_writer(config: Any, blimps: int) -> dict[str, Any]:
+    """`{"writer": SharedWriter}` when the fleet's logs share one writer process (log.writer), else {} (a writer
+    per log; older code, without shared writers, too)."""
+    shares = getattr(config.log, "shares_writer", None)
+    if shares is None or not shares(blimps):
+        return {}
+    from groundstation.logs.shared_writer import SharedWriter
+
+    return {"writer": SharedWriter.start()}
+
+
+class WriterCpu:
+    """The log writer processes' CPU (user + system, from /proc) over the measured seconds, % of one core."""
+
+    def __init__(self, pids: set[int]) -> None:
+        self.pids = pids
+        self._t0 = time.monotonic()
+        self._cpu0 = self._cpu()
+
+    def _cpu(self) -> float:
+        from tools.benchlib import cpu_seconds
+
+        return sum(cpu_seconds(pid) for pid in self.pids)
+
+    def start(self) -> None:
+        self._t0, self._cpu0 = time.monotonic(), self._cpu()
+
+    def percent(self) -> float:
+        return 100.0 * (self._cpu() - self._cpu0) / max(1e-9, time.monotonic() - self._t0)
 
 
 def summarise(rows: list[dict[str, tuple[int, int]]], arrival_to_put: list[int], mocap_ns: list[int], flight: Any,
@@ -371,7 +415,7 @@ async def measure(blimps: int, seconds: float, port: int, stages: bool = True,
     knobs = knobs or {}
     holder = apply_knobs(knobs)
     try:
-        result = await _measure(blimps, seconds, port, stages, knobs.get("batch_from"))
+        result = await _measure(blimps, seconds, port, stages, knobs.get("batch_from"), knobs.get("log_writer"))
     finally:
         if holder is not None:
             holder.close()
@@ -379,10 +423,11 @@ async def measure(blimps: int, seconds: float, port: int, stages: bool = True,
     return result
 
 
-async def _measure(blimps: int, seconds: float, port: int, stages: bool, batch_from: int | None) -> dict[str, Any]:
+async def _measure(blimps: int, seconds: float, port: int, stages: bool, batch_from: int | None,
+                   log_writer: str | None) -> dict[str, Any]:
     config = bench_config(blimps)
     states, rate = simulated_flight(config, Rig.trajectory, Rig.speed, 100.0)
-    rig = Rig(blimps, states, rate, port, stages, batch_from)
+    rig = Rig(blimps, states, rate, port, stages, batch_from, log_writer)
     try:
         await asyncio.sleep(0.5)  # the bridge session's declarations reach the station
         result = await rig.run(seconds)
@@ -399,15 +444,17 @@ async def _measure(blimps: int, seconds: float, port: int, stages: bool, batch_f
 
 def print_table(results: list[dict[str, Any]]) -> None:
     print(f"{'code':<14} {'N':>2} {'mode':<6} " + " ".join(f"{s[:10]:>10}" for s in (*STAGES, "tick"))
-          + f" {'beyond/N':>8} {'arr->put p50':>12} {'p99':>7} {'load':>5}")
+          + f" {'beyond/N':>8} {'arr->put p50':>12} {'p99':>7} {'writers':>7} {'wCPU%':>5} {'load':>5}")
     for r in results:
         st = r["stages"]
         cells = " ".join(f"{st[s]['wall_p50']:5.0f}/{st[s]['cpu_p50']:<4.0f}" for s in (*STAGES, "tick"))
         a = r.get("arrival_to_last_put_us") or {}
         print(f"{r.get('code', 'this'):<14} {r['blimps']:>2} {r['mode']:<6} {cells} {r['beyond_controller_per_blimp_p50_us']:8.0f} "
-              f"{a.get('p50', 0):12.0f} {a.get('p99', 0):7.0f} {r['load_average']:5.2f}")
+              f"{a.get('p50', 0):12.0f} {a.get('p99', 0):7.0f} {r['log_writers']:7d} {r['writers_cpu_pct']:5.1f} "
+              f"{r['load_average']:5.2f}")
     print("cells: wall p50 / CPU p50 in us per tick (a fleet: summed over its blimps); beyond/N: tick - controller, "
-          "per blimp; arr->put: the frame's arrival to the last blimp's command put")
+          "per blimp; arr->put: the frame's arrival to the last blimp's command put; writers: log writer processes, "
+          "wCPU%: their CPU together (% of one core); load: the 1-minute load average at the end")
 
 
 def run_child(code_dir: Path | None, blimps: int, seconds: float, port: int, bare: bool,

@@ -45,6 +45,7 @@ def test_a_fleet_of_three_flies_the_line_and_every_blimp_lands(tmp_path):
     # the line moves every blimp alike from slots 1.5 m apart: nobody comes close to anybody
     assert result.min_separation_m is not None and 1.2 < result.min_separation_m < 1.8
     assert run.manifest() == result  # the manifest file says what was printed
+    assert len(run.run_info().log_writers) == 1  # the fleet's three logs on one writer process (log.writer: shared)
     for b in result.blimps:
         assert b.log is not None
         meta = run.metadata(Path(b.log))
