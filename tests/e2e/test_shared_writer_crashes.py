@@ -1,6 +1,7 @@
 """What survives each kind of crash when one writer process serves a fleet's logs (log.writer: shared): the ground
 station runs as a real process (`python -c`) with three logs on one SharedWriter; it is killed, its writer is killed
-or terminated, or it exits without closing. The same for a per-log writer: tests/e2e/test_flightlog_crashes.py.
+or terminated, or it exits without closing. Then a real `fly --emulator --blimps 2`: its station killed, or its one
+writer killed while the fleet flies on. The same for a per-log writer: tests/e2e/test_flightlog_crashes.py.
 """
 
 from __future__ import annotations
@@ -16,9 +17,11 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from flight_harness import FlightRun, start_flight
 from log_waits import process_gone, ticks_in, wait_for
 
 from groundstation.logs.reader import FlightLogReader, inspect_flight_log, read_metadata
+from groundstation.records import SafetyState
 
 REPO = Path(__file__).resolve().parents[2]
 BLIMPS = 3
@@ -141,3 +144,46 @@ def test_normal_exit_without_close_finalises_every_log_through_atexit(tmp_path):
         info = inspect_flight_log(path)
         assert info.finalised and info.end["reason"] == "closed"
         assert ticks_in(path) == list(range(60))
+
+
+# ------------------------------------------------------------------------------------------------ a real fleet flight
+LINE = {"trajectories": {"line": {"settle_s": 2.0}}}
+
+
+def test_a_fleet_flight_killed_leaves_every_log_finalised_by_its_one_writer(tmp_path):
+    """`fly --emulator --blimps 2`: the station's two logs share one writer; SIGKILL the station mid-flight."""
+    run = start_flight(tmp_path, "--blimps", "2", "--trajectory", "line", "--speed", "4", overlay=LINE)
+    try:
+        second = FlightRun(run.proc, tmp_path, run.log.with_name(f"{run.log.stem}-02.mcap"), run.info_path)
+        second.wait_state(SafetyState.FLYING, timeout_s=90)
+        info = run.run_info()
+        assert len(info.log_writers) == 1 and len(info.logs) == 2
+        os.kill(run.proc.pid, signal.SIGKILL)
+        run.finish(30)
+        wait_for(lambda: process_gone(info.log_writers[0]), 10.0, "the writer to finish after the station died")
+    finally:
+        run.kill_leftovers()
+    for path in info.logs.values():
+        log = inspect_flight_log(path)
+        assert log.finalised, (path, log.problem)
+        assert log.end["reason"] == "ground station vanished (pipe EOF without close)"
+        assert log.channels.get("tick", 0) > 100 and log.channels.get("mocap", 0) > 100
+
+
+def test_a_fleet_flight_whose_writer_is_killed_flies_on_and_every_log_reads_to_its_last_flush(tmp_path):
+    run = start_flight(tmp_path, "--blimps", "2", "--trajectory", "line", "--speed", "4", "--json", overlay=LINE)
+    try:
+        second = FlightRun(run.proc, tmp_path, run.log.with_name(f"{run.log.stem}-02.mcap"), run.info_path)
+        second.wait_state(SafetyState.FLYING, timeout_s=90)
+        info = run.run_info()
+        time.sleep(0.5)
+        os.kill(info.log_writers[0], signal.SIGKILL)
+        run.finish(180)
+    finally:
+        run.kill_leftovers()
+    assert run.returncode == 0, run.stdout[-3000:]  # the flight does not depend on its log: both blimps landed
+    for path in info.logs.values():
+        reader = FlightLogReader(path)
+        ks = [r.data["k"] for r in reader.records(("tick",))]
+        assert not reader.finalised and reader.problem
+        assert len(ks) > 100 and ks == list(range(ks[0], ks[0] + len(ks)))  # every tick up to the last flush
