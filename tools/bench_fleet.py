@@ -4,8 +4,8 @@
 Each run is one real `groundstation fly --emulator --blimps N --formation grid --trajectory line --speed 4`: the
 station (one process: one NatNet client, N pilots, one Zenoh session), the lab emulator (one process: N plants, one
 Motive stream of N bodies, N gondolas on ptys), the N blimps' real bridges (N `firmware-bridge` processes, or one
-hub process: `--bridges`, emulator.bridges) and N log writers, all on this machine's cores. Ticks are
-frame-triggered; the emulated camera runs at --rate (so a 100 Hz run ticks at 100 Hz).
+hub process: `--bridges`, emulator.bridges) and the log writer (one for the fleet: log.writer), all on this
+machine's cores. Ticks are frame-triggered; the emulated camera runs at --rate (so a 100 Hz run ticks at 100 Hz).
 
 Reported per run (the station's own figures come from each blimp's flight log, its "deadline" record):
 - whether every blimp landed, and the worst blimp's deadline misses (count and % of its releases);
@@ -118,8 +118,9 @@ def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto", room_m
             try:
                 info = json.loads(info_path.read_text())
                 pids = {"station": info["pid"], **{k: v for k, v in info["children"].items() if v}}
-                # the station's other children are its log writers (one per blimp's log): counted apart
-                writers = child_pids(info["pid"]) - set(pids.values())
+                # the station's log writers (one for the fleet's logs, log.writer: shared), counted apart; older
+                # run infos do not name them: the station's other children are
+                writers = set(info.get("log_writers") or child_pids(info["pid"]) - set(pids.values()))
                 pids.update({f"writer-{pid}": pid for pid in writers})
             except (ValueError, KeyError):
                 pids = {}
