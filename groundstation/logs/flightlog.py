@@ -211,17 +211,17 @@ class FlightLog:
             raise FlightLogError(f"{self.path}: cannot create the log: {exc.strerror}") from exc
 
     def _wait_until_ready(self, timeout_s: float) -> None:
+        # The writer answers once it has opened the file's sink: a log that cannot be written fails before the flight.
+        kind, detail = "error", f"no answer within {timeout_s:g} s"  # detail: the writer's pid, or why not
         try:
-            if not self._status.poll(timeout_s):
-                os.close(self._fd)
-                self._abandon(f"the log writer did not open it within {timeout_s:g} s")
-            kind, detail = self._status.recv()
+            if self._status.poll(timeout_s):
+                kind, detail = self._status.recv()
         except (EOFError, OSError):
             kind, detail = "error", f"the writer process exited (code {self._writer.exitcode})"
         if kind != "ready":
             os.close(self._fd)
-            self._abandon(f"the log writer failed to start: {detail}")
-        self.writer_pid: int = detail
+            self._abandon(f"the log writer failed to open it: {detail}")
+        self.writer_pid: int = int(detail)
 
     def _remove_if_empty(self) -> None:
         try:

@@ -56,22 +56,31 @@ class SharedWriter:
         self._process = ctx.Process(target=_writer_main, name="flightlog-writer", daemon=False, args=(child_control,))
         self._process.start()
         child_control.close()  # only the writer keeps its end: our death is an EOF there
-        self._control.settimeout(start_timeout_s)
-        try:
-            kind, detail = pickle.loads(self._control.recv(_CONTROL_MESSAGE_BYTES) or pickle.dumps(("exited", None)))
-        except TimeoutError:
-            self._process.kill()
-            raise OSError(f"the log writer did not start within {start_timeout_s:g} s") from None
-        if kind != "ready":
-            self._process.join(5.0)
-            raise OSError(f"the log writer failed to start (exit code {self._process.exitcode})")
-        self._control.settimeout(None)
-        self.pid: int = detail
+        self.pid: int = self._wait_until_ready(start_timeout_s)
         self.logs_attached = 0
         self._closed = False
         # Registered before its logs' own hooks, so it runs after them (atexit is last in, first out): a station that
         # exits without closing lets every log finalise, then the writer end, before multiprocessing joins it.
         atexit.register(self.close)
+
+    def _wait_until_ready(self, timeout_s: float) -> int:
+        """The writer's pid once it runs (its imports done), or OSError saying why it does not."""
+        self._control.settimeout(timeout_s)
+        try:
+            message = self._control.recv(_CONTROL_MESSAGE_BYTES)
+        except TimeoutError:
+            self._process.kill()
+            message, problem = b"", f"did not start within {timeout_s:g} s"
+        else:
+            problem = "exited before it was ready"
+        if not message:
+            self._process.join(5.0)
+            self._control.close()
+            raise OSError(f"the log writer {problem} (exit code {self._process.exitcode})")
+        self._control.settimeout(None)
+        kind, pid = pickle.loads(message)
+        assert kind == "ready", kind
+        return int(pid)
 
     @classmethod
     def start(cls, start_timeout_s: float = 30.0) -> SharedWriter:

@@ -160,6 +160,17 @@ def test_a_log_on_a_closed_writer_fails_before_the_flight(tmp_path):
     assert not (tmp_path / "late.mcap").exists()
 
 
+def test_a_log_the_writer_cannot_open_fails_alone(tmp_path, writer):
+    from groundstation.logs.format import FlightLogError
+
+    good = FlightLog(tmp_path / "good.mcap", {"m": 1}, writer=writer)
+    with pytest.raises(FlightLogError, match="failed to open it: ValueError: compression"):
+        FlightLog(tmp_path / "bad.mcap", {"m": 2}, compression="bogus", writer=writer)
+    assert not (tmp_path / "bad.mcap").exists() and writer.alive
+    good.write("tick", time.monotonic(), tick(0, 1))
+    assert good.close().writer["reason"] == "closed" and ticks_in(tmp_path / "good.mcap") == [0]
+
+
 def test_a_fleet_shares_its_writer_and_one_blimp_has_its_own():
     assert LogSettings().writer == "shared"
     assert not LogSettings().shares_writer(1) and LogSettings().shares_writer(2)
