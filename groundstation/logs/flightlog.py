@@ -10,10 +10,11 @@ The control loop must never block on file I/O, so the log is split in two (docs/
   with multiprocessing *spawn* (a forked copy of a process with an open Zenoh session hangs), turns records into
   MCAP messages (JSON with a JSON schema per channel, readable by Foxglove; beside them
   Foxglove's well-known schemas built from the tick records, groundstation.logs.foxglove_schemas, for its 3-D panel) in
-  chunks that it closes and flushes to the file at least every `flush_interval_s`. It ignores SIGINT and ends
-  when the pipe reaches EOF: after `close()`, or when the ground station died (SIGKILL closes the pipe too). On
-  SIGTERM it takes what is in the pipe and ends. In every one of these cases it finalises the file (summary,
-  footer). If the writer itself is killed, the file still reads back up to its last flush.
+  chunks that it closes and flushes to the file at least every `flush_interval_s`. It ignores SIGINT and
+  finalises the file when the pipe reaches EOF: after `close()`, or when the ground station died (SIGKILL closes
+  the pipe too). On SIGTERM it takes what is in the pipe and finalises. In every one of these cases the file gets
+  its summary and footer. If the writer itself is killed, the file still reads back up to its last flush (a shared
+  writer's death is that of every log it serves).
 
 Reading a log back is groundstation.logs.reader; the file's profile, channels and record tuple are in
 groundstation.logs.format. Times: `t` is the record's own time in `time.monotonic()` seconds; the MCAP log_time is t in ns and the
@@ -125,7 +126,8 @@ class ClosedLog:
 class FlightLog:
     """A flight log being written. Create it before the flight, `write()` from the loop, `close()` after.
 
-    `write` is safe to call from several threads (e.g. a Zenoh callback and the asyncio loop).
+    `write` is safe to call from several threads (e.g. a Zenoh callback and the asyncio loop). `writer`: the
+    process that writes the file, a fleet's `SharedWriter`; without one the log starts a writer of its own.
     """
 
     def __init__(
