@@ -6,13 +6,15 @@ The control loop must never block on file I/O, so the log is split in two (docs/
   the hand-over time and writes it to a non-blocking pipe (enlarged to 1 MiB). When the pipe is full, the rest
   waits in a bounded in-memory backlog that later writes (or the asyncio loop, when the pipe drains) push on;
   beyond the bound records are dropped and counted. It never raises into the caller.
-- A writer process, started with multiprocessing *spawn* (a forked copy of a process with an open Zenoh session
-  hangs), turns records into MCAP messages (JSON with a JSON schema per channel, readable by Foxglove; beside them
+- A writer process (groundstation.logs.shared_writer: the log's own, or one shared by a fleet's logs), started
+  with multiprocessing *spawn* (a forked copy of a process with an open Zenoh session hangs), turns records into
+  MCAP messages (JSON with a JSON schema per channel, readable by Foxglove; beside them
   Foxglove's well-known schemas built from the tick records, groundstation.logs.foxglove_schemas, for its 3-D panel) in
-  chunks that it closes and flushes to the file at least every `flush_interval_s`. It ignores SIGINT and ends
-  when the pipe reaches EOF: after `close()`, or when the ground station died (SIGKILL closes the pipe too). On
-  SIGTERM it takes what is in the pipe and ends. In every one of these cases it finalises the file (summary,
-  footer). If the writer itself is killed, the file still reads back up to its last flush.
+  chunks that it closes and flushes to the file at least every `flush_interval_s`. It ignores SIGINT and
+  finalises the file when the pipe reaches EOF: after `close()`, or when the ground station died (SIGKILL closes
+  the pipe too). On SIGTERM it takes what is in the pipe and finalises. In every one of these cases the file gets
+  its summary and footer. If the writer itself is killed, the file still reads back up to its last flush (a shared
+  writer's death is that of every log it serves).
 
 Reading a log back is groundstation.logs.reader; the file's profile, channels and record tuple are in
 groundstation.logs.format. Times: `t` is the record's own time in `time.monotonic()` seconds; the MCAP log_time is t in ns and the
@@ -23,15 +25,10 @@ from __future__ import annotations
 
 import atexit
 import dataclasses
-import json
 import logging
-import math
-import multiprocessing
 import os
 import pickle
 import select
-import signal
-import struct
 import threading
 import time
 from collections import deque
@@ -39,20 +36,17 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple, NoReturn
 
-from firmware_bridge.shared.scheduling import normal_scheduling
-from groundstation.logs.format import END_CHANNEL, FORMAT_NAME, FORMAT_VERSION, METADATA_CHANNEL, FlightLogError
-from groundstation.records import LOG_RECORDS, FlightMetadata, LogRecordBase
+from groundstation.logs.format import FORMAT_NAME, FORMAT_VERSION, METADATA_CHANNEL, FlightLogError
+from groundstation.logs.mcap_sink import CLOSE_CHANNEL, FRAME
+from groundstation.records import FlightMetadata, LogRecordBase
 
 if TYPE_CHECKING:
     from groundstation.config import LogSettings
+    from groundstation.logs.shared_writer import SharedWriter
 
-# Written by close(): carries the ground station's counters into the writer's log_end record; never stored.
-_CLOSE_CHANNEL = "\x00close"
 DEFAULT_PIPE_BYTES = 1 << 20
-_FRAME = struct.Struct("<I")  # each pipe frame: payload length, then the pickled record
-_MAX_FRAME_BYTES = 256 << 20  # a larger length can only be a corrupt stream
 _log = logging.getLogger(__name__)
 
 
@@ -132,7 +126,8 @@ class ClosedLog:
 class FlightLog:
     """A flight log being written. Create it before the flight, `write()` from the loop, `close()` after.
 
-    `write` is safe to call from several threads (e.g. a Zenoh callback and the asyncio loop).
+    `write` is safe to call from several threads (e.g. a Zenoh callback and the asyncio loop). `writer`: the
+    process that writes the file, a fleet's `SharedWriter`; without one the log starts a writer of its own.
     """
 
     def __init__(
@@ -145,6 +140,7 @@ class FlightLog:
         max_backlog_bytes: int = 64 << 20,
         pipe_buffer_bytes: int = DEFAULT_PIPE_BYTES,
         start_timeout_s: float = 30.0,
+        writer: SharedWriter | None = None,
     ) -> None:
         self.path = Path(path)
         self.stats = WriteStats()
@@ -157,20 +153,14 @@ class FlightLog:
         self._rejected_channels: set[str] = set()
         self._closed_log: ClosedLog | None = None
         self._create_file()
-        ctx = multiprocessing.get_context("spawn")
-        data_read, self._data_write = ctx.Pipe(duplex=False)
-        status_read, status_write = ctx.Pipe(duplex=False)
-        self._fd = self._data_write.fileno()
+        self._own_writer = writer is None  # without one, this log starts a writer serving it alone (per-log)
+        self._writer = writer if writer is not None else self._start_writer(start_timeout_s)
+        try:
+            # Only the writer keeps the read end: if it dies, our writes fail with EPIPE instead of filling the pipe.
+            self._fd, self._status = self._writer.attach(str(self.path), flush_interval_s, compression)
+        except OSError as exc:
+            self._abandon(f"the log writer cannot take it: {exc}")
         self.pipe_buffer_bytes = _enlarge_pipe(self._fd, pipe_buffer_bytes)
-        self._process = ctx.Process(
-            target=_writer_main, name="flightlog-writer", daemon=False,
-            args=(data_read, status_write, str(self.path), float(flush_interval_s), compression),
-        )
-        self._process.start()
-        # Only the child keeps the read end: if it dies, our writes fail with EPIPE instead of filling the pipe.
-        data_read.close()
-        status_write.close()
-        self._status = status_read
         self._wait_until_ready(start_timeout_s)
         os.set_blocking(self._fd, False)
         # A flight that ends without close() (exception, sys.exit) still hands the writer its EOF before
@@ -183,15 +173,33 @@ class FlightLog:
 
     @classmethod
     def open(cls, settings: LogSettings, metadata: FlightMetadata | Mapping[str, Any], path: str | Path | None = None,
-             label: str = "flight") -> FlightLog:
-        """A log configured by `LogSettings`, at `path` or at a new path in `settings.directory`."""
+             label: str = "flight", writer: SharedWriter | None = None) -> FlightLog:
+        """A log configured by `LogSettings`, at `path` or at a new path in `settings.directory`; written by
+        `writer` (a fleet's shared one, groundstation.logs.shared_writer) or, without one, by a writer of its own."""
         return cls(
             path if path is not None else new_log_path(settings.directory, label),
             metadata,
             flush_interval_s=settings.flush_interval_s,
             compression=settings.compression,
             max_backlog_bytes=int(settings.max_backlog_mib * (1 << 20)),
+            writer=writer,
         )
+
+    def _start_writer(self, timeout_s: float) -> SharedWriter:
+        from groundstation.logs.shared_writer import SharedWriter
+
+        try:
+            return SharedWriter.start(timeout_s)
+        except OSError as exc:
+            self._remove_if_empty()
+            raise FlightLogError(f"{self.path}: {exc}") from exc
+
+    def _abandon(self, problem: str) -> NoReturn:
+        """This log cannot be written: its own writer goes, the empty file goes, the caller gets why."""
+        if self._own_writer:
+            self._writer.close(5.0)
+        self._remove_if_empty()
+        raise FlightLogError(f"{self.path}: {problem}")
 
     def _create_file(self) -> None:
         # Created here so that a bad directory or an existing log fails in the caller, before the flight.
@@ -205,21 +213,17 @@ class FlightLog:
             raise FlightLogError(f"{self.path}: cannot create the log: {exc.strerror}") from exc
 
     def _wait_until_ready(self, timeout_s: float) -> None:
+        # The writer answers once it has opened the file's sink: a log that cannot be written fails before the flight.
+        kind, detail = "error", f"no answer within {timeout_s:g} s"  # detail: the writer's pid, or why not
         try:
-            if not self._status.poll(timeout_s):
-                raise FlightLogError(f"{self.path}: the log writer did not start within {timeout_s:g} s")
-            kind, detail = self._status.recv()
+            if self._status.poll(timeout_s):
+                kind, detail = self._status.recv()
         except (EOFError, OSError):
-            kind, detail = "error", f"the writer process exited (code {self._process.exitcode})"
-        except FlightLogError:
-            self._process.kill()
-            self._remove_if_empty()
-            raise
+            kind, detail = "error", f"the writer process exited (code {self._writer.exitcode})"
         if kind != "ready":
-            self._process.join(5.0)
-            self._remove_if_empty()
-            raise FlightLogError(f"{self.path}: the log writer failed to start: {detail}")
-        self.writer_pid: int = detail
+            os.close(self._fd)
+            self._abandon(f"the log writer failed to open it: {detail}")
+        self.writer_pid: int = int(detail)
 
     def _remove_if_empty(self) -> None:
         try:
@@ -247,7 +251,7 @@ class FlightLog:
         except Exception as exc:  # an object that cannot be pickled must not stop the control loop
             self._reject(channel, exc)
             return False
-        frame = _FRAME.pack(len(payload)) + payload
+        frame = FRAME.pack(len(payload)) + payload
         with self._lock:
             if self._closed or self._writer_gone_reason is not None:
                 self.stats.records_dropped += 1
@@ -346,7 +350,7 @@ class FlightLog:
     @property
     def writer_alive(self) -> bool:
         """Whether the writer process still runs (a system call: not for the control tick)."""
-        return self._process.is_alive()
+        return self._writer.alive
 
     def close(self, timeout_s: float = 30.0) -> ClosedLog:
         """Hand everything to the writer, let it finalise the file and wait for it (typically 20-100 ms; from a
@@ -355,7 +359,7 @@ class FlightLog:
             return self._closed_log
         atexit.unregister(self.close)
         # The writer puts these counters into the log_end record (dropped records are not in the file).
-        self._write(_CLOSE_CHANNEL, time.monotonic(), dataclasses.asdict(self.stats), bounded=False)
+        self._write(CLOSE_CHANNEL, time.monotonic(), dataclasses.asdict(self.stats), bounded=False)
         deadline = time.monotonic() + timeout_s
         with self._lock:
             self._closed = True
@@ -372,26 +376,27 @@ class FlightLog:
                 except Exception:  # the loop may already be closed
                     pass
                 self._loop = None
-        self._data_write.close()  # EOF for the writer: it finalises the file
-        self._process.join(max(1.0, deadline - time.monotonic()))
-        if self._process.is_alive():
-            _log.error("flight log %s: the writer did not finish within %g s; terminating it", self.path, timeout_s)
-            self._process.terminate()
-            self._process.join(10.0)
-        if self._process.is_alive():
-            self._process.kill()
-            self._process.join()
-        writer: dict[str, Any] = {}
+        os.close(self._fd)  # EOF for the writer: it finalises the file
+        writer = self._await_done(deadline)
+        if self._own_writer:  # it serves only this log: it ends now (terminated past the deadline)
+            self._writer.close(max(1.0, deadline - time.monotonic()))
+            writer = writer or self._await_done(time.monotonic())
+        elif not writer:
+            _log.error("flight log %s: the shared writer did not finalise it within %g s", self.path, timeout_s)
+        self._status.close()
+        self._closed_log = ClosedLog(self.path, dataclasses.replace(self.stats), writer, self._writer.exitcode)
+        return self._closed_log
+
+    def _await_done(self, deadline: float) -> dict[str, Any]:
+        """The writer's summary of this log once it finalised the file; {} if none came by `deadline`."""
         try:
-            while self._status.poll(0):
+            while self._status.poll(max(0.0, deadline - time.monotonic())):
                 kind, detail = self._status.recv()
                 if kind == "done":
-                    writer = detail
-        except (EOFError, OSError):
+                    return dict(detail)
+        except (EOFError, OSError):  # the writer is gone
             pass
-        self._status.close()
-        self._closed_log = ClosedLog(self.path, dataclasses.replace(self.stats), writer, self._process.exitcode)
-        return self._closed_log
+        return {}
 
     def __enter__(self) -> FlightLog:
         return self
@@ -416,226 +421,3 @@ def _enlarge_pipe(fd: int, size: int) -> int:
             return fcntl.fcntl(fd, set_size, min(size, limit))
         except (OSError, ValueError):
             return fcntl.fcntl(fd, get_size)
-
-
-# ================================================================================================ writer process
-class _McapSink:
-    """Records -> MCAP messages on one channel per record channel, with a JSON schema inferred from the first."""
-
-    def __init__(self, path: str, compression: str) -> None:
-        from mcap.writer import CompressionType, IndexType, Writer
-
-        kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-        if compression not in kinds:
-            raise ValueError(f"compression: expected one of {', '.join(kinds)}, got {compression!r}")
-        self._file = open(path, "wb")
-        # Chunks are closed on every flush (Writer.flush); chunk_size only bounds a chunk within one interval.
-        self._writer = Writer(self._file, chunk_size=512 * 1024, compression=kinds[compression], index_types=IndexType.ALL)
-        self._writer.start(profile=FORMAT_NAME, library=f"groundstation.logs.flightlog/{FORMAT_VERSION}")
-        self._file.flush()
-        self._channel_ids: dict[str, int] = {}
-        self._sequence: dict[str, int] = {}
-        self.counts: dict[str, int] = {}
-        self.rejected = 0
-        self.first_rejection: str | None = None
-        self.close_info: dict[str, Any] | None = None
-        self._dirty = False
-        self._foxglove: Any = None
-        try:
-            from groundstation.logs.foxglove_schemas import LogChannels
-
-            self._foxglove = LogChannels(self._writer)
-        except ImportError as exc:  # foxglove-sdk missing (a --no-deps install): the JSON channels alone
-            _log.warning("flight log: no Foxglove channels (%s)", exc)
-
-    def add(self, channel: str, t: float, publish_ns: int, data: Any) -> None:
-        if channel == _CLOSE_CHANNEL:
-            self.close_info = dict(data)
-            return
-        publish_time = publish_ns if isinstance(publish_ns, int) and 0 <= publish_ns < (1 << 64) else 0
-        if isinstance(data, LogRecordBase):
-            if self._foxglove is not None:  # Foxglove's well-known schemas beside the JSON channel (logs/foxglove_schemas.py)
-                self._foxglove.add(data, t, publish_time)
-            data = data.to_log()
-        channel_id = self._channel_ids.get(channel)
-        if channel_id is None:
-            channel_id = self._register(channel, data)
-        body = json.dumps({"t": t, "data": data}, separators=(",", ":"), default=_json_default).encode()
-        seq = self._sequence[channel] = (self._sequence[channel] + 1) & 0xFFFFFFFF
-        self._writer.add_message(channel_id, log_time=_to_ns(t), data=body, publish_time=publish_time, sequence=seq)
-        self.counts[channel] = self.counts.get(channel, 0) + 1
-        self._dirty = True
-
-    def _register(self, channel: str, data: Any) -> int:
-        schema = {
-            "$schema": "https://json-schema.org/draft/2020-12/schema",
-            "title": channel,
-            "type": "object",
-            "properties": {"t": {"type": "number", "description": "record time, time.monotonic() s"}, "data": _schema_of(data)},
-        }
-        schema_id = self._writer.register_schema(channel, "jsonschema", json.dumps(schema).encode())
-        channel_id = self._writer.register_channel(channel, "json", schema_id)
-        self._channel_ids[channel] = channel_id
-        self._sequence[channel] = 0
-        return channel_id
-
-    def add_frame(self, payload: memoryview) -> None:
-        try:
-            item = pickle.loads(payload)
-            if len(item) == 5:  # a typed record's field values (FlightLog.write_record)
-                channel, t, publish_ns, values, _ = item
-                data = LOG_RECORDS[channel](*values)
-            else:
-                channel, t, publish_ns, data = item
-            self.add(channel, t, publish_ns, data)
-        except Exception as exc:  # one bad record must not end the log
-            self.rejected += 1
-            if self.first_rejection is None:
-                self.first_rejection = f"{type(exc).__name__}: {exc}"
-
-    def flush(self) -> None:
-        if self._dirty:
-            self._writer.flush()  # closes the chunk in progress and flushes the file to the kernel
-            self._dirty = False
-
-    def finish(self, reason: str, partial_frame_bytes: int) -> dict[str, Any]:
-        summary = {
-            "reason": reason,
-            "records_written": sum(self.counts.values()),
-            "records_rejected": self.rejected,
-            "first_rejection": self.first_rejection,
-            "partial_frame_bytes": partial_frame_bytes,
-            "ground_station": self.close_info,
-        }
-        fox = self._foxglove
-        if fox is not None and fox.errors:
-            _log.error("flight log: %d Foxglove messages not written (first: %s)", fox.errors, fox.first_error)
-        self.add(END_CHANNEL, time.monotonic(), time.monotonic_ns(), summary)
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())  # once per flight: the finished log survives a power cut too
-        self._file.close()
-        return summary
-
-
-def _writer_main(data_conn: Any, status_conn: Any, path: str, flush_interval_s: float, compression: str) -> None:
-    """Entry point of the writer process: pipe frames -> MCAP, flushed every flush_interval_s, finalised at the end."""
-    # Ctrl-C reaches the whole process group; the writer ends on EOF, after the ground station, not before it.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    normal_scheduling()  # started by a real-time process: its JSON encoding must not compete with the tick
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
-        sink = _McapSink(path, compression)
-    except Exception as exc:
-        status_conn.send(("error", f"{type(exc).__name__}: {exc}"))
-        return
-    status_conn.send(("ready", os.getpid()))
-    fd = data_conn.fileno()
-    pending = bytearray()
-    reason = "unknown"
-    try:
-        reason = _pump(fd, sink, pending, flush_interval_s, stop)
-    except Exception as exc:  # a bug or a corrupt stream: finalise what we have
-        reason = f"writer error: {type(exc).__name__}: {exc}"
-        raise
-    finally:
-        summary = sink.finish(reason, len(pending))
-        try:
-            status_conn.send(("done", summary))
-        except OSError:
-            pass  # the ground station is gone
-
-
-# The writer polls the pipe instead of waiting in select(): a reader blocked on the pipe is woken by every
-# write, and that wake-up is paid inside the control loop's write() (about 2 us more per record, measured).
-_POLL_S = 0.02
-_READ_BUDGET = 8 << 20  # bytes per poll before the flush deadline is looked at again
-
-
-def _pump(fd: int, sink: _McapSink, pending: bytearray, flush_interval_s: float, stop: threading.Event) -> str:
-    os.set_blocking(fd, False)
-    next_flush = time.monotonic() + flush_interval_s
-    while True:
-        terminated = stop.is_set()
-        if _read_available(fd, sink, pending):
-            return "closed" if sink.close_info is not None else "ground station vanished (pipe EOF without close)"
-        if terminated:
-            return "writer terminated (SIGTERM)"
-        now = time.monotonic()
-        if now >= next_flush:
-            sink.flush()
-            next_flush = now + flush_interval_s
-        time.sleep(max(0.0, min(_POLL_S, next_flush - time.monotonic())))
-
-
-def _read_available(fd: int, sink: _McapSink, pending: bytearray) -> bool:
-    """Consume what the pipe holds now (up to a budget); True at EOF (every write end closed)."""
-    taken = 0
-    while taken < _READ_BUDGET:
-        try:
-            chunk = os.read(fd, 1 << 20)
-        except BlockingIOError:
-            return False
-        if not chunk:
-            return True
-        taken += len(chunk)
-        pending += chunk
-        _consume_frames(pending, sink)
-    return False
-
-
-def _consume_frames(pending: bytearray, sink: _McapSink) -> None:
-    """Hand every complete frame in `pending` to the sink and remove it; a partial frame stays."""
-    view = memoryview(pending)
-    pos, end = 0, len(pending)
-    try:
-        while end - pos >= _FRAME.size:
-            (size,) = _FRAME.unpack_from(view, pos)
-            if size > _MAX_FRAME_BYTES:
-                raise ValueError(f"corrupt pipe stream: frame of {size} bytes")
-            stop = pos + _FRAME.size + size
-            if stop > end:
-                break
-            sink.add_frame(view[pos + _FRAME.size : stop])
-            pos = stop
-    finally:
-        view.release()
-    del pending[:pos]
-
-
-def _to_ns(t: float) -> int:
-    """Seconds -> non-negative integer ns for MCAP (a NaN or negative time becomes 0, the record is kept)."""
-    if not (t >= 0.0) or math.isinf(t):
-        return 0
-    return min(round(t * 1e9), (1 << 64) - 1)
-
-
-def _json_default(obj: Any) -> Any:
-    tolist = getattr(obj, "tolist", None)  # numpy arrays and scalars
-    if callable(tolist):
-        return tolist()
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return dataclasses.asdict(obj)
-    if isinstance(obj, (set, frozenset)):
-        return sorted(obj, key=repr)
-    if isinstance(obj, (bytes, bytearray)):
-        return obj.hex()
-    return str(obj)
-
-
-def _schema_of(value: Any) -> dict[str, Any]:
-    """A descriptive JSON schema of a value (leaves nullable: later records may hold null)."""
-    if isinstance(value, Mapping):
-        return {"type": "object", "properties": {str(k): _schema_of(v) for k, v in value.items()}}
-    if isinstance(value, (list, tuple)):
-        return {"type": "array", "items": _schema_of(value[0]) if value else {}}
-    if isinstance(value, bool):
-        return {"type": ["boolean", "null"]}
-    if isinstance(value, (int, float)):
-        return {"type": ["number", "null"]}
-    if isinstance(value, str):
-        return {"type": ["string", "null"]}
-    if hasattr(value, "tolist"):
-        return _schema_of(value.tolist())
-    return {}
