@@ -221,6 +221,7 @@ class HocbfFilter:
             self._c[n_cbf:] = -env.A
             self._d[n_cbf:] = -env.b
         self._last_active: tuple[str | int, ...] = ()
+        self._warm_from: tuple[np.ndarray, np.ndarray] | None = None  # the newest guess's (primal, dual) (_answer)
         self.verified_solves = 0  # hard QPs answered by the verified guess (of counters[SOLVED])
 
     @staticmethod
@@ -307,6 +308,9 @@ class HocbfFilter:
             l_hard = self._l_hard
             l_hard[:len(rhs_n)] = rhs_n
             self._hard.update(-2.0 * z_nominal, l_hard, lg_n.ravel(), self._hard_cbf_idx)
+            if self._warm_from is not None:  # the guess answered since OSQP last solved: start from its answer
+                self._hard.warm_start(*self._warm_from)
+                self._warm_from = None
             status, iterations, z = self._hard.solve()
             if status == "solved" or (status == "solved inaccurate" and self._acceptable(z, lg_n, rhs_n)):
                 if np.isfinite(z).all():
@@ -332,13 +336,13 @@ class HocbfFilter:
         """`filter` for a predicted state, discarded, on twins of the flight's OSQP problems (set up alike): the next
         tick finds the solver's code and data warm, and the flight's own warm start and counters stay untouched."""
         hard, soft, soft_iterations, counters = self._hard, self._soft, self._soft_iterations, dict(self.counters)
-        last_active, verified = self._last_active, self.verified_solves
+        last_active, verified, warm_from = self._last_active, self.verified_solves, self._warm_from
         self._hard, self._soft = self._twin_hard, self._twin_soft
         try:
             self.filter(u_nominal, rows)
         finally:
             self._hard, self._soft, self._soft_iterations = hard, soft, soft_iterations
-            self._last_active, self.verified_solves = last_active, verified
+            self._last_active, self.verified_solves, self._warm_from = last_active, verified, warm_from
             self.counters.update(counters)
 
     # ------------------------------------------------------------------------------------------- the verified guess
@@ -361,12 +365,12 @@ class HocbfFilter:
         if previous:
             found = self._projection(z_nominal, c, d, d_scale, previous)
             if found is not None:
-                return self._answer(found, names, n_cbf)
+                return self._answer(found, previous, names, n_cbf)
         worst = int((lg_n @ z_nominal - rhs_n).argmin())
         if previous != [worst]:
             found = self._projection(z_nominal, c, d, d_scale, [worst])
             if found is not None:
-                return self._answer(found, names, n_cbf)
+                return self._answer(found, [worst], names, n_cbf)
         return None
 
     def _previous_rows(self, names: list[str], n_cbf: int) -> list[int]:
@@ -383,8 +387,9 @@ class HocbfFilter:
 
     @staticmethod
     def _projection(z0: np.ndarray, c: np.ndarray, d: np.ndarray, d_scale: np.ndarray,
-                    rows: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
-        """(z, C z - d) for z0 projected onto {C_S z = d_S} when that is the optimum over all of C z >= d."""
+                    rows: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(z, the rows tight at z, the multipliers lam of `rows`) for z0 projected onto {C_S z = d_S} when that is
+        the optimum over all of C z >= d."""
         g = c[rows]
         lam = d[rows] - g @ z0
         if len(rows) > 1:  # (one row is a unit vector: C_S C_S' = 1)
@@ -400,12 +405,19 @@ class HocbfFilter:
             return None
         if len(rows) > 1 and (np.abs(slack[rows]) > 1e-9 * d_scale[rows]).any():
             return None  # a held row not tight (an ill-conditioned solve): complementary slackness fails
-        return z, slack <= 1e-6 * d_scale  # tight as `_active` counts it
+        return z, slack <= 1e-6 * d_scale, lam  # tight as `_active` counts it
 
-    def _answer(self, found: tuple[np.ndarray, np.ndarray], names: list[str],
+    def _answer(self, found: tuple[np.ndarray, np.ndarray, np.ndarray], held: list[int], names: list[str],
                 n_cbf: int) -> tuple[np.ndarray, tuple[str, ...]]:
-        """The guess's answer and its active rows' names (as `_active` names them), remembered for the next tick."""
-        z, tight = found
+        """The guess's answer and its active rows' names (as `_active` names them), remembered for the next tick;
+        OSQP's next solve warm-started from it. (Left at the last answer OSQP found, the warm start goes stale over
+        the ticks the guess answers: on the line x8 the ticks that still reach OSQP then took 1,831 iterations on
+        average instead of 1,136.) OSQP's dual of `l <= A z` for z = z0 + C_S' lam: y = -2 lam on a barrier row
+        (a lower bound), +2 lam on an envelope row (an upper bound, negated in C)."""
+        z, tight, lam = found
+        y = np.zeros(len(self._d))
+        y[held] = np.where(np.array(held) < n_cbf, -2.0, 2.0) * lam
+        self._warm_from = (z, y)  # applied once OSQP holds a tick's data (solve_active): its z = A x needs this A
         rows = np.flatnonzero(tight).tolist()
         self._last_active = self._keys(rows, names, n_cbf)
         active = [names[i] for i in rows if i < n_cbf and names[i]]

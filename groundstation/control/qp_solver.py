@@ -45,6 +45,14 @@ class OsqpProblem:
         ext.update_data_vec(q=q, l=lower, u=None)
         ext.update_data_mat(P_x=None, P_i=None, A_x=a_x, A_i=a_idx)
 
+    def warm_start(self, x: np.ndarray, y: np.ndarray) -> None:
+        """Start the next solve from the primal x and the dual y (an answer found without OSQP: the one it would
+        have warm-started from)."""
+        if self._ext is None:
+            self.solver.warm_start(x=x, y=y)
+        else:
+            self._ext.warm_start(x, y)
+
     def solve(self) -> tuple[str, int, np.ndarray]:
         """(status, iterations, a copy of the primal solution)."""
         ext = self._ext

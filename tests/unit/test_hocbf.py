@@ -345,3 +345,28 @@ def test_a_guess_that_is_not_the_optimum_is_refused_and_osqp_answers():
     assert report.status == "solved" and "cbf_theta" in report.active and "cbf_phi" not in report.active
     assert np.max(np.abs(u - exact)) < 1e-6
     assert filt._last_active == ("cbf_theta",)  # the next tick guesses what was active
+
+
+def test_after_a_guessed_answer_osqp_starts_from_it():
+    """A tick the guess answered leaves OSQP warm-started at that answer (primal and dual), as if OSQP had solved
+    it: the same QP given to OSQP next converges in fewer iterations than from a cold start, to the same answer."""
+    flown, qps = _flown_qps()
+
+    def new_filter():
+        return HocbfFilter(flown.settings, ENVELOPE, room_rows=flown.room_rows, room_slack_weight=flown.room_slack_weight)
+    guessing = new_filter()
+    for u_nom, lg, rhs, names in qps:
+        _, report = guessing.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
+        if report.status == "solved" and report.iterations == 0 and guessing.verified_solves > 20:
+            break
+    else:
+        pytest.fail("no QP of the flight was answered by the guess")
+    guessed = guessing.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)[0]
+    guessing._verified_guess = lambda *args: None  # the same QP, now to OSQP
+    u_warm, warm = guessing.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
+    cold_filter = new_filter()
+    cold_filter._verified_guess = lambda *args: None
+    u_cold, cold = cold_filter.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
+    assert warm.status == cold.status == "solved"
+    assert np.max(np.abs(u_warm - guessed)) < 1e-6 and np.max(np.abs(u_cold - guessed)) < 1e-6
+    assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
