@@ -48,6 +48,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from groundstation.config import CbfSettings
+from groundstation.control import qp_guess
 from groundstation.control.base import CbfReport
 from groundstation.control.qp_solver import OsqpProblem
 from groundstation.records import CbfStatus
@@ -217,12 +218,15 @@ class HocbfFilter:
         # envelope row's index), so a separation row is recognised when the rows' order by h changes.
         self._c = np.zeros((n_cbf + n_env, 4))
         self._d = np.full(n_cbf + n_env, -_INF)
+        self._d_scale = np.abs(self._d) + 1.0
         if env is not None and n_env:
             self._c[n_cbf:] = -env.A
             self._d[n_cbf:] = -env.b
         self._last_active: tuple[str | int, ...] = ()
         self._warm_from: tuple[np.ndarray, np.ndarray] | None = None  # the newest guess's (primal, dual) (_answer)
+        self._last_conflict: tuple[str | int, ...] = ()  # the previous relaxed answer's slacked and envelope rows
         self.verified_solves = 0  # hard QPs answered by the verified guess (of counters[SOLVED])
+        self.certified_infeasible = 0  # hard QPs proven infeasible without OSQP (Farkas, qp_guess.infeasible)
 
     @staticmethod
     def _entry_indices(a: sp.csc_matrix, n_rows: int, n_cols: int) -> np.ndarray:
@@ -297,14 +301,20 @@ class HocbfFilter:
         names = names + [""] * (self._n_rows - given)
         lg_n, rhs_n, unsteerable_violated = self._normalised(lg, rhs)
         z_nominal = u_nominal / self._scale
+        self._fill_rows(lg_n, rhs_n)
         status, iterations = "unsolved", 0
-        if not unsteerable_violated:  # else the hard QP is infeasible for sure
+        infeasible = unsteerable_violated  # then the hard QP is infeasible for sure
+        if not infeasible:
             guessed = self._verified_guess(z_nominal, lg_n, rhs_n, names)
             if guessed is not None:
                 self.counters[CbfStatus.SOLVED] += 1
                 self.verified_solves += 1
+                self._last_conflict = ()  # the rows no longer conflict: no certificate to look for next tick
                 return guessed[0] * self._scale, CbfReport(CbfStatus.SOLVED, guessed[1], barrier, psi, 0.0, 0,
                                                            time.perf_counter() - t0)
+            infeasible = self._certified_infeasible(names, len(rhs_n))
+            self.certified_infeasible += infeasible
+        if not infeasible:
             l_hard = self._l_hard
             l_hard[:len(rhs_n)] = rhs_n
             self._hard.update(-2.0 * z_nominal, l_hard, lg_n.ravel(), self._hard_cbf_idx)
@@ -316,9 +326,10 @@ class HocbfFilter:
                 if np.isfinite(z).all():
                     self.counters[CbfStatus.SOLVED] += 1
                     self._remember_active(z, names)
+                    self._last_conflict = ()
                     return z * self._scale, CbfReport(CbfStatus.SOLVED, self._active(names, z, lg_n, rhs_n), barrier, psi,
                                                       0.0, iterations, time.perf_counter() - t0)
-        if unsteerable_violated or "primal infeasible" in status or status == "maximum iterations reached":
+        if infeasible or "primal infeasible" in status or status == "maximum iterations reached":
             relaxed = self._relaxed(z_nominal, u_nominal, lg, rhs, lg_n, rhs_n, names)
             if relaxed is not None:
                 z, slacks, soft_iterations = relaxed
@@ -336,13 +347,13 @@ class HocbfFilter:
         """`filter` for a predicted state, discarded, on twins of the flight's OSQP problems (set up alike): the next
         tick finds the solver's code and data warm, and the flight's own warm start and counters stay untouched."""
         hard, soft, soft_iterations, counters = self._hard, self._soft, self._soft_iterations, dict(self.counters)
-        last_active, verified, warm_from = self._last_active, self.verified_solves, self._warm_from
+        memory = (self._last_active, self._warm_from, self._last_conflict, self.verified_solves, self.certified_infeasible)
         self._hard, self._soft = self._twin_hard, self._twin_soft
         try:
             self.filter(u_nominal, rows)
         finally:
             self._hard, self._soft, self._soft_iterations = hard, soft, soft_iterations
-            self._last_active, self.verified_solves, self._warm_from = last_active, verified, warm_from
+            self._last_active, self._warm_from, self._last_conflict, self.verified_solves, self.certified_infeasible = memory
             self.counters.update(counters)
 
     # ------------------------------------------------------------------------------------------- the verified guess
@@ -357,55 +368,45 @@ class HocbfFilter:
         OSQP's polishing computes from the active set its iterations found). Guesses: the previous answer's active
         set, then the most violated row alone. The tolerance, 1e-9 relative, is tighter than OSQP's eps (1e-8)."""
         n_cbf = len(rhs_n)
-        c, d = self._c, self._d
-        c[:n_cbf] = lg_n
-        d[:n_cbf] = rhs_n
-        d_scale = np.abs(d) + 1.0
-        previous = self._previous_rows(names, n_cbf)
+        c, d, d_scale = self._c, self._d, self._d_scale
+        previous = self._previous_rows(self._last_active, names, n_cbf)
         if previous:
-            found = self._projection(z_nominal, c, d, d_scale, previous)
+            found = qp_guess.projection(z_nominal, c, d, d_scale, previous)
             if found is not None:
                 return self._answer(found, previous, names, n_cbf)
         worst = int((lg_n @ z_nominal - rhs_n).argmin())
         if previous != [worst]:
-            found = self._projection(z_nominal, c, d, d_scale, [worst])
+            found = qp_guess.projection(z_nominal, c, d, d_scale, [worst])
             if found is not None:
                 return self._answer(found, [worst], names, n_cbf)
         return None
 
-    def _previous_rows(self, names: list[str], n_cbf: int) -> list[int]:
-        """The previous answer's active constraints as rows of this tick's C (none if one of them is gone)."""
+    def _certified_infeasible(self, names: list[str], n_cbf: int) -> bool:
+        """Whether the rows the previous relaxed answer found in conflict provably still are (qp_guess.infeasible):
+        the hard QP then has no solution, and OSQP is not asked to prove it."""
+        rows = self._previous_rows(self._last_conflict, names, n_cbf, limit=None)
+        return bool(rows) and qp_guess.infeasible(self._c, self._d, rows)
+
+    def _fill_rows(self, lg_n: np.ndarray, rhs_n: np.ndarray) -> None:
+        """This tick's barrier rows into C z >= d (the envelope's rows are constant), and 1 + |d|."""
+        n_cbf = len(rhs_n)
+        self._c[:n_cbf] = lg_n
+        self._d[:n_cbf] = rhs_n
+        self._d_scale = np.abs(self._d) + 1.0
+
+    @staticmethod
+    def _previous_rows(keys: tuple[str | int, ...], names: list[str], n_cbf: int, limit: int | None = 4) -> list[int]:
+        """A previous answer's constraints (`keys`) as rows of this tick's C (none if one of them is gone, or if
+        they are more than `limit`: more than 4 rows held as equalities in R^4 are dependent)."""
         rows = []
-        for key in self._last_active:
+        for key in keys:
             if isinstance(key, int):
                 rows.append(n_cbf + key)
             elif key in names:
                 rows.append(names.index(key))
             else:
                 return []
-        return rows if len(rows) <= 4 else []  # more than 4 rows in R^4 are dependent
-
-    @staticmethod
-    def _projection(z0: np.ndarray, c: np.ndarray, d: np.ndarray, d_scale: np.ndarray,
-                    rows: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """(z, the rows tight at z, the multipliers lam of `rows`) for z0 projected onto {C_S z = d_S} when that is
-        the optimum over all of C z >= d."""
-        g = c[rows]
-        lam = d[rows] - g @ z0
-        if len(rows) > 1:  # (one row is a unit vector: C_S C_S' = 1)
-            try:
-                lam = np.linalg.solve(g @ g.T, lam)
-            except np.linalg.LinAlgError:  # dependent rows: no unique multipliers; OSQP decides
-                return None
-        if lam.min() < -1e-9:
-            return None
-        z = z0 + lam @ g
-        slack = c @ z - d
-        if not (slack >= -1e-9 * d_scale).all():  # a row broken (or NaN): not the optimum
-            return None
-        if len(rows) > 1 and (np.abs(slack[rows]) > 1e-9 * d_scale[rows]).any():
-            return None  # a held row not tight (an ill-conditioned solve): complementary slackness fails
-        return z, slack <= 1e-6 * d_scale, lam  # tight as `_active` counts it
+        return rows if limit is None or len(rows) <= limit else []
 
     def _answer(self, found: tuple[np.ndarray, np.ndarray, np.ndarray], held: list[int], names: list[str],
                 n_cbf: int) -> tuple[np.ndarray, tuple[str, ...]]:
@@ -431,8 +432,7 @@ class HocbfFilter:
 
     def _remember_active(self, z: np.ndarray, names: list[str]) -> None:
         """OSQP's answer's active constraints, the next tick's first guess."""
-        c, d = self._c, self._d  # filled by this tick's _verified_guess
-        tight = np.flatnonzero(c @ z - d <= 1e-6 * (1.0 + np.abs(d)))
+        tight = np.flatnonzero(self._c @ z - self._d <= 1e-6 * self._d_scale)  # (this tick's rows: _fill_rows)
         self._last_active = self._keys(tight.tolist(), names, len(names))
 
     def _normalised(self, lg: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -462,6 +462,22 @@ class HocbfFilter:
                  names: list[str]) -> tuple[np.ndarray, tuple[float, float, float], int] | None:
         """The relaxed QP (a slack per cbf row, the envelope hard): (z, (attitude, separation, room) slack, its
         iterations), counted; None when OSQP does not solve it either (its iterations in `_soft_iterations`)."""
+        z, iterations = self._relaxed_osqp(z_nominal, u_nominal, lg_n, rhs_n, names)
+        if z is None:
+            return None
+        violation = np.maximum(rhs - lg @ (z * self._scale), 0.0)
+        n_att = len(self.names)
+        n_fixed = n_att + self.room_rows
+        slack = float(np.max(violation[:n_att])) if n_att else 0.0
+        sep_slack = float(np.max(violation[n_fixed:])) if self.separation_rows else 0.0
+        room_slack = float(np.max(violation[n_att:n_fixed])) if self.room_rows else 0.0
+        self.counters[CbfStatus.INFEASIBLE_RELAXED] += 1
+        return z, (slack, sep_slack, room_slack), iterations
+
+    def _relaxed_osqp(self, z_nominal: np.ndarray, u_nominal: np.ndarray, lg_n: np.ndarray, rhs_n: np.ndarray,
+                      names: list[str]) -> tuple[np.ndarray | None, int]:
+        """OSQP's answer of the relaxed QP (None when it has none worth taking) and its iterations; its slacked
+        and envelope rows (the rows in conflict) are where the next tick looks for a certificate of infeasibility."""
         n = len(names)
         q = self._q_soft
         q[:4] = -2.0 * z_nominal
@@ -472,16 +488,13 @@ class HocbfFilter:
         self._soft_iterations = iterations
         solved = status in ("solved", "solved inaccurate") and bool(np.isfinite(x).all())
         if not solved and not self._beats_fallback(status, x, z_nominal, u_nominal, lg_n, rhs_n):
-            return None
+            return None, iterations
         z = x[:4]
-        violation = np.maximum(rhs - lg @ (z * self._scale), 0.0)
-        n_att = len(self.names)
-        n_fixed = n_att + self.room_rows
-        slack = float(np.max(violation[:n_att])) if n_att else 0.0
-        sep_slack = float(np.max(violation[n_fixed:])) if self.separation_rows else 0.0
-        room_slack = float(np.max(violation[n_att:n_fixed])) if self.room_rows else 0.0
-        self.counters[CbfStatus.INFEASIBLE_RELAXED] += 1
-        return z, (slack, sep_slack, room_slack), iterations
+        margin = self._c @ z - self._d
+        slacked = np.flatnonzero(x[4:] > 1e-7 * self._d_scale[:n]).tolist()
+        held = (n + np.flatnonzero(np.abs(margin[n:]) <= 1e-6 * self._d_scale[n:])).tolist()
+        self._last_conflict = self._keys(slacked + held, names, n)
+        return z, iterations
 
     def _beats_fallback(self, status: str, x: np.ndarray, z_nominal: np.ndarray, u_nominal: np.ndarray,
                         lg_n: np.ndarray, rhs_n: np.ndarray) -> bool:

@@ -17,6 +17,7 @@ from groundstation.rotations import wrap_pi
 from groundstation.trajectory import Reference
 
 CONFIG = SystemConfig()
+_BIG = 1e9  # a row's bound no input is near
 MODEL = BlimpModel(CONFIG.vehicle)
 ENVELOPE = actuator_envelope(CONFIG)
 
@@ -305,6 +306,7 @@ def test_the_verified_guess_is_the_exact_optimum_and_reports_what_osqp_would():
     osqp_only = HocbfFilter(flown.settings, ENVELOPE, room_rows=flown.room_rows,
                             room_slack_weight=flown.room_slack_weight)
     osqp_only._verified_guess = lambda *args: None
+    osqp_only._certified_infeasible = lambda *args: False
     compared = 0
     for u_nom, lg, rhs, names in qps:
         u_a, a = guessing.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
@@ -324,6 +326,7 @@ def test_the_verified_guess_is_the_exact_optimum_and_reports_what_osqp_would():
     assert compared > 50
     assert guessing.verified_solves > 0.5 * compared, (guessing.verified_solves, compared)
     assert osqp_only.verified_solves == 0
+    assert guessing.certified_infeasible > 0  # conflicting rows were proven so: and OSQP relaxed as it would have
     assert guessing.counters == osqp_only.counters
 
 
@@ -370,3 +373,48 @@ def test_after_a_guessed_answer_osqp_starts_from_it():
     assert warm.status == cold.status == "solved"
     assert np.max(np.abs(u_warm - guessed)) < 1e-6 and np.max(np.abs(u_cold - guessed)) < 1e-6
     assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
+
+
+def test_a_certificate_of_infeasibility_is_found_only_where_there_is_one():
+    """Farkas: rows that cannot all hold have y >= 0 with C' y = 0, d' y > 0; a feasible set has none (the check
+    then answers False and OSQP decides), nor has a set whose null space is not one-dimensional."""
+    from groundstation.control.qp_guess import infeasible
+
+    e = np.eye(4)
+    c = np.vstack([e[0], -e[0], e[1], -e[1], e[2]])
+    d = np.array([0.3, -0.1, 0.0, 0.0, 0.0])  # x >= 0.3 and x <= 0.1: no solution
+    assert infeasible(c, d, [0, 1])
+    assert not infeasible(c, np.array([0.1, -0.3, 0, 0, 0.0]), [0, 1])  # 0.1 <= x <= 0.3: feasible
+    assert not infeasible(c, d, [0, 2, 4])  # independent rows in R^4: always feasible
+    assert not infeasible(c, d, [0])
+    # a simplex's five facets, pushed past each other: the sum of their normals is 0, so y = 1 certifies it
+    normals = np.vstack([e, -np.ones(4) / 2.0])
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    assert infeasible(normals, np.full(5, 0.2), list(range(5)))
+    assert not infeasible(normals, np.full(5, -0.2), list(range(5)))  # pulled back: a simplex around 0
+    for _ in range(200):  # random feasible systems (0 meets them) are never certified infeasible
+        rng = np.random.default_rng(_)
+        k = int(rng.integers(2, 7))
+        m = rng.normal(size=(k, 4))
+        assert not infeasible(m, -rng.uniform(0.0, 1.0, k), list(range(k)))
+
+
+def test_a_hard_qp_certified_infeasible_relaxes_as_osqp_would_have():
+    """The rows of a relaxed tick conflict again on the next one: the filter proves it without OSQP's hard solve
+    (no hard-QP iterations) and relaxes; the same QP given to a filter without the certificate is found primal
+    infeasible by OSQP and relaxed to the same answer."""
+    filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE, room_rows=6, room_slack_weight=CONFIG.room.slack_weight)
+    plain = HocbfFilter(CONFIG.controller.cbf, ENVELOPE, room_rows=6, room_slack_weight=CONFIG.room.slack_weight)
+    plain._certified_infeasible = lambda *args: False
+    # Two rows within the fans' reach that cannot both hold (fy >= 5 mN and fy <= -5 mN), the walls far away.
+    rows = [BarrierRow("cbf_phi", np.array([0.0, 1.0, 0.0, 0.0]), 0.005, 0.0, 0.0),
+            BarrierRow("cbf_theta", np.array([0.0, -1.0, 0.0, 0.0]), 0.005, 0.0, 0.0)]
+    rows += [BarrierRow(f"room_{i}", np.zeros(4), -_BIG, 0.0, 0.0) for i in range(6)]
+    first = filt.filter(np.zeros(4), rows)[1]
+    assert first.status == "infeasible_relaxed" and filt.certified_infeasible == 0  # OSQP proved it once
+    u, again = filt.filter(np.zeros(4), rows)
+    u_plain, plain_report = plain.filter(np.zeros(4), rows)
+    assert again.status == plain_report.status == "infeasible_relaxed"
+    assert filt.certified_infeasible == 1
+    assert again.iterations < plain_report.iterations  # the hard QP's iterations were skipped
+    assert np.max(np.abs(u - u_plain)) < 1e-6
