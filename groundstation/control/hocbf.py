@@ -227,6 +227,7 @@ class HocbfFilter:
         self._last_conflict: tuple[str | int, ...] = ()  # the previous relaxed answer's slacked and envelope rows
         self.verified_solves = 0  # hard QPs answered by the verified guess (of counters[SOLVED])
         self.certified_infeasible = 0  # hard QPs proven infeasible without OSQP (Farkas, qp_guess.infeasible)
+        self.verified_relaxed = 0  # relaxed QPs answered by the verified guess (of counters[INFEASIBLE_RELAXED])
 
     @staticmethod
     def _entry_indices(a: sp.csc_matrix, n_rows: int, n_cols: int) -> np.ndarray:
@@ -347,13 +348,15 @@ class HocbfFilter:
         """`filter` for a predicted state, discarded, on twins of the flight's OSQP problems (set up alike): the next
         tick finds the solver's code and data warm, and the flight's own warm start and counters stay untouched."""
         hard, soft, soft_iterations, counters = self._hard, self._soft, self._soft_iterations, dict(self.counters)
-        memory = (self._last_active, self._warm_from, self._last_conflict, self.verified_solves, self.certified_infeasible)
+        memory = (self._last_active, self._warm_from, self._last_conflict, self.verified_solves, self.certified_infeasible,
+                  self.verified_relaxed)
         self._hard, self._soft = self._twin_hard, self._twin_soft
         try:
             self.filter(u_nominal, rows)
         finally:
             self._hard, self._soft, self._soft_iterations = hard, soft, soft_iterations
-            self._last_active, self._warm_from, self._last_conflict, self.verified_solves, self.certified_infeasible = memory
+            (self._last_active, self._warm_from, self._last_conflict, self.verified_solves, self.certified_infeasible,
+             self.verified_relaxed) = memory
             self.counters.update(counters)
 
     # ------------------------------------------------------------------------------------------- the verified guess
@@ -462,9 +465,13 @@ class HocbfFilter:
                  names: list[str]) -> tuple[np.ndarray, tuple[float, float, float], int] | None:
         """The relaxed QP (a slack per cbf row, the envelope hard): (z, (attitude, separation, room) slack, its
         iterations), counted; None when OSQP does not solve it either (its iterations in `_soft_iterations`)."""
-        z, iterations = self._relaxed_osqp(z_nominal, u_nominal, lg_n, rhs_n, names)
-        if z is None:
-            return None
+        z, iterations = self._relaxed_guess(z_nominal, names), 0
+        if z is not None:
+            self.verified_relaxed += 1
+        else:
+            z, iterations = self._relaxed_osqp(z_nominal, u_nominal, lg_n, rhs_n, names)
+            if z is None:
+                return None
         violation = np.maximum(rhs - lg @ (z * self._scale), 0.0)
         n_att = len(self.names)
         n_fixed = n_att + self.room_rows
@@ -473,6 +480,17 @@ class HocbfFilter:
         room_slack = float(np.max(violation[n_att:n_fixed])) if self.room_rows else 0.0
         self.counters[CbfStatus.INFEASIBLE_RELAXED] += 1
         return z, (slack, sep_slack, room_slack), iterations
+
+    def _relaxed_guess(self, z_nominal: np.ndarray, names: list[str]) -> np.ndarray | None:
+        """The relaxed QP's answer from the rows the previous relaxed answer held, when it provably is the answer
+        (qp_guess.relaxed)."""
+        n = len(names)
+        rows = self._previous_rows(self._last_conflict, names, n, limit=None)
+        if not rows:
+            return None
+        slacked, held = [i for i in rows if i < n], [i for i in rows if i >= n]
+        found = qp_guess.relaxed(z_nominal, self._c, self._d, self._d_scale, n, self._slack_weights, slacked, held)
+        return None if found is None else found[0]
 
     def _relaxed_osqp(self, z_nominal: np.ndarray, u_nominal: np.ndarray, lg_n: np.ndarray, rhs_n: np.ndarray,
                       names: list[str]) -> tuple[np.ndarray | None, int]:

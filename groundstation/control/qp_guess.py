@@ -7,8 +7,10 @@ KKT conditions is its unique optimum: guess which constraints hold with equality
 between ticks: the previous tick's), solve the small linear system that equality makes, and check the rest. What
 passes is the QP's answer to the solver's accuracy and better (1e-9 relative); what fails goes to OSQP, which
 stays the solver of every QP no guess answers. The second check certifies that the hard QP has no solution
-(Farkas), so a tick whose rows still conflict as on the previous one skips OSQP's ~850 iterations of proving it
-and goes to the relaxed QP (OSQP's, always: a guess for it was tried and not kept, docs/timing.md).
+(Farkas), so a tick whose rows still conflict as on the previous one skips OSQP's ~850 iterations of proving it;
+the third answers the relaxed QP (a slack s_i >= 0 per barrier row, w_i s_i^2 in the objective) from the rows the
+previous relaxed answer held, by its own KKT conditions (OSQP's relaxed QP takes ~550 iterations, up to its cap
+of 4,000, on rows whose slack weights span 1e3-1e5).
 
 Pure functions of arrays (no state: the filter keeps the guesses), tested against OSQP and quadprog
 (tests/unit/test_hocbf.py).
@@ -66,3 +68,41 @@ def infeasible(c: np.ndarray, d: np.ndarray, rows: list[int]) -> bool:
         return False
     return bool(np.isfinite(y).all() and d[rows] @ y >= 1.0 - TOLERANCE
                 and np.abs(m.T @ y).max() <= TOLERANCE * max(1.0, float(y.sum())))
+
+
+def relaxed(z0: np.ndarray, c: np.ndarray, d: np.ndarray, d_scale: np.ndarray, n_rows: int, weights: np.ndarray,
+            slacked: list[int], held: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The relaxed QP's answer if `slacked` (barrier rows, index < n_rows) are the rows given slack and `held`
+    (envelope rows, index >= n_rows) the envelope rows active: (z, every barrier row's slack); else None.
+
+    With s_i = d_i - g_i z on the slacked rows the objective is |z - z0|^2 + sum w_i (d_i - g_i z)^2, strictly
+    convex in z (H = 2 I + 2 sum w_i g_i g_i'), and the held rows are equalities: z solves H z - C_E' nu = r,
+    C_E z = d_E (r = 2 z0 + 2 sum w_i d_i g_i; least squares, so that an envelope vertex where more facets meet than
+    z has dimensions still gives its unique z). It is the optimum when its slacks are >= 0, every other barrier
+    row holds without one, the envelope holds, and some nu >= 0 makes C_E' nu = H z - r (found by NNLS, as
+    `infeasible` finds y): the KKT conditions of the QP in (z, s)."""
+    g, w, dp = c[slacked], weights[slacked], d[slacked]
+    h = 2.0 * np.eye(4) + 2.0 * (g.T * w) @ g
+    r = 2.0 * z0 + 2.0 * g.T @ (w * dp)
+    k = len(held)
+    if k:
+        ce = c[held]
+        kkt = np.zeros((4 + k, 4 + k))
+        kkt[:4, :4], kkt[:4, 4:], kkt[4:, :4] = h, -ce.T, ce
+        z = np.linalg.lstsq(kkt, np.concatenate([r, d[held]]), rcond=None)[0][:4]
+        if np.abs(ce @ z - d[held]).max() > TOLERANCE * d_scale[held].max():
+            return None  # the held rows do not meet in one point
+        _, residual = nnls(ce.T, h @ z - r)  # (the multipliers themselves are not needed)
+        if residual > TOLERANCE * max(1.0, float(np.abs(r).max())):
+            return None  # no non-negative multipliers: an envelope row pulls the wrong way
+    else:
+        z = np.linalg.solve(h, r)
+    margin = c @ z - d  # barrier rows: g z - d (-s on the slacked ones); envelope rows: b - a z
+    tol = TOLERANCE * d_scale
+    slack = np.zeros(n_rows)
+    slack[slacked] = -margin[slacked]
+    others = np.ones(len(d), dtype=bool)
+    others[slacked] = False
+    if not np.isfinite(z).all() or (slack < -tol[:n_rows]).any() or (margin[others] < -tol[others]).any():
+        return None
+    return z, slack

@@ -307,11 +307,17 @@ def test_the_verified_guess_is_the_exact_optimum_and_reports_what_osqp_would():
                             room_slack_weight=flown.room_slack_weight)
     osqp_only._verified_guess = lambda *args: None
     osqp_only._certified_infeasible = lambda *args: False
-    compared = 0
+    osqp_only._relaxed_guess = lambda *args: None
+    compared = relaxed = 0
     for u_nom, lg, rhs, names in qps:
         u_a, a = guessing.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
         u_b, b = osqp_only.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
         assert a.status == b.status
+        if a.status == "infeasible_relaxed":
+            relaxed += 1
+            exact = _exact_relaxed(guessing, u_nom, lg, rhs)
+            assert np.max(np.abs(u_a - exact)) < 1e-6, (a.iterations, np.max(np.abs(u_a - exact)))
+            assert np.max(np.abs(u_b - exact)) < 1e-5  # OSQP's relaxed answer, at its eps (1e-8) on worse-scaled rows
         if a.status != "solved":
             continue
         compared += 1
@@ -326,8 +332,25 @@ def test_the_verified_guess_is_the_exact_optimum_and_reports_what_osqp_would():
     assert compared > 50
     assert guessing.verified_solves > 0.5 * compared, (guessing.verified_solves, compared)
     assert osqp_only.verified_solves == 0
-    assert guessing.certified_infeasible > 0  # conflicting rows were proven so: and OSQP relaxed as it would have
+    assert guessing.certified_infeasible > 0  # conflicting rows were proven so, and relaxed as OSQP would have
+    assert relaxed > 20 and guessing.verified_relaxed > 0.5 * relaxed, (guessing.verified_relaxed, relaxed)
     assert guessing.counters == osqp_only.counters
+
+
+def _exact_relaxed(filt, u_nom, lg, rhs):
+    """The relaxed QP solved exactly (quadprog) in the filter's own terms: z = W^(1/2) mu, rows normalised and
+    clipped to the envelope's reach, a slack s_i >= 0 per row weighted w_i, the envelope hard; as mu."""
+    lg_n, rhs_n, _ = filt._normalised(lg, rhs)
+    keep = rhs_n > -1e20  # rows no input can steer have no bound
+    g, d, w = lg_n[keep], rhs_n[keep], filt._slack_weights[: len(rhs)][keep]
+    n = len(d)
+    env = filt._qp_envelope
+    p = np.diag(np.concatenate([np.full(4, 2.0), 2.0 * w]))
+    q = np.concatenate([2.0 * u_nom / filt._scale, np.zeros(n)])  # quadprog maximises q'x - x'Px/2
+    c = np.vstack([np.hstack([g, np.eye(n)]), np.hstack([np.zeros((n, 4)), np.eye(n)]),
+                   np.hstack([-env.A, np.zeros((len(env.b), n))])]).T
+    b = np.concatenate([d, np.zeros(n), -env.b])
+    return quadprog.solve_qp(p, q, c, b)[0][:4] * filt._scale
 
 
 def test_a_guess_that_is_not_the_optimum_is_refused_and_osqp_answers():
@@ -418,3 +441,22 @@ def test_a_hard_qp_certified_infeasible_relaxes_as_osqp_would_have():
     assert filt.certified_infeasible == 1
     assert again.iterations < plain_report.iterations  # the hard QP's iterations were skipped
     assert np.max(np.abs(u - u_plain)) < 1e-6
+
+
+@pytest.mark.parametrize("wrong", [("cbf_phi", "cbf_theta", "room_0"), ("cbf_phi", "cbf_theta", 0)])
+def test_a_wrong_guess_for_the_relaxed_qp_is_refused(wrong):
+    """The previous relaxed answer's rows, plus one that has no business there: a barrier row that holds without
+    slack (its slack would be negative), or an envelope row that is not active (its multiplier would be negative).
+    The guess is refused and the answer is the exact one, not the guess's (which these checks exist to stop)."""
+    filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE, room_rows=6, room_slack_weight=CONFIG.room.slack_weight)
+    rows = [BarrierRow("cbf_phi", np.array([0.0, 1.0, 0.0, 0.0]), 0.005, 0.0, 0.0),
+            BarrierRow("cbf_theta", np.array([0.0, -1.0, 0.0, 0.0]), 0.005, 0.0, 0.0),
+            BarrierRow("room_0", np.array([1.0, 0.0, 0.0, 0.0]), -0.01, 0.0, 0.0)]  # fx >= -10 mN: slack at the answer
+    rows += [BarrierRow(f"room_{i}", np.zeros(4), -_BIG, 0.0, 0.0) for i in range(1, 6)]
+    u_nom = np.array([0.002, 0.0, 0.0, 0.0])
+    assert filt.filter(u_nom, rows)[1].status == "infeasible_relaxed"
+    filt._last_conflict = wrong
+    u, report = filt.filter(u_nom, rows)
+    lg, rhs = np.array([r.lg for r in rows]), np.array([r.rhs for r in rows])
+    assert report.status == "infeasible_relaxed" and filt.verified_relaxed == 0
+    assert np.max(np.abs(u - _exact_relaxed(filt, u_nom, lg, rhs))) < 1e-6
