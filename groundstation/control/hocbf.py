@@ -225,6 +225,8 @@ class HocbfFilter:
         self._last_active: tuple[str | int, ...] = ()
         self._warm_from: tuple[np.ndarray, np.ndarray] | None = None  # the newest guess's (primal, dual) (_answer)
         self._last_conflict: tuple[str | int, ...] = ()  # the previous relaxed answer's slacked and envelope rows
+        self._conflict: list[int] | None = None  # this tick's rows in conflict (a certificate's), if it found one
+        self._soft_warm_from: tuple[np.ndarray, np.ndarray] | None = None  # the newest relaxed guess's (x, y)
         self.verified_solves = 0  # hard QPs answered by the verified guess (of counters[SOLVED])
         self.certified_infeasible = 0  # hard QPs proven infeasible without OSQP (Farkas, qp_guess.infeasible)
         self.verified_relaxed = 0  # relaxed QPs answered by the verified guess (of counters[INFEASIBLE_RELAXED])
@@ -303,6 +305,7 @@ class HocbfFilter:
         lg_n, rhs_n, unsteerable_violated = self._normalised(lg, rhs)
         z_nominal = u_nominal / self._scale
         self._fill_rows(lg_n, rhs_n)
+        self._conflict = None
         status, iterations = "unsolved", 0
         infeasible = unsteerable_violated  # then the hard QP is infeasible for sure
         if not infeasible:
@@ -313,16 +316,11 @@ class HocbfFilter:
                 self._last_conflict = ()  # the rows no longer conflict: no certificate to look for next tick
                 return guessed[0] * self._scale, CbfReport(CbfStatus.SOLVED, guessed[1], barrier, psi, 0.0, 0,
                                                            time.perf_counter() - t0)
-            infeasible = self._certified_infeasible(names, len(rhs_n))
+            self._conflict = self._certified_conflict(len(rhs_n))
+            infeasible = self._conflict is not None
             self.certified_infeasible += infeasible
         if not infeasible:
-            l_hard = self._l_hard
-            l_hard[:len(rhs_n)] = rhs_n
-            self._hard.update(-2.0 * z_nominal, l_hard, lg_n.ravel(), self._hard_cbf_idx)
-            if self._warm_from is not None:  # the guess answered since OSQP last solved: start from its answer
-                self._hard.warm_start(*self._warm_from)
-                self._warm_from = None
-            status, iterations, z = self._hard.solve()
+            status, iterations, z = self._hard_osqp(z_nominal, lg_n, rhs_n)
             if status == "solved" or (status == "solved inaccurate" and self._acceptable(z, lg_n, rhs_n)):
                 if np.isfinite(z).all():
                     self.counters[CbfStatus.SOLVED] += 1
@@ -344,19 +342,36 @@ class HocbfFilter:
             u = np.zeros(4)
         return u, CbfReport(CbfStatus.SOLVER_FAILED, (), barrier, psi, 0.0, iterations, time.perf_counter() - t0)
 
+    def _hard_osqp(self, z_nominal: np.ndarray, lg_n: np.ndarray, rhs_n: np.ndarray) -> tuple[str, int, np.ndarray]:
+        """OSQP's hard QP on this tick's rows: (status, iterations, z). From the newest guess's answer when one
+        answered since OSQP last solved; once more from z_nominal when it does not solve it although Farkas found
+        the rows feasible (qp_guess.conflict): its doubt then comes from its start, an old tick's iterates."""
+        l_hard = self._l_hard
+        l_hard[:len(rhs_n)] = rhs_n
+        self._hard.update(-2.0 * z_nominal, l_hard, lg_n.ravel(), self._hard_cbf_idx)
+        if self._warm_from is not None:
+            self._hard.warm_start(*self._warm_from)
+            self._warm_from = None
+        status, iterations, z = self._hard.solve()
+        if status not in ("solved", "solved inaccurate"):
+            self._hard.warm_start(z_nominal, np.zeros(len(self._d)))
+            status, more, z = self._hard.solve()
+            iterations += more
+        return status, iterations, z
+
     def warm(self, u_nominal: np.ndarray, rows: list[BarrierRow]) -> None:
         """`filter` for a predicted state, discarded, on twins of the flight's OSQP problems (set up alike): the next
         tick finds the solver's code and data warm, and the flight's own warm start and counters stay untouched."""
         hard, soft, soft_iterations, counters = self._hard, self._soft, self._soft_iterations, dict(self.counters)
-        memory = (self._last_active, self._warm_from, self._last_conflict, self.verified_solves, self.certified_infeasible,
-                  self.verified_relaxed)
+        memory = (self._last_active, self._warm_from, self._last_conflict, self._soft_warm_from, self.verified_solves,
+                  self.certified_infeasible, self.verified_relaxed)
         self._hard, self._soft = self._twin_hard, self._twin_soft
         try:
             self.filter(u_nominal, rows)
         finally:
             self._hard, self._soft, self._soft_iterations = hard, soft, soft_iterations
-            (self._last_active, self._warm_from, self._last_conflict, self.verified_solves, self.certified_infeasible,
-             self.verified_relaxed) = memory
+            (self._last_active, self._warm_from, self._last_conflict, self._soft_warm_from, self.verified_solves,
+             self.certified_infeasible, self.verified_relaxed) = memory
             self.counters.update(counters)
 
     # ------------------------------------------------------------------------------------------- the verified guess
@@ -384,11 +399,11 @@ class HocbfFilter:
                 return self._answer(found, [worst], names, n_cbf)
         return None
 
-    def _certified_infeasible(self, names: list[str], n_cbf: int) -> bool:
-        """Whether the rows the previous relaxed answer found in conflict provably still are (qp_guess.infeasible):
-        the hard QP then has no solution, and OSQP is not asked to prove it."""
-        rows = self._previous_rows(self._last_conflict, names, n_cbf, limit=None)
-        return bool(rows) and qp_guess.infeasible(self._c, self._d, rows)
+    def _certified_conflict(self, n_cbf: int) -> list[int] | None:
+        """The rows in conflict when the hard QP provably has no solution (qp_guess.conflict over every bounded row:
+        Farkas decides it exactly), so that OSQP is not asked to prove it; None when it has one."""
+        rows = np.flatnonzero(self._d > -_INF / 2).tolist()
+        return qp_guess.conflict(self._c, self._d, rows)
 
     def _fill_rows(self, lg_n: np.ndarray, rhs_n: np.ndarray) -> None:
         """This tick's barrier rows into C z >= d (the envelope's rows are constant), and 1 + |d|."""
@@ -482,15 +497,21 @@ class HocbfFilter:
         return z, (slack, sep_slack, room_slack), iterations
 
     def _relaxed_guess(self, z_nominal: np.ndarray, names: list[str]) -> np.ndarray | None:
-        """The relaxed QP's answer from the rows the previous relaxed answer held, when it provably is the answer
-        (qp_guess.relaxed)."""
+        """The relaxed QP's answer from the rows the previous relaxed answer held, or else from this tick's
+        conflict (the certificate's rows), when one of them provably is the answer (qp_guess.relaxed)."""
         n = len(names)
-        rows = self._previous_rows(self._last_conflict, names, n, limit=None)
-        if not rows:
-            return None
-        slacked, held = [i for i in rows if i < n], [i for i in rows if i >= n]
-        found = qp_guess.relaxed(z_nominal, self._c, self._d, self._d_scale, n, self._slack_weights, slacked, held)
-        return None if found is None else found[0]
+        previous = self._previous_rows(self._last_conflict, names, n, limit=None)
+        for rows in (previous, self._conflict):
+            if not rows:
+                continue
+            slacked, held = [i for i in rows if i < n], [i for i in rows if i >= n]
+            found = qp_guess.relaxed(z_nominal, self._c, self._d, self._d_scale, n, self._slack_weights, slacked, held)
+            if found is not None:
+                self._last_conflict = self._keys(slacked + held, names, n)
+                z, slack, dual = found
+                self._soft_warm_from = (np.concatenate([z, slack]), dual)  # OSQP's relaxed problem starts there
+                return z
+        return None
 
     def _relaxed_osqp(self, z_nominal: np.ndarray, u_nominal: np.ndarray, lg_n: np.ndarray, rhs_n: np.ndarray,
                       names: list[str]) -> tuple[np.ndarray | None, int]:
@@ -502,6 +523,9 @@ class HocbfFilter:
         l_soft = self._l_soft
         l_soft[:n] = rhs_n
         self._soft.update(q, l_soft, lg_n.ravel(), self._soft_cbf_idx)
+        if self._soft_warm_from is not None:  # a guess answered since OSQP last solved it (as `_warm_from`)
+            self._soft.warm_start(*self._soft_warm_from)
+            self._soft_warm_from = None
         status, iterations, x = self._soft.solve()
         self._soft_iterations = iterations
         solved = status in ("solved", "solved inaccurate") and bool(np.isfinite(x).all())

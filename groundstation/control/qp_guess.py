@@ -6,11 +6,11 @@ and it is the Euclidean projection of z_nom onto that polyhedron. It is strictly
 KKT conditions is its unique optimum: guess which constraints hold with equality (a flight's change rarely
 between ticks: the previous tick's), solve the small linear system that equality makes, and check the rest. What
 passes is the QP's answer to the solver's accuracy and better (1e-9 relative); what fails goes to OSQP, which
-stays the solver of every QP no guess answers. The second check certifies that the hard QP has no solution
-(Farkas), so a tick whose rows still conflict as on the previous one skips OSQP's ~850 iterations of proving it;
-the third answers the relaxed QP (a slack s_i >= 0 per barrier row, w_i s_i^2 in the objective) from the rows the
-previous relaxed answer held, by its own KKT conditions (OSQP's relaxed QP takes ~550 iterations, up to its cap
-of 4,000, on rows whose slack weights span 1e3-1e5).
+stays the solver of every QP no guess answers. The second check decides whether the hard QP has a solution at
+all (Farkas, exactly), so an infeasible tick skips OSQP's ~850 iterations of proving it. The third answers the
+relaxed QP (a slack s_i >= 0 per barrier row, w_i s_i^2 in the objective) from the rows the previous relaxed
+answer held, or those of this tick's conflict, by its own KKT conditions (OSQP takes ~550 iterations on it, up to
+its cap of 4,000: its slack weights span 1e3-1e5).
 
 Pure functions of arrays (no state: the filter keeps the guesses), tested against OSQP and quadprog
 (tests/unit/test_hocbf.py).
@@ -22,6 +22,8 @@ import numpy as np
 from scipy.optimize import nnls
 
 TOLERANCE = 1e-9  # relative (to 1 + |d|): tighter than OSQP's eps (1e-8) at which the filter solves
+MIN_GAP = 1e-6  # a conflict certified only when no z comes within ~this of meeting every row (1 / sum y): thinner
+# ones are left to OSQP, which within its eps may call them solved (the sawtooth x8 flies some)
 
 
 def projection(z0: np.ndarray, c: np.ndarray, d: np.ndarray, d_scale: np.ndarray,
@@ -50,14 +52,16 @@ def projection(z0: np.ndarray, c: np.ndarray, d: np.ndarray, d_scale: np.ndarray
     return z, slack <= 1e-6 * d_scale, lam
 
 
-def infeasible(c: np.ndarray, d: np.ndarray, rows: list[int]) -> bool:
-    """Whether the rows `rows` of C z >= d alone have no solution, by a Farkas certificate: y >= 0 with C_S' y = 0
-    and d_S' y = 1 (then 0 = (C_S' y)' z = y' C_S z >= y' d_S = 1 for any z that met them: a contradiction). Found,
-    when there is one, by non-negative least squares on [C_S'; d_S'] y = [0; 1] (scipy's NNLS, an exact active-set
-    method: ~5 us here), then checked; False when there is none (OSQP then decides). The rows a relaxed answer holds
-    are often more than a minimal conflict (an envelope vertex where six facets meet), which NNLS does not mind."""
+def conflict(c: np.ndarray, d: np.ndarray, rows: list[int]) -> list[int] | None:
+    """The rows of `rows` that cannot all hold, when C z >= d over `rows` has no solution; None when it has one.
+
+    Farkas' lemma: the system has no solution if and only if some y >= 0 has C_S' y = 0 and d_S' y = 1 (then
+    0 = (C_S' y)' z = y' C_S z >= y' d_S = 1 for any z that met them: a contradiction). Non-negative least squares
+    on [C_S'; d_S'] y = [0; 1] (scipy's NNLS, an exact active-set method: ~5-10 us here) finds such a y when there
+    is one, with a residual of zero; it is then checked. Its rows with y > 0 are the conflict (a first guess of
+    the rows the relaxed QP gives slack to, or holds at the envelope)."""
     if len(rows) < 2:
-        return False
+        return None
     m = c[rows]
     a = np.vstack([m.T, d[rows]])
     target = np.zeros(a.shape[0])
@@ -65,15 +69,19 @@ def infeasible(c: np.ndarray, d: np.ndarray, rows: list[int]) -> bool:
     try:
         y, _ = nnls(a, target)
     except (ValueError, RuntimeError):  # (non-finite rows, or its iteration cap)
-        return False
-    return bool(np.isfinite(y).all() and d[rows] @ y >= 1.0 - TOLERANCE
-                and np.abs(m.T @ y).max() <= TOLERANCE * max(1.0, float(y.sum())))
+        return None
+    scale = float(y.sum())
+    if not (np.isfinite(y).all() and 1.0 <= scale <= 1.0 / MIN_GAP and d[rows] @ y >= 1.0 - TOLERANCE
+            and np.abs(m.T @ y).max() <= TOLERANCE * scale):
+        return None  # no certificate, or one of a conflict thinner than MIN_GAP (OSQP's tolerances decide those)
+    return [rows[i] for i in np.flatnonzero(y > 1e-12 * scale).tolist()]
 
 
 def relaxed(z0: np.ndarray, c: np.ndarray, d: np.ndarray, d_scale: np.ndarray, n_rows: int, weights: np.ndarray,
-            slacked: list[int], held: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
+            slacked: list[int], held: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """The relaxed QP's answer if `slacked` (barrier rows, index < n_rows) are the rows given slack and `held`
-    (envelope rows, index >= n_rows) the envelope rows active: (z, every barrier row's slack); else None.
+    (envelope rows, index >= n_rows) the envelope rows active: (z, every barrier row's slack, OSQP's dual of its
+    relaxed problem there: `soft_dual`); else None.
 
     With s_i = d_i - g_i z on the slacked rows the objective is |z - z0|^2 + sum w_i (d_i - g_i z)^2, strictly
     convex in z (H = 2 I + 2 sum w_i g_i g_i'), and the held rows are equalities: z solves H z - C_E' nu = r,
@@ -92,11 +100,12 @@ def relaxed(z0: np.ndarray, c: np.ndarray, d: np.ndarray, d_scale: np.ndarray, n
         z = np.linalg.lstsq(kkt, np.concatenate([r, d[held]]), rcond=None)[0][:4]
         if np.abs(ce @ z - d[held]).max() > TOLERANCE * d_scale[held].max():
             return None  # the held rows do not meet in one point
-        _, residual = nnls(ce.T, h @ z - r)  # (the multipliers themselves are not needed)
+        nu, residual = nnls(ce.T, h @ z - r)
         if residual > TOLERANCE * max(1.0, float(np.abs(r).max())):
             return None  # no non-negative multipliers: an envelope row pulls the wrong way
     else:
         z = np.linalg.solve(h, r)
+        nu = np.zeros(0)
     margin = c @ z - d  # barrier rows: g z - d (-s on the slacked ones); envelope rows: b - a z
     tol = TOLERANCE * d_scale
     slack = np.zeros(n_rows)
@@ -105,4 +114,16 @@ def relaxed(z0: np.ndarray, c: np.ndarray, d: np.ndarray, d_scale: np.ndarray, n
     others[slacked] = False
     if not np.isfinite(z).all() or (slack < -tol[:n_rows]).any() or (margin[others] < -tol[others]).any():
         return None
-    return z, slack
+    return z, slack, soft_dual(weights, slack, held, nu, n_rows, len(d) - n_rows)
+
+
+def soft_dual(weights: np.ndarray, slack: np.ndarray, held: list[int], nu: np.ndarray, n_rows: int,
+              n_env: int) -> np.ndarray:
+    """OSQP's dual y of the relaxed problem (rows g z + s >= d, then s >= 0, then a z <= b; P z + q + A' y = 0) at
+    `relaxed`'s answer: -2 w s on a barrier row (a lower bound; 0 where s = 0), 0 on the slacks' own bounds, nu
+    on a held envelope row (an upper bound)."""
+    y = np.zeros(2 * n_rows + n_env)
+    y[:n_rows] = -2.0 * weights * slack
+    if held:
+        y[2 * n_rows + np.asarray(held) - n_rows] = nu
+    return y

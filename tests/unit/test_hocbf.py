@@ -306,7 +306,7 @@ def test_the_verified_guess_is_the_exact_optimum_and_reports_what_osqp_would():
     osqp_only = HocbfFilter(flown.settings, ENVELOPE, room_rows=flown.room_rows,
                             room_slack_weight=flown.room_slack_weight)
     osqp_only._verified_guess = lambda *args: None
-    osqp_only._certified_infeasible = lambda *args: False
+    osqp_only._certified_conflict = lambda *args: None
     osqp_only._relaxed_guess = lambda *args: None
     compared = relaxed = 0
     for u_nom, lg, rhs, names in qps:
@@ -398,17 +398,29 @@ def test_after_a_guessed_answer_osqp_starts_from_it():
     assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
 
 
-def test_a_certificate_of_infeasibility_is_found_only_where_there_is_one():
-    """Farkas: rows that cannot all hold have y >= 0 with C' y = 0, d' y > 0; a feasible set has none (the check
-    then answers False and OSQP decides), nor has a set whose null space is not one-dimensional."""
-    from groundstation.control.qp_guess import infeasible
+def test_a_certificate_of_infeasibility_is_found_exactly_where_there_is_one():
+    """Farkas: rows that cannot all hold have y >= 0 with C' y = 0, d' y > 0, and its rows are the conflict; a
+    feasible set has none (the check then answers None and OSQP solves)."""
+    from groundstation.control.qp_guess import conflict
+
+    def infeasible(c, d, rows):
+        return conflict(c, d, rows) is not None
 
     e = np.eye(4)
     c = np.vstack([e[0], -e[0], e[1], -e[1], e[2]])
     d = np.array([0.3, -0.1, 0.0, 0.0, 0.0])  # x >= 0.3 and x <= 0.1: no solution
     assert infeasible(c, d, [0, 1])
+    assert conflict(c, d, [0, 1, 2, 3, 4]) == [0, 1]  # the rows that conflict, not the others
     assert not infeasible(c, np.array([0.1, -0.3, 0, 0, 0.0]), [0, 1])  # 0.1 <= x <= 0.3: feasible
     assert not infeasible(c, d, [0, 2, 4])  # independent rows in R^4: always feasible
+    for _ in range(200):  # random infeasible systems: a feasible one plus a row pushed past one of its rows
+        rng = np.random.default_rng(1000 + _)
+        m = rng.normal(size=(int(rng.integers(2, 7)), 4))
+        bound = -rng.uniform(0.0, 1.0, len(m))
+        i = int(rng.integers(len(m)))
+        rows_c = np.vstack([m, -m[i]])
+        rows_d = np.concatenate([bound, [-bound[i] + 0.1]])  # m_i z >= b_i and m_i z <= b_i - 0.1
+        assert infeasible(rows_c, rows_d, list(range(len(rows_d))))
     assert not infeasible(c, d, [0])
     # a simplex's five facets, pushed past each other: the sum of their normals is 0, so y = 1 certifies it
     normals = np.vstack([e, -np.ones(4) / 2.0])
@@ -423,22 +435,20 @@ def test_a_certificate_of_infeasibility_is_found_only_where_there_is_one():
 
 
 def test_a_hard_qp_certified_infeasible_relaxes_as_osqp_would_have():
-    """The rows of a relaxed tick conflict again on the next one: the filter proves it without OSQP's hard solve
-    (no hard-QP iterations) and relaxes; the same QP given to a filter without the certificate is found primal
-    infeasible by OSQP and relaxed to the same answer."""
+    """Rows that cannot all hold: the filter proves it without OSQP's hard solve (no hard-QP iterations) and
+    relaxes; the same QP given to a filter without the certificate is found primal infeasible by OSQP and relaxed to
+    the same answer."""
     filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE, room_rows=6, room_slack_weight=CONFIG.room.slack_weight)
     plain = HocbfFilter(CONFIG.controller.cbf, ENVELOPE, room_rows=6, room_slack_weight=CONFIG.room.slack_weight)
-    plain._certified_infeasible = lambda *args: False
+    plain._certified_conflict = lambda *args: None
     # Two rows within the fans' reach that cannot both hold (fy >= 5 mN and fy <= -5 mN), the walls far away.
     rows = [BarrierRow("cbf_phi", np.array([0.0, 1.0, 0.0, 0.0]), 0.005, 0.0, 0.0),
             BarrierRow("cbf_theta", np.array([0.0, -1.0, 0.0, 0.0]), 0.005, 0.0, 0.0)]
     rows += [BarrierRow(f"room_{i}", np.zeros(4), -_BIG, 0.0, 0.0) for i in range(6)]
-    first = filt.filter(np.zeros(4), rows)[1]
-    assert first.status == "infeasible_relaxed" and filt.certified_infeasible == 0  # OSQP proved it once
     u, again = filt.filter(np.zeros(4), rows)
     u_plain, plain_report = plain.filter(np.zeros(4), rows)
     assert again.status == plain_report.status == "infeasible_relaxed"
-    assert filt.certified_infeasible == 1
+    assert filt.certified_infeasible == 1 and plain.certified_infeasible == 0
     assert again.iterations < plain_report.iterations  # the hard QP's iterations were skipped
     assert np.max(np.abs(u - u_plain)) < 1e-6
 
@@ -458,5 +468,29 @@ def test_a_wrong_guess_for_the_relaxed_qp_is_refused(wrong):
     filt._last_conflict = wrong
     u, report = filt.filter(u_nom, rows)
     lg, rhs = np.array([r.lg for r in rows]), np.array([r.rhs for r in rows])
-    assert report.status == "infeasible_relaxed" and filt.verified_relaxed == 0
+    assert report.status == "infeasible_relaxed"
+    assert filt._last_conflict != wrong  # refused (the conflict's own rows may answer instead)
     assert np.max(np.abs(u - _exact_relaxed(filt, u_nom, lg, rhs))) < 1e-6
+
+
+def test_after_a_guessed_relaxed_answer_osqp_starts_from_it():
+    """A relaxed QP the guess answered leaves OSQP's relaxed problem warm-started at that answer (primal, slacks
+    and dual): the same QP given to OSQP next converges in fewer iterations than from a cold start, to the same
+    answer (left stale, OSQP's relaxed solve of the sawtooth x8 once failed at its cap where it had not before)."""
+    def new_filter():
+        return HocbfFilter(CONFIG.controller.cbf, ENVELOPE, room_rows=6, room_slack_weight=CONFIG.room.slack_weight)
+    rows = [BarrierRow("cbf_phi", np.array([0.0, 1.0, 0.0, 0.0]), 0.005, 0.0, 0.0),
+            BarrierRow("cbf_theta", np.array([0.0, -1.0, 0.0, 0.0]), 0.005, 0.0, 0.0)]
+    rows += [BarrierRow(f"room_{i}", np.zeros(4), -_BIG, 0.0, 0.0) for i in range(6)]
+    u_nom = np.array([0.002, 0.0, 0.0, 0.0])
+    filt = new_filter()
+    guessed, report = filt.filter(u_nom, rows)
+    assert report.iterations == 0 and filt.verified_relaxed == 1  # the guess answered (the conflict's rows)
+    filt._relaxed_guess = lambda *args: None
+    u_warm, warm = filt.filter(u_nom, rows)
+    cold_filter = new_filter()
+    cold_filter._relaxed_guess = lambda *args: None
+    u_cold, cold = cold_filter.filter(u_nom, rows)
+    assert warm.status == cold.status == "infeasible_relaxed"
+    assert np.max(np.abs(u_warm - guessed)) < 1e-6 and np.max(np.abs(u_cold - guessed)) < 1e-6
+    assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
