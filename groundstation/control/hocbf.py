@@ -122,6 +122,7 @@ class HocbfFilter:
         self.separation_rows = int(separation_rows)
         self.separation_slack_weight = float(separation_slack_weight)
         self.quartic = settings.barrier == "quartic"
+        self.guessing = settings.qp.verified_guess  # the verified guesses before OSQP (qp_guess)
         self.gamma = {"cbf_phi": settings.gamma_phi, "cbf_theta": settings.gamma_theta, "cbf_yaw": settings.yaw.gamma}
         self.limits = {
             "cbf_phi": math.radians(settings.phi_limit_deg),
@@ -308,7 +309,7 @@ class HocbfFilter:
         self._conflict = None
         status, iterations = "unsolved", 0
         infeasible = unsteerable_violated  # then the hard QP is infeasible for sure
-        if not infeasible:
+        if not infeasible and self.guessing:
             guessed = self._verified_guess(z_nominal, lg_n, rhs_n, names)
             if guessed is not None:
                 self.counters[CbfStatus.SOLVED] += 1
@@ -480,7 +481,7 @@ class HocbfFilter:
                  names: list[str]) -> tuple[np.ndarray, tuple[float, float, float], int] | None:
         """The relaxed QP (a slack per cbf row, the envelope hard): (z, (attitude, separation, room) slack, its
         iterations), counted; None when OSQP does not solve it either (its iterations in `_soft_iterations`)."""
-        z, iterations = self._relaxed_guess(z_nominal, names), 0
+        z, iterations = (self._relaxed_guess(z_nominal, names) if self.guessing else None), 0
         if z is not None:
             self.verified_relaxed += 1
         else:

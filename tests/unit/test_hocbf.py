@@ -303,11 +303,8 @@ def test_the_verified_guess_is_the_exact_optimum_and_reports_what_osqp_would():
     flown, qps = _flown_qps()
     guessing = HocbfFilter(flown.settings, ENVELOPE, room_rows=flown.room_rows,
                            room_slack_weight=flown.room_slack_weight)
-    osqp_only = HocbfFilter(flown.settings, ENVELOPE, room_rows=flown.room_rows,
-                            room_slack_weight=flown.room_slack_weight)
-    osqp_only._verified_guess = lambda *args: None
-    osqp_only._certified_conflict = lambda *args: None
-    osqp_only._relaxed_guess = lambda *args: None
+    no_guess = dataclasses.replace(flown.settings, qp=dataclasses.replace(flown.settings.qp, verified_guess=False))
+    osqp_only = HocbfFilter(no_guess, ENVELOPE, room_rows=flown.room_rows, room_slack_weight=flown.room_slack_weight)
     compared = relaxed = 0
     for u_nom, lg, rhs, names in qps:
         u_a, a = guessing.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
@@ -331,7 +328,7 @@ def test_the_verified_guess_is_the_exact_optimum_and_reports_what_osqp_would():
             assert np.all(lg @ u_a >= rhs - 1e-9 * (1 + np.abs(rhs)))  # the guess's answer meets every row
     assert compared > 50
     assert guessing.verified_solves > 0.5 * compared, (guessing.verified_solves, compared)
-    assert osqp_only.verified_solves == 0
+    assert osqp_only.verified_solves == osqp_only.certified_infeasible == osqp_only.verified_relaxed == 0  # (the option)
     assert guessing.certified_infeasible > 0  # conflicting rows were proven so, and relaxed as OSQP would have
     assert relaxed > 20 and guessing.verified_relaxed > 0.5 * relaxed, (guessing.verified_relaxed, relaxed)
     assert guessing.counters == osqp_only.counters
