@@ -7,19 +7,16 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from pathlib import Path
 
 import pytest
+from log_standin import killed_after as standin_killed_after
+from log_standin import read_progress, start_standin
 from log_waits import process_gone, ticks_in, wait_for
 
 from groundstation.logs.reader import FlightLogReader, inspect_flight_log, read_metadata
-
-REPO = Path(__file__).resolve().parents[2]
-
 
 # ------------------------------------------------------------------------------------------------ crashes
 GROUND_STATION = """
@@ -38,31 +35,12 @@ while k < int(sys.argv[2]):
 
 
 def start_ground_station(path: Path, ticks: int = 10**9) -> tuple[subprocess.Popen, int]:
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-c", GROUND_STATION, str(path), str(ticks)], stdout=subprocess.PIPE, text=True,
-                            cwd=REPO, env=env)
-    first = proc.stdout.readline().split()
-    assert first[:1] == ["writer"], first
-    return proc, int(first[1])
+    return start_standin(GROUND_STATION, str(path), str(ticks))
 
 
-@contextmanager
-def killed_after(path: Path) -> Iterator[tuple[subprocess.Popen, int]]:
+def killed_after(path: Path) -> AbstractContextManager[tuple[subprocess.Popen, int]]:
     """A stand-in ground station logging to `path` (and its writer's pid), SIGKILLed when the block ends."""
-    proc, writer_pid = start_ground_station(path)
-    try:
-        yield proc, writer_pid
-    finally:
-        proc.kill()
-        proc.wait()
-
-
-def read_progress(proc: subprocess.Popen, at_least: int) -> int:
-    while True:
-        words = proc.stdout.readline().split()
-        assert words, "the ground station ended early"
-        if words[0] == "k" and int(words[1]) >= at_least:
-            return int(words[1])
+    return standin_killed_after(GROUND_STATION, str(path), str(10**9))
 
 
 @pytest.mark.e2e

@@ -10,20 +10,19 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from pathlib import Path
 
 import pytest
 from flight_harness import FlightRun, start_flight
+from log_standin import killed_after as standin_killed_after
+from log_standin import read_progress, start_standin
 from log_waits import process_gone, ticks_in, wait_for
 
 from groundstation.logs.reader import FlightLogReader, inspect_flight_log, read_metadata
 from groundstation.records import SafetyState
 
-REPO = Path(__file__).resolve().parents[2]
 BLIMPS = 3
 pytestmark = pytest.mark.e2e
 
@@ -52,31 +51,12 @@ if sys.argv[3] == "1":
 
 
 def start_ground_station(directory: Path, ticks: int = 10**9, close: bool = False) -> tuple[subprocess.Popen, int]:
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-c", GROUND_STATION, str(directory), str(ticks), "1" if close else "0"],
-                            stdout=subprocess.PIPE, text=True, cwd=REPO, env=env)
-    first = proc.stdout.readline().split()
-    assert first[:1] == ["writer"], first
-    return proc, int(first[1])
+    return start_standin(GROUND_STATION, str(directory), str(ticks), "1" if close else "0")
 
 
-@contextmanager
-def killed_after(directory: Path) -> Iterator[tuple[subprocess.Popen, int]]:
+def killed_after(directory: Path) -> AbstractContextManager[tuple[subprocess.Popen, int]]:
     """A stand-in station logging three blimps into `directory` (and its one writer's pid), SIGKILLed at the end."""
-    proc, writer_pid = start_ground_station(directory)
-    try:
-        yield proc, writer_pid
-    finally:
-        proc.kill()
-        proc.wait()
-
-
-def read_progress(proc: subprocess.Popen, at_least: int) -> int:
-    while True:
-        words = proc.stdout.readline().split()
-        assert words, "the ground station ended early"
-        if words[0] == "k" and int(words[1]) >= at_least:
-            return int(words[1])
+    return standin_killed_after(GROUND_STATION, str(directory), str(10**9), "0")
 
 
 def paths(directory: Path) -> list[Path]:
