@@ -508,10 +508,9 @@ class HocbfFilter:
             slacked, held = [i for i in rows if i < n], [i for i in rows if i >= n]
             found = qp_guess.relaxed(z_nominal, self._c, self._d, self._d_scale, n, self._slack_weights, slacked, held)
             if found is not None:
-                self._last_conflict = self._keys(slacked + held, names, n)
-                z, slack, dual = found
-                self._soft_warm_from = (np.concatenate([z, slack]), dual)  # OSQP's relaxed problem starts there
-                return z
+                self._last_conflict = self._keys(found.rows, names, n)
+                self._soft_warm_from = (np.concatenate([found.z, found.slack]), found.dual)  # OSQP's starts there
+                return found.z
         return None
 
     def _relaxed_osqp(self, z_nominal: np.ndarray, u_nominal: np.ndarray, lg_n: np.ndarray, rhs_n: np.ndarray,

@@ -18,6 +18,8 @@ Pure functions of arrays (no state: the filter keeps the guesses), tested agains
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from scipy.optimize import nnls
 
@@ -77,44 +79,74 @@ def conflict(c: np.ndarray, d: np.ndarray, rows: list[int]) -> list[int] | None:
     return [rows[i] for i in np.flatnonzero(y > 1e-12 * scale).tolist()]
 
 
+class RelaxedAnswer(NamedTuple):
+    """`relaxed`'s answer: z, every barrier row's slack, OSQP's dual of its relaxed problem there (`soft_dual`),
+    and the rows it gave slack to and held (the next tick's guess)."""
+
+    z: np.ndarray
+    slack: np.ndarray
+    dual: np.ndarray
+    rows: list[int]
+
+
 def relaxed(z0: np.ndarray, c: np.ndarray, d: np.ndarray, d_scale: np.ndarray, n_rows: int, weights: np.ndarray,
-            slacked: list[int], held: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+            slacked: list[int], held: list[int], steps: int = 4) -> RelaxedAnswer | None:
     """The relaxed QP's answer if `slacked` (barrier rows, index < n_rows) are the rows given slack and `held`
-    (envelope rows, index >= n_rows) the envelope rows active: (z, every barrier row's slack, OSQP's dual of its
-    relaxed problem there: `soft_dual`); else None.
+    (envelope rows, index >= n_rows) the envelope rows active, or sets a few steps from them; else None.
 
     With s_i = d_i - g_i z on the slacked rows the objective is |z - z0|^2 + sum w_i (d_i - g_i z)^2, strictly
     convex in z (H = 2 I + 2 sum w_i g_i g_i'), and the held rows are equalities: z solves H z - C_E' nu = r,
     C_E z = d_E (r = 2 z0 + 2 sum w_i d_i g_i; least squares, so that an envelope vertex where more facets meet than
     z has dimensions still gives its unique z). It is the optimum when its slacks are >= 0, every other barrier
     row holds without one, the envelope holds, and some nu >= 0 makes C_E' nu = H z - r (found by NNLS, as
-    `infeasible` finds y): the KKT conditions of the QP in (z, s)."""
+    `conflict` finds y): the KKT conditions of the QP in (z, s). When they fail, the sets are mended as an
+    active-set method would (a row given slack it does not need leaves, a broken barrier row gets slack, a broken
+    envelope row is held, a held one pulling the wrong way is let go) and tried again, `steps` times at most: the
+    answer is only ever taken where the KKT conditions hold, so the steps are a search, never an approximation."""
+    tol = TOLERANCE * d_scale
+    for _ in range(steps):
+        found = _relaxed_point(z0, c, d, d_scale, weights, slacked, held)
+        if found is None:
+            return None
+        z, nu, pulls_wrong = found
+        margin = c @ z - d  # barrier rows: g z - d (-s on the slacked ones); envelope rows: b - a z
+        needless = [i for i in slacked if -margin[i] < -tol[i]]
+        others = np.ones(len(d), dtype=bool)
+        others[slacked] = False
+        broken = np.flatnonzero(others & (margin < -tol)).tolist()
+        if not (pulls_wrong or needless or broken):
+            slack = np.zeros(n_rows)
+            slack[slacked] = -margin[slacked]
+            return RelaxedAnswer(z, slack, soft_dual(weights, slack, held, nu, n_rows, len(d) - n_rows), slacked + held)
+        slacked = sorted(set(slacked).difference(needless).union(i for i in broken if i < n_rows))
+        held = sorted(set(held).difference(pulls_wrong).union(i for i in broken if i >= n_rows))
+    return None
+
+
+def _relaxed_point(z0: np.ndarray, c: np.ndarray, d: np.ndarray, d_scale: np.ndarray, weights: np.ndarray,
+                   slacked: list[int], held: list[int]) -> tuple[np.ndarray, np.ndarray, list[int]] | None:
+    """`relaxed`'s z for these sets, the held rows' multipliers (NNLS) and the held rows that pull the wrong way
+    (a negative least-squares multiplier, when NNLS finds no exact non-negative one); None when z is not finite
+    or the held rows do not meet in one point."""
     g, w, dp = c[slacked], weights[slacked], d[slacked]
     h = 2.0 * np.eye(4) + 2.0 * (g.T * w) @ g
     r = 2.0 * z0 + 2.0 * g.T @ (w * dp)
-    k = len(held)
-    if k:
-        ce = c[held]
-        kkt = np.zeros((4 + k, 4 + k))
-        kkt[:4, :4], kkt[:4, 4:], kkt[4:, :4] = h, -ce.T, ce
-        z = np.linalg.lstsq(kkt, np.concatenate([r, d[held]]), rcond=None)[0][:4]
-        if np.abs(ce @ z - d[held]).max() > TOLERANCE * d_scale[held].max():
-            return None  # the held rows do not meet in one point
-        nu, residual = nnls(ce.T, h @ z - r)
-        if residual > TOLERANCE * max(1.0, float(np.abs(r).max())):
-            return None  # no non-negative multipliers: an envelope row pulls the wrong way
-    else:
+    if not held:
         z = np.linalg.solve(h, r)
-        nu = np.zeros(0)
-    margin = c @ z - d  # barrier rows: g z - d (-s on the slacked ones); envelope rows: b - a z
-    tol = TOLERANCE * d_scale
-    slack = np.zeros(n_rows)
-    slack[slacked] = -margin[slacked]
-    others = np.ones(len(d), dtype=bool)
-    others[slacked] = False
-    if not np.isfinite(z).all() or (slack < -tol[:n_rows]).any() or (margin[others] < -tol[others]).any():
+        return (z, np.zeros(0), []) if np.isfinite(z).all() else None
+    ce = c[held]
+    k = len(held)
+    kkt = np.zeros((4 + k, 4 + k))
+    kkt[:4, :4], kkt[:4, 4:], kkt[4:, :4] = h, -ce.T, ce
+    z = np.linalg.lstsq(kkt, np.concatenate([r, d[held]]), rcond=None)[0][:4]
+    if not np.isfinite(z).all() or np.abs(ce @ z - d[held]).max() > TOLERANCE * d_scale[held].max():
         return None
-    return z, slack, soft_dual(weights, slack, held, nu, n_rows, len(d) - n_rows)
+    nu, residual = nnls(ce.T, h @ z - r)
+    if residual <= TOLERANCE * max(1.0, float(np.abs(r).max())):
+        return z, nu, []
+    least = np.linalg.lstsq(ce.T, h @ z - r, rcond=None)[0]
+    wrong = [held[i] for i in np.flatnonzero(least < 0).tolist()] or [held[int(least.argmin())]]
+    return z, nu, wrong
 
 
 def soft_dual(weights: np.ndarray, slack: np.ndarray, held: list[int], nu: np.ndarray, n_rows: int,

@@ -451,10 +451,11 @@ def test_a_hard_qp_certified_infeasible_relaxes_as_osqp_would_have():
 
 
 @pytest.mark.parametrize("wrong", [("cbf_phi", "cbf_theta", "room_0"), ("cbf_phi", "cbf_theta", 0)])
-def test_a_wrong_guess_for_the_relaxed_qp_is_refused(wrong):
+def test_a_wrong_guess_for_the_relaxed_qp_is_mended_or_refused(wrong):
     """The previous relaxed answer's rows, plus one that has no business there: a barrier row that holds without
     slack (its slack would be negative), or an envelope row that is not active (its multiplier would be negative).
-    The guess is refused and the answer is the exact one, not the guess's (which these checks exist to stop)."""
+    The guess's own answer is not taken: the row is let go (or OSQP answers), and the answer is the exact one (the
+    checks exist to stop the guess's: without them this test fails)."""
     filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE, room_rows=6, room_slack_weight=CONFIG.room.slack_weight)
     rows = [BarrierRow("cbf_phi", np.array([0.0, 1.0, 0.0, 0.0]), 0.005, 0.0, 0.0),
             BarrierRow("cbf_theta", np.array([0.0, -1.0, 0.0, 0.0]), 0.005, 0.0, 0.0),
@@ -466,7 +467,7 @@ def test_a_wrong_guess_for_the_relaxed_qp_is_refused(wrong):
     u, report = filt.filter(u_nom, rows)
     lg, rhs = np.array([r.lg for r in rows]), np.array([r.rhs for r in rows])
     assert report.status == "infeasible_relaxed"
-    assert filt._last_conflict != wrong  # refused (the conflict's own rows may answer instead)
+    assert wrong[-1] not in filt._last_conflict  # the row was let go
     assert np.max(np.abs(u - _exact_relaxed(filt, u_nom, lg, rhs))) < 1e-6
 
 
