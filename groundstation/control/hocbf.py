@@ -20,12 +20,14 @@ cannot be solved:
    row alone) satisfies every row and the envelope with non-negative multipliers: by the KKT conditions of this
    strictly convex QP it is the QP's unique answer, and OSQP is not called (status "solved", 0 iterations); a
    flight's active set changes rarely between ticks, so this is most active ticks, at the cost of a few small
-   products (docs/timing.md, "The active QP");
+   products (groundstation.control.qp_guess; docs/timing.md, "The active QP from a verified guess");
    else OSQP solves it: status "solved";
 3. the hard QP is primal infeasible (the barrier asks for more than the fans can give, or L_g Psi = 0 with a
-   negative margin): a relaxed QP with a slack per HOCBF row (weight `qp.slack_weight`) and the envelope kept hard
-   is solved instead; status "infeasible_relaxed", counted (also its answer at the iteration cap, when that is in
-   the envelope and better than the fallback of 4 on the relaxed objective);
+   negative margin), proven by a Farkas certificate (qp_guess.conflict: OSQP not asked) or reported by OSQP: a
+   relaxed QP with a slack per HOCBF row (weight `qp.slack_weight`) and the envelope kept hard is solved instead,
+   from the previous relaxed answer's rows when its KKT conditions prove that (qp_guess.relaxed), else by OSQP;
+   status "infeasible_relaxed", counted (also OSQP's answer at the iteration cap, when that is in the envelope and
+   better than the fallback of 4 on the relaxed objective);
 4. any other solver outcome (iteration cap, numerical trouble) or a non-finite answer: the nominal command scaled
    into the envelope along its own direction; status "solver_failed", counted.
 The loop never exits because of the QP.
