@@ -122,14 +122,13 @@ class FleetBatch:
             results[i] = step_alone(requests[i])
         if batched:
             filters = [cast(FblCbfController, requests[i].controller).filter for i in batched]
-            counted = [(dict(f.counters), f.verified_solves, f.certified_infeasible, f.verified_relaxed) for f in filters]
+            counted = [f.tallies() for f in filters]
             try:
                 for i, out in zip(batched, self._batch([requests[i] for i in batched])):
                     results[i] = out
             except Exception:  # a bug of the batch must not take the fleet down: every blimp on its own, its
-                for f, (counters, *verified) in zip(filters, counted):  # counters as if the batch had not run
-                    f.counters.update(counters)
-                    f.verified_solves, f.certified_infeasible, f.verified_relaxed = verified
+                for f, tallies in zip(filters, counted):  # counters as if the batch had not run
+                    f.restore_tallies(tallies)
                 for i in batched:
                     results[i] = step_alone(requests[i])
         return [r if r is not None else ControllerError("no result") for r in results]

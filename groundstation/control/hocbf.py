@@ -327,15 +327,17 @@ class HocbfFilter:
             if status == "solved" or (status == "solved inaccurate" and self._acceptable(z, lg_n, rhs_n)):
                 if np.isfinite(z).all():
                     self.counters[CbfStatus.SOLVED] += 1
-                    self._remember_active(z, names)
+                    rows = self._tight_rows(z)
+                    self._last_active = self._keys(rows, names, len(names))  # the next tick's first guess
                     self._last_conflict = ()
-                    return z * self._scale, CbfReport(CbfStatus.SOLVED, self._active(names, z, lg_n, rhs_n), barrier, psi,
-                                                      0.0, iterations, time.perf_counter() - t0)
+                    return z * self._scale, CbfReport(CbfStatus.SOLVED, self._active(rows, names, len(names)), barrier,
+                                                      psi, 0.0, iterations, time.perf_counter() - t0)
         if infeasible or "primal infeasible" in status or status == "maximum iterations reached":
             relaxed = self._relaxed(z_nominal, u_nominal, lg, rhs, lg_n, rhs_n, names)
             if relaxed is not None:
                 z, slacks, soft_iterations = relaxed
-                return z * self._scale, CbfReport(CbfStatus.INFEASIBLE_RELAXED, self._active(names, z, lg_n, rhs_n),
+                return z * self._scale, CbfReport(CbfStatus.INFEASIBLE_RELAXED,
+                                                  self._active(self._tight_rows(z), names, len(names)),
                                                   barrier, psi, slacks[0], iterations + soft_iterations,
                                                   time.perf_counter() - t0, slacks[1], slacks[2])
             iterations += self._soft_iterations
@@ -365,17 +367,24 @@ class HocbfFilter:
     def warm(self, u_nominal: np.ndarray, rows: list[BarrierRow]) -> None:
         """`filter` for a predicted state, discarded, on twins of the flight's OSQP problems (set up alike): the next
         tick finds the solver's code and data warm, and the flight's own warm start and counters stay untouched."""
-        hard, soft, soft_iterations, counters = self._hard, self._soft, self._soft_iterations, dict(self.counters)
-        memory = (self._last_active, self._warm_from, self._last_conflict, self._soft_warm_from, self.verified_solves,
-                  self.certified_infeasible, self.verified_relaxed)
+        hard, soft, soft_iterations, tallies = self._hard, self._soft, self._soft_iterations, self.tallies()
+        memory = (self._last_active, self._warm_from, self._last_conflict, self._soft_warm_from)
         self._hard, self._soft = self._twin_hard, self._twin_soft
         try:
             self.filter(u_nominal, rows)
         finally:
             self._hard, self._soft, self._soft_iterations = hard, soft, soft_iterations
-            (self._last_active, self._warm_from, self._last_conflict, self._soft_warm_from, self.verified_solves,
-             self.certified_infeasible, self.verified_relaxed) = memory
-            self.counters.update(counters)
+            self._last_active, self._warm_from, self._last_conflict, self._soft_warm_from = memory
+            self.restore_tallies(tallies)
+
+    def tallies(self) -> tuple[dict[CbfStatus, int], int, int, int]:
+        """What the filter has counted (statuses, verified solves, certified infeasible, verified relaxed), to put
+        back with `restore_tallies` after work that must not count (`warm`; a fleet batch that raised)."""
+        return dict(self.counters), self.verified_solves, self.certified_infeasible, self.verified_relaxed
+
+    def restore_tallies(self, tallies: tuple[dict[CbfStatus, int], int, int, int]) -> None:
+        counters, self.verified_solves, self.certified_infeasible, self.verified_relaxed = tallies
+        self.counters.update(counters)
 
     # ------------------------------------------------------------------------------------------- the verified guess
     def _verified_guess(self, z_nominal: np.ndarray, lg_n: np.ndarray, rhs_n: np.ndarray,
@@ -442,19 +451,23 @@ class HocbfFilter:
         self._warm_from = (z, y)  # applied once OSQP holds a tick's data (solve_active): its z = A x needs this A
         rows = np.flatnonzero(tight).tolist()
         self._last_active = self._keys(rows, names, n_cbf)
-        active = [names[i] for i in rows if i < n_cbf and names[i]]
-        if rows and rows[-1] >= n_cbf:
-            active.append("actuators")
-        return z, tuple(active)
+        return z, self._active(rows, names, n_cbf)
 
     @staticmethod
     def _keys(rows: list[int], names: list[str], n_cbf: int) -> tuple[str | int, ...]:
         return tuple(names[i] if i < n_cbf else i - n_cbf for i in rows)
 
-    def _remember_active(self, z: np.ndarray, names: list[str]) -> None:
-        """OSQP's answer's active constraints, the next tick's first guess."""
-        tight = np.flatnonzero(self._c @ z - self._d <= 1e-6 * self._d_scale)  # (this tick's rows: _fill_rows)
-        self._last_active = self._keys(tight.tolist(), names, len(names))
+    def _tight_rows(self, z: np.ndarray, tol: float = 1e-6) -> list[int]:
+        """The rows of C z >= d (this tick's: _fill_rows) that hold with equality at the scaled input z."""
+        return np.flatnonzero(self._c @ z - self._d <= tol * self._d_scale).tolist()
+
+    @staticmethod
+    def _active(rows: list[int], names: list[str], n_cbf: int) -> tuple[str, ...]:
+        """The report's active rows: the tight barrier rows' names, and "actuators" for any tight envelope row."""
+        active = [names[i] for i in rows if i < n_cbf and names[i]]
+        if rows and rows[-1] >= n_cbf:
+            active.append("actuators")
+        return tuple(active)
 
     def _normalised(self, lg: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         """(rows on z normalised, their bounds, whether a row no admissible input can meet is violated).
@@ -561,12 +574,3 @@ class HocbfFilter:
             return False
         ok = bool(np.all(lg @ z >= rhs - tol * (1 + np.abs(rhs))))
         return ok and (self._qp_envelope is None or self._qp_envelope.contains(z, tol))
-
-    def _active(self, row_names: list[str], z: np.ndarray, lg: np.ndarray, rhs: np.ndarray, tol: float = 1e-6) -> tuple[str, ...]:
-        """Names of the rows (and "actuators" for the envelope) that hold with equality at the scaled input z."""
-        tight = (lg @ z - rhs <= tol * (1 + np.abs(rhs))).tolist()  # one product for all rows, not one per row
-        names = [n for n, hit in zip(row_names, tight) if n and hit]
-        env = self._qp_envelope
-        if env is not None and (env.A @ z >= env.b - tol * (1 + np.abs(env.b))).any():
-            names.append("actuators")
-        return tuple(names)
