@@ -37,7 +37,7 @@ controller:
     yaw: {enabled: false, limit_deg: 10.0, gamma: 10.0}
     actuator_limits: true
     qp: {eps_abs: 1.0e-08, eps_rel: 1.0e-08, max_iter: 4000, polish: true, slack_weight: 1000.0, actuator_margin: 1.0,
-         verified_guess: true,
+         least_distance: true,
          input_weights: [1.0, 1.0, 1.0, 100.0]}
   lqr:
     q_diag: [100, 100, 100, 0.01, 0.01, 0.04, 400, 400, 400, 32.83, 32.83, 32.83]

@@ -90,9 +90,9 @@ class QpSettings:
         1e3, "Weight of the CBF slack (rows normalised: slack in N) in the relaxed QP solved when the hard QP is infeasible.", gt=0
     )
     actuator_margin: float = option(1.0, "Fraction of the fans' thrust envelope the QP may use.", gt=0, le=1.0)
-    verified_guess: bool = option(
-        True, "Answer a QP from the previous tick's active rows (or prove it infeasible, Farkas) when its KKT conditions "
-        "say that is exact, before OSQP (docs/controller.md); false: OSQP for every QP.")
+    least_distance: bool = option(
+        True, "Answer each QP exactly as a least-distance problem by NNLS (or prove it infeasible, Farkas), checked "
+        "against its KKT conditions, before OSQP (docs/controller.md); false: OSQP for every QP.")
     input_weights: tuple[float, ...] = option(
         [1.0, 1.0, 1.0, 100.0],
         "W of the QP objective (mu - u)' W (mu - u) on (fx, fy, fz, tau_z). 100 m^-2 on the torque = 1/(0.1 m)^2 "

@@ -25,7 +25,7 @@ frame's arrival to the end of each blimp's put (the worst blimp for a fleet).
 `--knob JSON` adds a run of this checkout with OS knobs set (GIL switch interval, CPU affinity, a
 /dev/cpu_dma_latency request held for the run), `fleet.batch_from` (`{"batch_from": 0}`: the fleet's tick blimp
 by blimp instead of as one batch), `log.writer` (`{"log_writer": "per-log"}`: a writer process per log) or
-`controller.cbf.qp.verified_guess` (`{"qp_guess": false}`: OSQP for every QP, the same replayed flight),
+`controller.cbf.qp.least_distance` (`{"least_distance": false}`: OSQP for every QP, the same replayed flight),
 alternating with the plain run.
 
 `--compare DIR` runs the same benchmark on the code in DIR (an export of another commit, `git archive COMMIT | tar
@@ -143,9 +143,9 @@ def simulated_flight(config: Any, trajectory: str, speed: float, rate: float) ->
 
 
 def bench_config(blimps: int, batch_from: int | None = None, log_writer: str | None = None,
-                 qp_guess: bool | None = None) -> Any:
-    """The benchmark's configuration; `batch_from`: fleet.batch_from, `log_writer`: log.writer, `qp_guess`:
-    controller.cbf.qp.verified_guess (None: the default; knobs of this checkout only, older code has no such
+                 least_distance: bool | None = None) -> Any:
+    """The benchmark's configuration; `batch_from`: fleet.batch_from, `log_writer`: log.writer, `least_distance`:
+    controller.cbf.qp.least_distance (None: the default; knobs of this checkout only, older code has no such
     options)."""
     from groundstation.config import SystemConfig
 
@@ -154,9 +154,9 @@ def bench_config(blimps: int, batch_from: int | None = None, log_writer: str | N
         c = dataclasses.replace(c, fleet=dataclasses.replace(c.fleet, batch_from=batch_from))
     if log_writer is not None:
         c = dataclasses.replace(c, log=dataclasses.replace(c.log, writer=cast("Literal['shared', 'per-log']", log_writer)))
-    if qp_guess is not None:
+    if least_distance is not None:
         cbf = c.controller.cbf
-        cbf = dataclasses.replace(cbf, qp=dataclasses.replace(cbf.qp, verified_guess=qp_guess))
+        cbf = dataclasses.replace(cbf, qp=dataclasses.replace(cbf.qp, least_distance=least_distance))
         c = dataclasses.replace(c, controller=dataclasses.replace(c.controller, cbf=cbf))
     return dataclasses.replace(
         c, link=dataclasses.replace(c.link, security="insecure"),
@@ -178,7 +178,7 @@ class Rig:
     """N pilots in a real Flight, a station session, a stand-in bridge session, N logs."""
 
     def __init__(self, blimps: int, states: np.ndarray, rate: float, port: int, stages: bool = True,
-                 batch_from: int | None = None, log_writer: str | None = None, qp_guess: bool | None = None) -> None:
+                 batch_from: int | None = None, log_writer: str | None = None, least_distance: bool | None = None) -> None:
         from firmware_bridge.shared import wire
         from firmware_bridge.shared.keys import blimp_keys
         from groundstation.fleet import FleetMember, member_config
@@ -188,7 +188,7 @@ class Rig:
         from groundstation.records import ControllerKind, TrajectoryKind
 
         self.wire = wire
-        config = bench_config(blimps, batch_from, log_writer, qp_guess)
+        config = bench_config(blimps, batch_from, log_writer, least_distance)
         self.config, self.states, self.rate = config, states, rate
         middle = (states[:, 6:8].max(axis=0) + states[:, 6:8].min(axis=0)) / 2  # the flight centred in the room
         self.offsets = [o - np.array([*middle, 0.0]) for o in grid_offsets(blimps)]
@@ -430,7 +430,7 @@ async def measure(blimps: int, seconds: float, port: int, stages: bool = True,
     holder = apply_knobs(knobs)
     try:
         result = await _measure(blimps, seconds, port, stages, knobs.get("batch_from"), knobs.get("log_writer"),
-                                knobs.get("qp_guess"))
+                                knobs.get("least_distance"))
     finally:
         if holder is not None:
             holder.close()
@@ -439,10 +439,10 @@ async def measure(blimps: int, seconds: float, port: int, stages: bool = True,
 
 
 async def _measure(blimps: int, seconds: float, port: int, stages: bool, batch_from: int | None,
-                   log_writer: str | None, qp_guess: bool | None = None) -> dict[str, Any]:
+                   log_writer: str | None, least_distance: bool | None = None) -> dict[str, Any]:
     config = bench_config(blimps)
     states, rate = simulated_flight(config, Rig.trajectory, Rig.speed, 100.0)
-    rig = Rig(blimps, states, rate, port, stages, batch_from, log_writer, qp_guess)
+    rig = Rig(blimps, states, rate, port, stages, batch_from, log_writer, least_distance)
     try:
         await asyncio.sleep(0.5)  # the bridge session's declarations reach the station
         result = await rig.run(seconds)

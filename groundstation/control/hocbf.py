@@ -16,18 +16,17 @@ torque, since torques are numbers two orders of magnitude smaller than forces. O
 z = W^(1/2) mu, where the objective is a plain distance and the rows can be normalised. What happens when it
 cannot be solved:
 1. the nominal command already satisfies every row: it is the answer (exactly), status "inactive";
-2. the projection with the previous solve's active rows held as equalities (or, failing that, the most violated
-   row alone) satisfies every row and the envelope with non-negative multipliers: by the KKT conditions of this
-   strictly convex QP it is the QP's unique answer, and OSQP is not called (status "solved", 0 iterations); a
-   flight's active set changes rarely between ticks, so this is most active ticks, at the cost of a few small
-   products (groundstation.control.qp_guess; docs/timing.md, "The active QP from a verified guess");
-   else OSQP solves it: status "solved";
+2. otherwise the QP is a Euclidean projection, which one non-negative least-squares problem answers exactly
+   (Lawson and Hanson's least-distance programming, groundstation.control.least_distance): its answer, checked
+   against the KKT conditions, is the QP's unique answer, and OSQP is not called (status "solved", 0 iterations);
+   the same NNLS proves the QP infeasible when it is (a Farkas certificate: case 3); what it cannot settle (a QP
+   at the edge of feasibility) OSQP solves: status "solved" (docs/timing.md, "The active QP, exactly");
 3. the hard QP is primal infeasible (the barrier asks for more than the fans can give, or L_g Psi = 0 with a
-   negative margin), proven by a Farkas certificate (qp_guess.conflict: OSQP not asked) or reported by OSQP: a
-   relaxed QP with a slack per HOCBF row (weight `qp.slack_weight`) and the envelope kept hard is solved instead,
-   from the previous relaxed answer's rows when its KKT conditions prove that (qp_guess.relaxed), else by OSQP;
-   status "infeasible_relaxed", counted (also OSQP's answer at the iteration cap, when that is in the envelope and
-   better than the fallback of 4 on the relaxed objective);
+   negative margin), proven by a Farkas certificate (OSQP not asked) or reported by OSQP: a relaxed QP with a
+   slack per HOCBF row (weight `qp.slack_weight`) and the envelope kept hard is solved instead, as a projection in
+   (z, sqrt(w) s) by the same least-distance NNLS, else by OSQP; status "infeasible_relaxed", counted (also OSQP's
+   answer at the iteration cap, when that is in the envelope and better than the fallback of 4 on the relaxed
+   objective);
 4. any other solver outcome (iteration cap, numerical trouble) or a non-finite answer: the nominal command scaled
    into the envelope along its own direction; status "solver_failed", counted.
 The loop never exits because of the QP.
@@ -50,7 +49,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from groundstation.config import CbfSettings
-from groundstation.control import qp_guess
+from groundstation.control import least_distance
 from groundstation.control.base import CbfReport
 from groundstation.control.qp_solver import OsqpProblem
 from groundstation.records import CbfStatus
@@ -124,7 +123,7 @@ class HocbfFilter:
         self.separation_rows = int(separation_rows)
         self.separation_slack_weight = float(separation_slack_weight)
         self.quartic = settings.barrier == "quartic"
-        self.guessing = settings.qp.verified_guess  # the verified guesses before OSQP (qp_guess)
+        self.exact = settings.qp.least_distance  # the exact answers before OSQP (least_distance)
         self.gamma = {"cbf_phi": settings.gamma_phi, "cbf_theta": settings.gamma_theta, "cbf_yaw": settings.yaw.gamma}
         self.limits = {
             "cbf_phi": math.radians(settings.phi_limit_deg),
@@ -216,23 +215,22 @@ class HocbfFilter:
         self._lg_padded = np.zeros((n_cbf, 4))
         self._rhs_padded = np.full(n_cbf, -_INF)
         self._soft_iterations = 0  # of the newest relaxed QP
-        # The verified guess: every constraint as C z >= d (cbf rows on top, written each tick; the envelope's rows
-        # negated, constant), and the previous answer's active constraints by key (a cbf row's name, or the
-        # envelope row's index), so a separation row is recognised when the rows' order by h changes.
+        # The exact answers (least_distance): every constraint as C z >= d (cbf rows on top, written each tick; the
+        # envelope's rows negated, constant), and which rows are bounded this tick.
         self._c = np.zeros((n_cbf + n_env, 4))
         self._d = np.full(n_cbf + n_env, -_INF)
         self._d_scale = np.abs(self._d) + 1.0
         if env is not None and n_env:
             self._c[n_cbf:] = -env.A
             self._d[n_cbf:] = -env.b
-        self._last_active: tuple[str | int, ...] = ()
-        self._warm_from: tuple[np.ndarray, np.ndarray] | None = None  # the newest guess's (primal, dual) (_answer)
-        self._last_conflict: tuple[str | int, ...] = ()  # the previous relaxed answer's slacked and envelope rows
-        self._conflict: list[int] | None = None  # this tick's rows in conflict (a certificate's), if it found one
-        self._soft_warm_from: tuple[np.ndarray, np.ndarray] | None = None  # the newest relaxed guess's (x, y)
-        self.verified_solves = 0  # hard QPs answered by the verified guess (of counters[SOLVED])
-        self.certified_infeasible = 0  # hard QPs proven infeasible without OSQP (Farkas, qp_guess.infeasible)
-        self.verified_relaxed = 0  # relaxed QPs answered by the verified guess (of counters[INFEASIBLE_RELAXED])
+        self._bounded = np.flatnonzero(self._d > -_INF / 2)
+        # The newest exact answer (primal, its multipliers, their rows), OSQP's next start (hard QP, relaxed QP): the
+        # dual OSQP starts from is built only when OSQP is next called (`_osqp_dual`), not on every tick answered.
+        self._warm_from: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._soft_warm_from: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.exact_solves = 0  # hard QPs answered by least_distance (of counters[SOLVED])
+        self.certified_infeasible = 0  # hard QPs proven infeasible without OSQP (a Farkas certificate)
+        self.exact_relaxed = 0  # relaxed QPs answered by least_distance (of counters[INFEASIBLE_RELAXED])
 
     @staticmethod
     def _entry_indices(a: sp.csc_matrix, n_rows: int, n_cols: int) -> np.ndarray:
@@ -308,32 +306,29 @@ class HocbfFilter:
         lg_n, rhs_n, unsteerable_violated = self._normalised(lg, rhs)
         z_nominal = u_nominal / self._scale
         self._fill_rows(lg_n, rhs_n)
-        self._conflict = None
         status, iterations = "unsolved", 0
         infeasible = unsteerable_violated  # then the hard QP is infeasible for sure
-        if not infeasible and self.guessing:
-            guessed = self._verified_guess(z_nominal, lg_n, rhs_n, names)
-            if guessed is not None:
+        if not infeasible and self.exact:
+            found = least_distance.project(z_nominal, self._c, self._d, self._d_scale, self._bounded)
+            if isinstance(found, least_distance.Projection):
                 self.counters[CbfStatus.SOLVED] += 1
-                self.verified_solves += 1
-                self._last_conflict = ()  # the rows no longer conflict: no certificate to look for next tick
-                return guessed[0] * self._scale, CbfReport(CbfStatus.SOLVED, guessed[1], barrier, psi, 0.0, 0,
-                                                           time.perf_counter() - t0)
-            self._conflict = self._certified_conflict(len(rhs_n))
-            infeasible = self._conflict is not None
+                self.exact_solves += 1
+                self._warm_from = (found.z, found.multipliers, self._bounded)  # OSQP's next start (_hard_osqp)
+                tight = self._bounded[found.tight].tolist()
+                return found.z * self._scale, CbfReport(CbfStatus.SOLVED, self._active(tight, names, len(names)),
+                                                        barrier, psi, 0.0, 0, time.perf_counter() - t0)
+            infeasible = isinstance(found, least_distance.Conflict)
             self.certified_infeasible += infeasible
         if not infeasible:
             status, iterations, z = self._hard_osqp(z_nominal, lg_n, rhs_n)
             if status == "solved" or (status == "solved inaccurate" and self._acceptable(z, lg_n, rhs_n)):
                 if np.isfinite(z).all():
                     self.counters[CbfStatus.SOLVED] += 1
-                    rows = self._tight_rows(z)
-                    self._last_active = self._keys(rows, names, len(names))  # the next tick's first guess
-                    self._last_conflict = ()
-                    return z * self._scale, CbfReport(CbfStatus.SOLVED, self._active(rows, names, len(names)), barrier,
-                                                      psi, 0.0, iterations, time.perf_counter() - t0)
+                    return z * self._scale, CbfReport(CbfStatus.SOLVED, self._active(self._tight_rows(z), names,
+                                                                                     len(names)),
+                                                      barrier, psi, 0.0, iterations, time.perf_counter() - t0)
         if infeasible or "primal infeasible" in status or status == "maximum iterations reached":
-            relaxed = self._relaxed(z_nominal, u_nominal, lg, rhs, lg_n, rhs_n, names)
+            relaxed = self._relaxed(z_nominal, u_nominal, lg, rhs, lg_n, rhs_n)
             if relaxed is not None:
                 z, slacks, soft_iterations = relaxed
                 return z * self._scale, CbfReport(CbfStatus.INFEASIBLE_RELAXED,
@@ -348,14 +343,15 @@ class HocbfFilter:
         return u, CbfReport(CbfStatus.SOLVER_FAILED, (), barrier, psi, 0.0, iterations, time.perf_counter() - t0)
 
     def _hard_osqp(self, z_nominal: np.ndarray, lg_n: np.ndarray, rhs_n: np.ndarray) -> tuple[str, int, np.ndarray]:
-        """OSQP's hard QP on this tick's rows: (status, iterations, z). From the newest guess's answer when one
-        answered since OSQP last solved; once more from z_nominal when it does not solve it although Farkas found
-        the rows feasible (qp_guess.conflict): its doubt then comes from its start, an old tick's iterates."""
+        """OSQP's hard QP on this tick's rows: (status, iterations, z). From the newest exact answer when one was
+        found since OSQP last solved; once more from z_nominal when it does not solve it: its doubt may come from its
+        start, an old tick's iterates."""
         l_hard = self._l_hard
         l_hard[:len(rhs_n)] = rhs_n
         self._hard.update(-2.0 * z_nominal, l_hard, lg_n.ravel(), self._hard_cbf_idx)
         if self._warm_from is not None:
-            self._hard.warm_start(*self._warm_from)
+            z, multipliers, rows = self._warm_from
+            self._hard.warm_start(z, self._osqp_dual(multipliers, rows, 0))
             self._warm_from = None
         status, iterations, z = self._hard.solve()
         if status not in ("solved", "solved inaccurate"):
@@ -368,94 +364,45 @@ class HocbfFilter:
         """`filter` for a predicted state, discarded, on twins of the flight's OSQP problems (set up alike): the next
         tick finds the solver's code and data warm, and the flight's own warm start and counters stay untouched."""
         hard, soft, soft_iterations, tallies = self._hard, self._soft, self._soft_iterations, self.tallies()
-        memory = (self._last_active, self._warm_from, self._last_conflict, self._soft_warm_from)
+        memory = (self._warm_from, self._soft_warm_from)
         self._hard, self._soft = self._twin_hard, self._twin_soft
         try:
             self.filter(u_nominal, rows)
         finally:
             self._hard, self._soft, self._soft_iterations = hard, soft, soft_iterations
-            self._last_active, self._warm_from, self._last_conflict, self._soft_warm_from = memory
+            self._warm_from, self._soft_warm_from = memory
             self.restore_tallies(tallies)
 
     def tallies(self) -> tuple[dict[CbfStatus, int], int, int, int]:
-        """What the filter has counted (statuses, verified solves, certified infeasible, verified relaxed), to put
+        """What the filter has counted (statuses, exact solves, certified infeasible, exact relaxed), to put
         back with `restore_tallies` after work that must not count (`warm`; a fleet batch that raised)."""
-        return dict(self.counters), self.verified_solves, self.certified_infeasible, self.verified_relaxed
+        return dict(self.counters), self.exact_solves, self.certified_infeasible, self.exact_relaxed
 
     def restore_tallies(self, tallies: tuple[dict[CbfStatus, int], int, int, int]) -> None:
-        counters, self.verified_solves, self.certified_infeasible, self.verified_relaxed = tallies
+        counters, self.exact_solves, self.certified_infeasible, self.exact_relaxed = tallies
         self.counters.update(counters)
 
-    # ------------------------------------------------------------------------------------------- the verified guess
-    def _verified_guess(self, z_nominal: np.ndarray, lg_n: np.ndarray, rhs_n: np.ndarray,
-                        names: list[str]) -> tuple[np.ndarray, tuple[str, ...]] | None:
-        """(the hard QP's answer, its active rows' names) from a guessed active set, or None when no guess is the
-        optimum.
-
-        The QP is the Euclidean projection of z_nominal onto {z: C z >= d}. With the rows S held as equalities the
-        projection is z = z_nominal + C_S' lam, C_S C_S' lam = d_S - C_S z_nominal; if z meets every other row and
-        lam >= 0, z satisfies the KKT conditions, which for a strictly convex QP make it the unique optimum (what
-        OSQP's polishing computes from the active set its iterations found). Guesses: the previous answer's active
-        set, then the most violated row alone. The tolerance, 1e-9 relative, is tighter than OSQP's eps (1e-8)."""
-        n_cbf = len(rhs_n)
-        c, d, d_scale = self._c, self._d, self._d_scale
-        previous = self._previous_rows(self._last_active, names, n_cbf)
-        if previous:
-            found = qp_guess.projection(z_nominal, c, d, d_scale, previous)
-            if found is not None:
-                return self._answer(found, previous, names, n_cbf)
-        worst = int((lg_n @ z_nominal - rhs_n).argmin())
-        if previous != [worst]:
-            found = qp_guess.projection(z_nominal, c, d, d_scale, [worst])
-            if found is not None:
-                return self._answer(found, [worst], names, n_cbf)
-        return None
-
-    def _certified_conflict(self, n_cbf: int) -> list[int] | None:
-        """The rows in conflict when the hard QP provably has no solution (qp_guess.conflict over every bounded row:
-        Farkas decides it exactly), so that OSQP is not asked to prove it; None when it has one."""
-        rows = np.flatnonzero(self._d > -_INF / 2).tolist()
-        return qp_guess.conflict(self._c, self._d, rows)
-
+    # ------------------------------------------------------------------------------------------- the exact answers
     def _fill_rows(self, lg_n: np.ndarray, rhs_n: np.ndarray) -> None:
         """This tick's barrier rows into C z >= d (the envelope's rows are constant), and 1 + |d|."""
         n_cbf = len(rhs_n)
         self._c[:n_cbf] = lg_n
         self._d[:n_cbf] = rhs_n
         self._d_scale = np.abs(self._d) + 1.0
+        self._bounded = np.flatnonzero(self._d > -_INF / 2)
 
-    @staticmethod
-    def _previous_rows(keys: tuple[str | int, ...], names: list[str], n_cbf: int, limit: int | None = 4) -> list[int]:
-        """A previous answer's constraints (`keys`) as rows of this tick's C (none if one of them is gone, or if
-        they are more than `limit`: more than 4 rows held as equalities in R^4 are dependent)."""
-        rows = []
-        for key in keys:
-            if isinstance(key, int):
-                rows.append(n_cbf + key)
-            elif key in names:
-                rows.append(names.index(key))
-            else:
-                return []
-        return rows if limit is None or len(rows) <= limit else []
-
-    def _answer(self, found: tuple[np.ndarray, np.ndarray, np.ndarray], held: list[int], names: list[str],
-                n_cbf: int) -> tuple[np.ndarray, tuple[str, ...]]:
-        """The guess's answer and its active rows' names (as `_active` names them), remembered for the next tick;
-        OSQP's next solve warm-started from it. (Left at the last answer OSQP found, the warm start goes stale over
-        the ticks the guess answers: on the line x8 the ticks that still reach OSQP then took 1,831 iterations on
-        average instead of 1,136.) OSQP's dual of `l <= A z` for z = z0 + C_S' lam: y = -2 lam on a barrier row
-        (a lower bound), +2 lam on an envelope row (an upper bound, negated in C)."""
-        z, tight, lam = found
-        y = np.zeros(len(self._d))
-        y[held] = np.where(np.array(held) < n_cbf, -2.0, 2.0) * lam
-        self._warm_from = (z, y)  # applied once OSQP holds a tick's data (solve_active): its z = A x needs this A
-        rows = np.flatnonzero(tight).tolist()
-        self._last_active = self._keys(rows, names, n_cbf)
-        return z, self._active(rows, names, n_cbf)
-
-    @staticmethod
-    def _keys(rows: list[int], names: list[str], n_cbf: int) -> tuple[str | int, ...]:
-        return tuple(names[i] if i < n_cbf else i - n_cbf for i in rows)
+    def _osqp_dual(self, multipliers: np.ndarray, rows: np.ndarray, offset: int) -> np.ndarray:
+        """OSQP's dual y at an exact answer (P z + q + A' y = 0, P = 2 I): from the multipliers of `rows` (that
+        tick's bounded ones), -2 lam on a barrier row (a lower bound) and +2 lam on an envelope row (an upper bound, negated
+        in C); `offset` is where the envelope's rows start past the barrier rows' (the relaxed problem has the slacks'
+        own bounds between). OSQP's next solve starts there: left at the last answer OSQP found, its warm start goes
+        stale over the ticks answered here (on the line x8 the ticks that still reached OSQP took 1,831 iterations on
+        average instead of 1,136)."""
+        n_cbf = self._n_rows
+        y = np.zeros(len(self._d) + offset)
+        envelope = rows >= n_cbf
+        y[np.where(envelope, rows + offset, rows)] = np.where(envelope, 2.0, -2.0) * multipliers
+        return y
 
     def _tight_rows(self, z: np.ndarray, tol: float = 1e-6) -> list[int]:
         """The rows of C z >= d (this tick's: _fill_rows) that hold with equality at the scaled input z."""
@@ -492,15 +439,14 @@ class HocbfFilter:
         return lg_n, rhs_n, violated
 
     def _relaxed(self, z_nominal: np.ndarray, u_nominal: np.ndarray, lg: np.ndarray, rhs: np.ndarray,
-                 lg_n: np.ndarray, rhs_n: np.ndarray,
-                 names: list[str]) -> tuple[np.ndarray, tuple[float, float, float], int] | None:
+                 lg_n: np.ndarray, rhs_n: np.ndarray) -> tuple[np.ndarray, tuple[float, float, float], int] | None:
         """The relaxed QP (a slack per cbf row, the envelope hard): (z, (attitude, separation, room) slack, its
         iterations), counted; None when OSQP does not solve it either (its iterations in `_soft_iterations`)."""
-        z, iterations = (self._relaxed_guess(z_nominal, names) if self.guessing else None), 0
+        z, iterations = (self._relaxed_exact(z_nominal) if self.exact else None), 0
         if z is not None:
-            self.verified_relaxed += 1
+            self.exact_relaxed += 1
         else:
-            z, iterations = self._relaxed_osqp(z_nominal, u_nominal, lg_n, rhs_n, names)
+            z, iterations = self._relaxed_osqp(z_nominal, u_nominal, lg_n, rhs_n)
             if z is None:
                 return None
         violation = np.maximum(rhs - lg @ (z * self._scale), 0.0)
@@ -512,46 +458,34 @@ class HocbfFilter:
         self.counters[CbfStatus.INFEASIBLE_RELAXED] += 1
         return z, (slack, sep_slack, room_slack), iterations
 
-    def _relaxed_guess(self, z_nominal: np.ndarray, names: list[str]) -> np.ndarray | None:
-        """The relaxed QP's answer from the rows the previous relaxed answer held, or else from this tick's
-        conflict (the certificate's rows), when one of them provably is the answer (qp_guess.relaxed)."""
-        n = len(names)
-        previous = self._previous_rows(self._last_conflict, names, n, limit=None)
-        for rows in (previous, self._conflict):
-            if not rows:
-                continue
-            slacked, held = [i for i in rows if i < n], [i for i in rows if i >= n]
-            found = qp_guess.relaxed(z_nominal, self._c, self._d, self._d_scale, n, self._slack_weights, slacked, held)
-            if found is not None:
-                self._last_conflict = self._keys(found.rows, names, n)
-                self._soft_warm_from = (np.concatenate([found.z, found.slack]), found.dual)  # OSQP's starts there
-                return found.z
-        return None
+    def _relaxed_exact(self, z_nominal: np.ndarray) -> np.ndarray | None:
+        """The relaxed QP's checked answer as a least-distance problem (least_distance.relax), or None."""
+        found = least_distance.relax(z_nominal, self._c, self._d, self._d_scale, self._n_rows, self._slack_weights,
+                                     self._bounded)
+        if found is None:
+            return None
+        self._soft_warm_from = (np.concatenate([found.z, found.slack]), found.multipliers, self._bounded)
+        return found.z
 
-    def _relaxed_osqp(self, z_nominal: np.ndarray, u_nominal: np.ndarray, lg_n: np.ndarray, rhs_n: np.ndarray,
-                      names: list[str]) -> tuple[np.ndarray | None, int]:
-        """OSQP's answer of the relaxed QP (None when it has none worth taking) and its iterations; its slacked
-        and envelope rows (the rows in conflict) are where the next tick looks for a certificate of infeasibility."""
-        n = len(names)
+    def _relaxed_osqp(self, z_nominal: np.ndarray, u_nominal: np.ndarray, lg_n: np.ndarray,
+                      rhs_n: np.ndarray) -> tuple[np.ndarray | None, int]:
+        """OSQP's answer of the relaxed QP (None when it has none worth taking) and its iterations."""
+        n = len(rhs_n)
         q = self._q_soft
         q[:4] = -2.0 * z_nominal
         l_soft = self._l_soft
         l_soft[:n] = rhs_n
         self._soft.update(q, l_soft, lg_n.ravel(), self._soft_cbf_idx)
-        if self._soft_warm_from is not None:  # a guess answered since OSQP last solved it (as `_warm_from`)
-            self._soft.warm_start(*self._soft_warm_from)
+        if self._soft_warm_from is not None:  # answered exactly since OSQP last solved it (as `_warm_from`)
+            x, multipliers, rows = self._soft_warm_from
+            self._soft.warm_start(x, self._osqp_dual(multipliers, rows, self._n_rows))
             self._soft_warm_from = None
         status, iterations, x = self._soft.solve()
         self._soft_iterations = iterations
         solved = status in ("solved", "solved inaccurate") and bool(np.isfinite(x).all())
         if not solved and not self._beats_fallback(status, x, z_nominal, u_nominal, lg_n, rhs_n):
             return None, iterations
-        z = x[:4]
-        margin = self._c @ z - self._d
-        slacked = np.flatnonzero(x[4:] > 1e-7 * self._d_scale[:n]).tolist()
-        held = (n + np.flatnonzero(np.abs(margin[n:]) <= 1e-6 * self._d_scale[n:])).tolist()
-        self._last_conflict = self._keys(slacked + held, names, n)
-        return z, iterations
+        return x[:4], iterations
 
     def _beats_fallback(self, status: str, x: np.ndarray, z_nominal: np.ndarray, u_nominal: np.ndarray,
                         lg_n: np.ndarray, rhs_n: np.ndarray) -> bool:

@@ -222,4 +222,4 @@ def test_a_batch_that_raises_after_its_qps_leaves_every_counter_as_each_blimps_o
     for c, a, e, o in zip(controllers, alone, expected, out):
         assert_same(e, o)
         assert c.filter.counters == a.filter.counters
-        assert c.filter.verified_solves == a.filter.verified_solves
+        assert c.filter.exact_solves == a.filter.exact_solves

@@ -150,7 +150,7 @@ def test_solver_failure_has_a_defined_fallback():
     rows = filt.rows(x, a, b, eta_dot[3:6], Reference(np.zeros(4), np.zeros(4), np.zeros(4)))
     failed = ("problem non convex", 0, np.full(4 + len(rows), np.nan))  # OsqpProblem.solve: status, iterations, x
     filt._hard.solve = filt._soft.solve = lambda: failed  # both solvers fail (OSQP gives no answer)
-    filt._verified_guess = lambda *args: None  # and no guessed active set is the optimum (else OSQP is not asked)
+    filt.exact = False  # and no exact answer first (else OSQP is not asked)
     u, report = filt.filter(u_nom, rows)
     assert report.status == "solver_failed" and filt.counters["solver_failed"] == 1
     assert ENVELOPE.contains(u, 1e-9)
@@ -175,6 +175,7 @@ CONFLICT_ROWS = [
 
 def test_a_relaxed_answer_at_the_iteration_cap_is_used_when_it_beats_the_fallback():
     filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE, room_rows=6, room_slack_weight=CONFIG.room.slack_weight)
+    filt.exact = False  # OSQP's relaxed solve, as before the exact answers (which answer it: the test below)
     rows = [BarrierRow(name, np.array(lg), rhs, 0.0, 0.0) for name, lg, rhs in CONFLICT_ROWS]
     u_nom = np.array(CONFLICT_U)
     u, report = filt.filter(u_nom, rows)
@@ -296,42 +297,41 @@ def _flown_qps(speed=8.0, seconds=8.0):
     return controller.filter, captured
 
 
-def test_the_verified_guess_is_the_exact_optimum_and_reports_what_osqp_would():
-    """Every tick of a flight whose QP ran, solved once with the verified guess and once by OSQP alone (the guess
-    turned off): the same status, the same active rows, answers within 1e-6 N of each other and of an exact
-    solver; and the guess answers most of them (else this test would not test it)."""
+def test_the_exact_answers_are_the_optimum_and_report_what_osqp_would():
+    """Every tick of a flight whose QP ran, solved once with the exact answers and once by OSQP alone (the option
+    off): the same status, the same active rows, answers within 1e-6 N of each other and of quadprog's; and the
+    exact answers answer nearly all of them (else this test would not test them)."""
     flown, qps = _flown_qps()
-    guessing = HocbfFilter(flown.settings, ENVELOPE, room_rows=flown.room_rows,
-                           room_slack_weight=flown.room_slack_weight)
-    no_guess = dataclasses.replace(flown.settings, qp=dataclasses.replace(flown.settings.qp, verified_guess=False))
-    osqp_only = HocbfFilter(no_guess, ENVELOPE, room_rows=flown.room_rows, room_slack_weight=flown.room_slack_weight)
+    exact = HocbfFilter(flown.settings, ENVELOPE, room_rows=flown.room_rows, room_slack_weight=flown.room_slack_weight)
+    off = dataclasses.replace(flown.settings, qp=dataclasses.replace(flown.settings.qp, least_distance=False))
+    osqp_only = HocbfFilter(off, ENVELOPE, room_rows=flown.room_rows, room_slack_weight=flown.room_slack_weight)
     compared = relaxed = 0
     for u_nom, lg, rhs, names in qps:
-        u_a, a = guessing.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
+        u_a, a = exact.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
         u_b, b = osqp_only.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
         assert a.status == b.status
         if a.status == "infeasible_relaxed":
             relaxed += 1
-            exact = _exact_relaxed(guessing, u_nom, lg, rhs)
-            assert np.max(np.abs(u_a - exact)) < 1e-6, (a.iterations, np.max(np.abs(u_a - exact)))
-            assert np.max(np.abs(u_b - exact)) < 1e-5  # OSQP's relaxed answer, at its eps (1e-8) on worse-scaled rows
+            best = _exact_relaxed(exact, u_nom, lg, rhs)
+            assert np.max(np.abs(u_a - best)) < 1e-6, (a.iterations, np.max(np.abs(u_a - best)))
+            assert np.max(np.abs(u_b - best)) < 1e-5  # OSQP's relaxed answer, at its eps (1e-8) on worse-scaled rows
         if a.status != "solved":
             continue
         compared += 1
         assert a.active == b.active
         assert np.max(np.abs(u_a - u_b)) < 1e-6
-        norms = np.linalg.norm(lg * guessing._scale, axis=1)
-        exact = _exact(u_nom, lg / norms[:, None], rhs / norms, ENVELOPE.A, ENVELOPE.b * CONFIG.controller.cbf.qp.actuator_margin,
-                       guessing.weights)
-        assert exact is not None and np.max(np.abs(u_a - exact)) < 1e-6
+        norms = np.linalg.norm(lg * exact._scale, axis=1)
+        best = _exact(u_nom, lg / norms[:, None], rhs / norms, ENVELOPE.A, ENVELOPE.b * CONFIG.controller.cbf.qp.actuator_margin,
+                      exact.weights)
+        assert best is not None and np.max(np.abs(u_a - best)) < 1e-6
         if a.iterations == 0:
-            assert np.all(lg @ u_a >= rhs - 1e-9 * (1 + np.abs(rhs)))  # the guess's answer meets every row
+            assert np.all(lg @ u_a >= rhs - 1e-9 * (1 + np.abs(rhs)))  # the exact answer meets every row
     assert compared > 50
-    assert guessing.verified_solves > 0.5 * compared, (guessing.verified_solves, compared)
-    assert osqp_only.verified_solves == osqp_only.certified_infeasible == osqp_only.verified_relaxed == 0  # (the option)
-    assert guessing.certified_infeasible > 0  # conflicting rows were proven so, and relaxed as OSQP would have
-    assert relaxed > 20 and guessing.verified_relaxed > 0.5 * relaxed, (guessing.verified_relaxed, relaxed)
-    assert guessing.counters == osqp_only.counters
+    assert exact.exact_solves > 0.95 * compared, (exact.exact_solves, compared)
+    assert osqp_only.exact_solves == osqp_only.certified_infeasible == osqp_only.exact_relaxed == 0  # (the option)
+    assert exact.certified_infeasible > 0  # conflicting rows were proven so, and relaxed as OSQP would have
+    assert relaxed > 20 and exact.exact_relaxed > 0.95 * relaxed, (exact.exact_relaxed, relaxed)
+    assert exact.counters == osqp_only.counters
 
 
 def _exact_relaxed(filt, u_nom, lg, rhs):
@@ -350,85 +350,29 @@ def _exact_relaxed(filt, u_nom, lg, rhs):
     return quadprog.solve_qp(p, q, c, b)[0][:4] * filt._scale
 
 
-def test_a_guess_that_is_not_the_optimum_is_refused_and_osqp_answers():
-    """A previous active set that holds one row too many (an envelope row, slack at the answer: its multiplier
-    would be negative) is not taken, though the projection onto both meets every row: the answer is the exact one,
-    and the next tick guesses the rows that are active."""
-    filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE)
-    x = np.zeros(12)
-    x[10] = math.radians(4.9)  # pitch row active for a forward push
-    x[4] = 0.05
-    a, b, eta_dot = MODEL.output_dynamics(x)
-    rows = filt.rows(x, a, b, eta_dot[3:6], Reference(np.zeros(4), np.zeros(4), np.zeros(4)))
-    filt._last_active = ("cbf_theta", 2)  # pitch binds; envelope row 2 does not (holding both meets every row)
-    u, report = filt.filter(np.array([0.05, 0.0, 0.0, 0.0]), rows)
-    steered = [r for r in rows if np.linalg.norm(r.lg) > 0]  # (roll's row is zero at zero roll)
-    lg, rhs = np.array([r.lg for r in steered]), np.array([r.rhs for r in steered])
-    exact = _exact(np.array([0.05, 0.0, 0.0, 0.0]), lg, rhs, filt.envelope.A, filt.envelope.b, filt.weights)
-    assert report.status == "solved" and "cbf_theta" in report.active and "cbf_phi" not in report.active
-    assert np.max(np.abs(u - exact)) < 1e-6
-    assert filt._last_active == ("cbf_theta",)  # the next tick guesses what was active
-
-
-def test_after_a_guessed_answer_osqp_starts_from_it():
-    """A tick the guess answered leaves OSQP warm-started at that answer (primal and dual), as if OSQP had solved
-    it: the same QP given to OSQP next converges in fewer iterations than from a cold start, to the same answer."""
+def test_after_an_exact_answer_osqp_starts_from_it():
+    """A tick answered exactly leaves OSQP warm-started at that answer (primal and dual), as if OSQP had solved it:
+    the same QP given to OSQP next converges in fewer iterations than from a cold start, to the same answer."""
     flown, qps = _flown_qps()
 
     def new_filter():
         return HocbfFilter(flown.settings, ENVELOPE, room_rows=flown.room_rows, room_slack_weight=flown.room_slack_weight)
-    guessing = new_filter()
+    exact = new_filter()
     for u_nom, lg, rhs, names in qps:
-        _, report = guessing.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
-        if report.status == "solved" and report.iterations == 0 and guessing.verified_solves > 20:
+        _, report = exact.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
+        if report.status == "solved" and report.iterations == 0 and exact.exact_solves > 20:
             break
     else:
-        pytest.fail("no QP of the flight was answered by the guess")
-    guessed = guessing.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)[0]
-    guessing._verified_guess = lambda *args: None  # the same QP, now to OSQP
-    u_warm, warm = guessing.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
+        pytest.fail("no QP of the flight was answered exactly")
+    answered = exact.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)[0]
+    exact.exact = False  # the same QP, now to OSQP
+    u_warm, warm = exact.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
     cold_filter = new_filter()
-    cold_filter._verified_guess = lambda *args: None
+    cold_filter.exact = False
     u_cold, cold = cold_filter.solve_active(u_nom, lg, rhs, list(names), {}, {}, 0.0)
     assert warm.status == cold.status == "solved"
-    assert np.max(np.abs(u_warm - guessed)) < 1e-6 and np.max(np.abs(u_cold - guessed)) < 1e-6
+    assert np.max(np.abs(u_warm - answered)) < 1e-6 and np.max(np.abs(u_cold - answered)) < 1e-6
     assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
-
-
-def test_a_certificate_of_infeasibility_is_found_exactly_where_there_is_one():
-    """Farkas: rows that cannot all hold have y >= 0 with C' y = 0, d' y > 0, and its rows are the conflict; a
-    feasible set has none (the check then answers None and OSQP solves)."""
-    from groundstation.control.qp_guess import conflict
-
-    def infeasible(c, d, rows):
-        return conflict(c, d, rows) is not None
-
-    e = np.eye(4)
-    c = np.vstack([e[0], -e[0], e[1], -e[1], e[2]])
-    d = np.array([0.3, -0.1, 0.0, 0.0, 0.0])  # x >= 0.3 and x <= 0.1: no solution
-    assert infeasible(c, d, [0, 1])
-    assert conflict(c, d, [0, 1, 2, 3, 4]) == [0, 1]  # the rows that conflict, not the others
-    assert not infeasible(c, np.array([0.1, -0.3, 0, 0, 0.0]), [0, 1])  # 0.1 <= x <= 0.3: feasible
-    assert not infeasible(c, d, [0, 2, 4])  # independent rows in R^4: always feasible
-    for _ in range(200):  # random infeasible systems: a feasible one plus a row pushed past one of its rows
-        rng = np.random.default_rng(1000 + _)
-        m = rng.normal(size=(int(rng.integers(2, 7)), 4))
-        bound = -rng.uniform(0.0, 1.0, len(m))
-        i = int(rng.integers(len(m)))
-        rows_c = np.vstack([m, -m[i]])
-        rows_d = np.concatenate([bound, [-bound[i] + 0.1]])  # m_i z >= b_i and m_i z <= b_i - 0.1
-        assert infeasible(rows_c, rows_d, list(range(len(rows_d))))
-    assert not infeasible(c, d, [0])
-    # a simplex's five facets, pushed past each other: the sum of their normals is 0, so y = 1 certifies it
-    normals = np.vstack([e, -np.ones(4) / 2.0])
-    normals /= np.linalg.norm(normals, axis=1)[:, None]
-    assert infeasible(normals, np.full(5, 0.2), list(range(5)))
-    assert not infeasible(normals, np.full(5, -0.2), list(range(5)))  # pulled back: a simplex around 0
-    for _ in range(200):  # random feasible systems (0 meets them) are never certified infeasible
-        rng = np.random.default_rng(_)
-        k = int(rng.integers(2, 7))
-        m = rng.normal(size=(k, 4))
-        assert not infeasible(m, -rng.uniform(0.0, 1.0, k), list(range(k)))
 
 
 def test_a_hard_qp_certified_infeasible_relaxes_as_osqp_would_have():
@@ -437,7 +381,7 @@ def test_a_hard_qp_certified_infeasible_relaxes_as_osqp_would_have():
     the same answer."""
     filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE, room_rows=6, room_slack_weight=CONFIG.room.slack_weight)
     plain = HocbfFilter(CONFIG.controller.cbf, ENVELOPE, room_rows=6, room_slack_weight=CONFIG.room.slack_weight)
-    plain._certified_conflict = lambda *args: None
+    plain.exact = False
     # Two rows within the fans' reach that cannot both hold (fy >= 5 mN and fy <= -5 mN), the walls far away.
     rows = [BarrierRow("cbf_phi", np.array([0.0, 1.0, 0.0, 0.0]), 0.005, 0.0, 0.0),
             BarrierRow("cbf_theta", np.array([0.0, -1.0, 0.0, 0.0]), 0.005, 0.0, 0.0)]
@@ -450,29 +394,8 @@ def test_a_hard_qp_certified_infeasible_relaxes_as_osqp_would_have():
     assert np.max(np.abs(u - u_plain)) < 1e-6
 
 
-@pytest.mark.parametrize("wrong", [("cbf_phi", "cbf_theta", "room_0"), ("cbf_phi", "cbf_theta", 0)])
-def test_a_wrong_guess_for_the_relaxed_qp_is_mended_or_refused(wrong):
-    """The previous relaxed answer's rows, plus one that has no business there: a barrier row that holds without
-    slack (its slack would be negative), or an envelope row that is not active (its multiplier would be negative).
-    The guess's own answer is not taken: the row is let go (or OSQP answers), and the answer is the exact one (the
-    checks exist to stop the guess's: without them this test fails)."""
-    filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE, room_rows=6, room_slack_weight=CONFIG.room.slack_weight)
-    rows = [BarrierRow("cbf_phi", np.array([0.0, 1.0, 0.0, 0.0]), 0.005, 0.0, 0.0),
-            BarrierRow("cbf_theta", np.array([0.0, -1.0, 0.0, 0.0]), 0.005, 0.0, 0.0),
-            BarrierRow("room_0", np.array([1.0, 0.0, 0.0, 0.0]), -0.01, 0.0, 0.0)]  # fx >= -10 mN: slack at the answer
-    rows += [BarrierRow(f"room_{i}", np.zeros(4), -_BIG, 0.0, 0.0) for i in range(1, 6)]
-    u_nom = np.array([0.002, 0.0, 0.0, 0.0])
-    assert filt.filter(u_nom, rows)[1].status == "infeasible_relaxed"
-    filt._last_conflict = wrong
-    u, report = filt.filter(u_nom, rows)
-    lg, rhs = np.array([r.lg for r in rows]), np.array([r.rhs for r in rows])
-    assert report.status == "infeasible_relaxed"
-    assert wrong[-1] not in filt._last_conflict  # the row was let go
-    assert np.max(np.abs(u - _exact_relaxed(filt, u_nom, lg, rhs))) < 1e-6
-
-
-def test_after_a_guessed_relaxed_answer_osqp_starts_from_it():
-    """A relaxed QP the guess answered leaves OSQP's relaxed problem warm-started at that answer (primal, slacks
+def test_after_an_exact_relaxed_answer_osqp_starts_from_it():
+    """A relaxed QP answered exactly leaves OSQP's relaxed problem warm-started at that answer (primal, slacks
     and dual): the same QP given to OSQP next converges in fewer iterations than from a cold start, to the same
     answer (left stale, OSQP's relaxed solve of the sawtooth x8 once failed at its cap where it had not before)."""
     def new_filter():
@@ -482,13 +405,13 @@ def test_after_a_guessed_relaxed_answer_osqp_starts_from_it():
     rows += [BarrierRow(f"room_{i}", np.zeros(4), -_BIG, 0.0, 0.0) for i in range(6)]
     u_nom = np.array([0.002, 0.0, 0.0, 0.0])
     filt = new_filter()
-    guessed, report = filt.filter(u_nom, rows)
-    assert report.iterations == 0 and filt.verified_relaxed == 1  # the guess answered (the conflict's rows)
-    filt._relaxed_guess = lambda *args: None
+    answered, report = filt.filter(u_nom, rows)
+    assert report.iterations == 0 and filt.exact_relaxed == 1  # answered exactly
+    filt._relaxed_exact = lambda *args: None
     u_warm, warm = filt.filter(u_nom, rows)
     cold_filter = new_filter()
-    cold_filter._relaxed_guess = lambda *args: None
+    cold_filter._relaxed_exact = lambda *args: None
     u_cold, cold = cold_filter.filter(u_nom, rows)
     assert warm.status == cold.status == "infeasible_relaxed"
-    assert np.max(np.abs(u_warm - guessed)) < 1e-6 and np.max(np.abs(u_cold - guessed)) < 1e-6
+    assert np.max(np.abs(u_warm - answered)) < 1e-6 and np.max(np.abs(u_cold - answered)) < 1e-6
     assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
