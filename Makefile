@@ -27,12 +27,12 @@ system-deps:
 
 # The unit tests (no process, pty or network session: docs/architecture.md, "Tests") on one pytest-xdist worker a
 # core; then the end-to-end tests one at a time, since their flights are real time (two at once would measure the
-# machine, not the system).
+# machine, not the system); their 25 slowest are listed, since the flights are the suite's time.
 test: $(STAMP) system-deps
 	$(BIN)/ruff check groundstation firmware_bridge tools tests
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q -n 2 tests/unit
-	$(BIN)/python -m pytest -q tests/e2e
+	$(BIN)/python -m pytest -q --durations=25 tests/e2e
 
 # While working: the unit tests only, as `make test` runs them.
 test-fast: $(STAMP)

@@ -22,7 +22,7 @@ def fly_command(tmp_path, name: str) -> tuple[str, object]:
     overlay.write_text(yaml.safe_dump({"trajectories": {"line": {"settle_s": 2.0}}}))
     log = tmp_path / f"{name}.mcap"
     argv = [sys.executable, "-m", "groundstation", "fly", "--emulator", "--dashboard", "on", "--trajectory", "line",
-            "--speed", "2", "--config", str(overlay), "--log", str(log), "--run-info", str(tmp_path / f"{name}.run.json"),
+            "--speed", "4", "--config", str(overlay), "--log", str(log), "--run-info", str(tmp_path / f"{name}.run.json"),
             *TEST_OPTIONS]
     return shlex.join(argv), log
 

@@ -57,7 +57,7 @@ def test_a_fleet_of_three_flies_the_line_and_every_blimp_lands(tmp_path):
 
 
 def test_one_blimps_bridge_killed_mid_flight_aborts_that_blimp_and_the_others_land(tmp_path):
-    run = start_flight(tmp_path, "--blimps", "3", "--trajectory", "line", "--speed", "2", "--json", overlay=LINE)
+    run = start_flight(tmp_path, "--blimps", "3", "--trajectory", "line", "--speed", "4", "--json", overlay=LINE)
     try:
         second = FlightRun(run.proc, tmp_path, run.log.with_name(f"{run.log.stem}-02.mcap"), run.info_path)
         second.wait_state(SafetyState.FLYING, timeout_s=90)
