@@ -16,8 +16,10 @@ torque, since torques are numbers two orders of magnitude smaller than forces. O
 z = W^(1/2) mu, where the objective is a plain distance and the rows can be normalised. What happens when it
 cannot be solved:
 1. the nominal command already satisfies every row: it is the answer (exactly), status "inactive";
-2. otherwise the QP is a Euclidean projection, which one non-negative least-squares problem answers exactly
-   (Lawson and Hanson's least-distance programming, groundstation.control.least_distance): its answer, checked
+2. otherwise the QP is a Euclidean projection: first onto the previous answer's active rows held as equalities (a
+   flight's active set rarely changes between ticks), taken when its multipliers are >= 0 and it meets every row;
+   else one non-negative least-squares problem answers it exactly (Lawson and Hanson's least-distance
+   programming, groundstation.control.least_distance): its answer, checked
    against the KKT conditions, is the QP's unique answer, and OSQP is not called (status "solved", 0 iterations);
    the same NNLS proves the QP infeasible when it is (a Farkas certificate: case 3); what it cannot settle (a QP
    at the edge of feasibility) OSQP solves: status "solved" (docs/timing.md, "The active QP, exactly");
@@ -224,6 +226,7 @@ class HocbfFilter:
             self._c[n_cbf:] = -env.A
             self._d[n_cbf:] = -env.b
         self._bounded = np.flatnonzero(self._d > -_INF / 2)
+        self._last_tight = np.zeros(0, dtype=np.int64)  # the previous hard answer's active rows (_project tries them)
         # The newest exact answer (primal, its multipliers, their rows), OSQP's next start (hard QP, relaxed QP): the
         # dual OSQP starts from is built only when OSQP is next called (`_osqp_dual`), not on every tick answered.
         self._warm_from: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -309,12 +312,13 @@ class HocbfFilter:
         status, iterations = "unsolved", 0
         infeasible = unsteerable_violated  # then the hard QP is infeasible for sure
         if not infeasible and self.exact:
-            found = least_distance.project(z_nominal, self._c, self._d, self._d_scale, self._bounded)
+            found = self._project(z_nominal)
             if isinstance(found, least_distance.Projection):
                 self.counters[CbfStatus.SOLVED] += 1
                 self.exact_solves += 1
                 self._warm_from = (found.z, found.multipliers, self._bounded)  # OSQP's next start (_hard_osqp)
-                tight = self._bounded[found.tight].tolist()
+                self._last_tight = self._bounded[found.tight]
+                tight = self._last_tight.tolist()
                 return found.z * self._scale, CbfReport(CbfStatus.SOLVED, self._active(tight, names, len(names)),
                                                         barrier, psi, 0.0, 0, time.perf_counter() - t0)
             infeasible = isinstance(found, least_distance.Conflict)
@@ -324,7 +328,8 @@ class HocbfFilter:
             if status == "solved" or (status == "solved inaccurate" and self._acceptable(z, lg_n, rhs_n)):
                 if np.isfinite(z).all():
                     self.counters[CbfStatus.SOLVED] += 1
-                    return z * self._scale, CbfReport(CbfStatus.SOLVED, self._active(self._tight_rows(z), names,
+                    self._last_tight = np.asarray(self._tight_rows(z), dtype=np.int64)
+                    return z * self._scale, CbfReport(CbfStatus.SOLVED, self._active(self._last_tight.tolist(), names,
                                                                                      len(names)),
                                                       barrier, psi, 0.0, iterations, time.perf_counter() - t0)
         if infeasible or "primal infeasible" in status or status == "maximum iterations reached":
@@ -364,13 +369,13 @@ class HocbfFilter:
         """`filter` for a predicted state, discarded, on twins of the flight's OSQP problems (set up alike): the next
         tick finds the solver's code and data warm, and the flight's own warm start and counters stay untouched."""
         hard, soft, soft_iterations, tallies = self._hard, self._soft, self._soft_iterations, self.tallies()
-        memory = (self._warm_from, self._soft_warm_from)
+        memory = (self._warm_from, self._soft_warm_from, self._last_tight)
         self._hard, self._soft = self._twin_hard, self._twin_soft
         try:
             self.filter(u_nominal, rows)
         finally:
             self._hard, self._soft, self._soft_iterations = hard, soft, soft_iterations
-            self._warm_from, self._soft_warm_from = memory
+            self._warm_from, self._soft_warm_from, self._last_tight = memory
             self.restore_tallies(tallies)
 
     def tallies(self) -> tuple[dict[CbfStatus, int], int, int, int]:
@@ -383,6 +388,16 @@ class HocbfFilter:
         self.counters.update(counters)
 
     # ------------------------------------------------------------------------------------------- the exact answers
+    def _project(self, z_nominal: np.ndarray) -> least_distance.Projection | least_distance.Conflict | None:
+        """The hard QP, exactly: on the previous answer's active rows when they are still bounded (checked), else by
+        the least-distance NNLS (an answer or a certificate, checked), else None (OSQP)."""
+        held = self._last_tight
+        if 0 < len(held) <= 4 and (self._d[held] > -_INF / 2).all():
+            found = least_distance.project_on(z_nominal, self._c, self._d, self._d_scale, self._bounded, held)
+            if found is not None:
+                return found
+        return least_distance.project(z_nominal, self._c, self._d, self._d_scale, self._bounded)
+
     def _fill_rows(self, lg_n: np.ndarray, rhs_n: np.ndarray) -> None:
         """This tick's barrier rows into C z >= d (the envelope's rows are constant), and 1 + |d|."""
         n_cbf = len(rhs_n)

@@ -18,7 +18,9 @@ takes ~10-30 us, against OSQP's hundreds of ADMM iterations on the same QPs (the
 
 Each answer is then checked against every row of the QP, with z rebuilt as z0 + G' lam (exactly stationary), so
 that only a point meeting the KKT conditions to 1e-9 (relative: tighter than OSQP's eps of 1e-8) is taken, and a
-certificate only where it proves a conflict thicker than MIN_GAP. What fails a check (a QP at the edge of
+certificate only where it proves a conflict thicker than MIN_GAP. Before the NNLS the filter tries the previous
+tick's active rows (`project_on`: a few products where the NNLS and its wrapper cost ~17 us on a 16-blimp fleet's
+33 rows), checked by the same conditions. What fails a check (a QP at the edge of
 feasibility, where x = -r / r_n divides by almost nothing) goes to OSQP, which stays the solver of every QP this
 does not answer. Pure functions of arrays, tested against OSQP and quadprog (tests/unit/test_least_distance.py).
 """
@@ -107,6 +109,32 @@ def project(z0: np.ndarray, c: np.ndarray, d: np.ndarray, d_scale: np.ndarray,
             and np.abs(g.T @ u).max() <= TOLERANCE * scale:
         return Conflict(u)
     return None  # no certificate, or one of a conflict thinner than MIN_GAP (OSQP's tolerances decide those)
+
+
+def project_on(z0: np.ndarray, c: np.ndarray, d: np.ndarray, d_scale: np.ndarray, rows: np.ndarray,
+               held: np.ndarray) -> Projection | None:
+    """The hard QP's answer if the rows `held` (a few of `rows`, sorted) are its active set, else None: the point
+    z = z0 + C_H' lam with C_H C_H' lam = d_H - C_H z0 is the optimum when it meets every row of `rows` and lam >= 0
+    (the KKT conditions; the held rows are tight by construction). A flight's active set rarely changes from one
+    tick to the next, so `project`'s NNLS is mostly not needed: this is the previous tick's set, checked (~5 us
+    against ~17 us for `project` on a 16-blimp fleet's 33 rows)."""
+    g = c[held]
+    lam = d[held] - g @ z0
+    if len(held) > 1:  # (one row is a unit vector: C_H C_H' = 1)
+        try:
+            lam = np.linalg.solve(g @ g.T, lam)
+        except np.linalg.LinAlgError:  # dependent rows: no unique multipliers; `project` decides
+            return None
+    if not lam.min() >= 0.0:
+        return None
+    z = z0 + lam @ g
+    margin = c[rows] @ z - d[rows]
+    scale = d_scale[rows]
+    if not (margin >= -TOLERANCE * scale).all():  # a row broken (or NaN): not the optimum
+        return None
+    multipliers = np.zeros(len(rows))
+    multipliers[np.searchsorted(rows, held)] = lam
+    return Projection(z, multipliers, margin <= 1e-6 * scale)
 
 
 def relax(z0: np.ndarray, c: np.ndarray, d: np.ndarray, d_scale: np.ndarray, n_rows: int, weights: np.ndarray,

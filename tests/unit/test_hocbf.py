@@ -350,6 +350,29 @@ def _exact_relaxed(filt, u_nom, lg, rhs):
     return quadprog.solve_qp(p, q, c, b)[0][:4] * filt._scale
 
 
+def test_a_previous_active_set_that_is_not_the_optimum_is_refused():
+    """A previous answer's active rows plus an envelope row that does not bind now (holding it would need a negative
+    multiplier) are not taken: the answer is the exact one, and its own active rows are the next tick's try."""
+    filt = HocbfFilter(CONFIG.controller.cbf, ENVELOPE)
+    x = np.zeros(12)
+    x[10] = math.radians(4.9)  # pitch row active for a forward push
+    x[4] = 0.05
+    a, b, eta_dot = MODEL.output_dynamics(x)
+    rows = filt.rows(x, a, b, eta_dot[3:6], Reference(np.zeros(4), np.zeros(4), np.zeros(4)))
+    u_nom = np.array([0.05, 0.0, 0.0, 0.0])
+    filt.filter(u_nom, rows)
+    theta_row = filt._last_tight.tolist()
+    assert theta_row == [1]  # pitch alone binds
+    filt._last_tight = np.array([1, filt._n_rows + 2])  # plus envelope row 2, slack at the answer
+    u, report = filt.filter(u_nom, rows)
+    steered = [r for r in rows if np.linalg.norm(r.lg) > 0]  # (roll's row is zero at zero roll)
+    lg, rhs = np.array([r.lg for r in steered]), np.array([r.rhs for r in steered])
+    exact = _exact(u_nom, lg, rhs, filt.envelope.A, filt.envelope.b, filt.weights)
+    assert report.status == "solved" and report.active == ("cbf_theta",) and report.iterations == 0
+    assert np.max(np.abs(u - exact)) < 1e-6
+    assert filt._last_tight.tolist() == theta_row
+
+
 def test_after_an_exact_answer_osqp_starts_from_it():
     """A tick answered exactly leaves OSQP warm-started at that answer (primal and dual), as if OSQP had solved it:
     the same QP given to OSQP next converges in fewer iterations than from a cold start, to the same answer."""

@@ -143,3 +143,36 @@ def test_wrong_certificates_are_refused(monkeypatch: pytest.MonkeyPatch) -> None
     d = np.array([0.5, 0.5])  # feasible (x >= 0.5, y <= -0.5)
     monkeypatch.setattr(ld, "least_distance", lambda g, h: (np.array([1.0, 1.0]), 0.0))
     assert ld.project(np.zeros(4), c, d, 1.0 + np.abs(d), np.arange(2)) is None
+
+
+def test_the_previous_active_set_is_taken_only_where_it_is_the_optimum():
+    """`project_on` with the optimum's own active rows gives the optimum; with a row too many (its multiplier would
+    be negative: the point is pulled onto a row that does not bind) or a row too few (the point breaks a row) it
+    gives nothing, and `project` answers instead."""
+    rng = np.random.default_rng(5)
+    env_c, env_d = _box()
+    checked = {"same": 0, "too many": 0, "too few": 0}
+    for _ in range(1000):
+        k = int(rng.integers(2, 8))
+        c = np.vstack([_unit_rows(rng, k), env_c])
+        d = np.concatenate([rng.uniform(-0.5, 0.8, k), env_d])
+        z0 = rng.normal(scale=0.5, size=4)
+        rows = _all(d)
+        found = ld.project(z0, c, d, 1.0 + np.abs(d), rows)
+        if not isinstance(found, Projection):
+            continue
+        active = rows[found.multipliers > 0]
+        if not 1 <= len(active) <= 3:
+            continue
+        again = ld.project_on(z0, c, d, 1.0 + np.abs(d), rows, active)
+        assert again is not None and np.abs(again.z - found.z).max() < 1e-9
+        checked["same"] += 1
+        slack_rows = rows[(c @ found.z - d) > 1e-3]
+        if len(slack_rows):
+            held = np.sort(np.append(active, slack_rows[0]))
+            assert ld.project_on(z0, c, d, 1.0 + np.abs(d), rows, held) is None
+            checked["too many"] += 1
+        if len(active) >= 2:
+            assert ld.project_on(z0, c, d, 1.0 + np.abs(d), rows, active[1:]) is None
+            checked["too few"] += 1
+    assert min(checked.values()) > 50, checked
