@@ -61,6 +61,12 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 HISTORY_S = 0.25  # how far back the pose sources can look (Motive samples ~5 ms after exposure)
+# Frames the Motive emulator keeps of what it sent (MotiveEmulator.history, its default 2048: tests of the emulator
+# read it). Nobody reads the lab's, and 2048 frames of 16 rigid bodies are ~300k small objects that survive into the
+# collector's oldest generation: its full collections then took 8 -> 46 ms (growing with the history), inside the
+# frame callback, and Motive sent the frames behind them in one burst (up to 47 ms late) that the station counted as
+# missed releases (docs/results.md 9d).
+SENT_FRAMES_KEPT = 8
 WAKE_STEPS = 2  # physics steps per wake-up of the emulator's loop
 
 PacketCallback = Callable[[int, float, MotorPacket], None]
@@ -206,7 +212,7 @@ class LabEmulator:
             self.gondolas.append(Gondola(blimp_config, truth=functools.partial(self._imu_truth, i), on_packet=packet,
                                          on_fans=fans, seed=em.seed + i))
         self.hub = GondolaHub(self.gondolas)
-        overrides: dict[str, Any] = {"faults": ()}
+        overrides: dict[str, Any] = {"faults": (), "history": SENT_FRAMES_KEPT}
         if command_port is not None:
             overrides["command_port"] = command_port
         if data_port is not None:
