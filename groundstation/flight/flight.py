@@ -185,11 +185,19 @@ class Flight:
     def _set_rates(self, rate_hz: float) -> None:
         self._telemetry_every = max(1, round(rate_hz / self.config.telemetry.rate_hz))
         self._status_every = max(1, round(rate_hz))
-        # A fleet's telemetry messages are spread over the interval (one blimp's per tick), not all after one tick.
+        # A fleet's telemetry messages and status lines are spread over their intervals (one blimp's per tick), not
+        # all after one tick: 16 blimps' status lines in one callback took ~8 ms once a second, and the next frame's
+        # tick started that late (docs/results.md 9d).
+        self._telemetry_turn = self._turns(self._telemetry_every)
+        self._status_turn = self._turns(self._status_every)
+
+    def _turns(self, every: int) -> dict[int, list[int]]:
+        """{tick k % every: the blimps whose turn it is}, the fleet spread evenly over `every` ticks."""
         n = len(self.pilots)
-        self._telemetry_turn: dict[int, list[int]] = {(i * self._telemetry_every) // n: [] for i in range(n)}
+        turns: dict[int, list[int]] = {}
         for i in range(n):
-            self._telemetry_turn[(i * self._telemetry_every) // n].append(i)
+            turns.setdefault((i * every) // n, []).append(i)
+        return turns
 
     @staticmethod
     def _retime_pilot(pilot: Pilot, rate_hz: float) -> None:
@@ -321,8 +329,9 @@ class Flight:
         turn = self._telemetry_turn.get(k % self._telemetry_every)
         if turn is not None:
             asyncio.get_running_loop().call_soon(self._publish_telemetry, turn)
-        if self.status is not None and k % self._status_every == 0:
-            asyncio.get_running_loop().call_soon(self._write_status)
+        status_turn = self._status_turn.get(k % self._status_every) if self.status is not None else None
+        if status_turn is not None:
+            asyncio.get_running_loop().call_soon(self._write_status, status_turn)
         self._check_end(self.clock())
 
     def _report_gc_pause(self, seconds: float) -> None:
@@ -428,10 +437,10 @@ class Flight:
             except Exception:  # telemetry is best effort: never disturb the flight
                 pass
 
-    def _write_status(self) -> None:
+    def _write_status(self, blimps: list[int]) -> None:
         try:
             assert self.status is not None
-            for i in range(len(self.pilots)):
+            for i in blimps:
                 self.status(self.telemetry(i))
         except Exception:  # a status line is best effort: never disturb the flight
             pass
