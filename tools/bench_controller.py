@@ -74,7 +74,7 @@ def time_ticks(config, flights, repeat, kind="fbl-cbf", neighbours=0):
                 statuses[status] = statuses.get(status, 0) + 1
                 if out.cbf is not None:
                     (inactive_ns if status == "inactive" else qp_ns).append(dt)
-                    if status != "inactive" and out.cbf.iterations > 0:  # 0: the verified guess (HocbfFilter)
+                    if status != "inactive" and out.cbf.iterations > 0:  # 0: answered exactly (HocbfFilter, least_distance)
                         osqp_ns.append(dt)
     return np.array(all_ns) / 1e3, np.array(qp_ns) / 1e3, np.array(inactive_ns) / 1e3, statuses, np.array(osqp_ns) / 1e3
 
