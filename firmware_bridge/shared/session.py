@@ -298,7 +298,7 @@ def own_locators(session: zenoh.Session, timeout_s: float = 2.0) -> list[str]:
     zid = str(session.zid())
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        for reply in session.get(f"@/{zid}/**", timeout=0.5):
+        for reply in session.get(f"@/{zid}/*", timeout=0.5):
             ok = reply.ok
             if ok is not None and str(ok.key_expr).endswith(("/peer", "/router", "/client")):
                 locators = json.loads(ok.payload.to_bytes()).get("locators", [])
