@@ -64,9 +64,17 @@ def test_a_controller_failing_mid_flight_hands_over_on_its_tick_and_the_flight_l
     assert ticks[first - 1].rta_mode == RtaMode.NOMINAL and ticks[first].rta_mode == RtaMode.BACKUP  # the same tick
     assert all(ticks[i].rta_mode == RtaMode.BACKUP for i in failed)
     assert ticks[first].t_flight is not None and 1.0 <= ticks[first].t_flight < 1.05
-    assert ticks[-1].rta_mode == RtaMode.NOMINAL  # back after the fault and the hysteresis
+    # Back on the nominal after the fault and the hysteresis (rta.recover_s, 1 s): the first nominal tick after the
+    # last failed one. Not "the flight's last tick is nominal": the line at x4 ends with the blimp's surface 0.6 m
+    # from the x_max wall, and near there the monitor's backup prediction from 0.2 m/s comes within its model margin
+    # (4 of 4 runs: "predicted breach: 0.08 m", ~9.8 s in); it is back 1.0-1.3 s later, 0.7-1.0 s before the
+    # flight's end, and on a busy machine that recovery can end after the last tick (a fresh-clone run of 881126e).
+    recovered = next(i for i in range(failed[-1], len(ticks)) if ticks[i].rta_mode == RtaMode.NOMINAL)
+    held = ticks[recovered].t_flight - ticks[failed[-1]].t_flight
+    assert 0.95 <= held < 3.0, held
     rta = [e.reason for e in run.events() if e.kind == EventKind.RTA]
     assert rta[0] == "backup: fault: controller failure: injected controller failure", rta
+    assert rta[1] == "nominal: margins recovered for 1 s", rta
     assert not [e for e in run.transitions() if e.state == SafetyState.ABORTED]
 
 
