@@ -117,6 +117,7 @@ link:
   lease_ms: 1000
   retry_init_ms: 100
   retry_max_ms: 500
+  open_timeout_ms: 3000
   groundstation:
     listen: ['quic/127.0.0.1:7448']
     connect: ['quic/192.168.1.50:7447']

@@ -172,7 +172,10 @@ def config_entries(
         # A client's open waits for its router: a bounded try that raises, retried by open_zenoh (an unbounded one
         # would block where no signal reaches Python).
         entries += [("connect/timeout_ms", CLIENT_ATTEMPT_MS), ("connect/exit_on_failure", True)]
-    entries += [("transport/link/tx/lease", int(link.lease_ms)), ("transport/link/tx/keep_alive", 4)]
+    entries += [("transport/link/tx/lease", int(link.lease_ms)), ("transport/link/tx/keep_alive", 4),
+                # Zenoh's default, 10 s, is how long close() blocks when the peer of a QUIC connect endpoint was
+                # killed: nothing resets a UDP flow, so the reconnect's handshake runs to this timeout first.
+                ("transport/unicast/open_timeout", int(link.open_timeout_ms))]
     if admin:
         entries.append(("adminspace/enabled", True))
     if security is not None:

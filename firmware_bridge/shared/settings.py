@@ -197,6 +197,10 @@ class LinkSettings:
     )
     retry_init_ms: int = option(100, "First reconnect delay after a lost or absent peer.", ge=10, unit="ms")
     retry_max_ms: int = option(500, "Longest reconnect delay.", ge=10, unit="ms")
+    open_timeout_ms: int = option(
+        3000, "Longest a link's opening handshake may take before it is tried again; also what closing a session "
+        "waits at most for a reconnect to a vanished QUIC peer (docs/link.md).", ge=100, le=60000, unit="ms"
+    )
     groundstation: EndpointSettings = option(
         EndpointSettings(listen=("quic/127.0.0.1:7448",), connect=("quic/192.168.1.50:7447",)),
         "Ground-station endpoints: it connects to the bridge (through a router: to the router) and listens for dashboards.",

@@ -22,8 +22,9 @@ from groundstation.records import MocapRecord, SafetyState
 
 pytestmark = pytest.mark.e2e
 LINE = {"trajectories": {"line": {"settle_s": 2.0}}}
-# The swap shortened (1 s hover, 20 s crossing, 5 s hover): the simulator's lab run of it keeps 0.81 m at closest.
-SWAP = {"trajectories": {"swap": {"hold_s": 1.0, "move_s": 20.0, "settle_s": 5.0}}}
+# The swap shortened (1 s hover, 12 s crossing, 3 s hover; 8 s less than with 20 and 5): measured in 3 flights,
+# 0.83 m at closest (the barrier's d is 0.8) and peak roll and pitch 5.00-5.06 deg, the attitude barrier binding.
+SWAP = {"trajectories": {"swap": {"hold_s": 1.0, "move_s": 12.0, "settle_s": 3.0}}}
 
 
 def test_a_fleet_of_three_flies_the_line_and_every_blimp_lands(tmp_path):
