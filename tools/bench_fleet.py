@@ -21,6 +21,8 @@ Reported per run (the station's own figures come from each blimp's flight log, i
     python -m tools.bench_fleet [--blimps 1 2 4 8 16] [--rate 100] [--repeat 1] [--bridges auto] [--json out.json]
     python -m tools.bench_fleet --blimps 8 --bridges process hub --repeat 2     # the two, flight by flight
     python -m tools.bench_fleet --blimps 16 --keep /tmp/fleet                  # and keep the logs (report them)
+    python -m tools.bench_fleet --blimps 16 --bridges hub --variant default \
+        --variant "split:loop.cpu_affinity=[1];emulator.cpu_affinity=[0];bridge.cpu_affinity=[0]"   # config variants, interleaved
 """
 
 from __future__ import annotations
@@ -92,8 +94,16 @@ def room_overrides(room_m: float) -> list[str]:
             "--set", f"safety.geofence.min_ned=[{-half:g},-3.0,-3.0]", "--set", f"safety.geofence.max_ned=[{half:g},3.0,-0.1]"]
 
 
-def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto", room_m: float = ROOM_M) -> dict:
-    """One fleet flight (`bridges`: emulator.bridges; `room_m`: the room's length along x); returns its figures."""
+def parse_variant(text: str) -> tuple[str, list[str]]:
+    """"NAME:KEY=VALUE;KEY=VALUE" (or "NAME" alone) -> (NAME, its --set arguments)."""
+    name, _, sets = text.partition(":")
+    return name, [arg for item in sets.split(";") if item.strip() for arg in ("--set", item.strip())]
+
+
+def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto", room_m: float = ROOM_M,
+             extra: list[str] | None = None) -> dict:
+    """One fleet flight (`bridges`: emulator.bridges; `room_m`: the room's length along x; `extra`: more --set
+    arguments, a variant's); returns its figures."""
     log = directory / "f.mcap"
     info_path = directory / "run.json"
     argv = [sys.executable, "-m", "groundstation", "fly", "--emulator", "--blimps", str(n), "--formation", "grid",
@@ -101,7 +111,7 @@ def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto", room_m
             "--log", str(log), "--run-info", str(info_path),
             "--set", f"realism.mocap_rate_hz={rate:g}", "--set", "trajectories.line.settle_s=2",
             "--set", f"emulator.start_ned=[{-LINE_M / 2:g},0.0,-1.0]", "--set", f"fleet.spacing_m={spacing_m(n, room_m):g}",
-            "--set", f"emulator.bridges={bridges}", *room_overrides(room_m)]
+            "--set", f"emulator.bridges={bridges}", *room_overrides(room_m), *(extra or [])]
     # Into a file, not a pipe read after the flight: 16 blimps' output outgrows a pipe and the station's exit blocks.
     out_path = directory / "fly.out"
     with open(out_path, "w") as out_file:
@@ -190,24 +200,29 @@ def main() -> int:
     ap.add_argument("--room-m", type=float, default=ROOM_M,
                     help="the room's length along x (default 6 m, the config's room): a longer one lets a big grid fly "
                          "the line at 1.5 m spacing without being held at a wall")
+    ap.add_argument("--variant", action="append", default=None, metavar="NAME[:KEY=VALUE;...]",
+                    help="a configuration variant (--set overrides), repeatable: each cell flies every variant, "
+                         "interleaved flight by flight with the bridge modes")
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--keep", metavar="DIR", help="keep each flight's logs in DIR/<blimps>-<rate>-<bridges>-<run>")
     args = ap.parse_args()
     print(f"machine: {machine()}; load average {os.getloadavg()[0]:.2f}", flush=True)
+    variants = dict(parse_variant(v) for v in (args.variant or ["default"]))
     rows = []
     for rate in args.rate:
         for n in args.blimps:
-            cells: dict[str, list[dict]] = {mode: [] for mode in args.bridges}
+            cells: dict[tuple[str, str], list[dict]] = {(mode, v): [] for mode in args.bridges for v in variants}
             for _ in range(args.repeat):
-                for mode in args.bridges:  # interleaved: a load change hits every mode alike
+                for mode, v in cells:  # interleaved: a load change hits every mode and variant alike
                     settle(timeout_s=args.settle_s)
+                    runs = cells[(mode, v)]
                     if args.keep:
-                        d = Path(args.keep) / f"{n}-{rate:g}-{mode}-{len(cells[mode])}"
+                        d = Path(args.keep) / f"{n}-{rate:g}-{mode}-{v}-{len(runs)}"
                         d.mkdir(parents=True, exist_ok=False)
-                        cells[mode].append(fly_once(n, rate, d, mode, args.room_m))
+                        runs.append(dict(fly_once(n, rate, d, mode, args.room_m, variants[v]), variant=v))
                         continue
                     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
-                        cells[mode].append(fly_once(n, rate, Path(tmp), mode, args.room_m))
+                        runs.append(dict(fly_once(n, rate, Path(tmp), mode, args.room_m, variants[v]), variant=v))
             for runs in cells.values():
                 rows.append(report_cell(n, rate, runs))
             if args.json:  # after every cell: a run cut short keeps what it measured
@@ -220,7 +235,7 @@ def report_cell(n: int, rate: float, runs: list[dict]) -> dict:
     """The median run of a cell (by worst miss %), said in one line."""
     runs.sort(key=lambda r: r["worst_miss_pct"])
     row = dict(runs[len(runs) // 2], runs=runs)
-    print(f"  {n:2d} blimps at {rate:g} Hz, bridges {row['bridges']}: landed {row['landed']}/{n}, worst misses "
+    print(f"  {n:2d} blimps at {rate:g} Hz, bridges {row['bridges']}, {row['variant']}: landed {row['landed']}/{n}, worst misses "
           f"{row['worst_misses']} ({row['worst_miss_pct']:.2f} %), station CPU {row['station_cpu_pct']:.0f} %, worst mean "
           f"error {row['mean_position_error_m']:.3f} m"
           + (f"; not landed: {row['not_landed']}" if row["not_landed"] else ""), flush=True)
@@ -229,16 +244,16 @@ def report_cell(n: int, rate: float, runs: list[dict]) -> dict:
 
 def print_table(rows: list[dict]) -> None:
     print()
-    print("| blimps | rate (Hz) | bridges | landed | worst blimp's misses | arrival -> publish p50 / p99 (ms, worst blimp) "
+    print("| blimps | rate (Hz) | bridges | variant | landed | worst blimp's misses | arrival -> publish p50 / p99 (ms, worst blimp) "
           "| station CPU (% of a core) | per extra blimp | emulator CPU | x N=1 | bridges CPU (sum) | log writers CPU "
           "(sum) | worst mean position error (m) | closest approach (m) | steal | load before / after |")
-    print("|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for row in rows:
         base = next((r for r in rows if r["blimps"] == 1 and r["rate_hz"] == row["rate_hz"]), None)
         n = row["blimps"]
         extra = ((row["station_cpu_pct"] - base["station_cpu_pct"]) / (n - 1)) if base and n > 1 else None
         ratio = row["emulator_cpu_pct"] / base["emulator_cpu_pct"] if base else None
-        print(f"| {n} | {row['rate_hz']:g} | {row['bridges']} | {row['landed']}/{n} | {row['worst_misses']} of "
+        print(f"| {n} | {row['rate_hz']:g} | {row['bridges']} | {row['variant']} | {row['landed']}/{n} | {row['worst_misses']} of "
               f"{row['worst_releases']} ({row['worst_miss_pct']:.2f} %) | {row['arrival_to_publish_p50_us'] / 1e3:.2f} / "
               f"{row['arrival_to_publish_p99_us'] / 1e3:.2f} | {row['station_cpu_pct']:.0f} | "
               f"{'-' if extra is None else f'{extra:.1f}'} | {row['emulator_cpu_pct']:.0f} | "
