@@ -13,7 +13,7 @@ from flight_fakes import FakeClock, FakeLab, FakeLink, FakeLog
 from firmware_bridge.shared.wire import CommandTiming, StopReason
 from groundstation.config import SystemConfig
 from groundstation.control import Controller, ControllerError, make_controller
-from groundstation.flight.pilot import FlightPlan, Pilot
+from groundstation.flight.pilot import ArrivalRate, FlightPlan, Pilot
 from groundstation.realtime.loop import DeadlineMonitor
 from groundstation.records import (
     BridgeStatusRecord,
@@ -433,3 +433,20 @@ def test_a_short_mocap_gap_coasts_on_the_backup_and_a_long_one_still_aborts():
     assert rig.state == SafetyState.FLYING and rta_events(rig)[0].startswith("backup: fault: mocap gap of")
     rig.tick(round(rig.config.safety.mocap_stale_s * RATE))
     aborted_with(rig, "mocap stale")
+
+
+def test_the_arrival_rate_counts_the_last_second_as_a_scan_of_every_arrival_would():
+    rng = np.random.default_rng(3)
+    arrivals = np.cumsum(rng.uniform(0.0, 2.0 / 120.0, 1200))  # ~120 Hz with jitter
+    arrivals[600:] += 1.5  # and a 1.5 s gap in the middle
+    rate = ArrivalRate()
+    seen: list[float] = []
+    asked = np.maximum.accumulate(arrivals + rng.uniform(0.0, 0.02, len(arrivals)))  # the clock's order
+    for t, now in zip(arrivals, asked):
+        rate.add(float(t))
+        seen.append(float(t))
+        kept = seen[-1024:]  # what the deque holds
+        assert rate.rate(float(now)) == sum(1 for a in kept if a > now - 1.0)
+    after = float(arrivals[-1])
+    assert rate.rate(after + 0.5) == sum(1 for a in arrivals if a > after - 0.5)
+    assert rate.rate(after + 1.0) == 0.0
