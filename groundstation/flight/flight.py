@@ -427,7 +427,7 @@ class Flight:
         """The current telemetry message of blimp `index`."""
         pilot = self.pilots[index]
         return build_telemetry(pilot, self.clock(), self._telemetry_seq, pilot.log.path.name, self.mocap.stats,
-                               pilot.monitor.snapshot())
+                               pilot.monitor.live())
 
     def _publish_telemetry(self, indices: Sequence[int] = (0,)) -> None:
         self._telemetry_seq += 1

@@ -42,7 +42,7 @@ EVENTS_SHOWN = 6
 
 
 def build_telemetry(pilot: Pilot, now: float, seq: int, flight: str, mocap_stats: Any, snapshot: dict[str, Any]) -> Telemetry:
-    """The telemetry message of `pilot` at `now`; `snapshot` is the deadline monitor's `snapshot()`."""
+    """The telemetry message of `pilot` at `now`; `snapshot` is the deadline monitor's `live()` (or `snapshot()`)."""
     last = pilot.last
     sup = pilot.supervisor
     mocap = pilot.last_mocap

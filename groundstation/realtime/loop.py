@@ -336,6 +336,18 @@ class DeadlineMonitor:
         out.update({f"stage.{name}": hist for name, hist in self.stages.items()})
         return out
 
+    def live(self) -> dict[str, Any]:
+        """What live telemetry shows, in `snapshot`'s shape: the counts, and p50/p99/max since the start of lateness,
+        compute and sample age. Without the stages and the "recent" intervals that `snapshot` adds, which nothing
+        live reads: measured 30 against 167 us a call with 8 histograms, paid per blimp at telemetry.rate_hz (320
+        calls a second for 16 blimps at 20 Hz)."""
+        out: dict[str, Any] = {"ticks": self.ticks, "deadline_misses": self.deadline_misses, "streak": self.streak}
+        last = {"lateness": self.last_lateness_us, "compute": self.last_compute_us, "sample_age": self.last_sample_age_us}
+        for name, hist in (("lateness", self.lateness), ("compute", self.compute), ("sample_age", self.sample_age)):
+            p = hist.percentiles((50.0, 99.0))
+            out[f"{name}_us"] = {"last": last[name], "p50": p[50.0], "p99": p[99.0], "max": hist.max()}
+        return out
+
     def snapshot(self) -> dict[str, Any]:
         """Small dict for live telemetry (~0.2 ms; call at 10-20 Hz). Each call starts a new "recent" interval.
 

@@ -191,7 +191,12 @@ def test_monitor_reports_stages_snapshot_summary_and_blobs():
     mon.report_sample_age(float("nan"))
     mon.report_stage("arrival_to_publish", float("inf"))
     assert mon.invalid_reports == 2
+    live = mon.live()  # telemetry's: snapshot's figures for the three, no stages, no recent interval taken
     snap = mon.snapshot()
+    assert {k: live[k] for k in ("ticks", "deadline_misses", "streak")} == {k: snap[k] for k in ("ticks", "deadline_misses", "streak")}
+    for name in ("lateness_us", "compute_us", "sample_age_us"):
+        assert live[name] == {k: snap[name][k] for k in ("last", "p50", "p99", "max")}, name
+    assert "stages_us" not in live
     assert snap["ticks"] == 50 and snap["deadline_misses"] == 0
     assert snap["lateness_us"]["last"] == 149 and snap["lateness_us"]["max"] == 149
     assert snap["lateness_us"]["recent_max"] == 149  # the first interval runs from the start
