@@ -309,7 +309,7 @@ class Rig:
         """Tick for `seconds` (after a second of warm-up, left out), one frame every 1 / rate."""
         period, n = 1.0 / self.rate, len(self.flight.pilots)
         c = self.clock
-        rows, arrival_to_put, mocap_ns, prepare_ns = [], [], [], []
+        rows, arrival_to_put, mocap_ns, prepare_ns, telemetry_ns = [], [], [], [], []
         t_next = time.monotonic() + period
         warm = int(self.rate)
         writers = WriterCpu({log.writer_pid for log in self.logs})
@@ -336,9 +336,16 @@ class Rig:
                 mocap_ns.append(w0 - a0)
                 if c.published:
                     arrival_to_put.append(max(c.published) - a0)
+                # One blimp's telemetry message a tick, built and encoded as Flight._publish_telemetry does after
+                # the tick (outside it; a fleet at telemetry.rate_hz sends n * rate_hz of them a second)
+                t0 = time.perf_counter_ns()
+                self.flight.telemetry(k % n).to_wire()
+                telemetry_ns.append(time.perf_counter_ns() - t0)
             t_next += period
         out = summarise(rows, arrival_to_put, mocap_ns, self.flight, n)
         out["prepare_p50_us"] = float(np.median(prepare_ns[warm:])) / 1e3
+        out["telemetry_message_us"] = {"p50": float(np.median(telemetry_ns)) / 1e3,
+                                       "p99": float(np.percentile(telemetry_ns, 99)) / 1e3}
         out["log_writers"], out["writers_cpu_pct"] = len(writers.pids), writers.percent()
         return out
 
@@ -527,6 +534,7 @@ def main() -> int:
     for r in results:
         print(f"{r['code']:<14} N={r['blimps']}: CBF {r['cbf']}, states {sorted(set(r['states']))}, "
               f"wrappers {r['wrapper_us']:.2f} us each, preparation p50 {r.get('prepare_p50_us', 0):.0f} us, "
+              f"a telemetry message p50 / p99 {r['telemetry_message_us']['p50']:.0f} / {r['telemetry_message_us']['p99']:.0f} us, "
               f"code {r['code_path']}, aborts {r['aborts']}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
