@@ -31,6 +31,8 @@ from functools import cache
 from operator import attrgetter
 from typing import Any, ClassVar, TypeVar, get_args, get_origin, get_type_hints
 
+import orjson
+
 R = TypeVar("R")
 
 
@@ -196,6 +198,7 @@ def _build_encoder(tp: Any, strict: bool) -> Callable[[Any], Any]:
 
 
 _encoder = cache(_build_encoder)
+_ORJSON_OPTIONS = orjson.OPT_NON_STR_KEYS | orjson.OPT_SERIALIZE_NUMPY
 
 
 def from_plain(cls: type[R], value: Any) -> R:
@@ -879,8 +882,10 @@ class Telemetry:
     REQUIRED: ClassVar[tuple[str, ...]] = ("v", "seq", "t", "safety", "link", "timing")
 
     def to_wire(self) -> bytes:
-        """Compact JSON bytes (non-finite numbers become null)."""
-        return json.dumps(_encoder(Telemetry, True)(self), separators=(",", ":")).encode()
+        """Compact JSON bytes (non-finite numbers become null): orjson encodes the dataclasses, enums (keys too) and
+        numpy scalars itself, with what the generic walk (`_encoder(Telemetry, True)` and json.dumps) makes of them
+        (tests/unit/test_records.py); anything else falls back to that walk."""
+        return orjson.dumps(self, default=lambda v: _plain_any(v, True), option=_ORJSON_OPTIONS)
 
     @classmethod
     def from_wire(cls, payload: bytes) -> Telemetry:

@@ -43,6 +43,7 @@ from groundstation.records import (
     Telemetry,
     TickRecord,
     TruthRecord,
+    _encoder,
     decode_log_record,
     from_plain,
     to_plain,
@@ -198,6 +199,57 @@ def test_telemetry_round_trips_and_rejects_what_is_not_telemetry():
             Telemetry.from_wire(bad)
     nan = dataclasses.replace(t, t=math.nan)
     assert json.loads(nan.to_wire())["t"] is None  # strict JSON: non-finite numbers become null
+
+
+def filled(tp, k=0):
+    """A value of declared type `tp` with every field set, cycling through awkward floats (NaN, infinities, numpy
+    float64, a negative zero), enums, None for optional fields every other time, and mappings keyed by StrEnums."""
+    import itertools
+    import types
+    import typing
+    from enum import Enum
+
+    import numpy as np
+
+    floats = (math.nan, 1.25, math.inf, np.float64(-3.5), -math.inf, -0.0, 1e-7, np.float64(math.nan))
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        inner = [a for a in args if a is not type(None)]
+        return None if k % 3 == 2 else filled(inner[0], k)
+    if tp is float:
+        return floats[k % len(floats)]
+    if tp is bool:
+        return k % 2 == 0
+    if tp is int:
+        return k
+    if tp is str:
+        return f"s{k}"
+    if isinstance(tp, type) and issubclass(tp, Enum):
+        members = list(tp)
+        return members[k % len(members)]
+    if origin is tuple:
+        item = args[0]
+        return tuple(filled(item, k + i) for i in range(3))
+    if origin is dict:
+        return {CbfStatus.SOLVED: 3, CbfStatus.INACTIVE: 7} if args[0] is not str else {"a": filled(args[1], k)}
+    if dataclasses.is_dataclass(tp):
+        hints = typing.get_type_hints(tp)
+        counter = itertools.count(k)
+        return tp(**{f.name: filled(hints[f.name], next(counter)) for f in dataclasses.fields(tp)})
+    raise AssertionError(f"no filler for {tp!r}")
+
+
+@pytest.mark.parametrize("k", range(6))
+def test_the_telemetry_wire_form_is_what_the_generic_encoder_makes_of_a_fully_set_message(k):
+    message = filled(Telemetry, k)
+    wire = json.loads(message.to_wire())
+    assert wire == json.loads(json.dumps(_encoder(Telemetry, True)(message)))
+
+    def leaves(v):
+        return [x for u in v.values() for x in leaves(u)] if isinstance(v, dict) else \
+            [x for u in v for x in leaves(u)] if isinstance(v, list) else [v]
+    values = leaves(wire)
+    assert None in values and sum(v is not None for v in values) > 30  # a message really filled, nulls and all
 
 
 def test_operator_requests_round_trip_and_unknown_actions_are_refused():
