@@ -186,7 +186,7 @@ identify:
   max_relative_stderr: 0.2
   max_correlation: 0.95
   min_sensitivity: 0.001
-telemetry: {rate_hz: 20.0}
+telemetry: {rate_hz: 20.0, fleet_max_hz: 200.0}
 log: {directory: flights, flush_interval_s: 0.1, writer: shared}   # writer: shared (one process for a fleet's logs) or per-log
 dashboard: {refresh_hz: 4.0, operator: null}   # operator: your name of link.operators on an operator's machine
 room:

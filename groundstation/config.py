@@ -753,6 +753,11 @@ class IdentifySettings:
 @dataclass(frozen=True)
 class TelemetrySettings:
     rate_hz: float = option(20.0, "Rate of blimp/<id>/telemetry.", ge=1, le=50, unit="Hz")
+    fleet_max_hz: float = option(
+        200.0, "A fleet's telemetry messages a second at most, all blimps together: above fleet_max_hz / rate_hz "
+        "blimps each is sent at fleet_max_hz / blimps (16 blimps: 12.5 Hz). A message costs ~0.5 ms of the "
+        "station's CPU (docs/timing.md).", ge=1, le=2000, unit="Hz"
+    )
 
 
 @dataclass(frozen=True)

@@ -183,13 +183,19 @@ class Flight:
         return self.schedule.sync
 
     def _set_rates(self, rate_hz: float) -> None:
-        self._telemetry_every = max(1, round(rate_hz / self.config.telemetry.rate_hz))
+        self._telemetry_every = max(1, round(rate_hz / self.telemetry_rate_hz()))
         self._status_every = max(1, round(rate_hz))
         # A fleet's telemetry messages and status lines are spread over their intervals (one blimp's per tick), not
         # all after one tick: 16 blimps' status lines in one callback took ~8 ms once a second, and the next frame's
         # tick started that late (docs/results.md 9d).
         self._telemetry_turn = self._turns(self._telemetry_every)
         self._status_turn = self._turns(self._status_every)
+
+    def telemetry_rate_hz(self) -> float:
+        """Each blimp's telemetry rate: telemetry.rate_hz, or less in a big fleet (telemetry.fleet_max_hz, all
+        blimps together): a message costs ~0.5 ms of this process's CPU, 16 blimps at 20 Hz ~15 % of a core."""
+        settings = self.config.telemetry
+        return min(settings.rate_hz, settings.fleet_max_hz / len(self.pilots))
 
     def _turns(self, every: int) -> dict[int, list[int]]:
         """{tick k % every: the blimps whose turn it is}, the fleet spread evenly over `every` ticks."""

@@ -589,3 +589,14 @@ def test_a_fleets_preparation_stops_before_the_frame_it_prepares_for():
     flight._prepare()
     assert prepared == ["01", "02", "03"]
     assert clock() - start <= flight.config.loop.prepare_lead_s
+
+
+def test_a_big_fleets_telemetry_is_capped_all_blimps_together_each_blimp_once_an_interval():
+    small, *_ = make_fleet_flight(3)
+    assert small.telemetry_rate_hz() == SystemConfig().telemetry.rate_hz  # 3 x 20 Hz: under the fleet's 200
+    big, *_ = make_fleet_flight(16)
+    assert big.telemetry_rate_hz() == pytest.approx(200.0 / 16)  # 12.5 Hz each
+    assert big._telemetry_every == 8  # ticks at 100 Hz
+    turns = [i for k in range(big._telemetry_every) for i in big._telemetry_turn.get(k, [])]
+    assert sorted(turns) == list(range(16))  # every blimp once an interval, two a tick
+    assert max(len(v) for v in big._telemetry_turn.values()) == 2
