@@ -92,7 +92,7 @@ class ArrivalRate:
         times, start = self.times, now - 1.0
         while times and times[0] <= start:
             times.popleft()
-        return float(sum(1 for t in times if t > start)) if times and times[-1] > now else float(len(times))
+        return float(len(times))  # every arrival left is after start
 
 
 @dataclass

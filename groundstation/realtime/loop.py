@@ -202,6 +202,12 @@ class DeadlineSummary:
         return cls(**{k: v for k, v in (data or {}).items() if k in names})
 
 
+def _since_start(hist: LatencyHistogram) -> dict[str, int]:
+    """p50, p99 and max of a histogram since its start (microseconds): what `live` and `snapshot` show of it."""
+    p = hist.percentiles((50.0, 99.0))
+    return {"p50": p[50.0], "p99": p[99.0], "max": hist.max()}
+
+
 class DeadlineMonitor:
     """Per-tick timing of a control loop: lateness, compute time, sample age, named stages, deadline misses.
 
@@ -342,11 +348,14 @@ class DeadlineMonitor:
         live reads: measured 30 against 167 us a call with 8 histograms, paid per blimp at telemetry.rate_hz (320
         calls a second for 16 blimps at 20 Hz)."""
         out: dict[str, Any] = {"ticks": self.ticks, "deadline_misses": self.deadline_misses, "streak": self.streak}
-        last = {"lateness": self.last_lateness_us, "compute": self.last_compute_us, "sample_age": self.last_sample_age_us}
-        for name, hist in (("lateness", self.lateness), ("compute", self.compute), ("sample_age", self.sample_age)):
-            p = hist.percentiles((50.0, 99.0))
-            out[f"{name}_us"] = {"last": last[name], "p50": p[50.0], "p99": p[99.0], "max": hist.max()}
+        hists = self.histograms()
+        for name, last in self._last_values().items():
+            out[f"{name}_us"] = {"last": last, **_since_start(hists[name])}
         return out
+
+    def _last_values(self) -> dict[str, int]:
+        """The newest value of each of the three per-tick histograms, by name."""
+        return {"lateness": self.last_lateness_us, "compute": self.last_compute_us, "sample_age": self.last_sample_age_us}
 
     def snapshot(self) -> dict[str, Any]:
         """Small dict for live telemetry (~0.2 ms; call at 10-20 Hz). Each call starts a new "recent" interval.
@@ -362,14 +371,11 @@ class DeadlineMonitor:
             "streak": self.streak,
             "longest_streak": self.longest_streak,
         }
-        last = {"lateness": self.last_lateness_us, "compute": self.last_compute_us, "sample_age": self.last_sample_age_us}
+        last = self._last_values()
         stages: dict[str, Any] = {}
         for name, hist in self.histograms().items():
-            tracker = self._intervals[name]
-            p = hist.percentiles((50.0, 99.0))
-            recent = tracker.take((99.0,))
-            entry = {"p50": p[50.0], "p99": p[99.0], "max": hist.max(),
-                     "recent_p99": recent["p99"], "recent_max": recent["max"]}
+            recent = self._intervals[name].take((99.0,))
+            entry = {**_since_start(hist), "recent_p99": recent["p99"], "recent_max": recent["max"]}
             if name in last:
                 out[f"{name}_us"] = {"last": last[name], **entry}
             else:
