@@ -340,28 +340,34 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=100.0, help="command rate per blimp in Hz (default 100)")
     ap.add_argument("--mocap-rate", type=float, default=100.0, help="Motive frame rate in Hz (default 100)")
     ap.add_argument("--plant", action="store_true", help="also time BatchPlant.step against N Plant.step")
+    ap.add_argument("--physics-rate", type=float, nargs="+", metavar="HZ",
+                    help="emulator.physics_rate_hz of each run (several: interleaved, run by run; default the config's)")
     ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = ap.parse_args()
 
     # Plain TCP: the emulator measured here, not the TLS of its link (docs/security.md has that cost)
-    config = load_config(overrides={"realism": {"mocap_rate_hz": args.mocap_rate}, "link": {"security": "insecure"}})
+    overrides = {"realism": {"mocap_rate_hz": args.mocap_rate}, "link": {"security": "insecure"}}
+    config = load_config(overrides=overrides)
+    physics = args.physics_rate or [config.emulator.physics_rate_hz]
+    configs = {hz: load_config(overrides={**overrides, "emulator": {"physics_rate_hz": hz}}) for hz in physics}
     print(f"machine: {machine()}; load average {os.getloadavg()[0]:.2f}", flush=True)
-    print(f"physics {config.emulator.physics_rate_hz:g} Hz, Motive {args.mocap_rate:g} Hz, load: {args.load}"
+    print(f"physics {', '.join(f'{hz:g}' for hz in physics)} Hz, Motive {args.mocap_rate:g} Hz, load: {args.load}"
           f"{f' (motor packets / commands at {args.rate:g} Hz per blimp)' if args.load != 'idle' else ''}", flush=True)
-    runs: dict[int, list[dict]] = {n: [] for n in args.blimps}
+    cells = [(n, hz) for n in args.blimps for hz in physics]
+    runs: dict[tuple[int, float], list[dict]] = {cell: [] for cell in cells}
     for r in range(args.repeat):
-        for n in args.blimps:
-            res = run_once(config, n, args.seconds, args.warmup, args.load, args.rate)
-            runs[n].append(res)
-            print(f"  run {r + 1} N={n:2d}: emulator {res['cpu_pct']:5.1f} % of a core, step p50 "
+        for n, hz in cells:
+            res = run_once(configs[hz], n, args.seconds, args.warmup, args.load, args.rate)
+            runs[n, hz].append(res)
+            print(f"  run {r + 1} N={n:2d}, physics {hz:g} Hz: emulator {res['cpu_pct']:5.1f} % of a core, step p50 "
                   f"{res['step_us'].get('p50')} us p99 {res['step_us'].get('p99')} us, steal "
                   f"{res['steal_pct_of_machine']:.1f} %; user {res['user_pct']:.1f} % system {res['system_pct']:.1f} %, "
                   f"{res['context_switches_per_s']:.0f} context switches/s", flush=True)
     summary = []
-    for n in args.blimps:
-        rs = runs[n]
+    for n, hz in cells:
+        rs = runs[n, hz]
         summary.append({
-            "blimps": n,
+            "blimps": n, "physics_rate_hz": hz,
             "cpu_pct": statistics.median(r["cpu_pct"] for r in rs),
             "cpu_pct_runs": [round(r["cpu_pct"], 2) for r in rs],
             "step_p50_us": statistics.median(r["step_us"].get("p50", 0) for r in rs),
@@ -374,21 +380,22 @@ def main() -> int:
             "vectorised": rs[0]["vectorised"],
             "imu_hz_min": min(r["imu_hz_min"] for r in rs),
         })
-    base = summary[0]["cpu_pct"] if summary and summary[0]["blimps"] == 1 else None
+    one = {s["physics_rate_hz"]: s["cpu_pct"] for s in summary if s["blimps"] == 1}
     print()
-    print("| blimps | emulator CPU (% of a core) | x N=1 | physics step p50 / p99 / max (us) | bridges CPU (sum) "
-          "| IMU back (Hz, slowest blimp) | steal |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+    print("| blimps | physics (Hz) | emulator CPU (% of a core) | x N=1 | physics step p50 / p99 / max (us) "
+          "| bridges CPU (sum) | IMU back (Hz, slowest blimp) | steal |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
     for s in summary:
+        base = one.get(s["physics_rate_hz"])
         ratio = f"{s['cpu_pct'] / base:.2f}" if base else "-"
         bridges = f"{s['bridges_cpu_pct']:.1f} %" if s["bridges_cpu_pct"] is not None else "-"
-        print(f"| {s['blimps']} | {s['cpu_pct']:.1f} | {ratio} | {s['step_p50_us']:g} / {s['step_p99_us']:g} / "
+        print(f"| {s['blimps']} | {s['physics_rate_hz']:g} | {s['cpu_pct']:.1f} | {ratio} | {s['step_p50_us']:g} / {s['step_p99_us']:g} / "
               f"{s['step_max_us']:g} | {bridges} | {s['imu_hz_min']:.0f} | {s['steal_pct']:.1f} % |")
     print()
     print("emulator CPU by thread (% of a core, the median run):")
     for s in summary:
         top = sorted(s["threads_pct"].items(), key=lambda kv: -kv[1])
-        print(f"  N={s['blimps']:2d}: " + ", ".join(f"{k} {v:.1f}" for k, v in top if v >= 0.05))
+        print(f"  N={s['blimps']:2d}, {s['physics_rate_hz']:g} Hz: " + ", ".join(f"{k} {v:.1f}" for k, v in top if v >= 0.05))
     plant = None
     if args.plant:
         plant = bench_plant(config, args.blimps)
@@ -399,8 +406,9 @@ def main() -> int:
             print(f"| {row['blimps']} | {row['vectorised_us']:.1f} | {row['plain_float_us']:.1f} | {row['n_plants_us']:.1f} |")
     if args.json:
         Path(args.json).write_text(json.dumps({"machine": machine(), "load": args.load, "mocap_rate_hz": args.mocap_rate,
-                                               "physics_rate_hz": config.emulator.physics_rate_hz, "summary": summary,
-                                               "runs": runs, "plant": plant}, indent=2))
+                                               "physics_rates_hz": physics, "summary": summary,
+                                               "runs": {f"{n}@{hz:g}": rs for (n, hz), rs in runs.items()},
+                                               "plant": plant}, indent=2))
     return 0
 
 

@@ -396,31 +396,48 @@ class GondolaHub:
     def _serve(self) -> None:
         """Serve the gondolas whose ptys have bytes as they come; every POLL_S, a pass that serves the chips that
         are due (the BNO055s refresh their registers at their own rate and time out half-sent commands). With N
-        blimps the ptys wake us ~250 N times a second: each wake serves only the gondolas it concerns, so the cost
-        per wake does not grow with N."""
+        blimps the ptys wake us ~250 N times a second: each wake serves only the gondolas it concerns, and the
+        descriptors stay registered with one epoll between wakes (select() handed the kernel all 2 N + 1 of them
+        on every wake), so the cost per wake does not grow with N."""
         gondolas = self.gondolas
-        fds, owner = self._fds()
+        poller, owner = self._poller()
         next_pass = time.monotonic()
-        while not self._stop.is_set():
-            try:
-                ready, _, _ = select.select(fds, [], [], max(0.0, next_pass - time.monotonic()))
-            except (OSError, ValueError):  # a pty closed under us (a replug): take the new ones
-                fds, owner = self._fds()
-                continue
-            now = time.monotonic()
-            serve = {owner[fd] for fd in ready if fd in owner}
-            if now >= next_pass:  # the pass: only the chips that have something to do (a full service costs more)
-                next_pass = next_pass + POLL_S if now < next_pass + POLL_S else now + POLL_S
-                serve.update(g for g in gondolas if g.imu.due(g.now()))
-            ready_set = set(ready)
-            for g in serve:
-                g.service(ready_set, g.now())
-            if self._wake_r in ready_set:  # a gondola's ptys changed, or close()
+        try:
+            while not self._stop.is_set():
                 try:
-                    os.read(self._wake_r, 64)
-                except OSError:
-                    pass
-                fds, owner = self._fds()
+                    events = poller.poll(max(0.0, next_pass - time.monotonic()))
+                except OSError:  # (EINTR is retried by Python itself)
+                    poller.close()
+                    poller, owner = self._poller()
+                    continue
+                now = time.monotonic()
+                ready = {fd for fd, _ in events}
+                serve = {owner[fd] for fd in ready if fd in owner}
+                if now >= next_pass:  # the pass: only the chips that have something to do (a full service costs more)
+                    next_pass = next_pass + POLL_S if now < next_pass + POLL_S else now + POLL_S
+                    serve.update(g for g in gondolas if g.imu.due(g.now()))
+                for g in serve:
+                    g.service(ready, g.now())
+                if self._wake_r in ready:  # a gondola's ptys changed, or close()
+                    try:
+                        os.read(self._wake_r, 64)
+                    except OSError:
+                        pass
+                    poller.close()
+                    poller, owner = self._poller()
+        finally:
+            poller.close()
+
+    def _poller(self) -> tuple[select.epoll, dict[int, Gondola]]:
+        """An epoll of the descriptors to wait on (the wake pipe, every gondola's ptys), and the gondola of each."""
+        fds, owner = self._fds()
+        poller = select.epoll()
+        for fd in fds:
+            try:
+                poller.register(fd, select.EPOLLIN)
+            except OSError:  # closed since _fds (a replug in between): the wake pipe brings the new ones
+                pass
+        return poller, owner
 
     def _fds(self) -> tuple[list[int], dict[int, Gondola]]:
         """The descriptors to wait on, and the gondola each belongs to."""
