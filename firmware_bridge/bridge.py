@@ -21,6 +21,9 @@ Failsafe (what goes to the motor board):
   `WATCHDOG_GUARD_S` early to absorb scheduling jitter); at once when the ground station's token disappears; at
   once on a disarmed command; at once on an e-stop; at shutdown. Zeros are then re-sent at `resend_rate_hz` until
   a valid command arrives.
+- the board gets a packet at least every 1 / `resend_rate_hz`: the current one is re-sent when nothing was written
+  for that long (commands faster than that need no re-send: each is a fresh packet that overwrites a garbled one as
+  soon as a re-send would).
 - e-stop: any sample on blimp/<id>/estop latches it (even one that does not decode). It is released by a
   disarmed command (the ground station acknowledges by disarming); armed commands after that fly again.
 
@@ -227,6 +230,7 @@ class Bridge:
         self.imu_ok = False
         self._motor: serial.Serial | None = None
         self._next_reopen = 0.0
+        self._resend_due = -math.inf  # monotonic s: a re-send period after the newest packet written (or tried)
         self._status_seq = 0
         self._imu_seq = 0
         self._t0_ns = time.monotonic_ns()
@@ -379,6 +383,7 @@ class Bridge:
             self._next_reopen = time.monotonic() + self.settings.reopen_interval_s
             return False
         self.counters.packets_written += 1
+        self._resend_due = time.monotonic() + self.resend_period_s
         return True
 
     def _failsafe_locked(self, state: BridgeState) -> None:
@@ -402,7 +407,6 @@ class Bridge:
         self._failsafe_locked(BridgeState.DISARMED)
 
     def _motor_loop(self) -> None:
-        next_resend = time.monotonic()
         next_status = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
@@ -415,13 +419,9 @@ class Bridge:
                         self.counters.serial_reopens += 1
                         log.info("motor port %s reopened", self.motor_port)
                         self._write_locked(self.packet)
-                        next_resend = now + self.resend_period_s
-                if now >= next_resend:
-                    self._write_locked(self.packet)
-                    next_resend += self.resend_period_s
-                    if next_resend < now:  # fell behind (a stall): keep the rate, drop the missed slots
-                        next_resend = now + self.resend_period_s
-                wake = next_resend
+                if now >= self._resend_due and not self._write_locked(self.packet):
+                    self._resend_due = now + self.resend_period_s  # no port, or it failed: try again a period on
+                wake = self._resend_due
                 if self.state == BridgeState.ACTIVE and self.last.valid_ns is not None:
                     wake = min(wake, now + (self.last.valid_ns + self.timeout_ns - time.monotonic_ns()) * 1e-9)
                 if self._motor is None:

@@ -256,8 +256,8 @@ def run_once(config: SystemConfig, n: int, seconds: float, warmup: float, load: 
         serial: SerialLoad | None = None
         try:
             info = children.start_emulator(config, station.endpoints, members=members)
-            if load == "bridges":
-                children.start_bridges(config_path, station.endpoints)
+            if load in ("bridges", "hub"):
+                children.start_bridges(config_path, station.endpoints, hub=load == "hub")
                 station.wait_for_imu(120.0)
                 station.sending.set()
             elif load == "serial":
@@ -290,7 +290,7 @@ def run_once(config: SystemConfig, n: int, seconds: float, warmup: float, load: 
         "blimps": n, "cpu_pct": 100 * (c1 - c0) / wall, "threads_pct": threads,
         "user_pct": 100 * (u1 - u0) / wall, "system_pct": 100 * (x1 - x0) / wall,
         "context_switches_per_s": (cs1 - cs0) / wall,
-        "bridges_cpu_pct": 100 * (b1 - b0) / wall if load == "bridges" else None,
+        "bridges_cpu_pct": 100 * (b1 - b0) / wall if load in ("bridges", "hub") else None,
         "steal_pct_of_machine": 100 * (s1 - s0) / wall / (os.cpu_count() or 1),
         "step_us": stats.get("step_us", {}), "steps": stats.get("steps"), "vectorised": stats.get("vectorised"),
         "frames_sent": (stats.get("motive") or {}).get("sent"),
@@ -334,9 +334,10 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="measurement window per run (default 10)")
     ap.add_argument("--warmup", type=float, default=3.0, help="seconds before the window (bridges initialise their IMU)")
     ap.add_argument("--repeat", type=int, default=2, help="runs per fleet size, interleaved; the median is reported")
-    ap.add_argument("--load", choices=["serial", "bridges", "idle"], default="serial",
+    ap.add_argument("--load", choices=["serial", "bridges", "hub", "idle"], default="serial",
                     help="serial: every blimp's bridge traffic on its ptys from one thread here (default); bridges: a "
-                         "real firmware-bridge per blimp and Zenoh commands at --rate; idle: nothing on the ptys")
+                         "real firmware-bridge per blimp and Zenoh commands at --rate; hub: the same bridges in one bridge-hub "
+                         "process (emulator.bridges: hub); idle: nothing on the ptys")
     ap.add_argument("--rate", type=float, default=100.0, help="command rate per blimp in Hz (default 100)")
     ap.add_argument("--mocap-rate", type=float, default=100.0, help="Motive frame rate in Hz (default 100)")
     ap.add_argument("--plant", action="store_true", help="also time BatchPlant.step against N Plant.step")
@@ -374,7 +375,7 @@ def main() -> int:
             "step_p99_us": statistics.median(r["step_us"].get("p99", 0) for r in rs),
             "step_max_us": max(r["step_us"].get("max", 0) for r in rs),
             "bridges_cpu_pct": (statistics.median(r["bridges_cpu_pct"] for r in rs)
-                                if args.load == "bridges" else None),
+                                if args.load in ("bridges", "hub") else None),
             "steal_pct": statistics.median(r["steal_pct_of_machine"] for r in rs),
             "threads_pct": rs[len(rs) // 2]["threads_pct"],
             "vectorised": rs[0]["vectorised"],

@@ -3,6 +3,7 @@ command checks by reason, failsafe timings, e-stop latch, serial replug, IMU str
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 
@@ -207,6 +208,37 @@ def test_resend_rate_and_status(rig):
     assert last.last_cmd_seq >= 4 and last.last_cmd_age_s is not None and last.last_cmd_age_s < 0.25
     assert last.last_cmd_latency_us < 50_000
     sub.undeclare()
+    tok.undeclare()
+
+
+def test_commands_faster_than_the_resend_rate_are_not_resent_and_the_board_is_never_left_a_period(rig):
+    """At 100 Hz each command is a fresh packet within the re-send period (50 Hz): re-sending the last one as well
+    would be 50 redundant packets a second, on the Pi's UART and on the board. The board must still never go a
+    re-send period without one (an e2e bound: 3 periods, for a preempted thread on a shared machine)."""
+    b = rig.bridge
+    tok = gs_token(rig)
+    rig.fly(1, (0.01, 0.0, 0.0, 0.0))
+    t = time.monotonic()
+    seq, next_t = 1, t
+    while time.monotonic() < t + 1.0:  # 100 commands in a second
+        now = time.monotonic()
+        if now >= next_t:
+            seq += 1
+            b.handle_command(encode_command(seq, 0.01 + 1e-4 * seq, 0, 0, 0))
+            next_t += 0.01
+        time.sleep(max(0.0, next_t - time.monotonic()))
+    commands = seq - 1
+    times = [ts for ts, _ in rig.packets_since(t)]
+    assert commands >= 95, commands
+    assert commands <= len(times) <= commands + 5, (len(times), commands)  # re-sending as well: ~150
+    # and without commands, re-sends at 50 Hz again
+    t_quiet = time.monotonic()
+    time.sleep(0.2)
+    quiet = [ts for ts, _ in rig.packets_since(t_quiet)]
+    assert 5 <= len(quiet) <= 13, len(quiet)
+    written = [*times, *quiet]
+    longest = max(later - earlier for earlier, later in itertools.pairwise(written))
+    assert longest < 3 * b.resend_period_s, longest
     tok.undeclare()
 
 
