@@ -16,7 +16,9 @@ Reported per run (the station's own figures come from each blimp's flight log, i
 - the worst blimp's mean position error while flying, and the closest approach the station measured live (the
   formation is laid out to fit the room: LINE_M, spacing_m below);
 - the machine's steal time over the run (a shared VM: time the hypervisor gave to someone else), and the 1-minute
-  load average before and after it.
+  load average before and after it;
+- the machine's speed just before the flight (`benchlib.machine_speed_us`: the controller's tick in a tight loop,
+  in us): the same guest ran it 1.4x slower on some days than on others, and only runs of alike speed compare.
 
     python -m tools.bench_fleet [--blimps 1 2 4 8 16] [--rate 100] [--repeat 1] [--bridges auto] [--json out.json]
     python -m tools.bench_fleet --blimps 8 --bridges process hub --repeat 2     # the two, flight by flight
@@ -38,7 +40,7 @@ import time
 from pathlib import Path
 
 from groundstation.logs.reader import read_flight_log
-from tools.benchlib import cpu_seconds, machine, steal_seconds
+from tools.benchlib import cpu_seconds, machine, machine_speed_us, steal_seconds
 
 HERE = Path(__file__).resolve().parent
 
@@ -215,14 +217,17 @@ def main() -> int:
             for _ in range(args.repeat):
                 for mode, v in cells:  # interleaved: a load change hits every mode and variant alike
                     settle(timeout_s=args.settle_s)
+                    speed = machine_speed_us()  # just before the flight: the machine's speed changes within the hour
                     runs = cells[(mode, v)]
                     if args.keep:
                         d = Path(args.keep) / f"{n}-{rate:g}-{mode}-{v}-{len(runs)}"
                         d.mkdir(parents=True, exist_ok=False)
-                        runs.append(dict(fly_once(n, rate, d, mode, args.room_m, variants[v]), variant=v))
+                        runs.append(dict(fly_once(n, rate, d, mode, args.room_m, variants[v]), variant=v,
+                                         machine_speed_us=speed))
                         continue
                     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
-                        runs.append(dict(fly_once(n, rate, Path(tmp), mode, args.room_m, variants[v]), variant=v))
+                        runs.append(dict(fly_once(n, rate, Path(tmp), mode, args.room_m, variants[v]), variant=v,
+                                         machine_speed_us=speed))
             for runs in cells.values():
                 rows.append(report_cell(n, rate, runs))
             if args.json:  # after every cell: a run cut short keeps what it measured
@@ -237,7 +242,7 @@ def report_cell(n: int, rate: float, runs: list[dict]) -> dict:
     row = dict(runs[len(runs) // 2], runs=runs)
     print(f"  {n:2d} blimps at {rate:g} Hz, bridges {row['bridges']}, {row['variant']}: landed {row['landed']}/{n}, worst misses "
           f"{row['worst_misses']} ({row['worst_miss_pct']:.2f} %), station CPU {row['station_cpu_pct']:.0f} %, worst mean "
-          f"error {row['mean_position_error_m']:.3f} m"
+          f"error {row['mean_position_error_m']:.3f} m; machine speed {row['machine_speed_us']:.1f} us (benchlib.machine_speed_us)"
           + (f"; not landed: {row['not_landed']}" if row["not_landed"] else ""), flush=True)
     return row
 
@@ -246,8 +251,8 @@ def print_table(rows: list[dict]) -> None:
     print()
     print("| blimps | rate (Hz) | bridges | variant | landed | worst blimp's misses | arrival -> publish p50 / p99 (ms, worst blimp) "
           "| station CPU (% of a core) | per extra blimp | emulator CPU | x N=1 | bridges CPU (sum) | log writers CPU "
-          "(sum) | worst mean position error (m) | closest approach (m) | steal | load before / after |")
-    print("|---:|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "(sum) | worst mean position error (m) | closest approach (m) | steal | load before / after | machine speed (us) |")
+    print("|---:|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for row in rows:
         base = next((r for r in rows if r["blimps"] == 1 and r["rate_hz"] == row["rate_hz"]), None)
         n = row["blimps"]
@@ -260,7 +265,7 @@ def print_table(rows: list[dict]) -> None:
               f"{'-' if ratio is None else f'{ratio:.2f}'} | {row['bridges_cpu_pct']:.0f} | "
               f"{row['writers_cpu_pct']:.0f} ({row['writers']}) | {row['mean_position_error_m']:.3f} | "
               f"{'-' if row['min_separation_m'] is None else format(row['min_separation_m'], '.2f')} | {row['steal_pct']:.1f} % | "
-              f"{row['load_before']:.1f} / {row['load_after']:.1f} |")
+              f"{row['load_before']:.1f} / {row['load_after']:.1f} | {row['machine_speed_us']:.1f} |")
 
 
 if __name__ == "__main__":
