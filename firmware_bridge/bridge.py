@@ -231,8 +231,7 @@ class Bridge:
         self._motor: serial.Serial | None = None
         self._next_reopen = 0.0
         self._resend_due = -math.inf  # monotonic s: a re-send period after the newest packet written (or tried)
-        self._status_seq = 0
-        self._imu_seq = 0
+        self._status_seq = self._imu_seq = 0
         self._t0_ns = time.monotonic_ns()
         self._session: zenoh.Session | None = None
         self._token: zenoh.LivelinessToken | None = None
