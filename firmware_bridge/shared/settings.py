@@ -201,6 +201,12 @@ class LinkSettings:
         3000, "Longest a link's opening handshake may take before it is tried again; also what closing a session "
         "waits at most for a reconnect to a vanished QUIC peer (docs/link.md).", ge=100, le=60000, unit="ms"
     )
+    drop_wait_us: int = option(
+        100, "How long a put with congestion control drop (commands, IMU, status, truth, telemetry) waits for room "
+        "on a link whose transmit queue is full before it drops the sample (Zenoh's default: 1000). It is paid once "
+        "per congested link, inside the caller: a station whose 16 bridges stalled together spent 16 ms of one tick "
+        "in its puts (docs/link.md).", ge=0, le=1_000_000, unit="us"
+    )
     groundstation: EndpointSettings = option(
         EndpointSettings(listen=("quic/127.0.0.1:7448",), connect=("quic/192.168.1.50:7447",)),
         "Ground-station endpoints: it connects to the bridge (through a router: to the router) and listens for dashboards.",

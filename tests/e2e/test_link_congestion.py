@@ -1,0 +1,111 @@
+"""A put on a congested link waits `link.drop_wait_us` before it drops, once per link (real Zenoh sessions, 127.0.0.1).
+
+A 16-blimp flight's log showed ticks whose 16 command puts took ~1.1 ms each (16 ms of one 10 ms tick), the commands
+of that tick never reaching their bridges (the 16 links' transmit queues were full together), and Zenoh's drop
+congestion control waits 1 ms (`wait_before_drop`, its default) for room before it drops, in the thread that puts.
+It does so once per link (measured here: a link's first put on a full queue waits, the ones after it drop at once
+until it drains). Here 16 bridge-like sessions in one stopped process take a flood of commands from one
+station-like session: with Zenoh's 1 ms most links' onsets cost a millisecond; with ours (docs/link.md) none does.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+
+import pytest
+
+from firmware_bridge.shared.settings import LinkSettings
+
+pytestmark = pytest.mark.e2e
+
+LINKS = 16
+RECEIVERS = """
+import sys, time, zenoh
+from firmware_bridge.shared.session import session_config
+sessions = [zenoh.open(session_config(listen=[ep])) for ep in sys.argv[1:]]
+subscribers = [s.declare_subscriber("blimp/*/cmd", lambda sample: None) for s in sessions]
+print("up", flush=True)
+time.sleep(120)
+"""
+# The station's side, in a process of its own with the station's scheduling (SCHED_FIFO where the kernel allows it,
+# taken before the session starts its threads, as Station does): the flood's puts are then timed without the
+# machine's other load in them (measured with a busy loop on each core: 80-250 slow puts either way at normal
+# priority). It waits for "go" (the receivers stopped), floods for FLOOD_S, and prints the count of slow puts.
+SENDER = """
+import json, sys, time, zenoh
+from firmware_bridge.shared.scheduling import apply_scheduling
+from firmware_bridge.shared.session import session_config
+from firmware_bridge.shared.settings import LinkSettings
+from firmware_bridge.shared.typed_config import build
+link = build(LinkSettings, json.loads(sys.argv[1]))
+endpoints = sys.argv[2:]
+apply_scheduling("auto", 50, who="sender")
+session = zenoh.open(session_config(connect=endpoints, link=link))
+try:
+    deadline = time.monotonic() + 10
+    while len(list(session.info.peers_zid())) < len(endpoints) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    pubs = [session.declare_publisher(f"blimp/{i:02d}/cmd", priority=zenoh.Priority.REAL_TIME, express=True,
+                                      congestion_control=zenoh.CongestionControl.DROP) for i in range(len(endpoints))]
+    print(len(list(session.info.peers_zid())), flush=True)
+    sys.stdin.readline()
+    payload, slow, puts = bytes(120), 0, 0  # a command's size
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        for pub in pubs:
+            t0 = time.perf_counter_ns()
+            pub.put(payload)
+            slow += time.perf_counter_ns() - t0 >= 900_000
+            puts += 1
+    print(slow, puts, flush=True)
+finally:
+    session.close()
+"""
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def slow_puts(drop_wait_us: int) -> tuple[int, int]:
+    """(puts of a second's flood that took >= 0.9 ms, puts) to LINKS sessions of a process stopped before it."""
+    endpoints = [f"tcp/127.0.0.1:{free_tcp_port()}" for _ in range(LINKS)]
+    receivers = subprocess.Popen([sys.executable, "-c", RECEIVERS, *endpoints], stdout=subprocess.PIPE, text=True)
+    sender = None
+    try:
+        assert receivers.stdout is not None and receivers.stdout.readline().strip() == "up"
+        sender = subprocess.Popen([sys.executable, "-c", SENDER, json.dumps({"drop_wait_us": drop_wait_us}),
+                                   *endpoints], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        assert sender.stdin is not None and sender.stdout is not None
+        assert sender.stdout.readline().strip() == str(LINKS), "the sender did not reach every receiver"
+        receivers.send_signal(signal.SIGSTOP)  # nobody reads: every link's queue fills during the flood
+        sender.stdin.write("go\n")
+        sender.stdin.flush()
+        slow, puts = (int(v) for v in sender.stdout.readline().split())
+        receivers.send_signal(signal.SIGCONT)
+        assert sender.wait(timeout=30) == 0
+        return slow, puts
+    finally:
+        for proc in (sender, receivers):
+            if proc is not None:
+                proc.kill()
+                proc.wait()
+
+
+@pytest.mark.timeout(120, method="thread")
+def test_a_congested_link_costs_the_putting_thread_far_less_than_zenohs_millisecond():
+    ours = LinkSettings().drop_wait_us
+    control, control_puts = slow_puts(1000)  # Zenoh's own default
+    slow, puts = slow_puts(ours)
+    # The control: the links congested, and most onsets waited Zenoh's whole millisecond (an onset ends early when
+    # the link frees a batch meanwhile): measured 13-16 of the 16, 9-16 with a busy loop on each core. Ours: 0-1,
+    # with the busy loops too.
+    assert control >= LINKS // 2, (control, control_puts)
+    assert slow <= 2, (slow, puts)
+    assert ours < 900
