@@ -43,7 +43,7 @@ from firmware_bridge.shared.settings import LinkSettings
 from firmware_bridge.shared.typed_config import build
 link = build(LinkSettings, json.loads(sys.argv[1]))
 endpoints = sys.argv[2:]
-apply_scheduling("auto", 50, who="sender")
+realtime = apply_scheduling("auto", 50, who="sender").realtime
 session = zenoh.open(session_config(connect=endpoints, link=link))
 try:
     deadline = time.monotonic() + 10
@@ -61,7 +61,7 @@ try:
             pub.put(payload)
             slow += time.perf_counter_ns() - t0 >= 900_000
             puts += 1
-    print(slow, puts, flush=True)
+    print(slow, puts, int(realtime), flush=True)
 finally:
     session.close()
 """
@@ -73,8 +73,9 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-def slow_puts(drop_wait_us: int) -> tuple[int, int]:
-    """(puts of a second's flood that took >= 0.9 ms, puts) to LINKS sessions of a process stopped before it."""
+def slow_puts(drop_wait_us: int) -> tuple[int, int, bool]:
+    """(puts of a second's flood that took >= 0.9 ms, puts, whether the sender ran SCHED_FIFO) to LINKS sessions of
+    a process stopped before it."""
     endpoints = [f"tcp/127.0.0.1:{free_tcp_port()}" for _ in range(LINKS)]
     receivers = subprocess.Popen([sys.executable, "-c", RECEIVERS, *endpoints], stdout=subprocess.PIPE, text=True)
     sender = None
@@ -87,10 +88,10 @@ def slow_puts(drop_wait_us: int) -> tuple[int, int]:
         receivers.send_signal(signal.SIGSTOP)  # nobody reads: every link's queue fills during the flood
         sender.stdin.write("go\n")
         sender.stdin.flush()
-        slow, puts = (int(v) for v in sender.stdout.readline().split())
+        slow, puts, realtime = (int(v) for v in sender.stdout.readline().split())
         receivers.send_signal(signal.SIGCONT)
         assert sender.wait(timeout=30) == 0
-        return slow, puts
+        return slow, puts, bool(realtime)
     finally:
         for proc in (sender, receivers):
             if proc is not None:
@@ -101,11 +102,13 @@ def slow_puts(drop_wait_us: int) -> tuple[int, int]:
 @pytest.mark.timeout(120, method="thread")
 def test_a_congested_link_costs_the_putting_thread_far_less_than_zenohs_millisecond():
     ours = LinkSettings().drop_wait_us
-    control, control_puts = slow_puts(1000)  # Zenoh's own default
-    slow, puts = slow_puts(ours)
+    control, control_puts, _ = slow_puts(1000)  # Zenoh's own default
+    slow, puts, realtime = slow_puts(ours)
     # The control: the links congested, and most onsets waited Zenoh's whole millisecond (an onset ends early when
-    # the link frees a batch meanwhile): measured 13-16 of the 16, 9-16 with a busy loop on each core. Ours: 0-1,
-    # with the busy loops too (2-3 in quiet runs at normal priority, where the kernel refuses SCHED_FIFO).
+    # the link frees a batch meanwhile): measured 13-18 of the 16, 9-16 with a busy loop on each core.
     assert control >= LINKS // 2, (control, control_puts)
-    assert slow <= LINKS // 4, (slow, puts)
+    if realtime:  # as the station runs: measured 0-1, with the busy loops too
+        assert slow <= 2, (slow, puts)
+    else:  # where the kernel refuses SCHED_FIFO a 100 us wait is woken late now and then: measured 4 (quiet)
+        assert slow < control // 2, (slow, puts, control)
     assert ours < 900
