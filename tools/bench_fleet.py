@@ -17,6 +17,7 @@ Reported per run (the station's own figures come from each blimp's flight log, i
   formation is laid out to fit the room: LINE_M, spacing_m below);
 - the machine's steal time over the run (a shared VM: time the hypervisor gave to someone else), and the 1-minute
   load average before and after it;
+- how long the station's loop thread waited, runnable, for a CPU (ms a second of flight: its schedstat);
 - the machine's speed just before the flight (`benchlib.machine_speed_us`: the controller's tick in a tight loop,
   in us): the same guest ran it 1.4x slower on some days than on others, and only runs of alike speed compare.
 
@@ -51,6 +52,15 @@ def cpu_of(pids: dict[str, int]) -> dict[str, float] | None:
         return {name: cpu_seconds(pid) for name, pid in pids.items()}
     except OSError:
         return None
+
+
+def runqueue_wait_s(pid: int) -> float:
+    """Seconds the process's main thread (the station's loop) has spent runnable but waiting for a CPU
+    (/proc/<pid>/task/<pid>/schedstat, its second field); NaN when the kernel does not say."""
+    try:
+        return int(Path(f"/proc/{pid}/task/{pid}/schedstat").read_text().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        return math.nan
 
 
 def child_pids(pid: int) -> set[int]:
@@ -121,6 +131,7 @@ def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto", room_m
     # CPU samples: (time, {name: cpu seconds}) every 0.25 s while the flight runs; the window is from the first
     # sample with every child known to the last one before the station exits.
     samples: list[tuple[float, dict[str, float]]] = []
+    waits: list[float] = []  # the station's loop thread: seconds it waited, runnable, for a CPU (at each sample)
     pids: dict[str, int] = {}
     steal0 = steal_seconds()
     load = [os.getloadavg()[0]]
@@ -140,6 +151,7 @@ def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto", room_m
             now = cpu_of(pids)
             if now is not None:
                 samples.append((time.monotonic(), now))
+                waits.append(runqueue_wait_s(pids["station"]))
         time.sleep(0.25)
     load.append(os.getloadavg()[0])
     out = out_path.read_text()
@@ -155,6 +167,7 @@ def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto", room_m
         raise RuntimeError(f"{n} blimps at {rate:g} Hz: the flight gave no summary:\n{out[-3000:]}")
     (t0, c0), (t1, c1) = samples[1], samples[-1]
     span = t1 - t0
+    waited = 1e3 * (waits[-1] - waits[1]) / span  # ms a second
 
     def cpu(names: list[str]) -> float:
         return 100.0 * sum(c1[k] - c0[k] for k in names) / span
@@ -179,6 +192,7 @@ def fly_once(n: int, rate: float, directory: Path, bridges: str = "auto", room_m
         "mean_position_error_m": max((b["mean_position_error_m"] or 0.0) for b in blimps),
         "station_cpu_pct": cpu(["station"]), "emulator_cpu_pct": cpu(["emulator"]), "bridges_cpu_pct": cpu(bridges),
         "steal_pct": 100.0 * steal, "min_separation_m": summary.get("min_separation_m"),
+        "station_runqueue_ms_per_s": waited,
         "not_landed": {b["id"]: b["reason"] for b in blimps if not (b["final_state"] == "disarmed" and b["flown"])},
     }
 
@@ -242,7 +256,8 @@ def report_cell(n: int, rate: float, runs: list[dict]) -> dict:
     row = dict(runs[len(runs) // 2], runs=runs)
     print(f"  {n:2d} blimps at {rate:g} Hz, bridges {row['bridges']}, {row['variant']}: landed {row['landed']}/{n}, worst misses "
           f"{row['worst_misses']} ({row['worst_miss_pct']:.2f} %), station CPU {row['station_cpu_pct']:.0f} %, worst mean "
-          f"error {row['mean_position_error_m']:.3f} m; machine speed {row['machine_speed_us']:.1f} us (benchlib.machine_speed_us)"
+          f"error {row['mean_position_error_m']:.3f} m; machine speed {row['machine_speed_us']:.1f} us (benchlib.machine_speed_us); "
+          f"the station's loop waited for a CPU {row['station_runqueue_ms_per_s']:.1f} ms a second"
           + (f"; not landed: {row['not_landed']}" if row["not_landed"] else ""), flush=True)
     return row
 
@@ -251,8 +266,9 @@ def print_table(rows: list[dict]) -> None:
     print()
     print("| blimps | rate (Hz) | bridges | variant | landed | worst blimp's misses | arrival -> publish p50 / p99 (ms, worst blimp) "
           "| station CPU (% of a core) | per extra blimp | emulator CPU | x N=1 | bridges CPU (sum) | log writers CPU "
-          "(sum) | worst mean position error (m) | closest approach (m) | steal | load before / after | machine speed (us) |")
-    print("|---:|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "(sum) | worst mean position error (m) | closest approach (m) | steal | load before / after | machine speed (us) "
+          "| station waited for a CPU (ms/s) |")
+    print("|---:|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for row in rows:
         base = next((r for r in rows if r["blimps"] == 1 and r["rate_hz"] == row["rate_hz"]), None)
         n = row["blimps"]
@@ -265,7 +281,8 @@ def print_table(rows: list[dict]) -> None:
               f"{'-' if ratio is None else f'{ratio:.2f}'} | {row['bridges_cpu_pct']:.0f} | "
               f"{row['writers_cpu_pct']:.0f} ({row['writers']}) | {row['mean_position_error_m']:.3f} | "
               f"{'-' if row['min_separation_m'] is None else format(row['min_separation_m'], '.2f')} | {row['steal_pct']:.1f} % | "
-              f"{row['load_before']:.1f} / {row['load_after']:.1f} | {row['machine_speed_us']:.1f} |")
+              f"{row['load_before']:.1f} / {row['load_after']:.1f} | {row['machine_speed_us']:.1f} | "
+              f"{row['station_runqueue_ms_per_s']:.1f} |")
 
 
 if __name__ == "__main__":
