@@ -690,7 +690,11 @@ class EmulatorSettings:
     realtime: RealtimeMode = option(
         "auto", "The emulator plays hardware (Motive's PC, the motor board): SCHED_FIFO when allowed (auto), required, or off."
     )
-    realtime_priority: int = option(60, "SCHED_FIFO priority of the emulator (above the station's: it is the hardware).", ge=1, le=99)
+    realtime_priority: int = option(
+        40, "SCHED_FIFO priority of the emulator: below the station's (50) and the bridges'. In a lab the hardware never "
+        "takes the station's CPU; above it here, the station's loop waited 44-55 ms a second for a CPU with 16 blimps "
+        "and missed 5.9-8.2 % of its deadlines, against 0.3-10 ms and 0.4-2.9 % below it (docs/results.md 9f).",
+        ge=1, le=99)
     cpu_affinity: tuple[int, ...] | None = option(None, "Pin the emulator to these CPUs (null: all).", ge=0)
     link: EmulatorLinkSettings = option(EmulatorLinkSettings(), "The emulated Wi-Fi to the bridges (docs/link.md).")
     bridges: BridgesMode = option(
