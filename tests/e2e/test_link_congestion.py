@@ -34,7 +34,8 @@ time.sleep(120)
 # The station's side, in a process of its own with the station's scheduling (SCHED_FIFO where the kernel allows it,
 # taken before the session starts its threads, as Station does): the flood's puts are then timed without the
 # machine's other load in them (measured with a busy loop on each core: 80-250 slow puts either way at normal
-# priority). It waits for "go" (the receivers stopped), floods for FLOOD_S, and prints the count of slow puts.
+# priority). It waits for "go" (the receivers stopped), floods for a second and at least FLOOD_PER_LINK commands a
+# link, and prints the count of slow puts.
 SENDER = """
 import json, sys, time, zenoh
 from firmware_bridge.shared.scheduling import apply_scheduling
@@ -42,7 +43,7 @@ from firmware_bridge.shared.session import session_config
 from firmware_bridge.shared.settings import LinkSettings
 from firmware_bridge.shared.typed_config import build
 link = build(LinkSettings, json.loads(sys.argv[1]))
-endpoints = sys.argv[2:]
+endpoints = sys.argv[3:]
 realtime = apply_scheduling("auto", 50, who="sender").realtime
 session = zenoh.open(session_config(connect=endpoints, link=link))
 try:
@@ -54,8 +55,8 @@ try:
     print(len(list(session.info.peers_zid())), flush=True)
     sys.stdin.readline()
     payload, slow, puts = bytes(120), 0, 0  # a command's size
-    end = time.monotonic() + 1.0
-    while time.monotonic() < end:
+    need, start = int(sys.argv[2]) * len(pubs), time.monotonic()
+    while (puts < need or time.monotonic() < start + 1.0) and time.monotonic() < start + 20.0:
         for pub in pubs:
             t0 = time.perf_counter_ns()
             pub.put(payload)
@@ -66,6 +67,11 @@ finally:
     session.close()
 """
 
+# A link's queue and socket buffers on 127.0.0.1 were full after 1,472-1,505 commands (measured: the first slow put's
+# index). A second's flood was 68-185 thousand puts in quiet runs, but once 20,848 (1,303 a link): no link filled and
+# the control failed. So the flood is sized in commands, three fills a link, not only in time.
+FLOOD_PER_LINK = 4500
+
 
 def free_tcp_port() -> int:
     with socket.socket() as s:
@@ -74,7 +80,7 @@ def free_tcp_port() -> int:
 
 
 def slow_puts(drop_wait_us: int) -> tuple[int, int, bool]:
-    """(puts of a second's flood that took >= 0.9 ms, puts, whether the sender ran SCHED_FIFO) to LINKS sessions of
+    """(puts of the flood that took >= 0.9 ms, puts, whether the sender ran SCHED_FIFO) to LINKS sessions of
     a process stopped before it."""
     endpoints = [f"tcp/127.0.0.1:{free_tcp_port()}" for _ in range(LINKS)]
     receivers = subprocess.Popen([sys.executable, "-c", RECEIVERS, *endpoints], stdout=subprocess.PIPE, text=True)
@@ -82,7 +88,7 @@ def slow_puts(drop_wait_us: int) -> tuple[int, int, bool]:
     try:
         assert receivers.stdout is not None and receivers.stdout.readline().strip() == "up"
         sender = subprocess.Popen([sys.executable, "-c", SENDER, json.dumps({"drop_wait_us": drop_wait_us}),
-                                   *endpoints], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+                                   str(FLOOD_PER_LINK), *endpoints], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         assert sender.stdin is not None and sender.stdout is not None
         assert sender.stdout.readline().strip() == str(LINKS), "the sender did not reach every receiver"
         receivers.send_signal(signal.SIGSTOP)  # nobody reads: every link's queue fills during the flood
@@ -90,6 +96,7 @@ def slow_puts(drop_wait_us: int) -> tuple[int, int, bool]:
         sender.stdin.flush()
         slow, puts, realtime = (int(v) for v in sender.stdout.readline().split())
         receivers.send_signal(signal.SIGCONT)
+        assert puts >= FLOOD_PER_LINK * LINKS, f"the flood offered only {puts} commands in 20 s"
         assert sender.wait(timeout=30) == 0
         return slow, puts, bool(realtime)
     finally:
