@@ -561,12 +561,9 @@ def test_two_stations_one_router_one_fleet_dashboard(machines, tmp_path, routed)
         dashboard = start("dashboard", "d", fleet_dashboard_argv(routed, endpoint("d"), 60.0))
         dashboard.wait_for("READY", 60)
         wrench = {"01": (0.01, 0.0, -0.02, 0.0), "02": (0.0, 0.012, -0.03, 1e-4)}
-        # Disarmed for 0.5 s first, not the stand-in's 0.15 s: the bridge refuses an epoch's armed commands as delayed
-        # for its 0.1 s hold after the epoch's first arrival, and with 50 ms of margin 1-2 armed commands were refused
-        # so in most runs on 2026-12-24 (a station arms after a 1 s hold). Why the first arrival through the router
-        # comes that late was not measured (docs/link.md).
-        stations = {b: start(f"station-{b}", machine, station_argv(routed, b, endpoint(machine), wrench[b], "--telemetry-hz", "10",
-                                                                   "--disarmed-s", "0.5"))
+        # The stand-in's 0.15 s disarmed start leaves 50 ms beyond the bridge's 0.1 s epoch hold: its first command
+        # must not be late (it once was, 57-69 ms, by an import on its loop's first turn: docs/link.md).
+        stations = {b: start(f"station-{b}", machine, station_argv(routed, b, endpoint(machine), wrench[b], "--telemetry-hz", "10"))
                     for b, machine in (("01", "s1"), ("02", "s2"))}
         for c in stations.values():
             c.wait_for("READY", 60)

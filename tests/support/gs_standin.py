@@ -82,6 +82,9 @@ def main() -> int:
             token = session.liveliness().declare_token(keys.alive_groundstation)  # noqa: F841 (kept alive)
         pub = session.declare_publisher(keys.cmd, express=True)
         telemetry = session.declare_publisher(keys.telemetry) if args.telemetry_hz > 0 else None
+        if telemetry is not None:  # imported before the first command, not in the loop: the import takes ~50 ms,
+            # and on the loop's first turn it held the first command back 57-69 ms (then sent in a burst)
+            from groundstation.records import Telemetry
         if not wait_matching(pub, 10.0):
             print("NO-MATCH", flush=True)
             return 1
@@ -99,8 +102,6 @@ def main() -> int:
         while not stop["flag"]:
             now = time.monotonic()
             if telemetry is not None and now >= next_telemetry:
-                from groundstation.records import Telemetry
-
                 next_telemetry += 1.0 / args.telemetry_hz
                 telemetry.put(Telemetry(seq=seq, t=now, blimp=args.id).to_wire())
             if args.duration is not None and now - t0 > args.duration:
