@@ -28,7 +28,7 @@ from groundstation.security.pki import LabPki
 SWAP = {"hold_s": 1.0, "move_s": 20.0, "settle_s": 5.0}
 ATTACH = re.compile(r"blimp (\S+): .* --motor-port (\S+) --imu-port (\S+)")
 NATNET = re.compile(r"commands on [\d.]+:(\d+)")
-ROUTER_PRIORITY = 45  # SCHED_FIFO: below the emulator (60), bridges (55 alone, 45 in a fleet) and station (50)
+ROUTER_PRIORITY = 45  # SCHED_FIFO: below the bridges (55 alone, 45 in a fleet) and station (50), above the emulator (40)
 MACHINES = ["s1", "s2", "p"]  # with a NetLab: station a, station b, the bridges' Pis (the router's: emulator, router)
 
 
