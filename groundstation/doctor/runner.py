@@ -9,6 +9,7 @@ does not (less for a refused command port).
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import functools
 import threading
 import time
@@ -33,18 +34,20 @@ async def run_checks(config: Any, *, quick: bool = False, natnet: Any = None, se
     `natnet` replaces config.natnet (fly --emulator passes the emulator's ports); `session` is an open Zenoh session
     to look for the bridge on (fly passes its own; otherwise one that only connects to link.groundstation.connect is
     opened and closed); `budget_s` bounds each probe. `quick`: the checks `fly` needs before arming (NatNet server,
-    transport, frames, rigid body, up axis, bridge), which return as soon as they pass.
+    transport, frames, rigid body, up axis, bridge), which return as soon as they pass: a fleet of one's preflight.
     """
     settings = natnet if natnet is not None else config.natnet
+    if quick:
+        member = config if natnet is None else dataclasses.replace(config, natnet=settings)
+        return (await _fleet_checks([member], settings, session, budget_s, connect=connect))[0]
     imu_required = _imu_required(config)
     loop = asyncio.get_running_loop()
     give_up = threading.Event()  # Motive already fails: the bridge's answer is still wanted, but not for the whole budget
-    listen_s = 0.0 if quick else LINK_PROBE_S
     zenoh_task = loop.run_in_executor(None, lambda: probe_zenoh(config, session, budget_s, connect=connect,
                                                                 imu_required=imu_required, give_up=give_up,
-                                                                listen_s=listen_s))
+                                                                listen_s=LINK_PROBE_S))
     try:
-        ev = await probe_natnet(settings, budget_s, want_rate=not quick)
+        ev = await probe_natnet(settings, budget_s)
     except BaseException:
         give_up.set()
         await zenoh_task  # its session is closed before this returns
@@ -54,21 +57,16 @@ async def run_checks(config: Any, *, quick: bool = False, natnet: Any = None, se
     zev = await zenoh_task
     fence = config.safety.geofence
     ev.geofence = (tuple(fence.min_ned), tuple(fence.max_ned))
-    results = [check.run(ev) for check in (NATNET_QUICK if quick else NATNET_CHECKS)]
-    results.append(BridgeCheck(imu_required).run(zev, config.blimp.id))
-    if not quick:
-        h = config.link_health
-        results.append(LinkProbeCheck(config.bridge.imu_rate_hz, config.bridge.status_rate_hz, h.min_receive_ratio,
-                                      h.max_gap_ms).run(zev))
-        ep = config.link.groundstation
-        results.append(EndpointsCheck(connect if connect is not None else ep.connect, ep.listen).run())
-        results.append(CertificatesCheck(config.link, blimps=[config.blimp.id]).run())
-        results.append(RealtimeCheck(config.loop.realtime_priority).run())
-        results.append(LoadCheck().run())
-        results.append(GovernorCheck().run())
-        results.append(WakeupCheck().run())
-        results.append(SchedulingCheck().run())
-    return results
+    h = config.link_health
+    ep = config.link.groundstation
+    return [*(check.run(ev) for check in NATNET_CHECKS),
+            BridgeCheck(imu_required).run(zev, config.blimp.id),
+            LinkProbeCheck(config.bridge.imu_rate_hz, config.bridge.status_rate_hz, h.min_receive_ratio,
+                           h.max_gap_ms).run(zev),
+            EndpointsCheck(connect if connect is not None else ep.connect, ep.listen).run(),
+            CertificatesCheck(config.link, blimps=[config.blimp.id]).run(),
+            RealtimeCheck(config.loop.realtime_priority).run(),
+            LoadCheck().run(), GovernorCheck().run(), WakeupCheck().run(), SchedulingCheck().run()]
 
 
 async def preflight_fleet(configs: Sequence[Any], *, natnet: Any = None, session: Any = None,
@@ -88,14 +86,16 @@ async def preflight_fleet(configs: Sequence[Any], *, natnet: Any = None, session
                 for _ in configs]
 
 
-async def _fleet_checks(configs: Sequence[Any], settings: Any, session: Any, budget_s: float) -> list[list[CheckResult]]:
+async def _fleet_checks(configs: Sequence[Any], settings: Any, session: Any, budget_s: float,
+                        connect: list[str] | None = None) -> list[list[CheckResult]]:
     loop = asyncio.get_running_loop()
     give_up = threading.Event()  # Motive already fails: the bridges' answers are still wanted, not for the whole budget
     # One thread per bridge: each Zenoh probe blocks in its own calls (the default executor has ~cores + 4 threads,
     # which would look for 16 bridges in batches).
     with ThreadPoolExecutor(max_workers=len(configs), thread_name_prefix="doctor-bridge") as pool:
         zenoh_tasks = [loop.run_in_executor(pool, functools.partial(
-            probe_zenoh, c, session, budget_s, imu_required=_imu_required(c), give_up=give_up)) for c in configs]
+            probe_zenoh, c, session, budget_s, connect=connect, imu_required=_imu_required(c), give_up=give_up))
+            for c in configs]
         try:
             bodies = await probe_natnet_bodies(settings, [c.natnet.rigid_body for c in configs], budget_s, want_rate=False)
         except BaseException:
