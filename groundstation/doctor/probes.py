@@ -244,6 +244,7 @@ def probe_zenoh(config: Any, session: Any = None, budget_s: float = 2.0, *, conn
     from zenoh.handlers import RingChannel
 
     from firmware_bridge.shared.keys import blimp_keys
+    from firmware_bridge.shared.security import GROUNDSTATION
     from firmware_bridge.shared.session import open_session
 
     endpoints = list(config.link.groundstation.connect if connect is None else connect)
@@ -252,7 +253,10 @@ def probe_zenoh(config: Any, session: Any = None, budget_s: float = 2.0, *, conn
     t0 = time.monotonic()
     if own:
         try:
-            session = open_session(listen=[], connect=endpoints, link=config.link, wait_s=budget_s)
+            # As the station (its certificate on a secured link, and the only role the bridge's status and IMU
+            # are for); no token and nothing sent, so a station already flying is not disturbed.
+            session = open_session(listen=[], connect=endpoints, link=config.link, role=GROUNDSTATION,
+                                   blimps=[config.blimp.id], wait_s=budget_s)
         except Exception as exc:  # zenoh.ZError: a malformed endpoint; TimeoutError: no router (link.topology: router)
             ev.open_error = f"{type(exc).__name__}: {exc}"
             return ev

@@ -145,6 +145,43 @@ def test_bridge_check_against_a_zenoh_stand_in_publishing_real_status():
         bridge.close()
 
 
+def test_bridge_check_on_the_secured_link_opens_its_session_as_the_station(lab_pki):
+    """The doctor on the default link (mutual TLS): its own session needs a certificate; it once opened none and
+    failed every secured lab with "a process on a secured link needs a role"."""
+    from firmware_bridge.shared.keys import blimp_keys
+    from firmware_bridge.shared.session import open_session, own_locators
+
+    link = lab_pki.link
+    keys = blimp_keys(link, "01")
+    bridge = open_session(listen=["quic/127.0.0.1:0"], link=link, admin=True, role="bridge-01", blimps=["01"])
+    stop = asyncio.Event()
+    try:
+        endpoints = [e for e in own_locators(bridge) if e.startswith("quic/")]
+        token = bridge.liveliness().declare_token(keys.alive_bridge)  # noqa: F841 (kept alive)
+        pub = bridge.declare_publisher(keys.status)
+        config = lab_config()
+        config = dataclasses.replace(config, link=dataclasses.replace(
+            link, groundstation=dataclasses.replace(link.groundstation, connect=tuple(endpoints))))
+
+        async def publish_and_check():
+            async def publisher():
+                while not stop.is_set():
+                    pub.put(wire.encode_status(status(flags=wire.STATUS_FLAG_MOTOR_OPEN | wire.STATUS_FLAG_IMU_OK)))
+                    await asyncio.sleep(0.05)
+
+            task = asyncio.create_task(publisher())
+            try:
+                return await run_checks(config, quick=True, budget_s=5.0)
+            finally:
+                stop.set()
+                await task
+
+        r = next(r for r in asyncio.run(publish_and_check()) if r.name == "bridge.status")
+        assert r.level == Level.OK, r.line()
+    finally:
+        bridge.close()
+
+
 def test_cli_json_and_exit_status_against_a_motive_emulator_process(tmp_path):
     command, data = free_port(), free_port()
     bridge = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
