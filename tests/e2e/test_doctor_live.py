@@ -84,6 +84,26 @@ def test_natnet_checks_against_the_emulator_in_the_labs_usual_mistakes():
     assert r.level == Level.OK
 
 
+def bridge_check_while_publishing(config: SystemConfig, pub, flags: int, budget_s: float) -> CheckResult:
+    """The quick checks' bridge.status while `pub` (a bridge's status publisher) sends status with `flags` at 20 Hz."""
+    async def publish_and_check():
+        stop = asyncio.Event()
+
+        async def publisher():
+            while not stop.is_set():
+                pub.put(wire.encode_status(status(flags=flags)))
+                await asyncio.sleep(0.05)
+
+        task = asyncio.create_task(publisher())
+        try:
+            return await run_checks(config, quick=True, budget_s=budget_s)
+        finally:
+            stop.set()
+            await task
+
+    return next(r for r in asyncio.run(publish_and_check()) if r.name == "bridge.status")
+
+
 def test_bridge_check_against_a_zenoh_stand_in_publishing_real_status():
     from firmware_bridge.shared.keys import blimp_keys
     from firmware_bridge.shared.session import open_session, own_locators
@@ -97,25 +117,7 @@ def test_bridge_check_against_a_zenoh_stand_in_publishing_real_status():
         pub = bridge.declare_publisher(keys.status)
         config = load_config(overrides={"link": {"security": "insecure",
                                                  "groundstation": {"connect": endpoints, "listen": ["tcp/127.0.0.1:0"]}}})
-        flags = wire.STATUS_FLAG_MOTOR_OPEN  # IMU not ok
-
-        async def publish_and_check():
-            stop = asyncio.Event()
-
-            async def publisher():
-                while not stop.is_set():
-                    pub.put(wire.encode_status(status(flags=flags)))
-                    await asyncio.sleep(0.05)
-
-            task = asyncio.create_task(publisher())
-            try:
-                return await run_checks(config, quick=True, budget_s=2.0)
-            finally:
-                stop.set()
-                await task
-
-        results = asyncio.run(publish_and_check())
-        r = next(r for r in results if r.name == "bridge.status")
+        r = bridge_check_while_publishing(config, pub, wire.STATUS_FLAG_MOTOR_OPEN, 2.0)  # IMU not ok
         assert r.level == Level.FAIL and "motor port open, IMU NOT ok" in r.detail, r.line()
         flags = wire.STATUS_FLAG_MOTOR_OPEN | wire.STATUS_FLAG_IMU_OK
         t0 = time.monotonic()
@@ -154,7 +156,6 @@ def test_bridge_check_on_the_secured_link_opens_its_session_as_the_station(lab_p
     link = lab_pki.link
     keys = blimp_keys(link, "01")
     bridge = open_session(listen=["quic/127.0.0.1:0"], link=link, admin=True, role="bridge-01", blimps=["01"])
-    stop = asyncio.Event()
     try:
         endpoints = [e for e in own_locators(bridge) if e.startswith("quic/")]
         token = bridge.liveliness().declare_token(keys.alive_bridge)  # noqa: F841 (kept alive)
@@ -162,21 +163,7 @@ def test_bridge_check_on_the_secured_link_opens_its_session_as_the_station(lab_p
         config = lab_config()
         config = dataclasses.replace(config, link=dataclasses.replace(
             link, groundstation=dataclasses.replace(link.groundstation, connect=tuple(endpoints))))
-
-        async def publish_and_check():
-            async def publisher():
-                while not stop.is_set():
-                    pub.put(wire.encode_status(status(flags=wire.STATUS_FLAG_MOTOR_OPEN | wire.STATUS_FLAG_IMU_OK)))
-                    await asyncio.sleep(0.05)
-
-            task = asyncio.create_task(publisher())
-            try:
-                return await run_checks(config, quick=True, budget_s=5.0)
-            finally:
-                stop.set()
-                await task
-
-        r = next(r for r in asyncio.run(publish_and_check()) if r.name == "bridge.status")
+        r = bridge_check_while_publishing(config, pub, wire.STATUS_FLAG_MOTOR_OPEN | wire.STATUS_FLAG_IMU_OK, 5.0)
         assert r.level == Level.OK, r.line()
     finally:
         bridge.close()
