@@ -29,6 +29,7 @@ from firmware_bridge.bridge import Bridge
 from firmware_bridge.config import load_bridge_config
 from firmware_bridge.shared.scheduling import SchedulingError, apply_scheduling
 from firmware_bridge.shared.session import route_zenoh_log
+from groundstation.realtime.blas_threads import single_threaded_blas
 
 log = logging.getLogger("firmware_bridge.hub")
 
@@ -91,6 +92,7 @@ def serve_hub(config_path: Path, blimps: Sequence[HubBlimp], connect: Sequence[s
     try:  # every bridge reads the same file: one process, one policy, applied before any thread starts
         if settings is not None:
             apply_scheduling(settings.realtime, settings.realtime_priority, settings.cpu_affinity, who="bridge hub")
+            single_threaded_blas()
     except SchedulingError as exc:
         print(f"bridge hub: {exc}", file=sys.stderr)
         return 2

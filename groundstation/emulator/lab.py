@@ -52,6 +52,7 @@ from groundstation.emulator.lab_info import LabBlimp, LabInfo, LabThreads, NatNe
 from groundstation.emulator.motive import EmulatedBody, MocapPose, MotiveEmulator
 from groundstation.emulator.plant import BatchPlant
 from groundstation.fleet import FleetMember, fleet_members, member_config
+from groundstation.realtime.blas_threads import single_threaded_blas
 from groundstation.realtime.gc_pauses import freeze_startup_objects
 from groundstation.realtime.latency_histogram import LatencyHistogram
 from groundstation.records import TruthRecord
@@ -388,6 +389,7 @@ def lab_process_main(config: SystemConfig, control, zenoh_connect: list[str] | N
     em = config.emulator
     # require: a refusal stops the emulator (fly then says it did not start)
     apply_scheduling(em.realtime, em.realtime_priority, em.cpu_affinity, who="lab emulator")
+    single_threaded_blas()
 
     async def main() -> None:
         packets: list[tuple] = []  # (time, fans off, throttles, blimp) of every motor packet: what the fans were told
@@ -448,6 +450,7 @@ def run_cli(args, config: SystemConfig) -> int:
     # As fly's emulator child does, before any thread starts: the emulator is the hardware. Without it, on a loaded
     # machine its Motive stream stalled past safety.mocap_stale_s (0.2 s) while stations flew from it.
     apply_scheduling(em.realtime, em.realtime_priority, em.cpu_affinity, who="lab emulator")
+    single_threaded_blas()
     try:
         emulator = LabEmulator(config, members=members, zenoh_connect=connect, zenoh_listen=listen,
                                command_port=getattr(args, "command_port", None), data_port=getattr(args, "data_port", None))

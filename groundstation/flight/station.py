@@ -34,6 +34,7 @@ from groundstation.flight.children import Children
 from groundstation.flight.flight import Flight, Seat
 from groundstation.flight.interfaces import StatusOutput
 from groundstation.flight.pilot import FlightPlan, TrajectoryFactory
+from groundstation.realtime.blas_threads import single_threaded_blas
 from groundstation.records import ControllerKind, FleetSection, TrajectoryKind
 
 Viewer = Any
@@ -145,6 +146,7 @@ class Station:
             lc = self.config.loop
             # Before the Zenoh session starts its threads (they inherit it); children choose their own.
             self.scheduling = apply_scheduling(lc.realtime, lc.realtime_priority or 50, lc.cpu_affinity, who="ground station")
+            single_threaded_blas()  # no BLAS worker for the tick to wait on (and none in the children)
             self._open_link()
             self._open_logs()
             if self.options.emulator:
