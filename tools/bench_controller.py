@@ -22,7 +22,9 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import math
 import time
+from typing import Any
 
 import numpy as np
 
@@ -77,6 +79,32 @@ def time_ticks(config, flights, repeat, kind="fbl-cbf", neighbours=0):
                     if status != "inactive" and out.cbf.iterations > 0:  # 0: answered exactly (HocbfFilter, least_distance)
                         osqp_ns.append(dt)
     return np.array(all_ns) / 1e3, np.array(qp_ns) / 1e3, np.array(inactive_ns) / 1e3, statuses, np.array(osqp_ns) / 1e3
+
+
+_SPEED_FLIGHT: list[Any] = []  # (state, reference) pairs of the calibration flight, simulated once a process
+
+
+def machine_speed_us(seconds: float = 1.0) -> float:
+    """How fast this machine runs the station's code now, in one figure comparable across runs and days: the median
+    of `time_ticks`' ticks the barrier let be (the "inactive" row of this benchmark), on one recorded line x3 at 100 Hz
+    (ideal realism) replayed for at least `seconds` (~2 s more the first call: the simulation). On 2026-12-24 the
+    shared guest of docs/results.md read 54.7 and 55.2 us here when this benchmark's row read 58.2 and 56.7 (run
+    alternately); that row was 49-51 us on its fastest phase and 68-74 us on its slowest. A fleet's figures are only
+    comparable between runs whose speed is alike (tools/bench_fleet.py prints it before every flight)."""
+    from groundstation.config import load_config
+
+    config = load_config()
+    if not _SPEED_FLIGHT:
+        sim = LockstepSimulator(config, SimOptions("fbl-cbf", "line", 3.0, 100.0, "ideal"))
+        result = sim.run()
+        _SPEED_FLIGHT.extend(zip(result.estimate, [sim.trajectory(float(t)) for t in result.t]))
+    flight = [("line x3 @ 100 Hz", [x for x, _ in _SPEED_FLIGHT], [ref for _, ref in _SPEED_FLIGHT], 100.0, None)]
+    inactive: list[np.ndarray] = []
+    end = time.monotonic() + seconds
+    while not inactive or time.monotonic() < end:
+        inactive.append(time_ticks(config, flight, 1)[2])
+    ticks = np.concatenate(inactive)
+    return float(np.median(ticks)) if len(ticks) else math.nan
 
 
 def sim_speed(config):

@@ -18,7 +18,7 @@ Reported per run (the station's own figures come from each blimp's flight log, i
 - the machine's steal time over the run (a shared VM: time the hypervisor gave to someone else), and the 1-minute
   load average before and after it;
 - how long the station's loop thread waited, runnable, for a CPU (ms a second of flight: its schedstat);
-- the machine's speed just before the flight (`benchlib.machine_speed_us`: the controller's tick in a tight loop,
+- the machine's speed just before the flight (`bench_controller.machine_speed_us`: the controller's tick in a tight loop,
   in us): the same guest ran it 1.4x slower on some days than on others, and only runs of alike speed compare.
 
     python -m tools.bench_fleet [--blimps 1 2 4 8 16] [--rate 100] [--repeat 1] [--bridges auto] [--json out.json]
@@ -31,6 +31,7 @@ Reported per run (the station's own figures come from each blimp's flight log, i
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -41,7 +42,8 @@ import time
 from pathlib import Path
 
 from groundstation.logs.reader import read_flight_log
-from tools.benchlib import cpu_seconds, machine, machine_speed_us, steal_seconds
+from tools.bench_controller import machine_speed_us
+from tools.benchlib import cpu_seconds, machine, steal_seconds
 
 HERE = Path(__file__).resolve().parent
 
@@ -234,13 +236,11 @@ def main() -> int:
                     speed = machine_speed_us()  # just before the flight: the machine's speed changes within the hour
                     runs = cells[(mode, v)]
                     if args.keep:
-                        d = Path(args.keep) / f"{n}-{rate:g}-{mode}-{v}-{len(runs)}"
-                        d.mkdir(parents=True, exist_ok=False)
-                        runs.append(dict(fly_once(n, rate, d, mode, args.room_m, variants[v]), variant=v,
-                                         machine_speed_us=speed))
-                        continue
-                    with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
-                        runs.append(dict(fly_once(n, rate, Path(tmp), mode, args.room_m, variants[v]), variant=v,
+                        kept = Path(args.keep) / f"{n}-{rate:g}-{mode}-{v}-{len(runs)}"
+                        kept.mkdir(parents=True, exist_ok=False)
+                    with (contextlib.nullcontext(str(kept)) if args.keep
+                          else tempfile.TemporaryDirectory(prefix="bench-fleet-")) as directory:
+                        runs.append(dict(fly_once(n, rate, Path(directory), mode, args.room_m, variants[v]), variant=v,
                                          machine_speed_us=speed))
             for runs in cells.values():
                 rows.append(report_cell(n, rate, runs))
@@ -256,7 +256,7 @@ def report_cell(n: int, rate: float, runs: list[dict]) -> dict:
     row = dict(runs[len(runs) // 2], runs=runs)
     print(f"  {n:2d} blimps at {rate:g} Hz, bridges {row['bridges']}, {row['variant']}: landed {row['landed']}/{n}, worst misses "
           f"{row['worst_misses']} ({row['worst_miss_pct']:.2f} %), station CPU {row['station_cpu_pct']:.0f} %, worst mean "
-          f"error {row['mean_position_error_m']:.3f} m; machine speed {row['machine_speed_us']:.1f} us (benchlib.machine_speed_us); "
+          f"error {row['mean_position_error_m']:.3f} m; machine speed {row['machine_speed_us']:.1f} us (bench_controller); "
           f"the station's loop waited for a CPU {row['station_runqueue_ms_per_s']:.1f} ms a second"
           + (f"; not landed: {row['not_landed']}" if row["not_landed"] else ""), flush=True)
     return row

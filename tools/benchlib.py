@@ -160,37 +160,3 @@ def open_epoch(put_disarmed: Callable[[int], None], rate_hz: float, seconds: flo
         time.sleep(1.0 / rate_hz)
     return seq
 
-
-_SPEED_FLIGHT: list[Any] = []  # (states, references) of the calibration flight, simulated once a process
-
-
-def machine_speed_us(seconds: float = 1.0) -> float:
-    """How fast this machine runs the station's code now, in one figure comparable across runs and days: the fbl-cbf
-    controller's tick on a recorded line x3 at 100 Hz (ideal realism), the median over `seconds` of the ticks the
-    barrier let be: the kind of tick of tools/bench_controller.py's "inactive" row, on a shorter recording (~2 s the
-    first call, a simulation; then `seconds`). On 2026-12-24 the shared guest of docs/results.md read 54.7 and 55.2
-    us here when bench_controller's row read 58.2 and 56.7 (run alternately); that row was 49-51 us on its fastest
-    phase and 68-74 us on its slowest. A fleet's figures are only comparable between runs whose speed is alike."""
-    from groundstation.analysis.sim import LockstepSimulator, SimOptions
-    from groundstation.config import load_config
-    from groundstation.control import make_controller
-
-    config = load_config()
-    if not _SPEED_FLIGHT:
-        sim = LockstepSimulator(config, SimOptions("fbl-cbf", "line", 3.0, 100.0, "ideal"))
-        result = sim.run()
-        _SPEED_FLIGHT.extend(zip(result.estimate, [sim.trajectory(float(t)) for t in result.t]))
-    inactive: list[int] = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        controller = make_controller("fbl-cbf", config, 100.0)
-        for k, (x, ref) in enumerate(_SPEED_FLIGHT):
-            t0 = time.perf_counter_ns()
-            out = controller.step(k / 100.0, x, ref)
-            dt = time.perf_counter_ns() - t0
-            if out.cbf is not None and out.cbf.status == "inactive":
-                inactive.append(dt)
-            if k % 200 == 0 and time.monotonic() >= end:
-                break
-    inactive.sort()
-    return inactive[len(inactive) // 2] / 1e3 if inactive else math.nan

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 
 import pytest
+from free_ports import free_tcp_port
 
 from firmware_bridge.shared.settings import LinkSettings
 
@@ -71,12 +71,6 @@ finally:
 # index). A second's flood was 68-185 thousand puts in quiet runs, but once 20,848 (1,303 a link): no link filled and
 # the control failed. So the flood is sized in commands, three fills a link, not only in time.
 FLOOD_PER_LINK = 4500
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def slow_puts(drop_wait_us: int) -> tuple[int, int, bool]:

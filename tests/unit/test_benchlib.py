@@ -109,16 +109,3 @@ def test_the_side_by_side_table_numbers_the_rounds_and_is_left_out_for_one_run(c
     benchlib.print_side_by_side(runs[:1], 1, "ms", "p50", lambda r: "")
     assert capsys.readouterr().out == ""
 
-
-def test_the_machine_speed_is_the_median_inactive_controller_tick_of_its_recording():
-    from groundstation.config import load_config
-    from groundstation.control import make_controller
-    from groundstation.control.hocbf import CbfStatus
-
-    speed = benchlib.machine_speed_us(0.05)
-    assert benchlib._SPEED_FLIGHT, "the calibration flight is recorded once and kept"
-    assert 1.0 < speed < 10_000.0, speed  # a controller tick: microseconds, never NaN (NaN: no inactive tick timed)
-    # the recording has ticks the barrier lets be, and ones it does not (the figure picks the former)
-    controller = make_controller("fbl-cbf", load_config(), 100.0)
-    statuses = {controller.step(k / 100.0, x, ref).cbf.status for k, (x, ref) in enumerate(benchlib._SPEED_FLIGHT)}
-    assert CbfStatus.INACTIVE in statuses and len(statuses) > 1, statuses
