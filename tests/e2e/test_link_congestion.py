@@ -6,6 +6,12 @@ congestion control waits 1 ms (`wait_before_drop`, its default) for room before 
 It does so once per link (measured here: a link's first put on a full queue waits, the ones after it drop at once
 until it drains). Here 16 bridge-like sessions in one stopped process take a flood of commands from one
 station-like session: with Zenoh's 1 ms most links' onsets cost a millisecond; with ours (docs/link.md) none does.
+
+The onsets are counted where they happen, around the put that fills the links, not over the whole flood: on a slow
+phase of the developers' guest the flood's puts took 0.9-3.2 ms now and then long before any link was full
+(measured 2026-12-24: 1-6 a flood at indices 129-18,541, with 0.1-0.4 ms of the thread's CPU, the links filling at
+~23,500), in both runs alike. Those stalls are the machine's, not a congested link's, and counted over the whole
+flood they failed 5 of 10 runs of this test on that phase.
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ time.sleep(120)
 # taken before the session starts its threads, as Station does): the flood's puts are then timed without the
 # machine's other load in them (measured with a busy loop on each core: 80-250 slow puts either way at normal
 # priority). It waits for "go" (the receivers stopped), floods for a second and at least FLOOD_PER_LINK commands a
-# link, and prints the count of slow puts.
+# link, and prints the index of every slow put.
 SENDER = """
 import json, sys, time, zenoh
 from firmware_bridge.shared.scheduling import apply_scheduling
@@ -54,15 +60,16 @@ try:
                                       congestion_control=zenoh.CongestionControl.DROP) for i in range(len(endpoints))]
     print(len(list(session.info.peers_zid())), flush=True)
     sys.stdin.readline()
-    payload, slow, puts = bytes(120), 0, 0  # a command's size
+    payload, slow, puts = bytes(120), [], 0  # a command's size
     need, start = int(sys.argv[2]) * len(pubs), time.monotonic()
     while (puts < need or time.monotonic() < start + 1.0) and time.monotonic() < start + 20.0:
         for pub in pubs:
             t0 = time.perf_counter_ns()
             pub.put(payload)
-            slow += time.perf_counter_ns() - t0 >= 900_000
+            if time.perf_counter_ns() - t0 >= 900_000:
+                slow.append(puts)
             puts += 1
-    print(slow, puts, int(realtime), flush=True)
+    print(json.dumps([slow, puts, realtime]), flush=True)
 finally:
     session.close()
 """
@@ -71,11 +78,14 @@ finally:
 # index). A second's flood was 68-185 thousand puts in quiet runs, but once 20,848 (1,303 a link): no link filled and
 # the control failed. So the flood is sized in commands, three fills a link, not only in time.
 FLOOD_PER_LINK = 4500
+# The links fill within ~600 puts of each other (the control's onsets, measured at indices 23,499-24,100), so the
+# onsets are the slow puts within 100 commands a link of the control's median slow put.
+ONSET_SPAN = 100 * LINKS
 
 
-def slow_puts(drop_wait_us: int) -> tuple[int, int, bool]:
-    """(puts of the flood that took >= 0.9 ms, puts, whether the sender ran SCHED_FIFO) to LINKS sessions of
-    a process stopped before it."""
+def slow_puts(drop_wait_us: int) -> tuple[list[int], int, bool]:
+    """(the indices of the flood's puts that took >= 0.9 ms, puts, whether the sender ran SCHED_FIFO) to LINKS
+    sessions of a process stopped before it."""
     endpoints = [f"tcp/127.0.0.1:{free_tcp_port()}" for _ in range(LINKS)]
     receivers = subprocess.Popen([sys.executable, "-c", RECEIVERS, *endpoints], stdout=subprocess.PIPE, text=True)
     sender = None
@@ -88,11 +98,11 @@ def slow_puts(drop_wait_us: int) -> tuple[int, int, bool]:
         receivers.send_signal(signal.SIGSTOP)  # nobody reads: every link's queue fills during the flood
         sender.stdin.write("go\n")
         sender.stdin.flush()
-        slow, puts, realtime = (int(v) for v in sender.stdout.readline().split())
+        slow, puts, realtime = json.loads(sender.stdout.readline())
         receivers.send_signal(signal.SIGCONT)
         assert puts >= FLOOD_PER_LINK * LINKS, f"the flood offered only {puts} commands in 20 s"
         assert sender.wait(timeout=30) == 0
-        return slow, puts, bool(realtime)
+        return slow, puts, realtime
     finally:
         for proc in (sender, receivers):
             if proc is not None:
@@ -100,16 +110,31 @@ def slow_puts(drop_wait_us: int) -> tuple[int, int, bool]:
                 proc.wait()
 
 
+def onsets(slow: list[int], middle: int) -> int:
+    """How many of the slow puts' indices are within ONSET_SPAN of the control's median slow put."""
+    return sum(abs(i - middle) <= ONSET_SPAN for i in slow)
+
+
 @pytest.mark.timeout(120, method="thread")
 def test_a_congested_link_costs_the_putting_thread_far_less_than_zenohs_millisecond():
     ours = LinkSettings().drop_wait_us
-    control, control_puts, _ = slow_puts(1000)  # Zenoh's own default
-    slow, puts, realtime = slow_puts(ours)
     # The control: the links congested, and most onsets waited Zenoh's whole millisecond (an onset ends early when
-    # the link frees a batch meanwhile): measured 13-18 of the 16, 9-16 with a busy loop on each core.
-    assert control >= LINKS // 2, (control, control_puts)
-    if realtime:  # as the station runs: measured 0-1, with the busy loops too
-        assert slow <= 2, (slow, puts)
+    # the link frees a batch meanwhile): measured 10-15 of the 16 in quiet runs. With a busy loop on each core one
+    # control of five had 0 (its slow puts: 829, 860, 15756-15758, 27983): a flood that shows no onsets cannot
+    # tell a wait of 100 us from one of 1 ms, so it is run again, up to three floods.
+    controls = []
+    for _ in range(3):
+        control_slow, _, _ = slow_puts(1000)  # Zenoh's own default
+        middle = sorted(control_slow)[len(control_slow) // 2] if control_slow else -1
+        controls.append(control_slow)
+        if onsets(control_slow, middle) >= LINKS // 2:
+            break
+    else:
+        pytest.fail(f"no control flood showed the links' onsets waiting 1 ms: {controls}")
+    ours_slow, puts, realtime = slow_puts(ours)
+    slow = onsets(ours_slow, middle)
+    if realtime:  # as the station runs: measured 0 in 15 runs, 5 of them with a busy loop on each core
+        assert slow <= 2, (ours_slow, middle, puts)
     else:  # where the kernel refuses SCHED_FIFO a 100 us wait is woken late now and then: measured 4 (quiet)
-        assert slow < control // 2, (slow, puts, control)
+        assert slow < onsets(control_slow, middle) // 2, (ours_slow, middle, puts, control_slow)
     assert ours < 900
