@@ -25,7 +25,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from firmware_bridge.shared.scheduling import SchedulingError
 from groundstation.cli import add_config_arguments, config_from_args
@@ -178,14 +178,16 @@ def _flying_line(args: argparse.Namespace, config, station: Station) -> str:
 # ============================================================================================== the report
 def _report(args: argparse.Namespace, outcome: FlightOutcome, log_path: Path) -> None:
     """How the flight ended; then `--json`: the manifest of every blimp's outcome and metrics; else the report: the
-    fleet's table (analysis/fleet_report.py, computed once) for several blimps, the whole report for one."""
+    fleet's table (analysis/fleet_report.py, computed once) for several blimps, the whole report for one (also
+    built once: the manifest's metrics and the printed report are the same reading of the log, ~0.25 s each)."""
     print(f"flight ended: {outcome.final_state} ({outcome.reason})", flush=True)
     several = len(outcome.blimps) > 1
     if several:
         for b in outcome.blimps:
             print(f"flight ended: blimp {b.id} {b.final_state} ({b.reason})", flush=True)
     fleet_report = _fleet_report(outcome) if several else None
-    manifest = _manifest(outcome, log_path, fleet_report)
+    single = None if several else _single_report(log_path)
+    manifest = _manifest(outcome, log_path, fleet_report, single)
     if several:
         log_path.with_suffix(".fleet.json").write_text(manifest.to_json(indent=1))
     if args.json:
@@ -198,8 +200,8 @@ def _report(args: argparse.Namespace, outcome: FlightOutcome, log_path: Path) ->
         closest = None if manifest.closest is None else to_plain(manifest.closest)
         print(format_fleet_report(dataclasses.replace(fleet_report, station_min_separation_m=manifest.min_separation_m,
                                                       station_closest=closest)))
-    elif not several:
-        _print_report(log_path)
+    elif single is not None:
+        _print_report(single)
 
 
 def _fleet_report(outcome: FlightOutcome):
@@ -214,12 +216,24 @@ def _fleet_report(outcome: FlightOutcome):
         return None
 
 
-def _manifest(outcome: FlightOutcome, log_path: Path, fleet_report) -> FleetManifest:
+def _single_report(log_path: Path) -> tuple[Any, str | None]:
+    """One blimp's report (analysis/report.py) and None, or None and why it could not be built."""
+    try:
+        from groundstation.analysis.report import build_report
+    except ImportError:  # an install without the analysis: no report, and nothing wrong with the flight
+        return None, None
+    try:
+        return build_report(log_path), None
+    except Exception as exc:  # the flight is over and logged: a report problem is said, not raised
+        return None, f"{type(exc).__name__}: {exc}"
+
+
+def _manifest(outcome: FlightOutcome, log_path: Path, fleet_report, single: tuple[Any, str | None] | None) -> FleetManifest:
     """Every blimp's outcome (the station's view) and its report's metrics, and the closest approach measured live."""
     reports = {} if fleet_report is None else {b.id: b for b in fleet_report.blimps}
     blimps = []
     for b in outcome.blimps:
-        metrics, error = _metrics(b.log_path, reports.get(b.id), single=len(outcome.blimps) == 1)
+        metrics, error = _metrics(reports.get(b.id), single)
         link = None if b.link is None else ManifestLink(b.link.delivery_ratio, b.link.delay_p99_ms, b.link.longest_gap_ms)
         blimps.append(ManifestBlimp(b.id, b.final_state, b.reason, b.flown, b.log_path, b.deadline.deadline_misses,
                                     b.deadline.releases, *metrics, report_error=error, link=link))
@@ -228,21 +242,17 @@ def _manifest(outcome: FlightOutcome, log_path: Path, fleet_report) -> FleetMani
     return FleetManifest(tuple(blimps), None if c is None else c.distance_m, closest, outcome.final_state, str(log_path))
 
 
-def _metrics(log: str, member, single: bool) -> tuple[tuple[float | None, float | None, float | None], str | None]:
+def _metrics(member, single: tuple[Any, str | None] | None) -> tuple[tuple[float | None, float | None, float | None], str | None]:
     """(mean position error, peak roll, peak pitch) while flying, from the fleet's report of this blimp, or from
-    its own report (one blimp); and why there are none."""
+    its own report (one blimp: `single`); and why there are none."""
     if member is not None:
         return (member.mean_position_error_m, member.peak_roll_deg, member.peak_pitch_deg), None
-    if not single:
+    if single is None:
         return (None, None, None), "the fleet's report could not be built"
-    from groundstation.analysis.report import build_report
-
-    try:
-        flying = build_report(log).tracking.flying
-    except Exception as exc:  # the flight is over and logged: a report problem is said, not raised
-        return (None, None, None), f"{type(exc).__name__}: {exc}"
+    report, error = single
+    flying = None if report is None else report.tracking.flying
     if flying is None:
-        return (None, None, None), None
+        return (None, None, None), error
     return (flying.mean_position_error_m, flying.peak_roll_deg, flying.peak_pitch_deg), None
 
 
@@ -299,13 +309,12 @@ def _status_writer():
     return write
 
 
-def _print_report(log_path: Path) -> None:
-    try:
-        from groundstation.analysis.report import build_report
-        from groundstation.analysis.report_text import format_report
-    except ImportError:
+def _print_report(single: tuple[Any, str | None]) -> None:
+    report, error = single
+    if report is None:  # the flight is over and logged: a report problem must not hide that
+        if error is not None:
+            print(f"report: {error}", file=sys.stderr)
         return
-    try:
-        print(format_report(build_report(log_path)))
-    except Exception as exc:  # the flight is over and logged: a report problem must not hide that
-        print(f"report: {exc}", file=sys.stderr)
+    from groundstation.analysis.report_text import format_report
+
+    print(format_report(report))

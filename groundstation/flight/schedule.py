@@ -30,7 +30,12 @@ from groundstation.natnet.samples import MocapSample
 from groundstation.realtime.frame_loop import FrameTriggeredLoop
 from groundstation.realtime.loop import DeadlineMonitor, FixedRateLoop, TickCallback
 
-PHASE_LOCK_SAMPLES = 60  # frames observed before the loop is phase-locked to the camera (or its rate measured)
+PHASE_LOCK_SAMPLES = 60  # frames observed before the timer is phase-locked to the camera (their arrivals' spread)
+# Frames observed before the frame-triggered ticks take the camera's rate: its period is the median spacing of the
+# exposures on Motive's own clock (clock-synced), which a steady camera repeats to the microsecond, so a third of
+# the phase lock's frames is enough (the median still ignores a dropped frame or two among them) and arming waits
+# 0.17 s for it at 120 Hz, not 0.5 s.
+RATE_SAMPLES = 20
 
 LoopFactory = Callable[..., FixedRateLoop]
 """(rate_hz, tick, *, timer, monitor, anchor=None) -> a loop with start() and stop(); FixedRateLoop by default."""
@@ -98,9 +103,9 @@ class ReleaseSchedule(ABC):
         if sample.body == 0 and sample.clock_synced:
             self._recent.append((sample.t_exposure, sample.t_arrival))
 
-    def _frame_period(self) -> float | None:
-        """The camera's frame period (median of the observed exposures' spacing), once enough frames were seen."""
-        if len(self._recent) < PHASE_LOCK_SAMPLES:
+    def _frame_period(self, samples: int = PHASE_LOCK_SAMPLES) -> float | None:
+        """The camera's frame period (median of the observed exposures' spacing), once `samples` frames were seen."""
+        if len(self._recent) < samples:
             return None
         return float(np.median(np.diff(np.array([e for e, _ in self._recent]))))
 
@@ -204,7 +209,7 @@ class FrameSchedule(ReleaseSchedule):
 
     def _measure_camera(self, now: float) -> None:
         """Once the camera's rate is known, the ticks follow it. Arming waits until the controllers are rebuilt."""
-        frame_period = self._frame_period()
+        frame_period = self._frame_period(RATE_SAMPLES)
         if frame_period is None:
             return
         divisor = self.config.loop.frame_divisor
