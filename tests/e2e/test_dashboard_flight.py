@@ -9,7 +9,7 @@ import time
 
 import pytest
 import yaml
-from flight_harness import TEST_OPTIONS, FlightRun
+from flight_harness import TEST_OPTIONS, FlightRun, short_line
 from tmux_harness import TmuxPane
 
 from groundstation.logs.reader import read_flight_log
@@ -19,7 +19,7 @@ pytestmark = pytest.mark.e2e
 
 def fly_command(tmp_path, name: str) -> tuple[str, object]:
     overlay = tmp_path / f"{name}.overlay.yaml"
-    overlay.write_text(yaml.safe_dump({"trajectories": {"line": {"settle_s": 2.0}}}))
+    overlay.write_text(yaml.safe_dump(short_line()))
     log = tmp_path / f"{name}.mcap"
     argv = [sys.executable, "-m", "groundstation", "fly", "--emulator", "--dashboard", "on", "--trajectory", "line",
             "--speed", "4", "--config", str(overlay), "--log", str(log), "--run-info", str(tmp_path / f"{name}.run.json"),

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from flight_harness import FlightRun, fans_off_after, fly, start_flight
+from flight_harness import FlightRun, fans_off_after, fly, short_line, start_flight
 from listening import listening_ports
 
 from firmware_bridge.shared.keys import blimp_keys
@@ -22,7 +22,7 @@ from groundstation.emulator.link_net import missing
 from groundstation.records import BridgeStatusRecord, SafetyState
 
 pytestmark = pytest.mark.e2e
-HUB = {"emulator": {"bridges": "hub"}, "trajectories": {"line": {"settle_s": 2.0}}}
+HUB = {"emulator": {"bridges": "hub"}, **short_line()}
 BLIMPS = ("01", "02", "03")
 FORGED = 20  # of each kind, sent to 02
 TIMEOUT_S = 0.25  # bridge.command_timeout_s

@@ -7,18 +7,18 @@ import signal
 import time
 
 import pytest
-from flight_harness import fly, start_flight
+from flight_harness import fly, short_line, start_flight
 
 from groundstation.records import BridgeStatusRecord, LogEnd, MocapRecord, RatesSource, SafetyState
 
 pytestmark = pytest.mark.e2e
 
 SHORT_LINE = ["--trajectory", "line", "--speed", "4", "--rate", "100"]
-BASE = {"trajectories": {"line": {"settle_s": 2.0}}}
+BASE = short_line()
 
 
 def with_faults(*faults, **sections):
-    overlay = {"trajectories": {"line": {"settle_s": 2.0}}, "emulator": {"faults": list(faults)}}
+    overlay = {**short_line(), "emulator": {"faults": list(faults)}}
     overlay.update(sections)
     return overlay
 

@@ -6,7 +6,7 @@ on the tick the gap reaches rta.mocap_gap_s, the flight going on (docs/safety.md
 from __future__ import annotations
 
 import pytest
-from flight_harness import fly
+from flight_harness import fly, short_line
 
 from groundstation.config import SystemConfig
 from groundstation.control.room import room_margins
@@ -54,7 +54,7 @@ def test_breakout_without_it_leaves_the_room(tmp_path):
 
 def test_a_controller_failing_mid_flight_hands_over_on_its_tick_and_the_flight_lands(tmp_path):
     fault = {"kind": "controller_fail", "start_s": 1.0, "duration_s": 0.5}  # from the trajectory's start
-    overlay = {"trajectories": {"line": {"settle_s": 2.0}}, "emulator": {"faults": [fault]}}
+    overlay = {**short_line(), "emulator": {"faults": [fault]}}
     run = fly(tmp_path, "--trajectory", "line", "--speed", "4", "--rate", "100", overlay=overlay)
     assert run.returncode == 0, run.stdout[-3000:]
     ticks = [t for t in run.ticks() if t.safety == SafetyState.FLYING]
@@ -80,7 +80,7 @@ def test_a_controller_failing_mid_flight_hands_over_on_its_tick_and_the_flight_l
 
 def test_a_150_ms_mocap_freeze_coasts_on_the_backup_and_the_flight_goes_on(tmp_path):
     freeze = {"kind": "freeze", "start_s": 1.5, "duration_s": 0.15}  # from the flight's start
-    overlay = {"trajectories": {"line": {"settle_s": 2.0}}, "emulator": {"faults": [freeze]}}
+    overlay = {**short_line(), "emulator": {"faults": [freeze]}}
     run = fly(tmp_path, "--trajectory", "line", "--speed", "4", "--rate", "100", overlay=overlay)
     assert run.returncode == 0, run.stdout[-3000:]
     rta = [e.reason for e in run.events() if e.kind == EventKind.RTA]

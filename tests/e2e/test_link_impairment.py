@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from flight_harness import FlightRun, fly
+from flight_harness import FlightRun, fly, short_line
 
 from groundstation.emulator.link_net import missing
 from groundstation.logs.reader import read_records
@@ -43,7 +43,7 @@ def overlay(impairment: str, transport: str | None = None) -> dict:
     link: dict = {"impairment": impairment}
     if transport is not None:
         link["transport"] = transport
-    return {"trajectories": {"line": {"settle_s": 1.0}}, "emulator": {"link": link}}
+    return {**short_line(settle_s=1.0), "emulator": {"link": link}}
 
 
 def outages(run: FlightRun) -> list[tuple[float, float]]:

@@ -15,7 +15,7 @@ from contextlib import AbstractContextManager
 from pathlib import Path
 
 import pytest
-from flight_harness import FlightRun, start_flight
+from flight_harness import FlightRun, short_line, start_flight
 from log_standin import killed_after as standin_killed_after
 from log_standin import read_progress, start_standin
 from log_waits import process_gone, ticks_in, wait_for
@@ -127,7 +127,7 @@ def test_normal_exit_without_close_finalises_every_log_through_atexit(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------ a real fleet flight
-LINE = {"trajectories": {"line": {"settle_s": 2.0}}}
+LINE = short_line()
 
 
 def test_a_fleet_flight_killed_leaves_every_log_finalised_by_its_one_writer(tmp_path):

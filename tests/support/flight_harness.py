@@ -202,6 +202,13 @@ TEST_DEADLINE_STREAK = 30
 TEST_OPTIONS = ("--set", f"safety.missed_deadline_streak={TEST_DEADLINE_STREAK}")
 
 
+def short_line(settle_s: float = 2.0) -> dict:
+    """The overlay of the line a flight flies (`--trajectory line --speed 4`) where the path is not what it tests: its
+    first metre (`duration_s` 20 at speed 1: 5 s at x4, away from the room's x_max wall) and a settle of
+    `settle_s`. The whole line (2 m, 10 s at x4) is test_fly_e2e's; each flight that flies this one ends 5 s sooner."""
+    return {"trajectories": {"line": {"duration_s": 20.0, "settle_s": settle_s}}}
+
+
 def start_flight(directory: Path, *args: str, overlay: dict | None = None, name: str = "flight") -> FlightRun:
     """Start `groundstation fly --emulator` with a config overlay (merged over the defaults)."""
     directory.mkdir(parents=True, exist_ok=True)
