@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import resource
+from collections.abc import Mapping
 from pathlib import Path
 
 from groundstation.doctor.result import CheckResult, fail, ok, skip, warn
@@ -141,17 +142,33 @@ class WakeupCheck:
 
 class SchedulingCheck:
     """What the station's process runs with: CPUs it may use, the GIL switch interval, its Python threads (every
-    thread besides the loop's can hold the GIL up to one switch interval while the tick waits)."""
+    thread besides the loop's can hold the GIL up to one switch interval while the tick waits), and BLAS's threads
+    (the station runs BLAS on its own thread: groundstation/realtime/blas_threads.py; a user's OPENBLAS_NUM_THREADS
+    above 1 gives back the worker a tick can wait for behind real-time work)."""
 
     name = "system.scheduling"
+
+    def __init__(self, environ: Mapping[str, str] | None = None) -> None:
+        self.environ = os.environ if environ is None else environ
 
     def run(self) -> CheckResult:
         import sys
         import threading
 
+        import numpy  # noqa: F401  (the BLAS the station loads with it, to report)
+
+        from groundstation.realtime.blas_threads import blas_limit, loaded_blas
+
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         threads = [t.name for t in threading.enumerate() if t is not threading.main_thread()]
+        libraries = ", ".join(f"{name} {version} ({n} threads here)" for name, version, n in loaded_blas()) or "none loaded"
+        limit = blas_limit(self.environ)
         detail = (f"CPUs {','.join(map(str, cpus)) or 'unknown'} of {os.cpu_count()}; GIL switch interval "
                   f"{sys.getswitchinterval() * 1e3:g} ms; Python threads besides the loop: "
-                  f"{', '.join(threads) if threads else 'none'}")
+                  f"{', '.join(threads) if threads else 'none'}; BLAS {libraries}, the station's on {limit} thread"
+                  f"{'s' if limit > 1 else ''}")
+        if limit > 1:
+            return warn(self.name, detail, f"OPENBLAS_NUM_THREADS={self.environ['OPENBLAS_NUM_THREADS']} gives the "
+                                           "station a BLAS worker under the normal scheduler, which a tick can wait "
+                                           "for behind real-time work (682 ms measured: docs/timing.md): unset it")
         return ok(self.name, detail)

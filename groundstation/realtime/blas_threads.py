@@ -15,8 +15,17 @@ variables the BLAS libraries read at load for the processes they start.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 
 THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def blas_limit(environ: Mapping[str, str] = os.environ) -> int:
+    """The BLAS threads `single_threaded_blas` allows under `environ`: 1, or the user's OPENBLAS_NUM_THREADS."""
+    try:
+        return max(1, int(environ.get("OPENBLAS_NUM_THREADS", "1")))
+    except ValueError:
+        return 1
 
 
 def single_threaded_blas() -> int:
@@ -25,11 +34,16 @@ def single_threaded_blas() -> int:
     how the inversion above is measured). Returns the limit applied."""
     for name in THREAD_VARIABLES:
         os.environ.setdefault(name, "1")
-    try:
-        limit = max(1, int(os.environ["OPENBLAS_NUM_THREADS"]))
-    except ValueError:
-        limit = 1
+    limit = blas_limit()
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=limit, user_api="blas")
     return limit
+
+
+def loaded_blas() -> list[tuple[str, str, int]]:
+    """(library, version, threads) of each BLAS this process has loaded (threadpoolctl's view)."""
+    from threadpoolctl import threadpool_info
+
+    return [(str(i.get("internal_api", "blas")), str(i.get("version") or "?"), int(i.get("num_threads", 1)))
+            for i in threadpool_info() if i.get("user_api") == "blas"]

@@ -260,12 +260,25 @@ def test_scheduling_check_reports_cpus_switch_interval_and_threads():
     worker = threading.Thread(target=stop.wait, name="a-worker", daemon=True)
     worker.start()
     try:
-        r = SchedulingCheck().run()
+        r = SchedulingCheck(environ={}).run()
     finally:
         stop.set()
         worker.join()
     assert r.level == Level.OK and "a-worker" in r.detail
     assert f"{sys.getswitchinterval() * 1e3:g} ms" in r.detail
+    assert "the station's on 1 thread" in r.detail
+
+
+def test_scheduling_check_reports_blas_and_warns_of_a_user_set_worker():
+    from groundstation.doctor.system_checks import SchedulingCheck
+
+    quiet = SchedulingCheck(environ={}).run()
+    assert quiet.level == Level.OK and "BLAS " in quiet.detail and "none loaded" not in quiet.detail
+    assert "threads here" in quiet.detail and "the station's on 1 thread" in quiet.detail
+    worker = SchedulingCheck(environ={"OPENBLAS_NUM_THREADS": "2"}).run()
+    assert worker.level == Level.WARN and "the station's on 2 threads" in worker.detail
+    assert "OPENBLAS_NUM_THREADS=2" in worker.fix
+    assert SchedulingCheck(environ={"OPENBLAS_NUM_THREADS": "many"}).run().level == Level.OK  # unreadable: 1, as the station
 
 
 def test_link_probe_judges_the_downlink_by_the_link_health_thresholds():
