@@ -6,12 +6,16 @@ congestion control waits 1 ms (`wait_before_drop`, its default) for room before 
 It does so once per link (measured here: a link's first put on a full queue waits, the ones after it drop at once
 until it drains). Here 16 bridge-like sessions in one stopped process take a flood of commands from one
 station-like session: with Zenoh's 1 ms most links' onsets cost a millisecond; with ours (docs/link.md) none does.
+Every receiver subscribes to every blimp's commands, so each put goes to all 16 links and they fill together (a
+station's bridges each take only their own; the onset is the same on each link).
 
-The onsets are counted where they happen, around the put that fills the links, not over the whole flood: on a slow
-phase of the developers' guest the flood's puts took 0.9-3.2 ms now and then long before any link was full
-(measured 2026-12-24: 1-6 a flood at indices 129-18,541, with 0.1-0.4 ms of the thread's CPU, the links filling at
-~23,500), in both runs alike. Those stalls are the machine's, not a congested link's, and counted over the whole
-flood they failed 5 of 10 runs of this test on that phase.
+The onsets are counted where they happen, around the put that fills the links, not over the whole flood: the
+flood's puts took 0.9-3.2 ms now and then long before any link was full (measured 2026-12-24: 1-6 a flood at
+indices 129-18,541, with 0.1-0.4 ms of the thread's CPU, the links filling at ~23,500), in both runs alike, and
+counted over the whole flood they failed 5 of 10 runs of this test on a slow phase of the developers' guest. They
+are the fan-out's, not a congested link's: a put to 16 links wakes up to 16 transmit tasks, and in a station-like
+pattern (16 puts every 8.33 ms, SCHED_FIFO, 20 s) 17 % of the puts took over 0.3 ms and 5 over 0.9 ms with every
+receiver on every key, against 1 of 38,400 over 0.3 ms with each receiver on its own key, as a fleet's bridges are.
 """
 
 from __future__ import annotations
@@ -40,8 +44,8 @@ time.sleep(120)
 # The station's side, in a process of its own with the station's scheduling (SCHED_FIFO where the kernel allows it,
 # taken before the session starts its threads, as Station does): the flood's puts are then timed without the
 # machine's other load in them (measured with a busy loop on each core: 80-250 slow puts either way at normal
-# priority). It waits for "go" (the receivers stopped), floods for a second and at least FLOOD_PER_LINK commands a
-# link, and prints the index of every slow put.
+# priority). It waits for "go" (the receivers stopped), floods for a second and at least FLOOD_PUTS puts, and
+# prints the index of every slow put.
 SENDER = """
 import json, sys, time, zenoh
 from firmware_bridge.shared.scheduling import apply_scheduling
@@ -61,7 +65,7 @@ try:
     print(len(list(session.info.peers_zid())), flush=True)
     sys.stdin.readline()
     payload, slow, puts = bytes(120), [], 0  # a command's size
-    need, start = int(sys.argv[2]) * len(pubs), time.monotonic()
+    need, start = int(sys.argv[2]), time.monotonic()
     while (puts < need or time.monotonic() < start + 1.0) and time.monotonic() < start + 20.0:
         for pub in pubs:
             t0 = time.perf_counter_ns()
@@ -74,13 +78,13 @@ finally:
     session.close()
 """
 
-# A link's queue and socket buffers on 127.0.0.1 were full after 1,472-1,505 commands (measured: the first slow put's
-# index). A second's flood was 68-185 thousand puts in quiet runs, but once 20,848 (1,303 a link): no link filled and
-# the control failed. So the flood is sized in commands, three fills a link, not only in time.
-FLOOD_PER_LINK = 4500
+# The links were full after 23,493-24,080 puts (measured: the control's onsets), ~3.5 MB of commands in each link's
+# socket buffers. A second's flood was 68-185 thousand puts in quiet runs, but once 20,848: no link filled and the
+# control failed. So the flood is sized in puts, about three fills, not only in time.
+FLOOD_PUTS = 72_000
 # The links fill within ~600 puts of each other (the control's onsets, measured at indices 23,499-24,100), so the
-# onsets are the slow puts within 100 commands a link of the control's median slow put.
-ONSET_SPAN = 100 * LINKS
+# onsets are the slow puts within 1,600 puts of the control's median slow put.
+ONSET_SPAN = 1600
 
 
 def slow_puts(drop_wait_us: int) -> tuple[list[int], int, bool]:
@@ -92,7 +96,7 @@ def slow_puts(drop_wait_us: int) -> tuple[list[int], int, bool]:
     try:
         assert receivers.stdout is not None and receivers.stdout.readline().strip() == "up"
         sender = subprocess.Popen([sys.executable, "-c", SENDER, json.dumps({"drop_wait_us": drop_wait_us}),
-                                   str(FLOOD_PER_LINK), *endpoints], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+                                   str(FLOOD_PUTS), *endpoints], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         assert sender.stdin is not None and sender.stdout is not None
         assert sender.stdout.readline().strip() == str(LINKS), "the sender did not reach every receiver"
         receivers.send_signal(signal.SIGSTOP)  # nobody reads: every link's queue fills during the flood
@@ -100,7 +104,7 @@ def slow_puts(drop_wait_us: int) -> tuple[list[int], int, bool]:
         sender.stdin.flush()
         slow, puts, realtime = json.loads(sender.stdout.readline())
         receivers.send_signal(signal.SIGCONT)
-        assert puts >= FLOOD_PER_LINK * LINKS, f"the flood offered only {puts} commands in 20 s"
+        assert puts >= FLOOD_PUTS, f"the flood offered only {puts} commands in 20 s"
         assert sender.wait(timeout=30) == 0
         return slow, puts, realtime
     finally:
