@@ -234,8 +234,10 @@ class GroundLink:
                 self.bridge_nonce = None  # a restarted bridge has a new one: wait for its status
             out.bridge_events.append(alive)
         while (sample := self._estop.try_recv()) is not None:
+            if sample.kind != zenoh.SampleKind.PUT:  # a DELETE carries no e-stop (the bridge ignores it too)
+                continue
             c.estops += 1
-            try:  # any sample on the key is an e-stop, even one that does not decode (as on the bridge)
+            try:  # any put on the key is an e-stop, even one that does not decode (as on the bridge)
                 out.estops.append(wire.decode_estop(sample.payload.to_bytes()).source.name.lower())
             except wire.WireError:
                 out.estops.append("undecodable message")
