@@ -65,10 +65,11 @@ def test_a_controller_failing_mid_flight_hands_over_on_its_tick_and_the_flight_l
     assert all(ticks[i].rta_mode == RtaMode.BACKUP for i in failed)
     assert ticks[first].t_flight is not None and 1.0 <= ticks[first].t_flight < 1.05
     # Back on the nominal after the fault and the hysteresis (rta.recover_s, 1 s): the first nominal tick after the
-    # last failed one. Not "the flight's last tick is nominal": the line at x4 ends with the blimp's surface 0.6 m
-    # from the x_max wall, and near there the monitor's backup prediction from 0.2 m/s comes within its model margin
-    # (4 of 4 runs: "predicted breach: 0.08 m", ~9.8 s in); it is back 1.0-1.3 s later, 0.7-1.0 s before the
-    # flight's end, and on a busy machine that recovery can end after the last tick (a fresh-clone run of 881126e).
+    # last failed one. Not "the flight's last tick is nominal": the whole line at x4 ends with the blimp's surface
+    # 0.6 m from the x_max wall, and near there the monitor's backup prediction from 0.2 m/s comes within its model
+    # margin (4 of 4 runs: "predicted breach: 0.08 m", ~9.8 s in), its recovery then ending after the last tick on a
+    # busy machine (a fresh-clone run of 881126e). This flight's first metre stays clear of that, but what is tested
+    # is the hand-back, not where the flight ends.
     recovered = next(i for i in range(failed[-1], len(ticks)) if ticks[i].rta_mode == RtaMode.NOMINAL)
     held = ticks[recovered].t_flight - ticks[failed[-1]].t_flight
     assert 0.95 <= held < 3.0, held
