@@ -88,5 +88,7 @@ def test_a_150_ms_mocap_freeze_coasts_on_the_backup_and_the_flight_goes_on(tmp_p
     assert any(r.startswith("backup: fault: mocap gap of") for r in rta), rta
     flying = [t for t in run.ticks() if t.safety == SafetyState.FLYING]
     gap = [t for t in flying if t.mocap_age_s is not None and t.mocap_age_s >= 0.05]
-    assert gap and all(t.rta_mode == RtaMode.BACKUP for t in gap)  # every tick of the gap on the backup
-    assert flying[-1].rta_mode == RtaMode.NOMINAL and not [e for e in run.transitions() if e.state == SafetyState.ABORTED]
+    off_backup = [(t.t_flight, t.mocap_age_s, t.rta_mode) for t in gap if t.rta_mode != RtaMode.BACKUP]
+    assert gap and not off_backup, (off_backup, rta)  # every tick of the gap on the backup
+    assert flying[-1].rta_mode == RtaMode.NOMINAL, (flying[-1].t_flight, rta)
+    assert not [e for e in run.transitions() if e.state == SafetyState.ABORTED]
