@@ -610,7 +610,8 @@ class FaultSettings:
         "emulated flight's pilots only: tests of the runtime assurance)."
     )
     start_s: float = option(
-        0.0, "Start, in seconds after the emulator's start (controller faults: after the trajectory's start).", ge=0,
+        0.0, "Start, in seconds after the trajectory's start (`fly --emulator`: the station tells the emulator, and "
+             "nothing fires before it); after the emulator's own start for `groundstation emulate lab` alone.", ge=0,
         unit="s")
     duration_s: float = option(1.0, "How long it lasts.", gt=0, unit="s")
     blimp: str | None = option(

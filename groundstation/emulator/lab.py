@@ -179,9 +179,12 @@ class LabEmulator:
     def __init__(self, config: SystemConfig, *, members: Sequence[FleetMember] | None = None,
                  zenoh_connect: list[str] | None = None, zenoh_listen: list[str] | None = None,
                  command_port: int | None = None, data_port: int | None = None,
-                 on_packet: PacketCallback | None = None) -> None:
+                 on_packet: PacketCallback | None = None, await_flight_start: bool = False) -> None:
         """`members`: the blimps (default: the configuration's one blimp). `zenoh_connect` / `zenoh_listen`: where
-        the truth is published (neither: it is not)."""
+        the truth is published (neither: it is not). `await_flight_start`: a station will say when its flight
+        starts (`schedule_faults`; fly's child), so the scripted faults wait for that instead of counting from the
+        emulator's own start (which, for a fault before the station had armed and held, fired it twice: in the
+        hold, then in the flight)."""
         self.config = config
         em = config.emulator
         self.members = list(members) if members is not None else fleet_members(config, 1)
@@ -228,6 +231,7 @@ class LabEmulator:
         self._stop = asyncio.Event()
         self.t_start = math.nan
         self.t_flight: float | None = None
+        self.await_flight_start = await_flight_start
         self.steps = 0
         self.max_step_lag_s = 0.0
         self.step_us = LatencyHistogram()  # one physics step of every blimp: wrenches in, RK4, history, truth
@@ -261,10 +265,8 @@ class LabEmulator:
                 freeze_startup_objects()  # full collections would stall the physics clock (gc_pauses.py)
                 self.t_start = time.monotonic()
                 self.ready = self.ready_info()
-                if not self.config.emulator.faults:
-                    pass
-                elif self.t_flight is None:
-                    self.schedule_faults(self.t_start)  # standalone: relative to our start until told otherwise
+                if self.config.emulator.faults and self.t_flight is None and not self.await_flight_start:
+                    self.schedule_faults(self.t_start)  # standalone: relative to our start
                 if on_ready is not None:
                     on_ready(self.ready)
                 await self._physics()
@@ -397,7 +399,7 @@ def lab_process_main(config: SystemConfig, control, zenoh_connect: list[str] | N
         # Ports of our own (command: the kernel's pick; data: a free one): a second flight, or `emulate mocap`
         # on Motive's default ports, must never cross-talk with this one.
         emulator = LabEmulator(config, members=members, zenoh_connect=zenoh_connect, command_port=0,
-                               data_port=free_udp_port(),
+                               data_port=free_udp_port(), await_flight_start=True,
                                on_packet=lambda i, _t, packet: packets.append(
                                    (time.monotonic(), not any(packet.throttles), packet.throttles, i)))
         ids = [m.id for m in emulator.members]

@@ -5,12 +5,14 @@ on the tick the gap reaches rta.mocap_gap_s, the flight going on (docs/safety.md
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 from flight_harness import fly, short_line
 
 from groundstation.config import SystemConfig
 from groundstation.control.room import room_margins
-from groundstation.records import CbfStatus, EventKind, RtaMode, SafetyState, TruthRecord
+from groundstation.records import CbfStatus, EventKind, MocapRecord, RtaMode, SafetyState, TruthRecord
 
 pytestmark = pytest.mark.e2e
 
@@ -92,3 +94,10 @@ def test_a_150_ms_mocap_freeze_coasts_on_the_backup_and_the_flight_goes_on(tmp_p
     assert gap and not off_backup, (off_backup, rta)  # every tick of the gap on the backup
     assert flying[-1].rta_mode == RtaMode.NOMINAL, (flying[-1].t_flight, rta)
     assert not [e for e in run.transitions() if e.state == SafetyState.ABORTED]
+    # The freeze came once, 1.5 s into the flight: fly's emulator counts its faults from the flight's start only
+    # (counted from its own start too until 2026-12-24, it froze in the hold as well, 1.0-1.3 s before the flight).
+    t_flying = next(e.t for e in run.transitions() if e.state == SafetyState.FLYING)
+    samples = run.records(MocapRecord)
+    frozen = [(round(b.t_arrival - t_flying, 2), b.frame_number - a.frame_number) for a, b in itertools.pairwise(samples)
+              if b.frame_number - a.frame_number > 10]  # 0.15 s: 18 frames of 120 Hz not streamed anew
+    assert len(frozen) == 1 and 1.5 < frozen[0][0] < 1.8, frozen
