@@ -16,7 +16,7 @@ firmware_bridge/bno055.py for the table). What the emulator answers:
   does this now and then in UART mode; drivers must retry);
 - SYS_TRIGGER with RST_SYS (bit 5) answers ``EE 01``, restores the register defaults (CONFIG mode) and then stays
   silent for `reset_time_s` (the datasheet's power-on to CONFIG time is 650 ms);
-- silent windows (`set_silent`, or faults of kind ``imu_silent``): no answer at all, as a chip that stopped.
+- silent windows (`set_silent_windows`, or faults of kind ``imu_silent``): no answer at all, as a chip that stopped.
 
 Data registers (page 0): in a fusion mode (OPR_MODE >= 0x08) gyro 0x14, Euler 0x1A, quaternion 0x20, linear
 acceleration 0x28, gravity 0x2E, accelerometer 0x08 and CALIB_STAT 0x35 are refreshed at `rate_hz` from the truth
@@ -172,9 +172,9 @@ class Bno055Emulator:
         """Peek at a register (tests)."""
         return self._pages[page][address]
 
-    def set_silent(self, start: float, end: float) -> None:
-        """Answer nothing between `start` and `end` (the `now` clock)."""
-        self.silent_windows.append((start, end))
+    def set_silent_windows(self, windows: Sequence[tuple[float, float]]) -> None:
+        """Answer nothing within each (start, end) of `windows` (the `now` clock), instead of the windows before."""
+        self.silent_windows = [tuple(w) for w in windows]
 
     def silent(self, now: float) -> bool:
         if now < self._silent_until:

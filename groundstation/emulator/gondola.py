@@ -269,11 +269,11 @@ class Gondola:
             self._advance_to(self.now())
             return self.board.fan_thrusts()
 
-    def set_imu_silent(self, duration_s: float, start_s: float | None = None) -> None:
-        """Make the BNO055 stop answering for `duration_s` from `start_s` (default: now)."""
-        t = self.now() if start_s is None else start_s
+    def set_imu_silent(self, windows: Sequence[tuple[float, float]]) -> None:
+        """Make the BNO055 stop answering within each (start, end) of `windows` (the gondola's clock, `now()`),
+        instead of the windows set before (a rescheduled fault replaces its earlier times, as Motive's do)."""
         with self._lock:
-            self.imu.set_silent(t, t + duration_s)
+            self.imu.set_silent_windows(windows)
 
     # ------------------------------------------------------------------ served by the hub's thread
     def poll_fds(self) -> list[int]:

@@ -242,16 +242,16 @@ class LabEmulator:
 
     # ------------------------------------------------------------------------------------------- faults
     def schedule_faults(self, t0: float) -> None:
-        """Start the scripted faults counting from monotonic time t0 (the flight's start)."""
+        """Start the scripted faults counting from monotonic time t0 (the flight's start); called again, the new times
+        replace the old ones, Motive's and the IMUs' alike."""
         faults = self.config.emulator.faults
         shift = t0 - self.motive.t0
         self.motive.faults = tuple(dataclasses.replace(f, start_s=f.start_s + shift) for f in faults
                                    if f.kind not in ("imu_silent", *STATION_FAULTS))
         for m, g in zip(self.members, self.gondolas):
             g0 = t0 - (time.monotonic() - g.now())
-            for f in faults:
-                if f.kind == "imu_silent" and f.blimp in (None, m.id):
-                    g.set_imu_silent(f.duration_s, start_s=g0 + f.start_s)
+            g.set_imu_silent([(g0 + f.start_s, g0 + f.start_s + f.duration_s) for f in faults
+                              if f.kind == "imu_silent" and f.blimp in (None, m.id)])
         self.t_flight = t0
 
     # ------------------------------------------------------------------------------------------- running

@@ -283,7 +283,8 @@ def test_imu_stream_and_an_imu_that_falls_silent(tmp_path):
         assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
         assert samples[0].reinitialised and not samples[-1].reinitialised
         # the chip stops answering for 1 s: errors counted, re-initialised, stream resumes
-        r.gondola.set_imu_silent(1.0)
+        now = r.gondola.now()
+        r.gondola.set_imu_silent([(now, now + 1.0)])
         n_silent = len(samples)
         assert r.wait_for(lambda: r.bridge.snapshot().imu_errors >= 3, 3.0)
         assert not r.bridge.snapshot().imu_ok

@@ -141,7 +141,7 @@ def test_driver_raises_typed_errors():
         drv.write_u8(reg.CHIP_ID, 1)
     with pytest.raises(ValueError):
         drv.read_registers(0, 0)
-    chip.set_silent(0.0, 1e9)
+    chip.set_silent_windows([(0.0, 1e9)])
     with pytest.raises(Bno055Timeout):
         drv.read_u8(reg.CHIP_ID)
     assert drv.retried == 2  # three attempts
