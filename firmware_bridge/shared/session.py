@@ -175,9 +175,12 @@ def config_entries(
     entries += [("transport/link/tx/lease", int(link.lease_ms)), ("transport/link/tx/keep_alive", 4),
                 # Zenoh's default, 10 s, is how long close() blocks when the peer of a QUIC connect endpoint was
                 # killed: nothing resets a UDP flow, so the reconnect's handshake runs to this timeout first.
-                ("transport/unicast/open_timeout", int(link.open_timeout_ms)),
-                # A drop put on a full queue waits this long first, in the thread that puts (the station's tick).
-                ("transport/link/tx/queue/congestion_control/drop/wait_before_drop", int(link.drop_wait_us))]
+                ("transport/unicast/open_timeout", int(link.open_timeout_ms))]
+    if mode != "router":
+        # A drop put on a full queue waits this long first, in the thread that puts (the station's tick). Not the
+        # router's: it forwards on Zenoh's own threads, where no tick waits, and at 100 us it dropped about one bridge
+        # status in fifty on a moment's full queue (two in a row abort the flight: docs/link.md).
+        entries.append(("transport/link/tx/queue/congestion_control/drop/wait_before_drop", int(link.drop_wait_us)))
     if admin:
         entries.append(("adminspace/enabled", True))
     if security is not None:

@@ -205,7 +205,8 @@ class LinkSettings:
         100, "How long a put with congestion control drop (commands, IMU, status, truth, telemetry) waits for room "
         "on a link whose transmit queue is full before it drops the sample (Zenoh's default: 1000). It is paid once "
         "per congested link, inside the caller: a station whose 16 bridges stalled together spent 16 ms of one tick "
-        "in its puts (docs/link.md).", ge=0, le=1_000_000, unit="us"
+        "in its puts. The router forwards with Zenoh's 1000: no tick waits there, and at 100 it dropped bridge statuses "
+        "(docs/link.md).", ge=0, le=1_000_000, unit="us"
     )
     groundstation: EndpointSettings = option(
         EndpointSettings(listen=("quic/127.0.0.1:7448",), connect=("quic/192.168.1.50:7447",)),

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from netlab import NetLab
-from shards_lab import MACHINES, ShardedLab, events, min_distance, positions, shard_plan
+from shards_lab import MACHINES, ShardedLab, events, min_distance, positions, shard_plan, statuses_lost
 
 from groundstation.config import SystemConfig
 from groundstation.logs.reader import read_records
@@ -74,6 +74,9 @@ def test_two_stations_swap_a_grid_across_their_shards_and_keep_the_separation(tm
         assert np.linalg.norm(end[:2] - goal) < 0.3, (blimp, end, goal)  # it got there
         lost = [r for _, r in events(log, EventKind.SEPARATION) if "lost" in r]
         assert len(lost) <= 4, (blimp, lost)  # the other station's states kept coming
+        # Two statuses lost in a row abort the flight (safety.bridge_lost_s 0.5 s, a status every 0.2 s). The router
+        # forwarding them with a 100 us drop wait lost 0-3 of each blimp's ~144 (one flight of four aborted).
+        assert statuses_lost(log) <= 1, (blimp, statuses_lost(log))
 
 
 def test_a_killed_station_stops_its_blimps_and_the_other_keeps_flying_clear_of_them(tmp_path, machines):

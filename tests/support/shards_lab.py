@@ -14,14 +14,16 @@ import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
 import yaml
 from netlab import ROUTER_PORT, Child, NetLab, bridge_argv, router_argv
 
+from groundstation.config import SystemConfig
 from groundstation.logs.reader import read_records
-from groundstation.records import EventKind, EventRecord, MocapRecord, SafetyState, TickRecord
+from groundstation.records import BridgeStatusRecord, EventKind, EventRecord, MocapRecord, SafetyState, TickRecord
 from groundstation.security.pki import LabPki
 
 # The swap shortened as in test_fly_fleet.py (1 s hover, 20 s crossing, 5 s hover).
@@ -180,6 +182,14 @@ def positions(log: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def events(log: Path, kind: EventKind) -> list[tuple[float, str]]:
     """(time, reason) of every event of `kind` in a blimp's log."""
     return [(t, e.reason) for t, e in read_records(log, [EventRecord]) if isinstance(e, EventRecord) and e.kind == kind]
+
+
+def statuses_lost(log: Path) -> int:
+    """How many of the bridge's statuses never reached the station: the gaps between the publish stamps of those
+    that did, in status periods (the bridge publishes on a fixed grid of 1 / bridge.status_rate_hz)."""
+    stamps = [r.t_pub_ns for _, r in read_records(log, [BridgeStatusRecord]) if isinstance(r, BridgeStatusRecord)]
+    period_ns = 1e9 / SystemConfig().bridge.status_rate_hz  # the lab's bridges run the default
+    return sum(max(0, round((b - a) / period_ns) - 1) for a, b in pairwise(stamps))
 
 
 def min_distance(logs: dict[str, Path], max_gap_s: float = 0.1) -> tuple[float, tuple[str, str]]:
