@@ -30,7 +30,7 @@ from groundstation.records import (
     SafetyState,
 )
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 needs_netns = pytest.mark.skipif(bool(missing()), reason="the emulated Wi-Fi needs " + "; ".join(missing()))
 
 SHORT_LINE = ["--trajectory", "line", "--speed", "4", "--rate", "100", "--skip-doctor", "--json"]
@@ -76,14 +76,16 @@ def assert_no_late_command_applied(run: FlightRun) -> None:
 
 
 @needs_netns
-@pytest.mark.parametrize(("impairment", "least_applied"), [("loss=5%,delay=5ms,jitter=5ms", 0.8), ("loss=20%", 0.3)])
-def test_random_loss_over_tls_is_measured_warned_of_and_ends_safe(tmp_path, impairment, least_applied):
+@pytest.mark.parametrize(("impairment", "least_applied", "stalls"),
+                         [("loss=5%,delay=5ms,jitter=5ms", 0.8, False), ("loss=20%", 0.3, True)])
+def test_random_loss_over_tls_is_measured_warned_of_and_ends_safe(tmp_path, impairment, least_applied, stalls):
     """Random loss over TLS over TCP (`tls/`, the fallback transport for networks that block UDP). A lost segment
     waits for TCP's retransmission timer (200 ms, doubling when the retransmission is lost too), so even 5 % loss
     stalls the stream for 0.4-0.7 s now and then (tools/bench_link.py: results.md), past the bridge's 0.25 s timeout;
-    at 20 % it happens every few seconds. Defined: the loss is seen (delivery below one; a stall past the bridge's
-    timeout that the flight survives is warned of), the flight lands or aborts naming the bridge with the fans at
-    zero, no command older than the bridge's bound is applied, the log is whole."""
+    at 20 % it happens every few seconds. Defined: the loss is seen (at 20 % as delivery below one; at 5 % as the
+    retransmissions' delay, since a 5 s flight at 5 % may have no stall at all: one in the suite applied 960 of 961;
+    a stall past the bridge's timeout that the flight survives is warned of), the flight lands or aborts naming the
+    bridge with the fans at zero, no command older than the bridge's bound is applied, the log is whole."""
     run = fly(tmp_path, *SHORT_LINE, overlay=overlay(impairment, "tls"))
     assert run.returncode in (0, 3), run.stdout[-3000:]
     assert_no_late_command_applied(run)
@@ -92,7 +94,11 @@ def test_random_loss_over_tls_is_measured_warned_of_and_ends_safe(tmp_path, impa
     assert '"dropped": {"in": ' in stopped  # the kernel dropped packets each way
     link = run.printed_manifest().blimps[0].link
     assert link is not None and link.delivery_ratio is not None and link.delay_p99_ms is not None
-    assert least_applied < link.delivery_ratio < 1.0
+    assert least_applied < link.delivery_ratio <= 1.0
+    if stalls:
+        assert link.delivery_ratio < 1.0
+    else:  # 5 +- 5 ms each way tops out at 10 ms; a lost segment's retransmission adds a round trip or more
+        assert link.delay_p99_ms > 10.0, link
     health = [(t, r) for t, r in read_records(run.log, [LinkHealthRecord]) if isinstance(r, LinkHealthRecord)]
     aborts = [e for e in run.transitions() if e.state == SafetyState.ABORTED]
     if aborts:
