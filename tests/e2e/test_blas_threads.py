@@ -17,14 +17,18 @@ import pytest
 
 from firmware_bridge.shared.scheduling import realtime_allowed
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 
 # The busy loops are started by the real-time process itself (from the test, a normal process, they would hold both
-# cores before it could start anything), and end on their own after a few seconds whatever happens.
-HOG = """
+# cores before it could start anything), and end on their own after HOG_S whatever happens. Under a second: from
+# Linux 6.12 on, normal tasks starved by real-time ones for 0.95 s are served 50 ms a second by the kernel's fair
+# server, ahead of any real-time task, so a longer hold stalled our product 48-50 ms whenever a normal task was
+# runnable on each core (two normal busy loops beside the test: 50.5 ms); that is the kernel, not a BLAS worker.
+HOG_S = 0.9
+HOG = f"""
 import os, time
 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
-end = time.monotonic() + 5
+end = time.monotonic() + {HOG_S}
 while time.monotonic() < end:
     pass
 """
@@ -37,10 +41,11 @@ os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
 limit = single_threaded_blas()
 threads = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
 pv, paths, out = np.random.rand(992, 6), np.random.rand(6, 246), np.empty((992, 246))
+started = time.monotonic()
 hogs = [subprocess.Popen([sys.executable, "-c", sys.argv[1]]) for _ in range(os.cpu_count() or 2)]
 try:
-    time.sleep(0.5)  # the busy loops take the cores
-    worst, end = 0.0, time.monotonic() + 2.0
+    time.sleep(0.2)  # the busy loops start and take the cores
+    worst, end = 0.0, started + float(sys.argv[2]) - 0.1  # while they hold them (a product may outlast it)
     while time.monotonic() < end:
         t0 = time.perf_counter()
         np.matmul(pv, paths, out=out)
@@ -55,7 +60,7 @@ print(json.dumps({"limit": limit, "threads": threads, "worst_ms": worst * 1e3}),
 
 
 def worst_product_ms(env: dict[str, str]) -> dict:
-    out = subprocess.run([sys.executable, "-c", PRODUCT, HOG], env=env, capture_output=True, text=True, timeout=60,
+    out = subprocess.run([sys.executable, "-c", PRODUCT, HOG, str(HOG_S)], env=env, capture_output=True, text=True, timeout=60,
                          check=True)
     return json.loads(out.stdout)
 
