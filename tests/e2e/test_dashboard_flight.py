@@ -14,7 +14,7 @@ from tmux_harness import TmuxPane
 
 from groundstation.logs.reader import read_flight_log
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 
 
 def fly_command(tmp_path, name: str) -> tuple[str, object]:

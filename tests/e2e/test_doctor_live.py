@@ -23,7 +23,7 @@ from groundstation.doctor.link_checks import BridgeCheck
 from groundstation.doctor.result import CheckResult, Level
 from groundstation.doctor.runner import run_checks
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 CONFIG = SystemConfig()
 
 

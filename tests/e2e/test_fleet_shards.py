@@ -29,7 +29,7 @@ from groundstation.config import SystemConfig
 from groundstation.logs.reader import read_records
 from groundstation.records import EventKind, SafetyState, TickRecord
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 DEFAULTS = SystemConfig()
 D = DEFAULTS.fleet.min_separation_m
 HELD = re.compile(r"neighbour (\d+) lost: .* held at NED \[([-\d.]+), ([-\d.]+), ([-\d.]+)\]")

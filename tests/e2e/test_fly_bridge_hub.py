@@ -21,7 +21,7 @@ from firmware_bridge.shared.wire import CommandAuth, RejectReason, encode_comman
 from groundstation.emulator.link_net import missing
 from groundstation.records import BridgeStatusRecord, SafetyState
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 HUB = {"emulator": {"bridges": "hub"}, **short_line()}
 BLIMPS = ("01", "02", "03")
 FORGED = 20  # of each kind, sent to 02

@@ -17,7 +17,7 @@ from groundstation.analysis.report import build_report
 from groundstation.analysis.sim import simulate
 from groundstation.records import SafetyState
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 
 FLIGHTS = [
     ("line", 4.0, {"trajectories": {"line": {"settle_s": 2.0}}}),

@@ -11,7 +11,7 @@ from flight_harness import fly, short_line, start_flight
 
 from groundstation.records import BridgeStatusRecord, LogEnd, MocapRecord, RatesSource, SafetyState
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 
 SHORT_LINE = ["--trajectory", "line", "--speed", "4", "--rate", "100"]
 BASE = short_line()

@@ -20,7 +20,7 @@ from tmux_harness import TmuxPane
 
 from groundstation.records import MocapRecord, SafetyState
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 LINE = short_line()
 # The swap shortened (1 s hover, 12 s crossing, 3 s hover; 8 s less than with 20 and 5): measured in 3 flights,
 # 0.83 m at closest (the barrier's d is 0.8) and peak roll and pitch 5.00-5.06 deg, the attitude barrier binding.

@@ -14,7 +14,7 @@ from groundstation.config import SystemConfig
 from groundstation.control.room import room_margins
 from groundstation.records import CbfStatus, EventKind, MocapRecord, RtaMode, SafetyState, TruthRecord
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 
 ROOM = SystemConfig().room
 BREAKOUT = ["--trajectory", "breakout", "--rate", "100"]

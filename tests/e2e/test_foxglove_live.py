@@ -96,6 +96,7 @@ async def foxglove_session(url: str, seconds: float) -> tuple[dict, list[dict], 
 
 
 @pytest.mark.e2e
+@pytest.mark.realtime
 def test_live_view_over_websocket_fed_by_telemetry_over_zenoh():
     station = StandInStation()
     view = subprocess.Popen([sys.executable, "-m", "groundstation", "foxglove", "--connect", station.locators[0],
@@ -139,6 +140,7 @@ def test_live_view_over_websocket_fed_by_telemetry_over_zenoh():
 
 
 @pytest.mark.e2e
+@pytest.mark.realtime
 def test_fly_with_foxglove_serves_the_flight_live(tmp_path):
     from flight_harness import start_flight
 

@@ -13,7 +13,7 @@ from groundstation.analysis.identify_data import load_flight_data
 from groundstation.analysis.identify_params import parse_components
 from groundstation.emulator.plant import plant_parameters
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 
 # Shorter rings keep the flight ~30 s; the CG still comes out within ~1 %.
 OVERLAY = {"trajectories": {"swing": {"hold_s": 1.0, "ring_s": 5.0, "settle_s": 0.0}},

@@ -30,7 +30,7 @@ from free_ports import free_tcp_port
 
 from firmware_bridge.shared.settings import LinkSettings
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 
 LINKS = 16
 RECEIVERS = """

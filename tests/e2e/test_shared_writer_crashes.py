@@ -24,7 +24,7 @@ from groundstation.logs.reader import FlightLogReader, inspect_flight_log, read_
 from groundstation.records import SafetyState
 
 BLIMPS = 3
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 
 # argv: directory, ticks, close (1: close every log at the end and print each one's counters)
 GROUND_STATION = """
