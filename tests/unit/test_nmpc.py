@@ -26,6 +26,12 @@ from groundstation.control.nmpc_model import derivative_function, rk4_function
 from groundstation.model import BlimpModel, hover_state
 from groundstation.trajectory import make_trajectory
 
+# The closed-loop tests below are about what the solvers plan, not about their deadline (the ladder's tests set tiny
+# budgets of their own): a budget of a second keeps a busy machine from turning their solves into overruns. With the
+# default (0.8 x the period: 40 ms at 20 Hz) three busy loops beside the suite made 116 of 121 ticks of the sawtooth
+# overrun_hold, the LQR's hold, which is not planned inside the fans' envelope (a fresh clone's run failed on it).
+UNTIMED = ("controller.nmpc.ipopt.budget_s=1.0", "controller.nmpc.rti.budget_s=1.0")
+
 
 def config(*assignments: str) -> SystemConfig:
     raw: dict = {}
@@ -81,7 +87,8 @@ def test_config_section_is_typed_and_rejects_unknown_keys():
 
 # ------------------------------------------------------------------------------------------- closed loop
 def test_nmpc_tracks_a_short_line_in_ideal_sim():
-    result = simulate(SystemConfig(), controller="nmpc", trajectory="line", rate_hz=20.0, realism="ideal", duration_s=10.0)
+    result = simulate(config(*UNTIMED), controller="nmpc", trajectory="line", rate_hz=20.0, realism="ideal",
+                      duration_s=10.0)
     m = result.metrics()
     assert m["controller_errors"] == 0
     assert m["solver_status"].get("solved", 0) >= 0.95 * m["ticks"]
@@ -91,7 +98,7 @@ def test_nmpc_tracks_a_short_line_in_ideal_sim():
 def test_warm_start_reduces_iterations():
     iterations = {}
     for warm in (True, False):
-        cfg = config(f"controller.nmpc.ipopt.warm_start={'true' if warm else 'false'}")
+        cfg = config(*UNTIMED, f"controller.nmpc.ipopt.warm_start={'true' if warm else 'false'}")
         result = simulate(cfg, controller="nmpc", trajectory="line", rate_hz=20.0, realism="ideal", duration_s=5.0)
         iterations[warm] = np.mean([r.iterations for r in result.solver if r.status == "solved"])
     assert iterations[True] < 0.9 * iterations[False]  # measured 3.8 against 4.8
@@ -184,7 +191,7 @@ def test_non_finite_state_is_a_controller_error():
 
 # ------------------------------------------------------------------------------------------- envelope, limits
 def test_inputs_respect_the_fans_envelope():
-    cfg = config("controller.nmpc.ipopt.input_bounds=envelope")
+    cfg = config(*UNTIMED, "controller.nmpc.ipopt.input_bounds=envelope")
     env = actuator_envelope(cfg)
     for kind, rate in (("nmpc-rti", 100.0), ("nmpc", 20.0)):
         result = simulate(cfg, controller=kind, trajectory="sawtooth", speed=8.0, rate_hz=rate, realism="ideal", duration_s=6.0)
@@ -201,7 +208,7 @@ def test_rti_state_constraints_hold_roll_and_pitch_where_fbl_does_not():
     limit = 5.0
     runs = {}
     for kind in ("fbl", "nmpc-rti"):
-        runs[kind] = simulate(SystemConfig(), controller=kind, trajectory="line", speed=3.0, rate_hz=100.0, realism="ideal",
+        runs[kind] = simulate(config(*UNTIMED), controller=kind, trajectory="line", speed=3.0, rate_hz=100.0, realism="ideal",
                               duration_s=16.0, rta=False).metrics()  # the paper's controllers, without the station's RTA
     assert runs["fbl"]["peak_pitch_deg"] > limit + 1.0  # measured 7.8 deg: the case needs the limits
     rti = runs["nmpc-rti"]
