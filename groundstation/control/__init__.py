@@ -15,11 +15,18 @@ from groundstation.control.fbl import FeedbackLinearization
 from groundstation.control.fbl_cbf import FblCbfController
 from groundstation.control.hocbf import Envelope, HocbfFilter
 from groundstation.control.lqr import LqrController
-from groundstation.control.registry import CONTROLLERS, actuator_envelope, make_controller, separation_capacity
+from groundstation.control.registry import (
+    CONTROLLERS,
+    RATE_FREE,
+    actuator_envelope,
+    make_controller,
+    separation_capacity,
+)
 from groundstation.control.separation import Neighbour, SeparationBarrier, neighbour_from_state
 
 __all__ = [
     "CONTROLLERS",
+    "RATE_FREE",
     "CbfReport",
     "ControlOutput",
     "Controller",

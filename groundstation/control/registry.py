@@ -108,6 +108,11 @@ CONTROLLERS: dict[ControllerKind, ControllerBuilder] = {
 }
 """Every controller kind's builder (a test checks that every ControllerKind has one)."""
 
+RATE_FREE: frozenset[ControllerKind] = frozenset({ControllerKind.FBL_CBF, ControllerKind.FBL})
+"""The kinds whose builder ignores the tick rate (continuous-time laws): a flight does not rebuild them when it learns
+the camera's rate. Rebuilding an fbl-cbf (its OSQP problems) took 21.5 ms, two releases swallowed before arming in
+every flight at 120 Hz (docs/timing.md). A test checks that they step the same built for any rate."""
+
 
 def make_controller(kind: ControllerKind, config: SystemConfig, rate_hz: float | None = None,
                     model: BlimpModel | None = None, gamma: float | None = None, fleet_size: int = 1) -> Controller:

@@ -111,8 +111,8 @@ class RuntimeAssurance:
         s = config.rta
         self.settings = s
         self.model = model or BlimpModel(config.vehicle)
-        self.dt = 1.0 / float(rate_hz)
-        self._lead_s = self.dt + (s.actuator_lag_s if actuator_lag_s is None else float(actuator_lag_s))
+        self._actuator_lag_s = s.actuator_lag_s if actuator_lag_s is None else float(actuator_lag_s)
+        self.retime(rate_hz)
         self.backup = BrakeAndHold(s.backup, envelope)
         self.rollout = BackupRollout(self.model, s.backup, s.horizon_s, s.sample_s)
         cbf = config.controller.cbf
@@ -128,6 +128,12 @@ class RuntimeAssurance:
         self._recovered_since = math.nan
         self._neighbours: list[tuple[str, tuple[float, ...], tuple[float, ...]]] = []
         self.last_check: RolloutCheck | None = None
+
+    def retime(self, rate_hz: float) -> None:
+        """The ticks run at `rate_hz`: the prediction looks one of them (plus the fans' lag) ahead. Only that depends
+        on the rate, so a flight retimes the monitor (4.4 ms to build anew) when it learns the camera's."""
+        self.dt = 1.0 / float(rate_hz)
+        self._lead_s = self.dt + self._actuator_lag_s
 
     def reset(self) -> None:
         """Back to the nominal controller with nothing held (a new flight of the same session: at arming)."""

@@ -28,7 +28,7 @@ import numpy as np
 
 from firmware_bridge.shared.wire import BridgeStatus, StopReason
 from groundstation.config import SystemConfig
-from groundstation.control import Controller, ControllerError, actuator_envelope, make_controller
+from groundstation.control import RATE_FREE, Controller, ControllerError, actuator_envelope, make_controller
 from groundstation.control.faults import FaultyController, SimFault
 from groundstation.control.fleet_batch import StepRequest, StepResult, step_alone
 from groundstation.control.rta import RolloutCheck, RuntimeAssurance, recoverable_fault
@@ -248,14 +248,15 @@ class Pilot:
 
     def retime(self, rate_hz: float) -> None:
         """The ticks run at `rate_hz` (frame-triggered: the camera's measured rate / divisor). Before the flight only:
-        the controller is rebuilt for it when it was built for a rate more than 1 % away (LQR's discretisation, the
-        NMPC's plan step)."""
+        a controller whose kind uses the rate (LQR's discretisation, the NMPC's plan step; not RATE_FREE's) is rebuilt
+        when it was built for a rate more than 1 % away; the runtime assurance's one-tick prediction follows."""
         self.plan = dataclasses.replace(self.plan, rate_hz=rate_hz)
         if abs(rate_hz - self._controller_rate) > 0.01 * rate_hz and self.trajectory is None:
-            self.controller = self._new_controller(rate_hz)
+            if self.plan.controller not in RATE_FREE:
+                self.controller = self._new_controller(rate_hz)
             self._controller_rate = rate_hz
-            if self.rta is not None:  # its prediction step is one tick
-                self.rta = RuntimeAssurance(self.config, rate_hz, actuator_envelope(self.config))
+            if self.rta is not None:
+                self.rta.retime(rate_hz)
 
     def _new_controller(self, rate_hz: float) -> Controller:
         controller = make_controller(self.plan.controller, self.config, rate_hz, gamma=self._gamma,

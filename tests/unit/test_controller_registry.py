@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from groundstation.config import SystemConfig
-from groundstation.control import CONTROLLERS, Controller, ControlOutput, make_controller
+from groundstation.control import CONTROLLERS, RATE_FREE, Controller, ControlOutput, make_controller
 from groundstation.records import ControllerKind, ReferencePhase
+from groundstation.model import hover_state
 from groundstation.trajectory import Reference, make_trajectory
 
 CONFIG = SystemConfig()
@@ -57,3 +58,24 @@ def test_the_reference_phase_is_typed_through_the_trajectory():
     phases = [line(t).phase for t in (0.0, line.move_duration + 0.5, line.duration + 0.5)]
     assert phases == [ReferencePhase.TRACK, ReferencePhase.SETTLE, ReferencePhase.DONE]
     assert all(isinstance(p, ReferencePhase) for p in phases)
+
+
+@pytest.mark.parametrize("kind", sorted(RATE_FREE))
+def test_a_rate_free_controller_steps_the_same_built_for_any_rate(kind):
+    """A flight keeps a RATE_FREE controller when it learns the camera's rate: built for 50 or 120 Hz it must command
+    the same, tick by tick, along a line (the barrier binding now and then for fbl-cbf). LQR, discretised for its
+    rate, does not: the check can tell."""
+    line = make_trajectory("line", CONFIG.trajectories, np.zeros(3))  # type: ignore[arg-type]
+
+    def commands(k: ControllerKind, rate_hz: float) -> np.ndarray:
+        controller, x, out = make_controller(k, CONFIG, rate_hz), hover_state(np.zeros(3)), []
+        for i in range(200):
+            t = 0.05 * i
+            x = x.copy()
+            x[6:9] = line(t).y[:3] + np.array([0.05, -0.03, 0.02]) * np.sin(t)  # off the line, and moving
+            x[9:11] = 0.07 * np.cos(t), -0.06 * np.sin(2 * t)  # rolled and pitched about the barrier's 5 degrees
+            out.append(controller.step(t, x, line(t)).u)
+        return np.array(out)
+
+    np.testing.assert_allclose(commands(kind, 50.0), commands(kind, 120.0), rtol=0, atol=1e-12)
+    assert np.abs(commands(ControllerKind.LQR, 50.0) - commands(ControllerKind.LQR, 120.0)).max() > 1e-6

@@ -228,11 +228,11 @@ class FrameWorld:
             self.flight.mocap.on_frame_end(self.frame, now, coalesced)
 
 
-def make_frame_flight(cfg: SystemConfig, camera_hz: float):
+def make_frame_flight(cfg: SystemConfig, camera_hz: float, controller: ControllerKind = ControllerKind.LQR):
     cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, trigger="frame", timer="asyncio",
                                                             watchdog_intervals=100.0))
     clock, link, log, mocap = FakeClock(), FakeLink(), FakeLog(), FakeMocap()
-    plan = FlightPlan(ControllerKind.LQR, TrajectoryKind.LINE, 20.0, 100.0)
+    plan = FlightPlan(controller, TrajectoryKind.LINE, 20.0, 100.0)
     flight = Flight(cfg, plan, mocap=mocap, seats=[Seat(cfg, link, log)], clock=clock)
     return flight, clock, link, log, FrameWorld(flight, clock, link, camera_hz)
 
@@ -266,6 +266,21 @@ def test_frames_release_the_ticks_which_follow_the_cameras_rate_and_land():
     assert releases.deadline_misses == 0 and releases.watchdog_releases == 0 and blimp.deadline_misses == 0
     assert releases.summary().trigger == blimp.summary().trigger == "frame"
     assert flight.sync_state == SyncState.FRAMED
+
+
+def test_the_cameras_rate_retimes_the_runtime_assurance_and_keeps_a_rate_free_controller():
+    """fbl-cbf ignores the rate (RATE_FREE): the flight keeps the controller it built for 100 Hz when the camera
+    turns out to run at 120 Hz (rebuilding it cost 21.5 ms: two releases swallowed before arming), while the runtime
+    assurance's one-tick prediction follows the camera; the flight lands."""
+    flight, _clock, _link, _log, world = make_frame_flight(short_line(SystemConfig()), 120.0, ControllerKind.FBL_CBF)
+    pilot = flight.pilots[0]
+    built, rta = pilot.controller, pilot.rta
+    assert rta is not None and rta.dt == pytest.approx(1 / 100)
+    outcome = run_frames(flight, world, until=lambda: False)
+    assert outcome is not None and outcome.flown and outcome.final_state == SafetyState.DISARMED
+    assert pilot.plan.rate_hz == pytest.approx(120.0) and pilot.controller is built
+    assert pilot.rta is rta and rta.dt == pytest.approx(1 / 120)
+    assert rta.lead_s == pytest.approx(1 / 120 + SystemConfig().rta.actuator_lag_s)
 
 
 def test_frame_divisor_ticks_on_every_nth_frame():
