@@ -26,14 +26,16 @@ system-deps:
 	  echo "note: nftables/iproute2 not installed (no apt or not root): the emulated Wi-Fi tests will be skipped"
 
 # The unit tests (no process, pty or network session: docs/architecture.md, "Tests") on one pytest-xdist worker a
-# core; then the end-to-end tests on two workers: those marked realtime (the flights, and the tests that load the
-# CPUs under SCHED_FIFO) one at a time on one worker (two flights at once would measure each other), the rest beside
-# them on the other; their 25 slowest are listed, since the flights are the suite's time.
+# core; then the end-to-end tests not marked realtime (sessions, ptys, processes that mostly wait) on two workers;
+# then those marked realtime (every flight, the tests that time a stream or load the CPUs under SCHED_FIFO) one at a
+# time, with nothing beside them: beside other tests, 3-blimp fleet flights missed 1.3-3 % of their deadlines
+# (docs/architecture.md, "Tests"). Their 25 slowest are listed, since the flights are the suite's time.
 test: $(STAMP) system-deps
 	$(BIN)/ruff check groundstation firmware_bridge tools tests
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q -n 2 tests/unit
-	$(BIN)/python -m pytest -q -n 2 --dist loadgroup --durations=25 tests/e2e
+	$(BIN)/python -m pytest -q -n 2 -m "not realtime" tests/e2e
+	$(BIN)/python -m pytest -q -m realtime --durations=25 tests/e2e
 
 # While working: the unit tests only, as `make test` runs them.
 test-fast: $(STAMP)

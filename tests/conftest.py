@@ -98,14 +98,5 @@ def _no_fork_start_method():
     yield
 
 
-def pytest_collection_modifyitems(config, items):
-    """Tests marked realtime (a flight, or a SCHED_FIFO load of their own) share one xdist group, so that under
-    `--dist loadgroup` they run one at a time on one worker: two flights at once would measure each other. The
-    other end-to-end tests (sessions, ptys, processes that mostly wait) run on the other worker beside them."""
-    for item in items:
-        if item.get_closest_marker("realtime") is not None:
-            item.add_marker(pytest.mark.xdist_group("realtime"))
-
-
 def pytest_configure(config):
     os.environ.setdefault("PYTHONHASHSEED", "0")

@@ -12,7 +12,7 @@ import pytest
 
 from groundstation.config import SystemConfig, load_config
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 CONFIG = SystemConfig()
 INSECURE = load_config(overrides={"link": {"security": "insecure"}}).link  # tests not about the secured link
 
