@@ -7,8 +7,8 @@ import pytest
 
 from groundstation.config import SystemConfig
 from groundstation.control import CONTROLLERS, RATE_FREE, Controller, ControlOutput, make_controller
-from groundstation.records import ControllerKind, ReferencePhase
 from groundstation.model import hover_state
+from groundstation.records import ControllerKind, ReferencePhase
 from groundstation.trajectory import Reference, make_trajectory
 
 CONFIG = SystemConfig()
