@@ -63,7 +63,7 @@ def test_the_reference_phase_is_typed_through_the_trajectory():
 @pytest.mark.parametrize("kind", sorted(RATE_FREE))
 def test_a_rate_free_controller_steps_the_same_built_for_any_rate(kind):
     """A flight keeps a RATE_FREE controller when it learns the camera's rate: built for 50 or 120 Hz it must command
-    the same, tick by tick, along a line (the barrier binding now and then for fbl-cbf). LQR, discretised for its
+    the same, tick by tick, along a line (for fbl-cbf with the barrier binding on every tick). LQR, discretised for its
     rate, does not: the check can tell."""
     line = make_trajectory("line", CONFIG.trajectories, np.zeros(3))  # type: ignore[arg-type]
 
