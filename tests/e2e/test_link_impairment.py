@@ -39,11 +39,15 @@ TIMEOUT_S = 0.25  # bridge.command_timeout_s
 COMMAND_GAP_S = 0.15  # rta.command_gap_s
 
 
-def overlay(impairment: str, transport: str | None = None) -> dict:
+def overlay(impairment: str, transport: str | None = None, whole_line: bool = False) -> dict:
+    """The emulated link's `impairment` over `transport`, on the line's first metre (short_line) or, for a share of
+    commands measured under random loss, the whole line: its 10 s at x4 are the sample (on the first metre's 5 s one
+    flight at 20 % loss over TLS applied 28 % of its commands, and one at 5 % had no TCP stall at all)."""
     link: dict = {"impairment": impairment}
     if transport is not None:
         link["transport"] = transport
-    return {**short_line(settle_s=1.0), "emulator": {"link": link}}
+    line = {"trajectories": {"line": {"settle_s": 1.0}}} if whole_line else short_line(settle_s=1.0)
+    return {**line, "emulator": {"link": link}}
 
 
 def outages(run: FlightRun) -> list[tuple[float, float]]:
@@ -86,7 +90,7 @@ def test_random_loss_over_tls_is_measured_warned_of_and_ends_safe(tmp_path, impa
     retransmissions' delay, since a 5 s flight at 5 % may have no stall at all: one in the suite applied 960 of 961;
     a stall past the bridge's timeout that the flight survives is warned of), the flight lands or aborts naming the
     bridge with the fans at zero, no command older than the bridge's bound is applied, the log is whole."""
-    run = fly(tmp_path, *SHORT_LINE, overlay=overlay(impairment, "tls"))
+    run = fly(tmp_path, *SHORT_LINE, overlay=overlay(impairment, "tls", whole_line=True))
     assert run.returncode in (0, 3), run.stdout[-3000:]
     assert_no_late_command_applied(run)
     assert_log_complete(run)
