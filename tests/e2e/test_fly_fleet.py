@@ -15,13 +15,15 @@ from pathlib import Path
 
 import pytest
 import yaml
-from flight_harness import TEST_OPTIONS, FlightRun, fans_off_after, log_events, short_line, start_flight
+from flight_harness import TEST_OPTIONS, FlightRun, fans_off_after, log_events, start_flight
 from tmux_harness import TmuxPane
 
 from groundstation.records import MocapRecord, SafetyState
 
 pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
-LINE = short_line()
+# The whole line (10 s at x4), not short_line's first metre: on that one a fleet of three's mean error is mostly its
+# start (0.31 m once, on a slow day, against < 0.15), and the bridge's kill 1 s after flying landed after the flight.
+LINE = {"trajectories": {"line": {"settle_s": 2.0}}}
 # The swap shortened (1 s hover, 12 s crossing, 3 s hover; 8 s less than with 20 and 5): measured in 3 flights,
 # 0.83 m at closest (the barrier's d is 0.8) and peak roll and pitch 5.00-5.06 deg, the attitude barrier binding.
 SWAP = {"trajectories": {"swap": {"hold_s": 1.0, "move_s": 12.0, "settle_s": 3.0}}}
